@@ -1,0 +1,67 @@
+"""Reference tables of the elements meshsmooth smooths.
+
+Node order is the one meshio, VTK and Gmsh share (one convention, written down once here):
+
+- quad ``(0, 1, 2, 3)`` runs around the element; counter-clockwise seen from +z is positive.
+- hexahedron ``(0 .. 7)``: ``0-3`` the bottom face, ``4-7`` the top face, node ``4 + i`` above node ``i``;
+  positive when the bottom face is counter-clockwise seen from the top.
+
+Everything else (edge lists, face lists, corner triples) is derived from these tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ElementKind:
+    """One element type: its meshio name, dimension, edges, quad faces and corner triples."""
+
+    name: str
+    dim: int
+    n_nodes: int
+    edges: np.ndarray  # (n_edges, 2) local node pairs
+    faces: np.ndarray  # (n_faces, 4) local quad faces, outward, cyclic
+    corners: np.ndarray  # (n_nodes, dim + 1): corner node followed by its dim neighbours, right-handed
+
+
+QUAD = ElementKind(
+    name="quad",
+    dim=2,
+    n_nodes=4,
+    edges=np.array([[0, 1], [1, 2], [2, 3], [3, 0]]),
+    faces=np.array([[0, 1, 2, 3]]),
+    # corner i: (v_i, v_{i+1}, v_{i-1}); cross(v_{i+1}-v_i, v_{i-1}-v_i) > 0 for a ccw quad
+    corners=np.array([[0, 1, 3], [1, 2, 0], [2, 3, 1], [3, 0, 2]]),
+)
+
+HEXAHEDRON = ElementKind(
+    name="hexahedron",
+    dim=3,
+    n_nodes=8,
+    edges=np.array(
+        [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]]
+    ),
+    faces=np.array(
+        [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    ),
+    # corner i: (v_i, e1, e2, e3) with det[e1 - v_i, e2 - v_i, e3 - v_i] > 0 for a positive hex
+    corners=np.array(
+        [
+            [0, 1, 3, 4],
+            [1, 2, 0, 5],
+            [2, 3, 1, 6],
+            [3, 0, 2, 7],
+            [4, 7, 5, 0],
+            [5, 4, 6, 1],
+            [6, 5, 7, 2],
+            [7, 6, 4, 3],
+        ]
+    ),
+)
+
+KINDS: dict[str, ElementKind] = {k.name: k for k in (QUAD, HEXAHEDRON)}
+

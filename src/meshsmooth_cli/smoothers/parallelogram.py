@@ -1,0 +1,35 @@
+"""Parallelogram smoothing (Khattri), corrected as in shared/docs/parallelogram-math.md.
+
+Energy: ``f = sum over elements, sum over their quad faces F of ||v1 - v2 + v3 - v4||^2`` (the
+squared parallelogram measure, times 4). With ``B`` the face-by-node matrix of entries
+``+1, -1, +1, -1``, ``f = ||B x||^2`` and the matrix is ``A = B^T B``. The local minimiser of node p is
+the mean over its faces F of ``a_F + b_F - c_F`` (its two face neighbours minus the opposite node):
+edges/2 - corners/4 on a structured quad grid, faces/3 - edge-diagonals/12 on a hex grid. The
+paper's equations (5) and (8) print other weights; they are wrong.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..cells import ElementKind
+
+_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
+
+
+def face_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
+    """``B``: one row per element face (interior faces once per element), +1 -1 +1 -1."""
+    face_nodes = elements[:, kind.faces].reshape(-1, 4)
+    rows = np.repeat(np.arange(len(face_nodes)), 4)
+    data = np.tile(_SIGNS, len(face_nodes))
+    return sp.csr_matrix((data, (rows, face_nodes.ravel())), shape=(len(face_nodes), n_points))
+
+
+def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
+    """``A = B^T B``: its diagonal counts the faces at a node; off-diagonal -1 per face for the two
+    face neighbours, +1 per face for the opposite node."""
+    b = face_matrix(elements, kind, n_points)
+    a = (b.T @ b).tocsr()
+    a.eliminate_zeros()
+    return a

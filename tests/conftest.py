@@ -1,0 +1,52 @@
+"""Shared fixtures: small meshes built in memory and a runner for the CLI's ``main``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+
+from meshsmooth_cli import grids
+from meshsmooth_cli.cli import main
+
+SAMPLES = Path(__file__).resolve().parent.parent / "sample_meshes"
+
+
+@pytest.fixture
+def run(capsys):
+    """Call the CLI in-process: returns (exit code, stdout, stderr)."""
+
+    def _run(*argv: str) -> tuple[int, str, str]:
+        code = main([str(a) for a in argv])
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return _run
+
+
+def perturbed_grid(nx: int = 9, ny: int = 7, amount: float = 0.3, seed: int = 0):
+    """A unit-spaced quad grid with its interior nodes moved by up to ``amount``."""
+    points, quads = grids.rectangle(nx, ny, (nx - 1.0, ny - 1.0))
+    rng = np.random.default_rng(seed)
+    i, j = np.arange(nx * ny) % nx, np.arange(nx * ny) // nx
+    interior = (i > 0) & (i < nx - 1) & (j > 0) & (j < ny - 1)
+    points[interior, :2] += rng.uniform(-amount, amount, (int(interior.sum()), 2))
+    return points, quads
+
+
+def perturbed_box(n: int = 5, amount: float = 0.2, seed: int = 0):
+    points, hexes = grids.box(n, n, n, (n - 1.0, n - 1.0, n - 1.0))
+    rng = np.random.default_rng(seed)
+    interior = np.all((points > 0) & (points < n - 1), axis=1)
+    points[interior] += rng.uniform(-amount, amount, (int(interior.sum()), 3))
+    return points, hexes
+
+
+@pytest.fixture
+def quad_file(tmp_path) -> Path:
+    points, quads = perturbed_grid()
+    path = tmp_path / "grid.vtu"
+    meshio.write(path, meshio.Mesh(points, [("quad", quads)]))
+    return path

@@ -1,0 +1,178 @@
+"""The command line: exit codes, the JSON contract, and no output file after a failure."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import meshio
+import numpy as np
+import pytest
+
+from .conftest import SAMPLES
+
+STATS_KEYS = {"min", "mean", "max", "histogram"}
+
+
+def _check_quality_block(block: dict) -> None:
+    assert isinstance(block["inverted"], int)
+    for name in ("Q", "q", "scaled_jacobian"):
+        stats = block[name]
+        assert STATS_KEYS <= set(stats)
+        edges, counts = stats["histogram"]["edges"], stats["histogram"]["counts"]
+        assert len(edges) == len(counts) + 1
+        assert stats["min"] <= stats["mean"] <= stats["max"]
+
+
+def test_smooth_report_follows_the_json_contract(run, tmp_path, quad_file):
+    out, rep = tmp_path / "out.msh", tmp_path / "report.json"
+    code, stdout, _ = run("smooth", quad_file, out, "-m", "laplace", "-n", "4", "--report", rep,
+                          "--bins", "7", "-q")
+    assert code == 0 and stdout == ""
+    data = json.loads(rep.read_text())
+    assert {"input", "output", "method", "sweeps", "converged", "max_move", "timings", "elements",
+            "nodes", "before", "after"} <= set(data)
+    assert set(data["timings"]) == {"read", "setup", "smooth", "quality", "write"}
+    assert data["method"] == "laplace" and data["sweeps"] == 4 and data["converged"] is False
+    assert data["elements"] == {"quad": 48}
+    assert data["nodes"] == {"total": 63, "free": 35, "fixed": 28}
+    for block in (data["before"], data["after"]):
+        _check_quality_block(block)
+        assert len(block["q"]["histogram"]["counts"]) == 7
+        assert sum(block["q"]["histogram"]["counts"]) == 48
+    # fixed bins for bounded metrics, shared bins for Q: before and after compare bin by bin
+    assert data["before"]["q"]["histogram"]["edges"][0] == 0.0
+    assert data["before"]["q"]["histogram"]["edges"][-1] == 1.0
+    assert data["before"]["Q"]["histogram"]["edges"] == data["after"]["Q"]["histogram"]["edges"]
+    assert data["after"]["Q"]["mean"] < data["before"]["Q"]["mean"]
+
+
+def test_tolerance_reports_convergence(run, tmp_path, quad_file):
+    rep = tmp_path / "r.json"
+    code, _, _ = run("smooth", quad_file, tmp_path / "o.vtu", "-t", "1e-6", "--report", rep, "-q")
+    assert code == 0
+    data = json.loads(rep.read_text())
+    assert data["converged"] is True and 1 < data["sweeps"] < 1000
+    assert data["max_move"] < 1e-6 * data["length_scale"]
+    run("smooth", quad_file, tmp_path / "o.vtu", "-t", "1e-12", "-n", "3", "--report", rep, "-q")
+    data = json.loads(rep.read_text())
+    assert data["converged"] is False and data["sweeps"] == 3
+
+
+def test_exact_report(run, tmp_path, quad_file):
+    rep = tmp_path / "r.json"
+    assert run("smooth", quad_file, tmp_path / "o.vtu", "--exact", "--report", rep, "-q")[0] == 0
+    data = json.loads(rep.read_text())
+    assert data["converged"] is True and data["sweeps"] == 0 and data["max_move"] < 1e-9
+
+
+def test_quality_json_on_stdout(run, quad_file):
+    code, out, err = run("quality", quad_file, "--json", "--bins", "4")
+    assert code == 0 and err == ""
+    data = json.loads(out)
+    assert data["elements"] == {"quad": 48} and data["nodes"]["total"] == 63
+    _check_quality_block(data)
+    assert len(data["scaled_jacobian"]["histogram"]["counts"]) == 4
+    assert data["orientation"] == "counter-clockwise"
+
+
+def test_quality_table_on_stderr(run, quad_file):
+    code, out, err = run("quality", quad_file)
+    assert code == 0 and out == ""
+    assert "scaled_jacobian" in err and "inverted" in err
+
+
+def test_smooth_prints_before_and_after_table(run, tmp_path, quad_file):
+    code, out, err = run("smooth", quad_file, tmp_path / "o.vtu")
+    assert code == 0 and out == ""
+    assert "before" in err and "after" in err and "10 sweeps" in err
+
+
+def _one_line_error(code: int, err: str) -> None:
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("meshsmooth: error:")
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00\x01garbage\xff" * 50, b"$MeshFormat\n2.2 0 8\n"])
+def test_unreadable_input_is_exit_2_and_writes_nothing(run, tmp_path, content):
+    bad = tmp_path / "bad.msh"
+    bad.write_bytes(content)
+    out = tmp_path / "out.vtu"
+    _one_line_error(*run("smooth", bad, out)[::2])
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.msh"]
+    _one_line_error(*run("quality", bad)[::2])
+
+
+def test_missing_input_and_unknown_format(run, tmp_path, quad_file):
+    _one_line_error(*run("smooth", tmp_path / "none.msh", tmp_path / "o.vtu")[::2])
+    (tmp_path / "x.unknownext").write_text("hello")
+    _one_line_error(*run("quality", tmp_path / "x.unknownext")[::2])
+    code, _, err = run("smooth", quad_file, tmp_path / "o.unknownext")
+    _one_line_error(code, err)
+    assert not (tmp_path / "o.unknownext").exists()
+
+
+def test_mesh_without_quads_or_hexes(run, tmp_path):
+    path = tmp_path / "tri.vtu"
+    meshio.write(path, meshio.Mesh(np.eye(3), [("triangle", np.array([[0, 1, 2]]))]))
+    code, _, err = run("smooth", path, tmp_path / "o.vtu")
+    _one_line_error(code, err)
+    assert "no quadrilateral or hexahedral" in err and not (tmp_path / "o.vtu").exists()
+
+
+def test_out_of_range_node_index(run, tmp_path):
+    path = tmp_path / "bad.vtu"
+    meshio.write(path, meshio.Mesh(np.eye(3), [("quad", np.array([[0, 1, 2, 7]]))]))
+    code, _, err = run("quality", path)
+    _one_line_error(code, err)
+
+
+@pytest.mark.parametrize("argv", [
+    ["smooth", "--bogus"],
+    ["smooth", "a.msh"],
+    ["smooth", "IN.msh", "OUT.vtu", "-n", "0"],
+    ["smooth", "IN.msh", "OUT.vtu", "-t", "-1"],
+    ["smooth", "IN.msh", "OUT.vtu", "-m", "nonsense"],
+    ["quality", "IN.msh", "--bins", "0"],
+    ["frobnicate"],
+])
+def test_usage_errors_are_one_line_exit_2(run, argv):
+    _one_line_error(*run(*argv)[::2])
+
+
+def test_exact_with_sweeps_is_a_usage_error(run, tmp_path, quad_file):
+    _one_line_error(*run("smooth", quad_file, tmp_path / "o.vtu", "--exact", "-n", "3")[::2])
+
+
+def test_output_over_input_needs_in_place(run, tmp_path, quad_file):
+    original = quad_file.read_bytes()
+    _one_line_error(*run("smooth", quad_file, quad_file)[::2])
+    assert quad_file.read_bytes() == original
+    assert run("smooth", quad_file, quad_file, "--in-place", "-q")[0] == 0
+    assert quad_file.read_bytes() != original
+
+
+def test_unwritable_output_is_exit_2(run, tmp_path, quad_file):
+    _one_line_error(*run("smooth", quad_file, tmp_path / "no" / "such" / "dir.vtu")[::2])
+
+
+def test_help_and_version(run):
+    assert run("--help")[0] == 0
+    code, out, _ = run("--version")
+    assert code == 0 and "meshsmooth" in out
+
+
+def test_console_script_end_to_end(tmp_path):
+    """The installed command, as a shell or a Makefile runs it."""
+    out = tmp_path / "smoothed.vtu"
+    result = subprocess.run(
+        [sys.executable, "-m", "meshsmooth_cli", "smooth", SAMPLES / "spike_tfi.msh", out, "-q"],
+        capture_output=True, text=True, check=False)
+    assert result.returncode == 0 and result.stderr == "" and out.exists()
+    result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", "quality", "nowhere.msh"],
+                            capture_output=True, text=True, check=False)
+    assert result.returncode == 2 and result.stderr.count("\n") == 1

@@ -1,0 +1,135 @@
+"""Every format round-trips, and everything but the free nodes' coordinates passes through."""
+
+from __future__ import annotations
+
+import json
+
+import meshio
+import numpy as np
+import pytest
+
+from meshsmooth_cli import meshfile
+from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+from meshsmooth_cli.smoothing import free_nodes
+
+from .conftest import SAMPLES, perturbed_box, perturbed_grid
+
+FORMATS = [  # (suffix, meshio format, writer options)
+    (".msh", "gmsh22", {"binary": False}),
+    (".msh", "gmsh22", {"binary": True}),
+    (".msh", "gmsh", {"binary": False}),
+    (".msh", "gmsh", {"binary": True}),
+    (".vtk", "vtk", {"binary": False}),
+    (".vtk", "vtk", {"binary": True}),
+    (".vtu", "vtu", {}),
+    (".inp", "abaqus", {}),
+]
+
+
+def _quad_mesh_with_extras(fmt: str) -> meshio.Mesh:
+    """Two quad blocks, boundary lines, and data of every kind the format can hold."""
+    if fmt == "gmsh":  # msh 4.1 needs Gmsh's entity information: take a file Gmsh wrote
+        return meshio.read(SAMPLES / "plate_hole_quads.msh")
+    points, quads = perturbed_grid(7, 6)
+    points[:, 2] = 0.25
+    free, _ = free_nodes(quads, QUAD, np.zeros(len(points), bool))
+    boundary_edges = np.array([[i, i + 1] for i in range(6)])  # the bottom side
+    cells = [("quad", quads[:15]), ("quad", quads[15:]), ("line", boundary_edges)]
+    mesh = meshio.Mesh(points, cells)
+    if fmt.startswith("gmsh"):
+        mesh.cell_data = {"gmsh:physical": [np.full(15, 1), np.full(15, 1), np.full(6, 2)],
+                          "gmsh:geometrical": [np.full(15, 1), np.full(15, 2), np.full(6, 3)]}
+        mesh.field_data = {"plate": np.array([1, 2]), "bottom": np.array([2, 1])}
+    elif fmt in ("vtk", "vtu"):
+        mesh.point_data = {"temperature": np.arange(len(points), dtype=float)}
+        mesh.cell_data = {"material": [np.arange(15.0), np.arange(15.0), np.zeros(6)]}
+    elif fmt == "abaqus":
+        mesh.point_sets = {"CORNER": np.array([0, 6])}
+        mesh.cell_sets = {"LEFT": [np.arange(5), np.array([], dtype=int), np.array([], dtype=int)]}
+    return mesh
+
+
+@pytest.mark.parametrize(("suffix", "fmt", "opts"), FORMATS)
+def test_smooth_round_trip_keeps_everything_but_free_coordinates(run, tmp_path, suffix, fmt, opts):
+    source = _quad_mesh_with_extras(fmt)
+    inp = tmp_path / f"in{suffix}"
+    out = tmp_path / f"out{suffix}"
+    meshio.write(inp, source, file_format=fmt, **opts)
+    before = meshio.read(inp)
+    code, _, err = run("smooth", inp, out, "-n", "5", "-q")
+    assert code == 0, err
+    after = meshio.read(out)
+    quads = np.concatenate([b.data for b in before.cells if b.type == "quad"])
+    free, _ = free_nodes(quads, QUAD, np.zeros(len(before.points), bool))
+    lines = np.concatenate([b.data for b in before.cells if b.type == "line"])
+    free[lines.ravel()] = False  # nodes of the lines are held too
+    assert np.array_equal(after.points[~free], before.points[~free])
+    assert not np.allclose(after.points[free], before.points[free])
+    assert np.array_equal(after.points[:, 2], before.points[:, 2])
+    assert [b.type for b in after.cells] == [b.type for b in before.cells]
+    for a, b in zip(after.cells, before.cells, strict=True):
+        assert np.array_equal(a.data, b.data)
+    assert set(after.cell_data) == set(before.cell_data)
+    for key, blocks in before.cell_data.items():
+        for a, b in zip(after.cell_data[key], blocks, strict=True):
+            assert np.array_equal(a, b)
+    for key, values in before.point_data.items():
+        assert np.array_equal(after.point_data[key], values)
+    for key, values in before.field_data.items():
+        assert np.array_equal(after.field_data[key], values)
+    for key, values in before.point_sets.items():
+        assert np.array_equal(after.point_sets[key], values)
+    assert set(after.cell_sets) == set(before.cell_sets)
+
+
+def test_gmsh_output_keeps_the_input_version_and_encoding(run, tmp_path):
+    inp, out = tmp_path / "in.msh", tmp_path / "out.msh"
+    meshio.write(inp, _quad_mesh_with_extras("gmsh22"), file_format="gmsh22", binary=True)
+    assert run("smooth", inp, out, "-q")[0] == 0
+    assert meshfile.gmsh_version(out) == ("gmsh22", True)
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".msh", ".vtk", ".inp"])
+def test_hex_mesh_with_boundary_quads_and_prisms(run, tmp_path, suffix):
+    """The quads of a hex mesh are boundary faces: they pass through, their nodes stay."""
+    points, hexes = perturbed_box(4)
+    skin = hexes[:3, :4]  # three bottom faces, as a quad block
+    extra = np.array([[0, 1, 4, 16, 17, 20]])  # a prism sharing nodes with the hexes
+    mesh = meshio.Mesh(points, [("quad", skin), ("hexahedron", hexes[:20]),
+                                ("hexahedron", hexes[20:]), ("wedge", extra)])
+    inp, out, rep = tmp_path / f"in{suffix}", tmp_path / f"out{suffix}", tmp_path / "r.json"
+    meshio.write(inp, mesh)
+    code, _, err = run("smooth", inp, out, "-q", "--report", rep)
+    assert code == 0, err
+    report = json.loads(rep.read_text())
+    assert report["elements"] == {"hexahedron": len(hexes)}
+    assert report["other_cells"] == {"quad": 3, "wedge": 1}
+    after = meshio.read(out)
+    free, _ = free_nodes(hexes, HEXAHEDRON, np.zeros(len(points), bool))
+    assert report["nodes"]["free"] == int(free.sum())
+    assert np.array_equal(after.points[~free], meshio.read(inp).points[~free])
+    assert [b.type for b in after.cells] == [b.type for b in meshio.read(inp).cells]
+
+
+def test_nodes_shared_with_triangles_are_fixed(run, tmp_path):
+    points, quads = perturbed_grid(6, 6)
+    # split the quads of one corner into triangles: the nodes they use must stay
+    tri_quads = quads[[6, 7]]
+    triangles = np.concatenate([tri_quads[:, [0, 1, 2]], tri_quads[:, [0, 2, 3]]])
+    keep = np.delete(quads, [6, 7], axis=0)
+    inp, out = tmp_path / "mixed.vtu", tmp_path / "out.vtu"
+    meshio.write(inp, meshio.Mesh(points, [("quad", keep), ("triangle", triangles)]))
+    assert run("smooth", inp, out, "-q")[0] == 0
+    after = meshio.read(out).points
+    shared = np.unique(triangles)
+    assert np.array_equal(after[shared], points[shared])
+    assert not np.array_equal(after, points)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in SAMPLES.glob("*.*") if p.suffix != ".py"))
+def test_every_sample_mesh_smooths_and_converts(run, tmp_path, name):
+    for suffix in (".vtu", ".msh"):
+        code, _, err = run("smooth", SAMPLES / name, tmp_path / f"out{suffix}", "-q")
+        assert code == 0, err
+        assert len(meshio.read(tmp_path / f"out{suffix}").points) == len(
+            meshio.read(SAMPLES / name).points)
