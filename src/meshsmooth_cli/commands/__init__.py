@@ -1,0 +1,1 @@
+"""One module per subcommand; ``cli.py`` registers them on the ``meshsmooth`` group."""

@@ -1,0 +1,125 @@
+"""What the subcommands share: loading a mesh, metrics, JSON output, progress, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from .. import meshfile, quality
+from ..cells import QUAD
+from ..meshfile import ElementMesh
+from ..smoothing import free_nodes
+
+EXIT_USAGE = 2
+EXIT_INTERNAL = 3
+
+stderr = Console(stderr=True)
+
+
+class Failure(Exception):
+    """A problem the user can fix; printed as one line, exit code 2."""
+
+
+def load(path: str, quiet: bool) -> tuple[ElementMesh, quality.Orientation | None]:
+    element_mesh = meshfile.load(path)
+    warn(element_mesh.warnings, quiet)
+    orientation = None
+    if element_mesh.kind is QUAD:
+        orientation = quality.quad_orientation(element_mesh.points[element_mesh.elements])
+    return element_mesh, orientation
+
+
+def warn(lines: list[str], quiet: bool) -> None:
+    if not quiet:
+        for line in lines:
+            stderr.print(f"meshsmooth: warning: {line}", highlight=False, markup=False)
+
+
+def metrics(em: ElementMesh, points: np.ndarray, orientation) -> dict[str, np.ndarray]:
+    return quality.element_metrics(points, em.elements, em.kind, orientation)
+
+
+def node_counts(em: ElementMesh) -> dict[str, int]:
+    free, n_fixed = free_nodes(em.elements, em.kind, em.constrained)
+    return {"total": len(em.points), "free": int(free.sum()), "fixed": n_fixed}
+
+
+def element_counts(em: ElementMesh) -> tuple[dict[str, int], dict[str, int]]:
+    others: dict[str, int] = {}
+    for block in em.source.cells:
+        if block.type != em.kind.name:
+            others[block.type] = others.get(block.type, 0) + len(block.data)
+    return {em.kind.name: len(em.elements)}, others
+
+
+def json_safe(value):
+    """NaN and infinity have no JSON form: they become null."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def dump_json(data: dict) -> str:
+    return json.dumps(json_safe(data), indent=2, allow_nan=False)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text + "\n")
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise Failure(f"{path}: cannot write report: {exc.strerror or exc}") from None
+
+
+@contextmanager
+def timed(timings: dict[str, float], key: str) -> Iterator[None]:
+    """Record the wall time of the block under ``key``."""
+    start = time.perf_counter()
+    yield
+    timings[key] = time.perf_counter() - start
+
+
+def check_writable(path: Path) -> None:
+    """Fail before any work if a file cannot be created at ``path``."""
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir() or not os.access(directory, os.W_OK):
+        raise Failure(f"{path}: cannot write: the directory does not exist or is not writable")
+
+
+@contextmanager
+def progress(label: str, total: int | None, show: bool) -> Iterator[Callable[[int, float], None]]:
+    """A progress bar on stderr when a person watches; a no-op otherwise."""
+    if not show:
+        yield lambda done, move: None
+        return
+    columns = [TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TextColumn("max move {task.fields[move]:.3g}"), TimeElapsedColumn()]
+    with Progress(*columns, console=stderr, transient=True) as bar:
+        task = bar.add_task(label, total=total, move=0.0)
+        yield lambda done, move: bar.update(task, completed=done, move=move)
+
+
+def summary(data: dict) -> dict[str, str]:
+    kind, count = next(iter(data["elements"].items()))
+    nodes = data["nodes"]
+    summary = {kind: str(count),
+               "nodes": f"{nodes['total']} ({nodes['free']} free, {nodes['fixed']} fixed)"}
+    if "sweeps" in data:
+        run = "exact solve" if data.get("exact") else f"{data['sweeps']} sweeps"
+        state = "converged" if data["converged"] else "not converged"
+        summary["run"] = f"{run}, {state}, max move {data['max_move']:.3g}"
+    return summary
