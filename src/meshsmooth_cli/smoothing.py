@@ -5,7 +5,8 @@ Pure functions over arrays; the CLI reads and writes the files around them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -13,6 +14,24 @@ from .cells import ElementKind
 from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
 from .smoothers import METHODS
 from .topology import boundary_nodes, mean_edge_length, unique_edges
+
+DEFAULT_METHOD = "parallelogram"
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What smoothing a mesh gave: new coordinates and how the run went."""
+
+    points: np.ndarray
+    method: str
+    sweeps: int
+    converged: bool
+    max_move: float
+    n_free: int
+    n_fixed: int
+    length_scale: float
+    setup_seconds: float  # of the time spent, how much went to topology and operators
+    details: dict = field(default_factory=dict)  # method-specific facts for the report
 
 
 @dataclass(frozen=True)
@@ -65,3 +84,24 @@ def smooth(
         return solve_exact(prepared.operator, points, progress)
     absolute = None if tolerance is None else tolerance * prepared.length_scale
     return run_sweeps(prepared.operator, points, sweeps, absolute, progress)
+
+
+def smooth_mesh(
+    points: np.ndarray,
+    elements: np.ndarray,
+    kind: ElementKind,
+    constrained: np.ndarray,
+    method: str = DEFAULT_METHOD,
+    sweeps: int = 10,
+    tolerance: float | None = None,
+    exact: bool = False,
+    progress: Progress | None = None,
+) -> Outcome:
+    """The whole job on arrays: set up ``method`` for this mesh and smooth ``points``."""
+    start = time.perf_counter()
+    prepared = setup(points, elements, kind, constrained, method)
+    setup_seconds = time.perf_counter() - start
+    result = smooth(prepared, points, sweeps, tolerance, exact, progress)
+    return Outcome(result.points, method, result.sweeps, result.converged, result.max_move,
+                   int(prepared.free.sum()), prepared.n_fixed, prepared.length_scale,
+                   setup_seconds)

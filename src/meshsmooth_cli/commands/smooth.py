@@ -9,7 +9,7 @@ import click
 from .. import meshfile, report
 from ..driver import SingularSystemError
 from ..smoothers import METHODS
-from ..smoothing import setup, smooth
+from ..smoothing import DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
     check_writable,
@@ -32,7 +32,7 @@ MAX_SWEEPS_WITH_TOL = 1000
 @click.command("smooth")
 @click.argument("input_path", metavar="IN", type=click.Path(dir_okay=False))
 @click.argument("output_path", metavar="OUT", type=click.Path(dir_okay=False))
-@click.option("-m", "--method", type=click.Choice(sorted(METHODS)), default="parallelogram",
+@click.option("-m", "--method", type=click.Choice(sorted(METHODS)), default=DEFAULT_METHOD,
               show_default=True, help="Smoother.")
 @click.option("-n", "--sweeps", type=click.IntRange(min=1), default=None,
               help=f"Number of sweeps [default: {DEFAULT_SWEEPS}; with -t at most "
@@ -54,24 +54,26 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     if Path(output_path).resolve() == Path(input_path).resolve() and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
     max_sweeps = sweeps or (MAX_SWEEPS_WITH_TOL if tol is not None else DEFAULT_SWEEPS)
-    if report_path:
-        check_writable(Path(report_path))
-    timings: dict[str, float] = {}
+    for path in (output_path, report_path):
+        if path:
+            check_writable(Path(path))
+    timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
 
     with timed(timings, "read"):
         em, orientation = load(input_path, quiet)
         if orientation is not None and orientation.sense == "3d":
             raise Failure(f"{input_path}: the quads do not lie in one plane; "
                           "meshsmooth smooths planar quad meshes and hex meshes")
-    with timed(timings, "setup"):
-        prepared = setup(em.points, em.elements, em.kind, em.constrained, method)
     with timed(timings, "smooth"):
         show = stderr.is_terminal and not quiet
         with progress("solve" if exact else "smooth", None if exact else max_sweeps, show) as tick:
             try:
-                result = smooth(prepared, em.points, max_sweeps, tol, exact, tick)
+                result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
+                                     max_sweeps, tol, exact, tick)
             except SingularSystemError as exc:
                 raise Failure(f"{input_path}: the exact solve failed: {exc}") from None
+    timings["setup"] = result.setup_seconds
+    timings["smooth"] -= result.setup_seconds
     with timed(timings, "quality"):
         before, after = report.quality_blocks(
             [metrics(em, em.points, orientation), metrics(em, result.points, orientation)], bins)
@@ -85,12 +87,11 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
         "input": input_path, "output": output_path, "method": method,
         "exact": exact, "sweeps": result.sweeps, "converged": result.converged,
         "max_move": result.max_move, "tolerance": tol,
-        "length_scale": prepared.length_scale,
+        "length_scale": result.length_scale,
         "timings": timings, "elements": elements, "other_cells": others,
-        "nodes": {"total": len(em.points), "free": int(prepared.free.sum()),
-                  "fixed": prepared.n_fixed},
+        "nodes": {"total": len(em.points), "free": result.n_free, "fixed": result.n_fixed},
         "before": before, "after": after,
-    }
+    } | result.details
     if orientation is not None:
         data["orientation"] = orientation.sense
     if report_path:
