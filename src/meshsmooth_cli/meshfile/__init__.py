@@ -1,0 +1,61 @@
+"""The only package that touches files: reading (``reading``), checking (``validation``) and
+atomically writing (``writing``) meshes, with one module per format where meshio needs help
+(``abaqus``, ``gmsh``, ``vtk``). The rest of meshsmooth uses the names below.
+"""
+
+from __future__ import annotations
+
+import os
+
+import meshio
+import numpy as np
+
+from .errors import SOURCE_KEY, MeshFileError, Source, source_of
+from .formats import names as format_names
+from .reading import read
+from .validation import SECOND_ORDER, ElementMesh, extract
+from .writing import write
+
+__all__ = ["SECOND_ORDER", "ElementMesh", "MeshFileError", "Source", "extract", "format_names",
+           "gmsh_version", "load", "read", "source_of", "with_points", "write"]
+
+
+def load(path: str | os.PathLike, file_format: str | None = None) -> ElementMesh:
+    """``read`` then ``extract``; when the mesh is unusable, meshio's warnings (a truncated file,
+    say) join the error message as the hint."""
+    mesh, warnings = read(path, file_format)
+    try:
+        element_mesh = extract(mesh, str(path))
+    except MeshFileError as exc:
+        hint = f" (meshio: {'; '.join(warnings)})" if warnings else ""
+        raise MeshFileError(f"{exc}{hint}") from None
+    element_mesh.warnings = warnings + element_mesh.warnings
+    return element_mesh
+
+
+def with_points(mesh: meshio.Mesh, points: np.ndarray) -> meshio.Mesh:
+    """A new meshio mesh: ``points`` (in the source's coordinate count), everything else shared."""
+    dim = np.asarray(mesh.points).shape[1]
+    return meshio.Mesh(
+        points[:, :dim].astype(np.asarray(mesh.points).dtype, copy=False),
+        [meshio.CellBlock(b.type, b.data, getattr(b, "tags", None)) for b in mesh.cells],
+        point_data=dict(mesh.point_data),
+        cell_data={k: list(v) for k, v in mesh.cell_data.items()},
+        field_data=dict(mesh.field_data),
+        point_sets=dict(mesh.point_sets),
+        cell_sets={k: list(v) for k, v in mesh.cell_sets.items()},
+        gmsh_periodic=getattr(mesh, "gmsh_periodic", None),
+        info=dict(getattr(mesh, "info", None) or {}),
+    )
+
+
+def gmsh_version(path: str | os.PathLike) -> tuple[str, bool] | None:
+    """The (meshio format, binary) of a Gmsh file, read from its ``$MeshFormat`` header."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(256).removeprefix(b"\xef\xbb\xbf").replace(b"\r\n", b"\n")
+        from .gmsh import header
+
+        return header(head)
+    except (OSError, MeshFileError):
+        return None

@@ -1,0 +1,330 @@
+"""Abaqus ``.inp``: meshsmooth's own reader and writer (meshio's is wrong in ways that lose data).
+
+meshio 5.3.5 reads a file without recognised content as an empty mesh, rejects ordinary quads
+(``CPE4``, ``CAX4R``, lower-case types), reads ``C3D4H`` as a non-existent ``tetra4``, mixes up
+the node ids of different ``*Part``s, and renumbers nodes and elements when writing (with odd
+types: a quad becomes ``CAX4P``, a hex ``C3D8RH``). This module:
+
+- reads ``*Node``, ``*Element`` (types by family, any case), ``*Nset``/``*Elset`` (lists,
+  ``generate``, set names) at the top level and inside ``*Part``/``*Instance`` (each part has its
+  own id space; its sets are named ``PART.SET``), and skips every other keyword;
+- writes an ``.inp`` that came from an ``.inp`` by replacing the coordinates of the node lines and
+  nothing else (every other line, id and keyword stays as it was);
+- writes other meshes with plain types (``CPS4``, ``C3D8``, ...) and keeps the node and element
+  order, cell sets and point sets (Gmsh physical groups become element sets).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import meshio
+import numpy as np
+
+from .errors import MeshFileError, Source
+
+# element families: regular expression of the Abaqus type -> meshio type
+_FAMILIES = [
+    (r"(CPS|CPE|CAX|CGAX|CPEG|DC2D|DCAX|AC2D|ACAX|M3D|SFM3D|R3D|S)4[A-Z]*\d*", "quad"),
+    (r"(CPS|CPE|CAX|CGAX|CPEG|DC2D|DCAX|M3D|SFM3D|S)8[A-Z]*\d*", "quad8"),
+    (r"(M3D|S)9[A-Z]*\d*", "quad9"),
+    (r"(CPS|CPE|CAX|CGAX|CPEG|DC2D|DCAX|AC2D|M3D|SFM3D|R3D|S|STRI)3[A-Z]*\d*", "triangle"),
+    (r"(CPS|CPE|CAX|CGAX|DC2D|DCAX|M3D|SFM3D|S|STRI)6[A-Z]*\d*|STRI65", "triangle6"),
+    (r"(C3D|DC3D|AC3D|SC)8[A-Z]*\d*", "hexahedron"),
+    (r"(C3D|DC3D|AC3D)20[A-Z]*\d*", "hexahedron20"),
+    (r"C3D27[A-Z]*\d*", "hexahedron27"),
+    (r"(C3D|DC3D|AC3D)4[A-Z]*\d*", "tetra"),
+    (r"(C3D|DC3D|AC3D)10[A-Z]*\d*", "tetra10"),
+    (r"(C3D|DC3D|AC3D|SC)6[A-Z]*\d*", "wedge"),
+    (r"(C3D|DC3D)15[A-Z]*\d*", "wedge15"),
+    (r"C3D5[A-Z]*\d*", "pyramid"),
+    (r"(T2D|T3D)2[A-Z]*|B21[A-Z]*|B31[A-Z]*|B23[A-Z]*|B33[A-Z]*|PIPE[23]1[A-Z]*", "line"),
+    (r"(T2D|T3D)3[A-Z]*|B22[A-Z]*|B32[A-Z]*|PIPE[23]2[A-Z]*", "line3"),
+]
+_PATTERNS = [(re.compile(f"^(?:{p})$"), t) for p, t in _FAMILIES]
+NODES_PER_CELL = {"quad": 4, "quad8": 8, "quad9": 9, "triangle": 3, "triangle6": 6,
+                  "hexahedron": 8, "hexahedron20": 20, "hexahedron27": 27, "tetra": 4,
+                  "tetra10": 10, "wedge": 6, "wedge15": 15, "pyramid": 5, "line": 2, "line3": 3}
+# what meshsmooth writes for a meshio type (2D meshes / 3D meshes)
+WRITE_TYPE = {"quad": ("CPS4", "S4"), "triangle": ("CPS3", "S3"), "hexahedron": ("C3D8",) * 2,
+              "tetra": ("C3D4",) * 2, "wedge": ("C3D6",) * 2, "pyramid": ("C3D5",) * 2,
+              "line": ("T2D2", "T3D2"), "quad8": ("CPS8", "S8R"), "triangle6": ("CPS6", "STRI65"),
+              "hexahedron20": ("C3D20",) * 2, "hexahedron27": ("C3D27",) * 2,
+              "tetra10": ("C3D10",) * 2, "wedge15": ("C3D15",) * 2, "line3": ("T2D3", "T3D3"),
+              "quad9": ("S9R5",) * 2}
+
+
+def meshio_type(abaqus_type: str) -> str | None:
+    name = abaqus_type.strip().upper()
+    return next((t for pattern, t in _PATTERNS if pattern.match(name)), None)
+
+
+@dataclass
+class _Reader:
+    lines: list[str]
+    points: list[list[float]] = field(default_factory=list)
+    node_lines: list[int] = field(default_factory=list)  # line number of each node
+    node_index: dict[tuple[str, int], int] = field(default_factory=dict)
+    blocks: list[tuple[str, list[list[int]]]] = field(default_factory=list)
+    element_index: dict[tuple[str, int], tuple[int, int]] = field(default_factory=dict)
+    point_sets: dict[str, list[int]] = field(default_factory=dict)
+    cell_sets: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    pinned: list[int] = field(default_factory=list)  # nodes of element types meshsmooth lacks
+    skipped: dict[str, int] = field(default_factory=dict)
+    scope: str = ""
+    instance_part: dict[str, str] = field(default_factory=dict)
+
+
+def _keyword(line: str) -> tuple[str, dict[str, str]]:
+    parts = [p.strip() for p in line[1:].split(",")]
+    params = {}
+    for p in parts[1:]:
+        key, _, value = p.partition("=")
+        if key:
+            params[key.strip().upper()] = value.strip()
+    return parts[0].upper(), params
+
+
+def _numbers(line: str) -> list[str]:
+    return [v.strip() for v in line.split(",") if v.strip()]
+
+
+def _int(text: str, where: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise MeshFileError(f"{where}: '{text}' is not an integer") from None
+
+
+def read(data: bytes, name: str) -> meshio.Mesh:
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        text = data.decode("latin-1")
+    reader = _Reader(text.split("\n"))
+    i = 0
+    while i < len(reader.lines):
+        line = reader.lines[i].strip()
+        if not line.startswith("*") or line.startswith("**"):
+            i += 1
+            continue
+        word, params = _keyword(line)
+        i = _section(reader, word, params, i + 1, name)
+    return _to_mesh(reader, data, name)
+
+
+def _data_lines(reader: _Reader, i: int):
+    """Yield (line number, text) of the data lines from i up to the next keyword."""
+    while i < len(reader.lines):
+        text = reader.lines[i].strip()
+        if text.startswith("*") and not text.startswith("**"):
+            return
+        if text and not text.startswith("**"):
+            yield i, text
+        i += 1
+
+
+def _end(reader: _Reader, i: int) -> int:
+    """The line number of the next keyword at or after i."""
+    while i < len(reader.lines):
+        text = reader.lines[i].strip()
+        if text.startswith("*") and not text.startswith("**"):
+            return i
+        i += 1
+    return i
+
+
+def _section(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) -> int:
+    if word == "PART":
+        reader.scope = params.get("NAME", "")
+    elif word in ("END PART", "END INSTANCE"):
+        reader.scope = ""
+    elif word == "INSTANCE":
+        reader.instance_part[params.get("NAME", "")] = params.get("PART", "")
+        if not params.get("PART"):
+            reader.scope = params.get("NAME", "")
+    elif word == "INCLUDE":
+        raise MeshFileError(f"{name}: *INCLUDE is not supported; put the included file inline")
+    elif word == "NODE":
+        _nodes(reader, params, i, name)
+    elif word == "ELEMENT":
+        _elements(reader, params, i, name)
+    elif word in ("NSET", "ELSET"):
+        _set(reader, word, params, i, name)
+    return _end(reader, i)
+
+
+def _scope_of(reader: _Reader, params: dict[str, str]) -> str:
+    instance = params.get("INSTANCE")
+    if instance:
+        return reader.instance_part.get(instance) or instance
+    return reader.scope
+
+
+def _set_name(reader: _Reader, name: str) -> str:
+    return f"{reader.scope}.{name}" if reader.scope else name
+
+
+def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
+    first = len(reader.points)
+    for j, text in _data_lines(reader, i):
+        values = _numbers(text)
+        node_id = _int(values[0], f"{name}: line {j + 1}")
+        try:
+            coords = [float(v) for v in values[1:4]]
+        except ValueError:
+            raise MeshFileError(f"{name}: line {j + 1}: bad node coordinates") from None
+        if not coords:
+            raise MeshFileError(f"{name}: line {j + 1}: node {node_id} has no coordinates")
+        if (reader.scope, node_id) in reader.node_index:
+            raise MeshFileError(f"{name}: line {j + 1}: node {node_id} is defined twice")
+        reader.node_index[(reader.scope, node_id)] = len(reader.points)
+        reader.points.append(coords + [0.0] * (3 - len(coords)))
+        reader.node_lines.append(j)
+    if "NSET" in params:
+        reader.point_sets.setdefault(_set_name(reader, params["NSET"]), []).extend(
+            range(first, len(reader.points)))
+
+
+def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
+    abaqus_type = params.get("TYPE", "")
+    cell_type = meshio_type(abaqus_type)
+    values: list[int] = []
+    for j, text in _data_lines(reader, i):
+        values += [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
+    if cell_type is None:  # kept in the file, its nodes held fixed
+        reader.skipped[abaqus_type.upper() or "(no type)"] = 1
+        reader.pinned += [reader.node_index.get((reader.scope, v), -1) for v in values[1:]]
+        return
+    width = NODES_PER_CELL[cell_type] + 1
+    if len(values) % width:
+        raise MeshFileError(f"{name}: *Element, type={abaqus_type} needs {width - 1} nodes per "
+                            f"element; the data does not divide into elements")
+    rows = np.array(values, dtype=np.int64).reshape(-1, width)
+    block = len(reader.blocks)
+    cells = []
+    for k, (element_id, *nodes) in enumerate(rows.tolist()):
+        try:
+            cells.append([reader.node_index[(reader.scope, n)] for n in nodes])
+        except KeyError as exc:
+            raise MeshFileError(f"{name}: element {element_id} refers to node {exc.args[0][1]}, "
+                                "which is not defined") from None
+        reader.element_index[(reader.scope, element_id)] = (block, k)
+    reader.blocks.append((cell_type, cells))
+    if "ELSET" in params:
+        reader.cell_sets.setdefault(_set_name(reader, params["ELSET"]), []).extend(
+            (block, k) for k in range(len(cells)))
+
+
+def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) -> None:
+    key = params.get(word, "")
+    scope = _scope_of(reader, params)
+    ids: list[int] = []
+    names: list[str] = []
+    for _, text in _data_lines(reader, i):
+        for v in _numbers(text):
+            if re.fullmatch(r"-?\d+", v):
+                ids.append(int(v))
+            else:
+                names.append(v)
+    if "GENERATE" in params:
+        if len(ids) % 3:
+            raise MeshFileError(f"{name}: *{word}, generate needs start, end, step")
+        ids = [n for a, b, s in zip(ids[::3], ids[1::3], ids[2::3], strict=True)
+               for n in range(a, b + 1, s or 1)]
+    table = reader.node_index if word == "NSET" else reader.element_index
+    target = reader.point_sets if word == "NSET" else reader.cell_sets
+    members = target.setdefault(_set_name(reader, key), [])
+    for n in ids:
+        if (scope, n) not in table:
+            raise MeshFileError(f"{name}: *{word} {key} refers to {'node' if word == 'NSET' else 'element'} "
+                                f"{n}, which is not defined")
+        members.append(table[(scope, n)])
+    for other in names:
+        members.extend(target.get(_set_name(reader, other), target.get(other, [])))
+
+
+def _to_mesh(reader: _Reader, data: bytes, name: str) -> meshio.Mesh:
+    if not reader.points:
+        raise MeshFileError(f"{name}: no *Node data found (not an Abaqus input file, or empty)")
+    blocks = [meshio.CellBlock(t, np.array(c, dtype=np.int64)) for t, c in reader.blocks]
+    cell_sets = {}
+    for key, members in reader.cell_sets.items():
+        per_block = [[] for _ in blocks]
+        for b, k in members:
+            per_block[b].append(k)
+        cell_sets[key] = [np.unique(np.array(p, dtype=np.int64)) for p in per_block]
+    point_sets = {k: np.unique(np.array(v, dtype=np.int64)) for k, v in reader.point_sets.items()}
+    source = Source("abaqus", False, data, nodes=reader.node_lines)
+    if reader.skipped:
+        source.notes.append("element types meshsmooth does not know were kept in the file and "
+                            f"their nodes held fixed: {', '.join(sorted(reader.skipped))}")
+    mesh = meshio.Mesh(np.array(reader.points, dtype=np.float64), blocks, point_sets=point_sets,
+                       cell_sets=cell_sets)
+    mesh.info = {"meshsmooth:source": source, "meshsmooth:pinned": np.array(reader.pinned)}
+    return mesh
+
+
+def rewrite(source: Source, points: np.ndarray) -> bytes:
+    """The source file with the coordinates of each node line replaced; unchanged nodes keep
+    their line as it was."""
+    lines = source.data.decode("utf-8", errors="surrogateescape").split("\n")
+    original = read(source.data, "source").points
+    for k, j in enumerate(source.nodes):
+        if np.array_equal(points[k], original[k]):
+            continue
+        values = [v.strip() for v in lines[j].split(",")]
+        n_coords = len([v for v in values[1:4] if v])
+        coords = ", ".join(repr(float(x)) for x in points[k, :n_coords])
+        lines[j] = f"{values[0]}, {coords}" + ("" if len(values) <= 4 else ", " + ", ".join(values[4:]))
+    return "\n".join(lines).encode("utf-8", errors="surrogateescape")
+
+
+def write_text(mesh: meshio.Mesh) -> str:
+    """An ``.inp`` of any meshio mesh: nodes and elements numbered from 1 in order, plain types,
+    cell sets (and Gmsh physical groups) as element sets, point sets as node sets."""
+    points = np.asarray(mesh.points, dtype=np.float64)
+    flat = points.shape[1] == 2 or not np.any(points[:, 2:])
+    out = ["*Heading", "written by meshsmooth", "*Node"]
+    width = 2 if flat else 3
+    out += [f"{k + 1}, " + ", ".join(repr(float(x)) for x in p[:width]) for k, p in enumerate(points)]
+    first_id, offsets = 1, []
+    for block in mesh.cells:
+        types = WRITE_TYPE.get(block.type)
+        if types is None:
+            raise MeshFileError(f"Abaqus has no element for meshio's '{block.type}'")
+        out.append(f"*Element, type={types[0 if flat else 1]}")
+        offsets.append(first_id)
+        for k, row in enumerate(np.asarray(block.data).tolist()):
+            out.append(f"{first_id + k}, " + ", ".join(str(n + 1) for n in row))
+        first_id += len(block.data)
+    for key, per_block in _element_sets(mesh).items():
+        ids = [off + int(k) for off, idx in zip(offsets, per_block, strict=True) for k in idx]
+        if ids:
+            out.append(f"*Elset, elset={key}")
+            out += _rows(ids)
+    for key, nodes in mesh.point_sets.items():
+        out.append(f"*Nset, nset={key}")
+        out += _rows([int(n) + 1 for n in nodes])
+    return "\n".join(out) + "\n"
+
+
+def _element_sets(mesh: meshio.Mesh) -> dict[str, list[np.ndarray]]:
+    sets = {k: list(v) for k, v in mesh.cell_sets.items() if not k.startswith("gmsh:")}
+    physical = mesh.cell_data.get("gmsh:physical")
+    if physical is not None:
+        names = {int(v[0]): k for k, v in mesh.field_data.items()}
+        for tag in sorted({int(t) for block in physical for t in np.unique(block)} - {0}):
+            key = _safe_name(names.get(tag, f"PHYSICAL_{tag}"))
+            if key not in sets:
+                sets[key] = [np.flatnonzero(np.asarray(b) == tag) for b in physical]
+    return sets
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", name) or "SET"
+
+
+def _rows(ids: list[int], per_line: int = 16) -> list[str]:
+    return [", ".join(map(str, ids[i:i + per_line])) for i in range(0, len(ids), per_line)]

@@ -1,0 +1,33 @@
+"""The one exception of the file layer, and the record of where a mesh came from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+class MeshFileError(Exception):
+    """A mesh file cannot be read, has nothing to smooth, or cannot be written."""
+
+
+@dataclass
+class Source:
+    """The file a mesh was read from, kept (in ``mesh.info``) so that writing it back in the
+    same format can change the node coordinates and nothing else.
+
+    ``data`` is the file's bytes after the byte-order mark and CR line endings were removed;
+    ``nodes`` is what the format's node parser found (format-specific).
+    """
+
+    file_format: str  # meshsmooth's name: "gmsh22", "gmsh", "vtk", "vtu", "abaqus", ...
+    binary: bool
+    data: bytes = b""
+    nodes: object = None
+    notes: list[str] = field(default_factory=list)  # facts to warn about when writing
+
+
+SOURCE_KEY = "meshsmooth:source"
+
+
+def source_of(mesh) -> Source | None:
+    info = getattr(mesh, "info", None)
+    return info.get(SOURCE_KEY) if isinstance(info, dict) else None

@@ -1,0 +1,146 @@
+"""Around meshio's Gmsh reader and writer.
+
+What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
+
+- msh 4.1 saved with ``Mesh.SaveAll=1`` while only some entities are in physical groups: meshio
+  builds ``gmsh:physical`` for the tagged blocks only and fails ("Incompatible cell data");
+  meshsmooth gives untagged entities the physical tag 0, as meshio does for msh 2.2;
+- nodes saved with ``Mesh.SaveParametric=1``: meshio 4.1 refuses them, 2.2 crashes; meshsmooth
+  reads the coordinates and drops the parametric ones (moved nodes would not match them);
+- msh 2.2 writes an element once per physical group it is in (a curve in two groups gives every
+  line twice); meshsmooth keeps the copies in the file and counts each smoothed element once;
+- writing msh 4.1 from anything that is not Gmsh's own 4.1 output fails with several blocks
+  ("Specify entity information"): meshsmooth synthesises one entity per cell block.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from functools import partial
+from unittest import mock
+
+import meshio
+import numpy as np
+from meshio.gmsh import _gmsh41
+
+from .errors import MeshFileError
+
+_ORIGINAL_ENTITIES = _gmsh41._read_entities
+
+
+def _entities_all_tagged(f, is_ascii, data_size):
+    physical, bounding = _ORIGINAL_ENTITIES(f, is_ascii, data_size)
+    return tuple({tag: (tags or [0]) for tag, tags in per_dim.items()} for per_dim in physical), \
+        bounding
+
+
+def _nodes_with_parametric(f, is_ascii, data_size):
+    """msh 4.1 ``$Nodes``; parametric coordinates (u, v, w per entity dimension) are skipped."""
+    fromfile = partial(np.fromfile, sep=" " if is_ascii else "")
+    size_t = np.dtype(f"u{int(data_size)}")
+    n_blocks, n_nodes, _, _ = (int(v) for v in fromfile(f, size_t, 4))
+    points = np.empty((n_nodes, 3))
+    tags = np.empty(n_nodes, dtype=np.int64)
+    dim_tags = np.empty((n_nodes, 2), dtype=np.int64)
+    start = 0
+    for _ in range(n_blocks):
+        dim, entity, parametric = (int(v) for v in fromfile(f, np.int32, 3))
+        count = int(fromfile(f, size_t, 1)[0])
+        stop = start + count
+        tags[start:stop] = fromfile(f, size_t, count).astype(np.int64) - 1
+        width = 3 + (dim if parametric else 0)
+        values = fromfile(f, np.float64, count * width)
+        if values.size != count * width:
+            raise MeshFileError("the $Nodes section ends early")
+        points[start:stop] = values.reshape(count, width)[:, :3]
+        dim_tags[start:stop] = dim, entity
+        start = stop
+    _gmsh41._fast_forward_to_end_block(f, "Nodes")
+    return points, tags, dim_tags
+
+
+@contextlib.contextmanager
+def reading_fixes() -> Iterator[None]:
+    with mock.patch.object(_gmsh41, "_read_entities", _entities_all_tagged), \
+            mock.patch.object(_gmsh41, "_read_nodes", _nodes_with_parametric):
+        yield
+
+
+_ORIGINAL_WRITE_ENTITIES = _gmsh41._write_entities
+
+
+def _entities_of_cells_too(fh, cells, tag_data, cell_sets, point_data, binary):
+    """meshio lists only the entities that hold nodes; an entity whose nodes all sit on another
+    one would be missing: list every cell block's entity as well."""
+    cell_dim_tags = [[CELL_DIM.get(b.type, 3), int(np.asarray(t)[0])]
+                     for b, t in zip(cells, tag_data["gmsh:geometrical"], strict=True) if len(t)]
+    dim_tags = np.concatenate([np.asarray(point_data["gmsh:dim_tags"]).reshape(-1, 2),
+                               np.array(cell_dim_tags, dtype=np.int64).reshape(-1, 2)])
+    _ORIGINAL_WRITE_ENTITIES(fh, cells, tag_data, cell_sets,
+                             dict(point_data) | {"gmsh:dim_tags": dim_tags}, binary)
+
+
+@contextlib.contextmanager
+def writing_fixes() -> Iterator[None]:
+    with mock.patch.object(_gmsh41, "_write_entities", _entities_of_cells_too):
+        yield
+
+
+def parametric_22_to_plain(data: bytes) -> bytes:
+    """An ASCII msh 2.2 ``$ParametricNodes`` section as plain ``$Nodes`` (tag x y z)."""
+    head, sep, rest = data.partition(b"$ParametricNodes\n")
+    if not sep:
+        return data
+    body, sep, tail = rest.partition(b"$EndParametricNodes")
+    if not sep:
+        raise MeshFileError("$ParametricNodes has no end")
+    lines = body.split(b"\n")
+    nodes = [b" ".join(line.split()[:4]) for line in lines[1:] if line.strip()]
+    return head + b"$Nodes\n" + lines[0].strip() + b"\n" + b"\n".join(nodes) + b"\n$EndNodes" + tail
+
+
+def is_parametric_22_binary(data: bytes) -> bool:
+    return b"$ParametricNodes" in data[:4096] and header(data)[1]
+
+
+def header(data: bytes) -> tuple[str, bool]:
+    """(meshio writer name, binary) from ``$MeshFormat``."""
+    lines = data[:256].split(b"\n")
+    fields = lines[1].split() if len(lines) > 1 else []
+    if not lines[0].strip().startswith(b"$MeshFormat") or len(fields) < 2:
+        raise MeshFileError("no valid $MeshFormat header")
+    return ("gmsh22" if fields[0].startswith(b"2") else "gmsh"), fields[1] == b"1"
+
+
+CELL_DIM = {"vertex": 0, "line": 1, "line3": 1, "triangle": 2, "triangle6": 2, "quad": 2,
+            "quad8": 2, "quad9": 2, "tetra": 3, "tetra10": 3, "hexahedron": 3,
+            "hexahedron20": 3, "hexahedron27": 3, "wedge": 3, "wedge15": 3, "pyramid": 3,
+            "pyramid13": 3}
+
+
+def with_entities(mesh: meshio.Mesh) -> meshio.Mesh:
+    """A copy of a mesh that did not come from msh 4.1, with the entity information meshio's 4.1
+    writer needs: one entity per cell block (its ``gmsh:geometrical`` tag, or a new one)."""
+    cells = list(mesh.cells)
+    dims = [CELL_DIM.get(b.type, 3) for b in cells]
+    geometrical = mesh.cell_data.get("gmsh:geometrical")
+    tags, used = [], {d: set() for d in range(4)}
+    for k, dim in enumerate(dims):
+        wanted = int(np.asarray(geometrical[k])[0]) if geometrical is not None and len(cells[k].data) else 0
+        tag = wanted if wanted > 0 and wanted not in used[dim] else max(used[dim] | {0}) + 1
+        used[dim].add(tag)
+        tags.append(tag)
+    # every node on one entity (the first of the highest dimension): meshio writes nodes grouped
+    # by entity, so this keeps their order (Gmsh accepts nodes classified on any entity)
+    top = int(np.argmax(dims))
+    dim_tags = np.tile([dims[top], tags[top]], (len(mesh.points), 1))
+    cell_data = {k: list(v) for k, v in mesh.cell_data.items()}
+    cell_data["gmsh:geometrical"] = [np.full(len(b.data), t) for b, t in zip(cells, tags, strict=True)]
+    physical = cell_data.get("gmsh:physical") or [np.zeros(len(b.data), int) for b in cells]
+    cell_data["gmsh:physical"] = physical
+    point_data = dict(mesh.point_data) | {"gmsh:dim_tags": dim_tags}
+    return meshio.Mesh(mesh.points, cells, point_data=point_data, cell_data=cell_data,
+                       field_data=dict(mesh.field_data),
+                       cell_sets={k: v for k, v in mesh.cell_sets.items()
+                                  if k != "gmsh:bounding_entities"})

@@ -1,0 +1,138 @@
+"""Reading a mesh file: the format, the bytes made safe for meshio, meshio's failures caught.
+
+meshio calls ``sys.exit`` on some read errors and prints to stdout/stderr itself: both are caught
+here and become ``MeshFileError`` with one line. Byte-order marks and CR line endings of text
+files are removed before meshio sees them (a BOM breaks its ``.msh`` and ``.vtk`` readers).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import tempfile
+from pathlib import Path
+
+import meshio
+
+from . import abaqus, formats, gmsh, vtk
+from .errors import SOURCE_KEY, MeshFileError, Source
+
+BOM = b"\xef\xbb\xbf"
+
+
+def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshio.Mesh, list[str]]:
+    """Read a mesh file; the second value holds warnings (meshio's and meshsmooth's)."""
+    path = Path(path)
+    data = _bytes(path)
+    warnings: list[str] = []
+    fmt = _format(path, data, file_format, warnings)
+    data = _clean(data, fmt)
+    if fmt == "abaqus":
+        return abaqus.read(data, str(path)), warnings
+    mesh, meshio_warnings = _meshio_read(path, data, fmt)
+    if fmt in ("vtk", "vtu"):
+        mesh.cells = vtk.swap_wedges(mesh.cells)
+    binary = _is_binary(data, fmt)
+    mesh.info = {SOURCE_KEY: Source(fmt if fmt != "gmsh" else gmsh.header(data)[0], binary)}
+    return mesh, warnings + meshio_warnings
+
+
+def _bytes(path: Path) -> bytes:
+    if not path.exists():
+        raise MeshFileError(f"{path}: no such file")
+    if not path.is_file():
+        raise MeshFileError(f"{path}: not a regular file")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not data.strip():
+        raise MeshFileError(f"{path}: the file is empty")
+    return data
+
+
+def _format(path: Path, data: bytes, override: str | None, warnings: list[str]) -> str:
+    """--format wins; else the content of the four formats that show theirs; else the extension."""
+    if override:
+        fmt = formats.normalise(override)
+        return "gmsh" if fmt == "gmsh22" else fmt
+    by_name, by_content = formats.from_extension(path), formats.sniff(data[:512])
+    if by_content and by_name and by_content != by_name and {by_name, by_content} != {"gmsh"}:
+        warnings.append(f"{path.name} holds {by_content} data, not {by_name} as its extension "
+                        f"says; reading it as {by_content}")
+    fmt = by_content or by_name
+    if fmt is None:
+        raise MeshFileError(f"{path}: unknown format (extension '{path.suffix}'); "
+                            "name it .msh/.vtk/.vtu/.inp or pass --format")
+    return "gmsh" if fmt == "gmsh22" else fmt
+
+
+def _is_binary(data: bytes, fmt: str) -> bool:
+    if fmt == "gmsh":
+        return gmsh.header(data)[1]
+    if fmt == "vtk":
+        lines = data[:512].split(b"\n")
+        return len(lines) > 2 and lines[2].strip().upper() == b"BINARY"
+    return fmt == "vtu"
+
+
+def _clean(data: bytes, fmt: str) -> bytes:
+    data = data.removeprefix(BOM)
+    if fmt == "gmsh":
+        data = data.replace(b"\r\n", b"\n") if not _is_binary(data, fmt) else _crlf_header(data)
+        if gmsh.is_parametric_22_binary(data):
+            raise MeshFileError("binary msh 2.2 with $ParametricNodes is not supported; "
+                                "save it without Mesh.SaveParametric")
+        data = gmsh.parametric_22_to_plain(data)
+    elif fmt in ("abaqus",) or (fmt == "vtk" and not _is_binary(data.replace(b"\r", b""), fmt)):
+        data = data.replace(b"\r\n", b"\n")
+    return data
+
+
+def _crlf_header(data: bytes) -> bytes:
+    head, sep, rest = data.partition(b"$EndMeshFormat")
+    return head.replace(b"\r\n", b"\n") + sep + rest if sep else data
+
+
+def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[str]]:
+    captured = io.StringIO()
+    with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
+        clean = Path(tmp) / f"input{_suffix(fmt, path)}"
+        clean.write_bytes(data)
+        try:
+            with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
+                    vtk.reading_fixes(), gmsh.reading_fixes():
+                mesh = meshio.read(clean, file_format=fmt)
+        except SystemExit:  # meshio exits by itself on some errors
+            raise MeshFileError(f"{path}: cannot read as {fmt}: "
+                                f"{_last_line(captured.getvalue()) or 'not a valid file'}") from None
+        except MeshFileError as exc:
+            raise MeshFileError(f"{path}: cannot read: {exc}") from None
+        except Exception as exc:  # any parser failure of meshio is a failure to read the file
+            raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt)}") from None
+    return mesh, _warning_lines(captured.getvalue())
+
+
+def _reason(exc: Exception, data: bytes, fmt: str) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    if "vtkLZ4DataCompressor" in text or (fmt == "vtu" and b"vtkLZ4DataCompressor" in data[:4096]):
+        return ("LZ4-compressed .vtu is not supported; save it with ZLib or LZMA compression "
+                "or none (ParaView: Save Data, Compressor)")
+    if isinstance(exc, IndexError):
+        return f"an element refers to a node that does not exist ({text})"
+    return text
+
+
+def _suffix(fmt: str, path: Path) -> str:
+    return {"gmsh": ".msh", "vtk": ".vtk", "vtu": ".vtu"}.get(fmt, path.suffix.lower())
+
+
+def _last_line(text: str) -> str:
+    lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
+    return lines[-1] if lines else ""
+
+
+def _warning_lines(text: str) -> list[str]:
+    lines = (line.strip() for line in text.splitlines())
+    return [line.removeprefix("Warning:").strip() for line in lines if line]

@@ -1,0 +1,153 @@
+"""From a meshio mesh to the elements meshsmooth works on, with every check a file needs.
+
+Errors (``MeshFileError``): no nodes, non-finite coordinates, a cell block of the wrong shape, a
+node index out of range (meshio lets them through: negative ones stand for missing Gmsh tags),
+no quads or hexes, second-order elements. Warnings (the mesh is still used): duplicate elements
+(counted once), collapsed elements (a node used twice), duplicate nodes, unused nodes, a mesh
+whose hexes are all inside-out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import meshio
+import numpy as np
+
+from ..cells import HEXAHEDRON, QUAD, ElementKind
+from .errors import MeshFileError, source_of
+
+SECOND_ORDER = {"quad8": "quad", "quad9": "quad", "hexahedron20": "hexahedron",
+                "hexahedron24": "hexahedron", "hexahedron27": "hexahedron"}
+
+
+@dataclass
+class ElementMesh:
+    """The elements meshsmooth works on, taken out of a meshio mesh.
+
+    ``elements`` concatenates every cell block of ``kind`` in file order, each element once;
+    ``constrained`` marks the nodes that other cell types use (lines, triangles, boundary quads of
+    a hex mesh, prisms ...), which are held fixed.
+    """
+
+    source: meshio.Mesh
+    points: np.ndarray  # (n, 3) float64
+    kind: ElementKind
+    elements: np.ndarray  # (m, kind.n_nodes) int64
+    constrained: np.ndarray  # (n,) bool
+    warnings: list[str] = field(default_factory=list)
+    file_format: str | None = None  # what the file was read as ("gmsh22", "vtu", ...)
+
+
+def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
+    """Find the hexes (or, without hexes, the quads) and check everything they rest on."""
+    points3 = _points(mesh, name)
+    blocks = [_block(b, len(points3), name) for b in mesh.cells]
+    kind = _element_kind(mesh, name)
+    elements = [d for b, d in zip(mesh.cells, blocks, strict=True) if b.type == kind.name]
+    elements = np.concatenate(elements) if elements else np.empty((0, kind.n_nodes), np.int64)
+    constrained = np.zeros(len(points3), dtype=bool)
+    for block, data in zip(mesh.cells, blocks, strict=True):
+        if block.type != kind.name:
+            constrained[data.ravel()] = True
+    pinned = (getattr(mesh, "info", None) or {}).get("meshsmooth:pinned")
+    if pinned is not None and len(pinned):
+        pinned = np.asarray(pinned)
+        constrained[pinned[(pinned >= 0) & (pinned < len(points3))]] = True
+    elements, warnings = _unique_elements(elements, kind)
+    warnings += _node_warnings(points3, blocks)
+    warnings += _orientation_warnings(points3, elements, kind)
+    source = source_of(mesh)
+    if source is not None:
+        warnings += source.notes
+    return ElementMesh(mesh, points3, kind, elements, constrained, warnings,
+                       source.file_format if source else None)
+
+
+def _points(mesh: meshio.Mesh, name: str) -> np.ndarray:
+    points = np.asarray(mesh.points)
+    if points.size == 0:
+        raise MeshFileError(f"{name}: the file holds no nodes (empty or truncated?)")
+    if points.ndim != 2 or points.shape[1] not in (2, 3):
+        raise MeshFileError(f"{name}: points must have 2 or 3 coordinates")
+    points = points.astype(np.float64)
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise MeshFileError(f"{name}: {int(bad.sum())} node(s) have NaN or infinite coordinates "
+                            f"(the first is node {int(np.flatnonzero(bad)[0])}, counting from 0)")
+    points3 = np.zeros((len(points), 3))
+    points3[:, : points.shape[1]] = points
+    return points3
+
+
+def _block(block: meshio.CellBlock, n_points: int, name: str) -> np.ndarray:
+    data = np.asarray(block.data)
+    expected = meshio._common.num_nodes_per_cell.get(block.type)
+    if data.ndim != 2 or (expected is not None and data.shape[1] != expected and len(data)):
+        raise MeshFileError(f"{name}: a {block.type} block has rows of {data.shape[1:]} nodes, "
+                            f"not {expected}")
+    if data.size and not np.issubdtype(data.dtype, np.integer):
+        raise MeshFileError(f"{name}: {block.type} connectivity is not integer")
+    data = data.astype(np.int64)
+    if data.size and (data.min() < 0 or data.max() >= n_points):
+        bad = int(((data < 0) | (data >= n_points)).any(axis=1).sum())
+        raise MeshFileError(
+            f"{name}: {bad} {block.type} cell(s) refer to nodes outside 0..{n_points - 1} "
+            "(a node id that is missing, 0, or beyond the node list)")
+    return data
+
+
+def _element_kind(mesh: meshio.Mesh, name: str) -> ElementKind:
+    types = [b.type for b in mesh.cells if len(b.data)]
+    for kind in (HEXAHEDRON, QUAD):
+        if kind.name in types:
+            return kind
+    higher = sorted({t for t in types if t in SECOND_ORDER})
+    if higher:
+        raise MeshFileError(
+            f"{name}: second-order elements ({', '.join(higher)}) are not supported; "
+            "convert the mesh to linear quads or hexes first")
+    found = ", ".join(sorted(set(types))) or "no cells at all"
+    raise MeshFileError(f"{name}: no quadrilateral or hexahedral elements (found: {found})")
+
+
+def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple[np.ndarray, list[str]]:
+    """Each element once (msh 2.2 repeats an element per physical group it is in)."""
+    warnings = []
+    if len(elements):
+        _, first = np.unique(np.sort(elements, axis=1), axis=0, return_index=True)
+        if len(first) < len(elements):
+            warnings.append(f"{len(elements) - len(first)} {kind.name} element(s) repeat another "
+                            "one (same nodes); the file keeps them, smoothing counts each once")
+            elements = elements[np.sort(first)]
+        collapsed = (np.diff(np.sort(elements, axis=1), axis=1) == 0).any(axis=1)
+        if collapsed.any():
+            warnings.append(f"{int(collapsed.sum())} collapsed {kind.name} element(s) (a node "
+                            "used twice); they are degenerate and count as inverted")
+    return elements, warnings
+
+
+def _node_warnings(points: np.ndarray, blocks: list[np.ndarray]) -> list[str]:
+    warnings = []
+    used = np.zeros(len(points), dtype=bool)
+    for data in blocks:
+        used[data.ravel()] = True
+    if not used.all():
+        warnings.append(f"{int((~used).sum())} node(s) belong to no element; they are kept "
+                        "and not moved")
+    n_unique = len(np.unique(points, axis=0))
+    if n_unique < len(points):
+        warnings.append(f"{len(points) - n_unique} node(s) repeat the coordinates of another "
+                        "node; they are not merged (elements meeting only there are not joined)")
+    return warnings
+
+
+def _orientation_warnings(points, elements, kind) -> list[str]:
+    if kind is not HEXAHEDRON or not len(elements):
+        return []
+    from ..quality import hex_corner_jacobians  # local: quality imports nothing from here
+
+    negative = (hex_corner_jacobians(points[elements]) < 0).all(axis=1)
+    if negative.all():
+        return ["every hexahedron is inside-out (mirrored node order?); they count as inverted"]
+    return []

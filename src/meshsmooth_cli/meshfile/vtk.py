@@ -1,0 +1,55 @@
+"""Around meshio's VTK readers and writers (legacy ``.vtk`` and XML ``.vtu``).
+
+What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
+
+- legacy 5.1 files: the type name ``int`` is read as 64-bit (it is 32-bit in VTK), so any int32
+  data array (what VTK 9 writes for integer point or cell data) derails the binary reader;
+- legacy ASCII ``CELLS`` are parsed as int32, so a node id beyond 2**31 wraps around into range;
+- linear wedges: meshio swaps nodes 1 and 2 (and 4 and 5) on reading and writing, believing VTK
+  and Gmsh orient prisms oppositely; they do not (VTK's and Gmsh's own Jacobians agree), so a
+  wedge read from VTK comes back inside-out in every other format. meshsmooth undoes the swap.
+- its writers change the mesh passed to them (cell sets become cell data, data is byte-swapped):
+  meshsmooth hands them a copy.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from unittest import mock
+
+import meshio
+import numpy as np
+from meshio.vtk import _vtk_42, _vtk_51
+
+WEDGE_SWAP = np.array([0, 2, 1, 3, 5, 4])
+
+# the legacy type names as VTK defines them (int is 32 bit, long 64 bit)
+_LEGACY_51_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
+    "bit": "bool", "unsigned_char": "uint8", "char": "int8", "unsigned_short": "uint16",
+    "short": "int16", "unsigned_int": "uint32", "int": "int32", "unsigned_long": "uint64",
+    "long": "int64", "vtkidtype": "int64", "vtkIdType": "int64",
+}
+
+
+def _read_int_data_wide(f, is_ascii, num_items, dtype=np.dtype("int32")):
+    if is_ascii:  # ASCII has no width: read it wide enough that no id wraps around
+        return np.fromfile(f, count=num_items, sep=" ", dtype=np.int64)
+    return _ORIGINAL_READ_INT(f, is_ascii, num_items, dtype)
+
+
+_ORIGINAL_READ_INT = _vtk_42._read_int_data
+
+
+@contextlib.contextmanager
+def reading_fixes() -> Iterator[None]:
+    """meshio's legacy readers with VTK's type widths; restored on exit."""
+    with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_51_TYPES), \
+            mock.patch.object(_vtk_42, "_read_int_data", _read_int_data_wide):
+        yield
+
+
+def swap_wedges(cells: list[meshio.CellBlock]) -> list[meshio.CellBlock]:
+    """New blocks with meshio's wedge permutation applied once more (it is its own inverse)."""
+    return [meshio.CellBlock(b.type, np.asarray(b.data)[:, WEDGE_SWAP]) if b.type == "wedge"
+            else b for b in cells]

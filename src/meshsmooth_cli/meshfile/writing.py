@@ -1,0 +1,132 @@
+"""Writing a mesh file: atomically, byte-identically for the same input, nothing silently lost.
+
+The file is written to a temporary file beside the target and renamed into place when complete;
+on any failure the temporary file is removed. meshio's writers change the mesh handed to them,
+so they get a copy. What the target format cannot hold is dropped with one warning line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import tempfile
+from pathlib import Path
+
+import meshio
+import numpy as np
+
+from . import abaqus, formats, gmsh, vtk
+from .errors import MeshFileError, source_of
+
+_HOLDS = {  # what each writer keeps, of the kinds of data a meshio mesh has
+    "gmsh": {"point_data", "cell_data", "field_data"},
+    "gmsh22": {"point_data", "cell_data", "field_data"},
+    "vtk": {"point_data", "cell_data"},
+    "vtu": {"point_data", "cell_data", "field_data"},
+    "abaqus": {"point_sets", "cell_sets", "field_data"},
+}
+
+
+def write(path: str | os.PathLike, mesh: meshio.Mesh, file_format: str | None = None,
+          binary: bool | None = None) -> list[str]:
+    """Write ``mesh`` to ``path`` atomically; returns warnings about data the format cannot hold."""
+    path = Path(path)
+    fmt = formats.for_output(path, file_format)
+    payload, warnings = _encode(mesh, fmt, binary)
+    _atomic(path, payload)
+    return warnings
+
+
+def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[bytes, list[str]]:
+    source = source_of(mesh)
+    if fmt == "abaqus":
+        if source is not None and source.file_format == "abaqus":
+            return abaqus.rewrite(source, np.asarray(mesh.points, dtype=np.float64)), []
+        return abaqus.write_text(mesh).encode(), _lost(mesh, fmt)
+    warnings = _lost(mesh, fmt)
+    mesh = _copy(mesh, fmt)
+    if fmt == "gmsh" and "gmsh:dim_tags" not in mesh.point_data:
+        mesh = gmsh.with_entities(mesh)
+    if fmt in ("vtk", "vtu"):
+        mesh.cells = vtk.swap_wedges(mesh.cells)
+    kwargs = {} if binary is None or fmt not in ("gmsh", "gmsh22", "vtk", "vtu") else {"binary": binary}
+    captured = io.StringIO()
+    with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
+        target = Path(tmp) / f"out{_suffix(fmt)}"
+        try:
+            with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
+                    gmsh.writing_fixes():
+                meshio.write(target, mesh, file_format=fmt, **kwargs)
+        except SystemExit:
+            raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
+        except Exception as exc:
+            raise MeshFileError(f"cannot write {fmt}: {exc}") from None
+        return target.read_bytes(), warnings
+
+
+def _suffix(fmt: str) -> str:
+    return {"gmsh": ".msh", "gmsh22": ".msh", "vtk": ".vtk", "vtu": ".vtu"}.get(fmt, "")
+
+
+def _lost(mesh: meshio.Mesh, fmt: str) -> list[str]:
+    """One line naming the kinds of data ``fmt`` cannot hold (for meshio's other writers: none)."""
+    holds = _HOLDS.get(fmt)
+    if holds is None:
+        return []
+    present = {"point_data": [k for k in mesh.point_data if k != "gmsh:dim_tags"],
+               "cell_data": [k for k in mesh.cell_data
+                             if not (fmt == "abaqus" and k == "gmsh:physical")],
+               "field_data": list(mesh.field_data),
+               "point_sets": list(mesh.point_sets),
+               "cell_sets": [k for k in mesh.cell_sets if not k.startswith("gmsh:")]}
+    if fmt.startswith("gmsh"):  # physical groups are cell sets that Gmsh holds as tags
+        names = set(mesh.field_data)
+        present["cell_sets"] = [k for k in present["cell_sets"] if k not in names]
+    lost = [f"{kind.replace('_', ' ')} {', '.join(map(str, keys))}"
+            for kind, keys in present.items() if keys and kind not in holds]
+    return [f"{fmt} cannot hold: {'; '.join(lost)}; not written"] if lost else []
+
+
+def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
+    """A mesh of fresh arrays holding what ``fmt``'s meshio writer can take."""
+    holds = _HOLDS.get(fmt, {"point_data", "cell_data", "field_data", "point_sets", "cell_sets"})
+    keep_gmsh = fmt.startswith("gmsh")
+    point_data = {k: np.array(v) for k, v in mesh.point_data.items()
+                  if "point_data" in holds and (keep_gmsh or k != "gmsh:dim_tags")}
+    cell_data = {k: [np.array(b) for b in v] for k, v in mesh.cell_data.items()
+                 if "cell_data" in holds}
+    cell_sets = {k: [np.array(b) for b in v] for k, v in mesh.cell_sets.items()
+                 if "cell_sets" in holds and (keep_gmsh or not k.startswith("gmsh:"))}
+    return meshio.Mesh(
+        np.array(mesh.points),
+        [meshio.CellBlock(b.type, np.array(b.data)) for b in mesh.cells],
+        point_data=point_data, cell_data=cell_data,
+        field_data={k: np.array(v) for k, v in mesh.field_data.items() if "field_data" in holds},
+        point_sets={k: np.array(v) for k, v in mesh.point_sets.items() if "point_sets" in holds},
+        cell_sets=cell_sets,
+        gmsh_periodic=getattr(mesh, "gmsh_periodic", None) if keep_gmsh else None,
+    )
+
+
+def _atomic(path: Path, payload: bytes) -> None:
+    directory = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
