@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import click
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -28,8 +29,18 @@ class Failure(Exception):
     """A problem the user can fix; printed as one line, exit code 2."""
 
 
-def load(path: str, quiet: bool) -> tuple[ElementMesh, quality.Orientation | None]:
-    element_mesh = meshfile.load(path)
+def format_option(command: Callable) -> Callable:
+    """``--format FMT``: the format of IN when its extension is wrong or missing (every command
+    that reads a mesh takes it; pass the value on as ``load(..., file_format=...)``)."""
+    return click.option("--format", "file_format", type=click.Choice(meshfile.format_names(),
+                        case_sensitive=False), default=None, metavar="FMT",
+                        help="Format of IN (msh, vtk, vtu, inp, ...); default: its content "
+                             "and extension.")(command)
+
+
+def load(path: str, quiet: bool, file_format: str | None = None
+         ) -> tuple[ElementMesh, quality.Orientation | None]:
+    element_mesh = meshfile.load(path, file_format)
     warn(element_mesh.warnings, quiet)
     orientation = None
     if element_mesh.kind is QUAD:

@@ -5,7 +5,16 @@ from __future__ import annotations
 import click
 
 from .. import report
-from ._common import dump_json, element_counts, load, metrics, node_counts, stderr, summary
+from ._common import (
+    dump_json,
+    element_counts,
+    format_option,
+    load,
+    metrics,
+    node_counts,
+    stderr,
+    summary,
+)
 
 
 @click.command("quality")
@@ -14,9 +23,10 @@ from ._common import dump_json, element_counts, load, metrics, node_counts, stde
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
               help="Histogram bins.")
 @click.option("-q", "--quiet", is_flag=True, help="No table and no warnings.")
-def quality_command(input_path, as_json, bins, quiet) -> None:
+@format_option
+def quality_command(input_path, as_json, bins, quiet, file_format) -> None:
     """Report the quality of the quads or hexes of IN."""
-    em, orientation = load(input_path, quiet or as_json)
+    em, orientation = load(input_path, quiet or as_json, file_format)
     (block,) = report.quality_blocks([metrics(em, em.points, orientation)], bins)
     elements, others = element_counts(em)
     data = {"input": input_path, "elements": elements, "other_cells": others,

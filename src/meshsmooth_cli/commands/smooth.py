@@ -15,6 +15,7 @@ from ._common import (
     check_writable,
     dump_json,
     element_counts,
+    format_option,
     load,
     metrics,
     progress,
@@ -46,8 +47,11 @@ MAX_SWEEPS_WITH_TOL = 1000
               help="Histogram bins.")
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the input file.")
 @click.option("-q", "--quiet", is_flag=True, help="No table, no progress, no warnings.")
+@format_option
+@click.option("--out-format", type=click.Choice(meshfile.format_names(), case_sensitive=False),
+              default=None, metavar="FMT", help="Format of OUT; default: from its extension.")
 def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_path, bins,
-                   in_place, quiet) -> None:
+                   in_place, quiet, file_format, out_format) -> None:
     """Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension)."""
     if exact and (sweeps is not None or tol is not None):
         raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
@@ -60,7 +64,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
 
     with timed(timings, "read"):
-        em, orientation = load(input_path, quiet)
+        em, orientation = load(input_path, quiet, file_format)
         if orientation is not None and orientation.sense == "3d":
             raise Failure(f"{input_path}: the quads do not lie in one plane; "
                           "meshsmooth smooths planar quad meshes and hex meshes")
@@ -79,8 +83,8 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
             [metrics(em, em.points, orientation), metrics(em, result.points, orientation)], bins)
     with timed(timings, "write"):
         out_mesh = meshfile.with_points(em.source, result.points)
-        file_format, binary = output_format(input_path, output_path)
-        warn(meshfile.write(output_path, out_mesh, file_format, binary), quiet)
+        target, binary = output_format(em, output_path, out_format)
+        warn(meshfile.write(output_path, out_mesh, target, binary), quiet)
 
     elements, others = element_counts(em)
     data = {
@@ -102,10 +106,15 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
             {"before": before, "after": after}, summary(data)))
 
 
-def output_format(input_path: str, output_path: str) -> tuple[str | None, bool | None]:
-    """Gmsh to Gmsh keeps the input's version and encoding; otherwise the extension decides."""
-    if Path(output_path).suffix.lower() == ".msh":
-        found = meshfile.gmsh_version(input_path)
-        if found is not None:
-            return found
-    return None, None
+def output_format(em, output_path: str, out_format: str | None) -> tuple[str | None, bool | None]:
+    """Gmsh to Gmsh (and VTK to VTK) keeps the input's version and encoding; otherwise
+    ``--out-format`` or the extension decides."""
+    source = meshfile.source_of(em.source)
+    wanted = out_format.lower() if out_format else None
+    gmsh_out = wanted in ("msh", "gmsh") or (wanted is None and Path(output_path).suffix.lower() == ".msh")
+    if gmsh_out and source is not None and source.file_format in ("gmsh", "gmsh22"):
+        return source.file_format, source.binary
+    if source is not None and source.file_format == "vtk" and (
+            wanted == "vtk" or (wanted is None and Path(output_path).suffix.lower() == ".vtk")):
+        return "vtk", source.binary
+    return wanted, None

@@ -16,7 +16,7 @@ from .reading import read
 from .validation import SECOND_ORDER, ElementMesh, extract
 from .writing import write
 
-__all__ = ["SECOND_ORDER", "ElementMesh", "MeshFileError", "Source", "extract", "format_names",
+__all__ = ["SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source", "extract", "format_names",
            "gmsh_version", "load", "read", "source_of", "with_points", "write"]
 
 

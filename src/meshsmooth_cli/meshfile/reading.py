@@ -85,6 +85,8 @@ def _clean(data: bytes, fmt: str) -> bytes:
             raise MeshFileError("binary msh 2.2 with $ParametricNodes is not supported; "
                                 "save it without Mesh.SaveParametric")
         data = gmsh.parametric_22_to_plain(data)
+    elif fmt == "vtu":
+        data = vtk.unpad_offsets(data)
     elif fmt in ("abaqus",) or (fmt == "vtk" and not _is_binary(data.replace(b"\r", b""), fmt)):
         data = data.replace(b"\r\n", b"\n")
     return data

@@ -8,6 +8,7 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
 - linear wedges: meshio swaps nodes 1 and 2 (and 4 and 5) on reading and writing, believing VTK
   and Gmsh orient prisms oppositely; they do not (VTK's and Gmsh's own Jacobians agree), so a
   wedge read from VTK comes back inside-out in every other format. meshsmooth undoes the swap.
+- raw appended ``.vtu`` data whose ``offset`` attributes VTK padded with spaces is not found;
 - its writers change the mesh passed to them (cell sets become cell data, data is byte-swapped):
   meshsmooth hands them a copy.
 """
@@ -15,6 +16,7 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator
 from unittest import mock
 
@@ -32,10 +34,10 @@ _LEGACY_51_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
 }
 
 
-def _read_int_data_wide(f, is_ascii, num_items, dtype=np.dtype("int32")):
+def _read_int_data_wide(f, is_ascii, num_items, dtype=None):
     if is_ascii:  # ASCII has no width: read it wide enough that no id wraps around
         return np.fromfile(f, count=num_items, sep=" ", dtype=np.int64)
-    return _ORIGINAL_READ_INT(f, is_ascii, num_items, dtype)
+    return _ORIGINAL_READ_INT(f, is_ascii, num_items, np.dtype("int32") if dtype is None else dtype)
 
 
 _ORIGINAL_READ_INT = _vtk_42._read_int_data
@@ -47,6 +49,13 @@ def reading_fixes() -> Iterator[None]:
     with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_51_TYPES), \
             mock.patch.object(_vtk_42, "_read_int_data", _read_int_data_wide):
         yield
+
+
+def unpad_offsets(data: bytes) -> bytes:
+    """VTK pads ``offset="40      "`` with spaces; meshio looks offsets up verbatim and fails on
+    raw appended data. Only the XML before ``<AppendedData`` is touched."""
+    head, sep, tail = data.partition(b"<AppendedData")
+    return re.sub(rb'offset="\s*(\d+)\s*"', rb'offset="\1"', head) + sep + tail
 
 
 def swap_wedges(cells: list[meshio.CellBlock]) -> list[meshio.CellBlock]:
