@@ -7,6 +7,7 @@ What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
   meshsmooth gives untagged entities the physical tag 0, as meshio does for msh 2.2;
 - nodes saved with ``Mesh.SaveParametric=1``: meshio 4.1 refuses them, 2.2 crashes; meshsmooth
   reads the coordinates and drops the parametric ones (moved nodes would not match them);
+- msh 2.2 element node tags of 0 become node -1, the last node, silently: refused here;
 - msh 2.2 writes an element once per physical group it is in (a curve in two groups gives every
   line twice); meshsmooth keeps the copies in the file and counts each smoothed element once;
 - writing msh 4.1 from anything that is not Gmsh's own 4.1 output fails with several blocks
@@ -22,7 +23,7 @@ from unittest import mock
 
 import meshio
 import numpy as np
-from meshio.gmsh import _gmsh41
+from meshio.gmsh import _gmsh22, _gmsh41
 
 from .errors import MeshFileError
 
@@ -60,10 +61,22 @@ def _nodes_with_parametric(f, is_ascii, data_size):
     return points, tags, dim_tags
 
 
+_ORIGINAL_ORDER_22 = _gmsh22._gmsh_to_meshio_order
+
+
+def _order_checking_tags(cell_type, values):
+    """msh 2.2 elements still hold node tags here: a tag below 1 would become node -1 (the last
+    node) in meshio's lookup, silently."""
+    if np.size(values) and np.min(values) < 0:  # tags minus 1 by now
+        raise MeshFileError("an element refers to node tag 0 or below (Gmsh node tags start at 1)")
+    return _ORIGINAL_ORDER_22(cell_type, values)
+
+
 @contextlib.contextmanager
 def reading_fixes() -> Iterator[None]:
     with mock.patch.object(_gmsh41, "_read_entities", _entities_all_tagged), \
-            mock.patch.object(_gmsh41, "_read_nodes", _nodes_with_parametric):
+            mock.patch.object(_gmsh41, "_read_nodes", _nodes_with_parametric), \
+            mock.patch.object(_gmsh22, "_gmsh_to_meshio_order", _order_checking_tags):
         yield
 
 

@@ -86,7 +86,7 @@ def _clean(data: bytes, fmt: str) -> bytes:
                                 "save it without Mesh.SaveParametric")
         data = gmsh.parametric_22_to_plain(data)
     elif fmt == "vtu":
-        data = vtk.unpad_offsets(data)
+        data = vtk.raw_to_inline(vtk.unpad_offsets(data))
     elif fmt in ("abaqus",) or (fmt == "vtk" and not _is_binary(data.replace(b"\r", b""), fmt)):
         data = data.replace(b"\r\n", b"\n")
     return data

@@ -8,13 +8,15 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
 - linear wedges: meshio swaps nodes 1 and 2 (and 4 and 5) on reading and writing, believing VTK
   and Gmsh orient prisms oppositely; they do not (VTK's and Gmsh's own Jacobians agree), so a
   wedge read from VTK comes back inside-out in every other format. meshsmooth undoes the swap.
-- raw appended ``.vtu`` data whose ``offset`` attributes VTK padded with spaces is not found;
+- raw appended ``.vtu`` data is misread (offsets padded with spaces are not found, and the
+  arrays are re-encoded to base64 with padding inside): meshsmooth turns it into inline arrays;
 - its writers change the mesh passed to them (cell sets become cell data, data is byte-swapped):
   meshsmooth hands them a copy.
 """
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import re
 from collections.abc import Iterator
@@ -56,6 +58,41 @@ def unpad_offsets(data: bytes) -> bytes:
     raw appended data. Only the XML before ``<AppendedData`` is touched."""
     head, sep, tail = data.partition(b"<AppendedData")
     return re.sub(rb'offset="\s*(\d+)\s*"', rb'offset="\1"', head) + sep + tail
+
+
+_APPENDED_ARRAY = re.compile(rb'<DataArray\b([^>]*?)format="appended"([^>]*?)offset="(\d+)"([^>]*?)(/?)>')
+
+
+def raw_to_inline(data: bytes) -> bytes:
+    """Raw appended ``.vtu`` data as inline base64 arrays, which meshio reads correctly (its own
+    raw reader joins per-array base64 strings with padding inside and decodes garbage)."""
+    head, sep, rest = data.partition(b"<AppendedData")
+    if not sep or b'encoding="raw"' not in rest[:200]:
+        return data
+    raw = rest[rest.index(b"_") + 1:]
+    size = 8 if b'header_type="UInt64"' in head else 4
+    word = np.dtype("<u8" if size == 8 else "<u4")
+    if b'byte_order="BigEndian"' in head:
+        word = word.newbyteorder(">")
+    compressed = b"compressor=" in head
+
+    def inline(match: re.Match) -> bytes:
+        start = int(match.group(3))
+        if compressed:
+            n_blocks = int(np.frombuffer(raw[start:start + size], word)[0])
+            header = np.frombuffer(raw[start:start + (3 + n_blocks) * size], word)
+            end = start + (3 + n_blocks) * size
+            text = (base64.b64encode(raw[start:end])
+                    + base64.b64encode(raw[end:end + int(header[3:].sum())]))
+        else:
+            n_bytes = int(np.frombuffer(raw[start:start + size], word)[0])
+            text = base64.b64encode(raw[start:start + size + n_bytes])
+        tag = b"<DataArray" + match.group(1) + b'format="binary"' + match.group(2) + match.group(4)
+        return tag + b">" + text + (b"</DataArray>" if match.group(5) else b"")
+
+    body = _APPENDED_ARRAY.sub(inline, head)
+    closing = rest.rfind(b"</AppendedData>")
+    return body + rest[closing + len(b"</AppendedData>"):]
 
 
 def swap_wedges(cells: list[meshio.CellBlock]) -> list[meshio.CellBlock]:
