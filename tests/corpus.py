@@ -178,17 +178,17 @@ def build(directory: Path) -> list[Case]:
     for path in sorted(DATA.glob("*.*")):
         if path.suffix in (".msh", ".vtk", ".vtu"):
             lz4 = "lz4" in path.name
-            add(path.name, path.read_bytes(), 2 if lz4 else 0, "LZ4" if lz4 else "", inverted=None if lz4 else 0)
+            answer = (2, "LZ4") if lz4 else (0, "")
+            add(path.name, path.read_bytes(), *answer, inverted=None if lz4 else 0)
     # Abaqus
     add("cpe4_cax4r.inp", INP_QUADS.format(t1="CPE4", t2="CAX4R").encode(), 0, inverted=0)
     add("cps4r_lower.inp", INP_QUADS.format(t1="cps4r", t2="s4r").encode(), 0)
     add("parts.inp", INP_PARTS.encode(), 0, inverted=0)
     add("hex_tet_spring.inp", INP_HEX_TET.encode(), 0, "SPRING2", inverted=0)
     add("no_content.inp", b"*Heading\njust a heading\n*Material, name=X\n", 2, "no *Node")
-    add("undefined_node.inp", INP_QUADS.format(t1="CPS4", t2="CPS4").replace("2, 2, 3, 6, 5", "2, 2, 3, 6, 50").encode(),
-        2, "node 50")
-    add("wrong_count.inp", INP_QUADS.format(t1="CPS4", t2="CPS4").replace("1, 1, 2, 5, 4", "1, 1, 2, 5").encode(), 2,
-        "nodes per element")
+    cps4 = INP_QUADS.format(t1="CPS4", t2="CPS4")
+    add("undefined_node.inp", cps4.replace("2, 2, 3, 6, 5", "2, 2, 3, 6, 50").encode(), 2, "node 50")
+    add("wrong_count.inp", cps4.replace("1, 1, 2, 5, 4", "1, 1, 2, 5").encode(), 2, "nodes per element")
     # element and node oddities
     quad9 = meshio.Mesh(np.random.default_rng(0).random((9, 3)), [("quad9", np.arange(9)[None])])
     add("quad9.vtu", _bytes(d, quad9, "vtu"), 2, "second-order")
@@ -217,8 +217,8 @@ def build(directory: Path) -> list[Case]:
     bowtie[0] = bowtie[0, [0, 1, 3, 2]]
     add("bowtie.vtu", _bytes(d, meshio.Mesh(points, [("quad", bowtie)]), "vtu"), 0, inverted=1)
     cube_points, cube = _cube()
-    add("inside_out_hex.vtu", _bytes(d, meshio.Mesh(cube_points, [("hexahedron", cube[:, [4, 5, 6, 7, 0, 1, 2, 3]])]),
-                                     "vtu"), 0, "inside-out", inverted=1)
+    mirrored = meshio.Mesh(cube_points, [("hexahedron", cube[:, [4, 5, 6, 7, 0, 1, 2, 3]])])
+    add("inside_out_hex.vtu", _bytes(d, mirrored, "vtu"), 0, "inside-out", inverted=1)
     return cases
 
 

@@ -1,0 +1,182 @@
+"""Round trips per format, byte-identical output, wedge orientation, Abaqus files kept as written,
+atomic writes, and property tests of reading and smoothing random small meshes."""
+
+from __future__ import annotations
+
+import meshio
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from meshsmooth_cli import meshfile
+from meshsmooth_cli.cells import QUAD
+from meshsmooth_cli.smoothing import free_nodes
+
+from .conftest import SAMPLES, perturbed_grid
+from .corpus import DATA, INP_HEX_TET, INP_PARTS
+
+WRITERS = [("o22a.msh", ("--out-format", "gmsh22")), ("o41a.msh", ()), ("o.vtk", ()), ("o.vtu", ()),
+           ("o.inp", ())]
+
+
+@pytest.mark.parametrize("source", ["plate_hole_quads.msh", "spike_tfi.vtk", "notch_tfi.inp",
+                                    "plate_hole_hexes.vtu"])
+@pytest.mark.parametrize(("out", "extra"), WRITERS)
+def test_output_is_byte_identical_for_the_same_input(run, tmp_path, source, out, extra):
+    first, second = tmp_path / f"1{out}", tmp_path / f"2{out}"
+    assert run("smooth", SAMPLES / source, first, "-n", "3", "-q", *extra)[0] == 0
+    assert run("smooth", SAMPLES / source, second, "-n", "3", "-q", *extra)[0] == 0
+    assert first.read_bytes() == second.read_bytes()
+    assert len(meshio.read(first).points) == len(meshio.read(SAMPLES / source).points)
+
+
+@pytest.mark.parametrize("name", ["gmsh41_bin_saveall.msh", "gmsh41_ascii_groups.msh",
+                                  "gmsh22_bin_groups.msh", "gmsh22_ascii_saveall.msh"])
+def test_gmsh_variants_keep_tags_names_and_blocks(run, tmp_path, name):
+    out = tmp_path / "out.msh"
+    assert run("smooth", DATA / name, out, "-q")[0] == 0
+    before, after = meshfile.read(DATA / name)[0], meshfile.read(out)[0]
+    assert [b.type for b in after.cells] == [b.type for b in before.cells]
+    for a, b in zip(after.cells, before.cells, strict=True):
+        assert np.array_equal(a.data, b.data)
+    for key in ("gmsh:physical", "gmsh:geometrical"):
+        for a, b in zip(after.cell_data[key], before.cell_data[key], strict=True):
+            assert np.array_equal(a, b)
+    assert {k: list(v) for k, v in after.field_data.items()} == \
+        {k: list(v) for k, v in before.field_data.items()}
+    assert meshfile.gmsh_version(out) == meshfile.gmsh_version(DATA / name)
+
+
+def test_msh41_written_from_other_formats_with_several_blocks(run, tmp_path):
+    """meshio alone cannot write this ("Specify entity information")."""
+    out = tmp_path / "out.msh"
+    assert run("smooth", SAMPLES / "plate_hole_hexes.vtu", out, "-q")[0] == 0
+    source, result = meshio.read(SAMPLES / "plate_hole_hexes.vtu"), meshio.read(out)
+    assert meshfile.gmsh_version(out) == ("gmsh", True)
+    assert [len(b.data) for b in result.cells] == [len(b.data) for b in source.cells]
+    for a, b in zip(result.cells, source.cells, strict=True):
+        assert np.array_equal(a.data, b.data)
+
+
+@pytest.mark.parametrize("via", [".msh", ".inp", ".vtk", ".vtu"])
+def test_wedges_keep_their_orientation(run, tmp_path, via):
+    """A wedge VTK calls positive stays positive in Gmsh's and Abaqus's (the same) convention."""
+    mid = tmp_path / f"mid{via}"
+    back = tmp_path / "back.vtu"
+    assert run("smooth", DATA / "vtu_zlib_binary.vtu", mid, "-q")[0] == 0
+    assert run("smooth", mid, back, "-q")[0] == 0
+    for path in (mid, back):
+        mesh = meshfile.read(path)[0]
+        (wedge,) = [b.data for b in mesh.cells if b.type == "wedge"]
+        p = mesh.points[wedge[0]]
+        # bottom (0, 1, 2) counter-clockwise seen from the top (3, 4, 5): positive volume
+        normal = np.cross(p[1] - p[0], p[2] - p[0])
+        assert normal @ (p[3] - p[0]) > 0
+    raw = meshio.read(back)  # meshio's own reading of what meshsmooth wrote matches VTK's file
+    assert np.array_equal([b.data for b in raw.cells if b.type == "wedge"][0],
+                          [b.data for b in meshio.read(DATA / "vtu_zlib_binary.vtu").cells
+                           if b.type == "wedge"][0])
+
+
+def test_abaqus_to_abaqus_changes_only_moved_node_lines(run, tmp_path):
+    src = tmp_path / "parts.inp"
+    text = INP_PARTS.replace("5, 1., 1.", "5, 1.3, 0.8").replace(
+        "*Part, name=PLATE\n*Node\n1, 0., 0.\n2, 1., 0.\n3, 2., 0.\n4, 0., 1.\n",
+        "*Part, name=PLATE\n*Node\n1, 0., 0.\n2, 1., 0.\n3, 2., 0.\n4, 0., 1.\n")
+    # a 3 x 3 node plate so that node 5 is interior
+    text = text.replace("6, 2., 1.\n*Element, type=CPS4R\n1, 1, 2, 5, 4\n2, 2, 3, 6, 5\n",
+                        "6, 2., 1.\n7, 0., 2.\n8, 1., 2.\n9, 2., 2.\n*Element, type=CPS4R\n"
+                        "1, 1, 2, 5, 4\n2, 2, 3, 6, 5\n3, 4, 5, 8, 7\n4, 5, 6, 9, 8\n")
+    text = text.replace("1, 2, 1\n*End Part", "1, 4, 1\n*End Part")
+    src.write_text(text)
+    out = tmp_path / "out.inp"
+    code, _, err = run("smooth", src, out, "-q", "-m", "laplace", "-n", "50")
+    assert code == 0, err
+    before, after = text.split("\n"), out.read_text().split("\n")
+    changed = [(a, b) for a, b in zip(before, after, strict=True) if a != b]
+    assert len(changed) == 1 and changed[0][0] == "5, 1.3, 0.8"
+    x, y = (float(v) for v in changed[0][1].split(",")[1:])
+    assert abs(x - 1.0) < 1e-6 and abs(y - 1.0) < 1e-6
+
+
+def test_abaqus_reading_types_parts_and_sets():
+    from meshsmooth_cli.meshfile import abaqus
+
+    mesh = abaqus.read(INP_PARTS.encode(), "parts.inp")
+    assert [(b.type, len(b.data)) for b in mesh.cells] == [("quad", 2), ("quad", 1)]
+    assert len(mesh.points) == 10  # each part has its own node ids
+    assert list(mesh.point_sets["FIXED"]) == [0, 3]
+    assert [list(v) for v in mesh.cell_sets["PLATE.ALL"]] == [[0, 1], []]
+    mesh = abaqus.read(INP_HEX_TET.encode(), "hex.inp")
+    assert [b.type for b in mesh.cells] == ["hexahedron", "tetra"]
+    for name, expected in [("CPE4", "quad"), ("cax4r", "quad"), ("CPS4R", "quad"), ("S4R5", "quad"),
+                           ("C3D8RH", "hexahedron"), ("C3D4H", "tetra"), ("C3D20R", "hexahedron20"),
+                           ("B33", "line"), ("SPRING2", None)]:
+        assert abaqus.meshio_type(name) == expected
+
+
+def test_abaqus_writer_uses_plain_types_and_physical_groups(run, tmp_path):
+    out = tmp_path / "out.inp"
+    assert run("smooth", SAMPLES / "plate_hole_quads.msh", out, "-q")[0] == 0
+    text = out.read_text()
+    assert "type=CPS4" in text and "CAX4P" not in text
+    source = meshio.read(SAMPLES / "plate_hole_quads.msh")
+    for name in source.field_data:
+        assert f"*Elset, elset={name}" in text
+    out3 = tmp_path / "hex.inp"
+    assert run("smooth", SAMPLES / "plate_hole_hexes.vtu", out3, "-q")[0] == 0
+    assert "type=C3D8\n" in out3.read_text()
+
+
+def test_cross_format_loss_is_one_warning_line(run, tmp_path):
+    code, _, err = run("smooth", SAMPLES / "plate_hole_quads.msh", tmp_path / "o.inp")
+    assert code == 0
+    lines = [line for line in err.splitlines() if "warning" in line]
+    assert len(lines) == 1 and "cannot hold" in lines[0]
+
+
+def test_writers_do_not_modify_the_mesh_given(tmp_path):
+    mesh, _ = meshfile.read(DATA / "gmsh41_ascii_groups.msh")
+    cells = [b.data.copy() for b in mesh.cells]
+    data = {k: [v.copy() for v in vs] for k, vs in mesh.cell_data.items()}
+    sets = set(mesh.cell_sets)
+    for suffix in (".vtk", ".vtu", ".inp", ".msh"):
+        meshfile.write(tmp_path / f"o{suffix}", mesh)
+    assert all(np.array_equal(a.data, b) for a, b in zip(mesh.cells, cells, strict=True))
+    assert set(mesh.cell_data) == set(data) and set(mesh.cell_sets) == sets
+
+
+def test_unwritable_output_leaves_nothing(run, tmp_path, quad_file):
+    """Root may write anywhere, so the unwritable place is below a file, not a locked folder."""
+    code, _, err = run("smooth", quad_file, quad_file / "o.vtu")
+    assert code == 2 and err.count("\n") == 1
+    with pytest.raises(meshfile.MeshFileError):  # a failing writer: its temporary file goes too
+        meshfile.write(tmp_path / "o.inp", meshio.Mesh(np.eye(3), [("vertex", np.array([[0]]))]))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.vtu"]
+
+
+def _random_mesh(nx, ny, seed, amount):
+    points, quads = perturbed_grid(nx, ny, amount, seed)
+    return meshio.Mesh(points, [("quad", quads)]), points, quads
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(nx=st.integers(3, 7), ny=st.integers(3, 7), seed=st.integers(0, 10**6),
+       amount=st.floats(0.0, 0.45), suffix=st.sampled_from([".msh", ".vtk", ".vtu", ".inp"]))
+def test_reading_and_smoothing_random_meshes(run, tmp_path_factory, nx, ny, seed, amount, suffix):
+    directory = tmp_path_factory.mktemp("prop")
+    mesh, points, quads = _random_mesh(nx, ny, seed, amount)
+    inp = directory / f"in{suffix}"
+    meshfile.write(inp, mesh)
+    em = meshfile.load(inp)
+    assert np.array_equal(em.points, points) and np.array_equal(em.elements, quads)
+    outs = [directory / f"out{k}{suffix}" for k in range(2)]
+    for out in outs:
+        code, _, err = run("smooth", inp, out, "-n", "4", "-q")
+        assert code == 0, err
+    assert outs[0].read_bytes() == outs[1].read_bytes()  # deterministic
+    smoothed = meshfile.load(outs[0]).points
+    assert np.isfinite(smoothed).all()
+    free, _ = free_nodes(quads, QUAD, np.zeros(len(points), bool))
+    assert np.array_equal(smoothed[~free], points[~free])  # boundary fixed, bit for bit
