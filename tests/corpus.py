@@ -45,16 +45,12 @@ def _write(directory: Path, name: str, mesh: meshio.Mesh, fmt: str, **kw) -> byt
     return path.read_bytes()
 
 
+SIX_NODES = "1, 0., 0.\n2, 1., 0.\n3, 2., 0.\n4, 0., 1.\n5, 1., 1.\n6, 2., 1.\n"  # two quads side by side
+
 INP_QUADS = """*Heading
 quads of several Abaqus types
 *Node
-1, 0., 0.
-2, 1., 0.
-3, 2., 0.
-4, 0., 1.
-5, 1., 1.
-6, 2., 1.
-*Element, type={t1}, elset=LEFT
+{nodes}*Element, type={t1}, elset=LEFT
 1, 1, 2, 5, 4
 *element, type={t2}
 2, 2, 3, 6, 5
@@ -66,13 +62,7 @@ INP_PARTS = """*Heading
 ** Abaqus/CAE style: a part, an instance, an assembly-level set
 *Part, name=PLATE
 *Node
-1, 0., 0.
-2, 1., 0.
-3, 2., 0.
-4, 0., 1.
-5, 1., 1.
-6, 2., 1.
-*Element, type=CPS4R
+""" + SIX_NODES + """*Element, type=CPS4R
 1, 1, 2, 5, 4
 2, 2, 3, 6, 5
 *Elset, elset=ALL, generate
@@ -169,11 +159,11 @@ def build(directory: Path) -> list[Case]:
     add("crlf41.msh", ascii41.replace(b"\n", b"\r\n"), 0)
     add("crlf22.msh", ascii22.replace(b"\n", b"\r\n"), 0)
     add("crlf.vtk", vtk_ascii.replace(b"\n", b"\r\n"), 0)
-    add("crlf.inp", INP_QUADS.format(t1="CPS4", t2="CPS4").replace("\n", "\r\n").encode(), 0)
+    add("crlf.inp", INP_QUADS.format(nodes=SIX_NODES, t1="CPS4", t2="CPS4").replace("\n", "\r\n").encode(), 0)
     add("bom41.msh", b"\xef\xbb\xbf" + ascii41, 0)
     add("bom.vtk", b"\xef\xbb\xbf" + vtk_ascii, 0)
     add("bom.vtu", b"\xef\xbb\xbf" + vtu, 0)
-    add("bom.inp", b"\xef\xbb\xbf" + INP_QUADS.format(t1="CPS4", t2="CPS4").encode(), 0)
+    add("bom.inp", b"\xef\xbb\xbf" + INP_QUADS.format(nodes=SIX_NODES, t1="CPS4", t2="CPS4").encode(), 0)
     # what real tools wrote (tests/data/make_data.py)
     for path in sorted(DATA.glob("*.*")):
         if path.suffix in (".msh", ".vtk", ".vtu"):
@@ -181,12 +171,12 @@ def build(directory: Path) -> list[Case]:
             answer = (2, "LZ4") if lz4 else (0, "")
             add(path.name, path.read_bytes(), *answer, inverted=None if lz4 else 0)
     # Abaqus
-    add("cpe4_cax4r.inp", INP_QUADS.format(t1="CPE4", t2="CAX4R").encode(), 0, inverted=0)
-    add("cps4r_lower.inp", INP_QUADS.format(t1="cps4r", t2="s4r").encode(), 0)
+    add("cpe4_cax4r.inp", INP_QUADS.format(nodes=SIX_NODES, t1="CPE4", t2="CAX4R").encode(), 0, inverted=0)
+    add("cps4r_lower.inp", INP_QUADS.format(nodes=SIX_NODES, t1="cps4r", t2="s4r").encode(), 0)
     add("parts.inp", INP_PARTS.encode(), 0, inverted=0)
     add("hex_tet_spring.inp", INP_HEX_TET.encode(), 0, "SPRING2", inverted=0)
     add("no_content.inp", b"*Heading\njust a heading\n*Material, name=X\n", 2, "no *Node")
-    cps4 = INP_QUADS.format(t1="CPS4", t2="CPS4")
+    cps4 = INP_QUADS.format(nodes=SIX_NODES, t1="CPS4", t2="CPS4")
     add("undefined_node.inp", cps4.replace("2, 2, 3, 6, 5", "2, 2, 3, 6, 50").encode(), 2, "node 50")
     add("wrong_count.inp", cps4.replace("1, 1, 2, 5, 4", "1, 1, 2, 5").encode(), 2, "nodes per element")
     # element and node oddities
