@@ -12,6 +12,7 @@ import sys
 
 import click
 
+from .commands import compare as compare_command
 from .commands import quality as quality_command
 from .commands import smooth as smooth_command
 from .commands._common import EXIT_INTERNAL, EXIT_USAGE, Failure
@@ -26,6 +27,7 @@ def cli() -> None:
 
 cli.add_command(smooth_command.smooth_command)
 cli.add_command(quality_command.quality_command)
+cli.add_command(compare_command.compare_command)
 
 
 def main(argv: list[str] | None = None) -> int:

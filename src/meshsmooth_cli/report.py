@@ -86,3 +86,53 @@ def quality_table(title: str, blocks: Mapping[str, dict], summary: Mapping[str, 
                           end_section=i == len(blocks) - 1)
     table.caption = "\n".join(f"{k}: {v}" for k, v in summary.items())
     return table
+
+
+# rows of the comparison table: label, key path into a column's dict, whether a count is a warning
+_COMPARISON_ROWS = (
+    ("inverted", ("inverted",), True),
+    ("invalid", ("invalid",), True),
+    ("nodes outside", ("outside_nodes",), True),
+    ("scaled Jacobian min", ("scaled_jacobian", "min"), False),
+    ("scaled Jacobian mean", ("scaled_jacobian", "mean"), False),
+    ("q mean", ("q", "mean"), False),
+    ("q max", ("q", "max"), False),
+    ("Q mean", ("Q", "mean"), False),
+    ("sweeps", ("sweeps",), False),
+    ("converged", ("converged",), False),
+    ("seconds", ("seconds",), False),
+)
+
+
+def comparison_table(title: str, columns: Mapping[str, Mapping], caption: str = "") -> Table:
+    """One column per mesh state (a QUALITY block, with run facts for a smoothed one), one row per
+    figure; rows no column has are left out, positive warning counts are shown in red."""
+    table = Table(title=title, title_justify="left", caption=caption, caption_justify="left")
+    table.add_column("")
+    for label in columns:
+        table.add_column(label, justify="right")
+    for label, path, warning in _COMPARISON_ROWS:
+        cells = [_lookup(column, path) for column in columns.values()]
+        if all(c is None for c in cells):
+            continue
+        table.add_row(label, *(_cell(c, warning) for c in cells),
+                      end_section=label in ("nodes outside", "Q mean"))
+    return table
+
+
+def _lookup(column: Mapping, path: Sequence[str]):
+    for key in path:
+        if not isinstance(column, Mapping) or key not in column:
+            return None
+        column = column[key]
+    return column
+
+
+def _cell(value, warning: bool) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return f"[bold red]{value}[/]" if warning and value > 0 else str(value)
+    return _fmt(value)

@@ -45,6 +45,13 @@ def facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
     return elements[:, local].reshape(-1, local.shape[1])
 
 
+def boundary_facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
+    """The facets used by exactly one element, in that element's node order (n, nodes)."""
+    all_facets = facets(elements, kind)
+    first, _, counts = _group_rows(np.sort(all_facets, axis=1))
+    return all_facets[np.sort(first[counts == 1])]
+
+
 def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
     """Boolean mask of the nodes on facets not shared by exactly two elements."""
     all_facets = facets(elements, kind)

@@ -13,7 +13,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .. import meshfile, quality
+from .. import meshfile, plot, quality
 from ..cells import QUAD
 from ..meshfile import ElementMesh
 from ..smoothing import free_nodes
@@ -76,13 +76,41 @@ def dump_json(data: dict) -> str:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
+    write_atomic(path, lambda tmp: tmp.write_text(text + "\n"), "report")
+
+
+def write_atomic(path: Path, write: Callable[[Path], object], what: str) -> None:
+    """``write`` into a temporary file beside ``path``, renamed into place only when complete."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(text + "\n")
+        write(tmp)
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise Failure(f"{path}: cannot write report: {exc.strerror or exc}") from None
+        raise Failure(f"{path}: cannot write {what}: {exc.strerror or exc}") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def plot_format(path: str) -> str:
+    """Check before any work that a picture can be drawn and written at ``path``; its format."""
+    fmt = Path(path).suffix.lower().lstrip(".")
+    if fmt not in plot.FORMATS:
+        raise Failure(f"{path}: --plot writes {', '.join(plot.FORMATS)} files; "
+                      f"give the file one of these extensions")
+    check_writable(Path(path))
+    try:
+        plot.require()
+    except plot.PlotUnavailable as exc:
+        raise Failure(f"--plot: {exc}") from None
+    return fmt
+
+
+def write_plot(path: str, fmt: str, elements: np.ndarray, kind, normal,
+               panels: list[plot.Panel], title: str) -> None:
+    fig = plot.figure(elements, kind, normal, panels, title)
+    write_atomic(Path(path), lambda tmp: fig.savefig(tmp, format=fmt), "picture")
 
 
 @contextmanager

@@ -1,0 +1,128 @@
+"""``meshsmooth compare``: several smoothers on the same input, side by side (and in one picture)."""
+
+from __future__ import annotations
+
+import time
+
+import click
+import numpy as np
+
+from .. import domain, plot, report
+from ..cells import QUAD
+from ..driver import SingularSystemError
+from ..smoothers import METHODS
+from ..smoothing import DEFAULT_METHOD, smooth_mesh
+from ._common import (
+    Failure,
+    dump_json,
+    element_counts,
+    load,
+    metrics,
+    node_counts,
+    plot_format,
+    progress,
+    stderr,
+    write_plot,
+)
+from .smooth import DEFAULT_SWEEPS, MAX_SWEEPS_WITH_TOL
+
+# The paper's pair and whatever ``smooth`` does by default, each once, in this order.
+DEFAULT_METHODS = tuple(dict.fromkeys(("laplace", "parallelogram", DEFAULT_METHOD)))
+
+
+@click.command("compare")
+@click.argument("input_path", metavar="IN", type=click.Path(dir_okay=False))
+@click.option("-m", "--method", "methods", multiple=True,
+              type=click.Choice(sorted(set(METHODS) | set(DEFAULT_METHODS))),
+              help=f"A smoother to run; repeat for several [default: {', '.join(DEFAULT_METHODS)}].")
+@click.option("-n", "--sweeps", type=click.IntRange(min=1), default=None,
+              help=f"Sweeps of every method [default: {DEFAULT_SWEEPS}; with -t at most "
+                   f"{MAX_SWEEPS_WITH_TOL}].")
+@click.option("-t", "--tol", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Stop when no node moves by TOL x mean edge length in a sweep.")
+@click.option("--exact", is_flag=True, help="Converged result of every method in one sparse solve.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="Draw the input and every result to this picture (.png, .svg or .pdf).")
+@click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON on stdout.")
+@click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
+              help="Histogram bins of the JSON report.")
+@click.option("-q", "--quiet", is_flag=True, help="No table, no progress, no warnings.")
+def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json, bins,
+                    quiet) -> None:
+    """Smooth IN with each method (same options) and compare the results; IN is not changed."""
+    if exact and (sweeps is not None or tol is not None):
+        raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
+    methods = tuple(dict.fromkeys(methods)) or DEFAULT_METHODS
+    max_sweeps = sweeps or (MAX_SWEEPS_WITH_TOL if tol is not None else DEFAULT_SWEEPS)
+    fmt = plot_format(plot_path) if plot_path else None
+    quiet = quiet or as_json
+
+    em, orientation = load(input_path, quiet)
+    if orientation is not None and orientation.sense == "3d":
+        raise Failure(f"{input_path}: the quads do not lie in one plane; "
+                      "meshsmooth smooths planar quad meshes and hex meshes")
+    outside = _outside_test(em, orientation)
+    panels = [plot.Panel("input", "", em.points, metrics(em, em.points, orientation),
+                         outside(em.points))]
+    runs = []
+    for method in methods:
+        start = time.perf_counter()
+        outcome = _run(em, input_path, method, max_sweeps, tol, exact, not quiet)
+        seconds = time.perf_counter() - start
+        runs.append({"method": method, "sweeps": outcome.sweeps, "converged": outcome.converged,
+                     "max_move": outcome.max_move, "seconds": seconds} | outcome.details)
+        panels.append(plot.Panel(method, _note(outcome.sweeps, exact, seconds), outcome.points,
+                                 metrics(em, outcome.points, orientation), outside(outcome.points)))
+
+    blocks = report.quality_blocks([p.metrics for p in panels], bins)
+    for block, panel in zip(blocks, panels, strict=True):
+        if panel.outside is not None:
+            block["outside_nodes"] = int(np.count_nonzero(panel.outside))
+    elements, others = element_counts(em)
+    data = {"input": input_path, "before": blocks[0],
+            "methods": [{"method": r["method"], "after": b} | r
+                        for r, b in zip(runs, blocks[1:], strict=True)],
+            "exact": exact, "max_sweeps": None if exact else max_sweeps, "tolerance": tol,
+            "elements": elements, "other_cells": others, "nodes": node_counts(em)}
+    if orientation is not None:
+        data["orientation"] = orientation.sense
+    if plot_path:
+        write_plot(plot_path, fmt, em.elements, em.kind, None if orientation is None else orientation.normal,
+                   panels, f"meshsmooth compare: {input_path}")
+    if as_json:
+        click.echo(dump_json(data))
+    elif not quiet:
+        stderr.print(report.comparison_table(
+            f"meshsmooth compare: {input_path}",
+            {"input": blocks[0]} | {r["method"]: b | r for r, b in zip(runs, blocks[1:], strict=True)},
+            f"{len(em.elements)} {em.kind.name} elements; "
+            + ("exact solve" if exact else f"at most {max_sweeps} sweeps")
+            + (f", tolerance {tol:g}" if tol is not None else "")))
+
+
+def _run(em, input_path, method, max_sweeps, tol, exact, show):
+    label = f"{method}: " + ("solve" if exact else "smooth")
+    with progress(label, None if exact else max_sweeps, show and stderr.is_terminal) as tick:
+        try:
+            return smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
+                               max_sweeps, tol, exact, tick)
+        except SingularSystemError as exc:
+            raise Failure(f"{input_path}: the exact solve of {method} failed: {exc}") from None
+
+
+def _outside_test(em, orientation):
+    """For planar quads, a function from coordinates to the mask of nodes outside the input's
+    outline (outline nodes excluded); for hexes, one giving None (not checked)."""
+    if em.kind is not QUAD:
+        return lambda points: None
+    edges = domain.outline(em.elements)
+    candidates = np.zeros(len(em.points), dtype=bool)
+    candidates[em.elements.ravel()] = True
+    candidates[edges.ravel()] = False
+    normal = orientation.normal if orientation is not None else None
+    return lambda points: domain.outside_nodes(domain.plane_coordinates(points, normal), edges,
+                                               candidates)
+
+
+def _note(sweeps: int, exact: bool, seconds: float) -> str:
+    return f"{'exact solve' if exact else f'{sweeps} sweeps'}, {seconds:.2f} s"
