@@ -76,7 +76,9 @@ def figure(elements: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
                      np.concatenate([s.polygons.reshape(-1, 2) for s in shapes]))
     n = len(panels)
     mesh_height = float(np.clip(PANEL_WIDTH * view.aspect, 2.5, 6.0)) + 0.9  # + two title lines
-    heights = [mesh_height] + ([PANEL_WIDTH * ZOOM_ASPECT + 0.4] if zoom is not None else [])
+    # one panel: the magnified view beside it; several: a row of magnified views below them
+    zoom_row = zoom is not None and n > 1
+    heights = [mesh_height] + ([PANEL_WIDTH * ZOOM_ASPECT + 0.4] if zoom_row else [])
     heights.append(HIST_HEIGHT)
     width = max(MIN_WIDTH, PANEL_WIDTH * n + 1.0)
     fig = Figure(figsize=(width, sum(heights) + 0.6), dpi=DPI, layout="constrained")
@@ -85,10 +87,11 @@ def figure(elements: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
     grid = fig.add_gridspec(len(heights), 2 * n, height_ratios=heights)
     mesh_axes = []
     for i, (panel, shape) in enumerate(zip(panels, shapes, strict=True)):
-        mesh_axes.append(fig.add_subplot(grid[0, 2 * i : 2 * i + 2]))
+        whole = grid[0, 2 * i : 2 * i + 2] if zoom is None or zoom_row else grid[0, 0]
+        mesh_axes.append(fig.add_subplot(whole))
         image = view.draw(mesh_axes[-1], panel, shape)
         if zoom is not None:
-            mesh_axes.append(fig.add_subplot(grid[1, 2 * i : 2 * i + 2]))
+            mesh_axes.append(fig.add_subplot(grid[1, 2 * i : 2 * i + 2] if zoom_row else grid[0, 1]))
             view.draw(mesh_axes[-1], panel, shape, zoom)
     fig.colorbar(image, ax=mesh_axes, label="scaled Jacobian", shrink=0.8, location="right")
     q_ax, sj_ax = fig.add_subplot(grid[-1, :n]), fig.add_subplot(grid[-1, n:])

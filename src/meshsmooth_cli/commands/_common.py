@@ -13,7 +13,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .. import meshfile, plot, quality
+from .. import domain, meshfile, plot, quality
 from ..cells import QUAD
 from ..meshfile import ElementMesh
 from ..smoothing import free_nodes
@@ -107,9 +107,10 @@ def plot_format(path: str) -> str:
     return fmt
 
 
-def write_plot(path: str, fmt: str, elements: np.ndarray, kind, normal,
+def write_plot(path: str, fmt: str, em: ElementMesh, orientation: quality.Orientation | None,
                panels: list[plot.Panel], title: str) -> None:
-    fig = plot.figure(elements, kind, normal, panels, title)
+    normal = None if orientation is None else orientation.normal
+    fig = plot.figure(em.elements, em.kind, normal, panels, title)
     write_atomic(Path(path), lambda tmp: fig.savefig(tmp, format=fmt), "picture")
 
 
@@ -151,3 +152,18 @@ def summary(data: dict) -> dict[str, str]:
         state = "converged" if data["converged"] else "not converged"
         summary["run"] = f"{run}, {state}, max move {data['max_move']:.3g}"
     return summary
+
+
+def outside_test(em: ElementMesh, orientation: quality.Orientation | None
+                 ) -> Callable[[np.ndarray], np.ndarray | None]:
+    """For planar quads, a function from coordinates to the mask of the nodes outside the input's
+    outline (outline nodes excluded); otherwise one giving None (not checked)."""
+    if em.kind is not QUAD or orientation is None or orientation.normal is None:
+        return lambda points: None
+    edges = domain.outline(em.elements)
+    candidates = np.zeros(len(em.points), dtype=bool)
+    candidates[em.elements.ravel()] = True
+    candidates[edges.ravel()] = False
+    return lambda points: domain.outside_nodes(
+        domain.plane_coordinates(points, orientation.normal), edges, candidates)
+

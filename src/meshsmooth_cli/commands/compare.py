@@ -7,8 +7,7 @@ import time
 import click
 import numpy as np
 
-from .. import domain, plot, report
-from ..cells import QUAD
+from .. import plot, report
 from ..driver import SingularSystemError
 from ..smoothers import METHODS
 from ..smoothing import DEFAULT_METHOD, smooth_mesh
@@ -19,6 +18,7 @@ from ._common import (
     load,
     metrics,
     node_counts,
+    outside_test,
     plot_format,
     progress,
     stderr,
@@ -61,7 +61,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     if orientation is not None and orientation.sense == "3d":
         raise Failure(f"{input_path}: the quads do not lie in one plane; "
                       "meshsmooth smooths planar quad meshes and hex meshes")
-    outside = _outside_test(em, orientation)
+    outside = outside_test(em, orientation)
     panels = [plot.Panel("input", "", em.points, metrics(em, em.points, orientation),
                          outside(em.points))]
     runs = []
@@ -87,8 +87,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     if orientation is not None:
         data["orientation"] = orientation.sense
     if plot_path:
-        write_plot(plot_path, fmt, em.elements, em.kind, None if orientation is None else orientation.normal,
-                   panels, f"meshsmooth compare: {input_path}")
+        write_plot(plot_path, fmt, em, orientation, panels, f"meshsmooth compare: {input_path}")
     if as_json:
         click.echo(dump_json(data))
     elif not quiet:
@@ -108,20 +107,6 @@ def _run(em, input_path, method, max_sweeps, tol, exact, show):
                                max_sweeps, tol, exact, tick)
         except SingularSystemError as exc:
             raise Failure(f"{input_path}: the exact solve of {method} failed: {exc}") from None
-
-
-def _outside_test(em, orientation):
-    """For planar quads, a function from coordinates to the mask of nodes outside the input's
-    outline (outline nodes excluded); for hexes, one giving None (not checked)."""
-    if em.kind is not QUAD:
-        return lambda points: None
-    edges = domain.outline(em.elements)
-    candidates = np.zeros(len(em.points), dtype=bool)
-    candidates[em.elements.ravel()] = True
-    candidates[edges.ravel()] = False
-    normal = orientation.normal if orientation is not None else None
-    return lambda points: domain.outside_nodes(domain.plane_coordinates(points, normal), edges,
-                                               candidates)
 
 
 def _note(sweeps: int, exact: bool, seconds: float) -> str:

@@ -4,8 +4,19 @@ from __future__ import annotations
 
 import click
 
-from .. import report
-from ._common import dump_json, element_counts, load, metrics, node_counts, stderr, summary
+from .. import plot, report
+from ._common import (
+    dump_json,
+    element_counts,
+    load,
+    metrics,
+    node_counts,
+    outside_test,
+    plot_format,
+    stderr,
+    summary,
+    write_plot,
+)
 
 
 @click.command("quality")
@@ -14,15 +25,23 @@ from ._common import dump_json, element_counts, load, metrics, node_counts, stde
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
               help="Histogram bins.")
 @click.option("-q", "--quiet", is_flag=True, help="No table and no warnings.")
-def quality_command(input_path, as_json, bins, quiet) -> None:
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="Draw the mesh and its histograms to this picture (.png, .svg or .pdf).")
+def quality_command(input_path, as_json, bins, quiet, plot_path) -> None:
     """Report the quality of the quads or hexes of IN."""
+    fmt = plot_format(plot_path) if plot_path else None
     em, orientation = load(input_path, quiet or as_json)
-    (block,) = report.quality_blocks([metrics(em, em.points, orientation)], bins)
+    element_metrics = metrics(em, em.points, orientation)
+    (block,) = report.quality_blocks([element_metrics], bins)
     elements, others = element_counts(em)
     data = {"input": input_path, "elements": elements, "other_cells": others,
             "nodes": node_counts(em)} | block
     if orientation is not None:
         data["orientation"] = orientation.sense
+    if plot_path:
+        panel = plot.Panel("mesh", "", em.points, element_metrics,
+                           outside_test(em, orientation)(em.points))
+        write_plot(plot_path, fmt, em, orientation, [panel], f"meshsmooth quality: {input_path}")
     if as_json:
         click.echo(dump_json(data))
     elif not quiet:
