@@ -77,14 +77,18 @@ class Cut:
 
 
 def mid_plane(points: np.ndarray, hexes: np.ndarray) -> tuple[int, float]:
-    """The axis of the mesh's smallest extent (z on ties) and the median hex centre along it.
+    """The axis of the mesh's smallest extent (z on ties) and, along it, the hex centre nearest
+    the middle of the mesh.
 
-    Cutting across the thinnest direction shows the largest section; the median centre puts the
-    plane through the middle of a layer of elements rather than along a layer of nodes.
+    Cutting across the thinnest direction shows the largest section; going through a hex centre
+    puts the plane through the middle of a layer of elements rather than along a layer of nodes.
     """
-    extent = np.ptp(points[np.unique(hexes)], axis=0)
+    used = points[np.unique(hexes)]
+    extent = np.ptp(used, axis=0)
     axis = 2 - int(np.argmin(extent[::-1]))
-    return axis, float(np.median(points[hexes, axis].mean(axis=1)))
+    centres = points[hexes, axis].mean(axis=1)
+    middle = 0.5 * (used[:, axis].min() + used[:, axis].max())
+    return axis, float(centres[np.argmin(np.abs(centres - middle))])
 
 
 def cut_hexes(points: np.ndarray, hexes: np.ndarray, axis: int, value: float) -> Cut:

@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import click
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -20,6 +21,8 @@ from ..smoothing import free_nodes
 
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
+DEFAULT_SWEEPS = 10
+MAX_SWEEPS_WITH_TOL = 1000
 
 stderr = Console(stderr=True)
 
@@ -167,3 +170,25 @@ def outside_test(em: ElementMesh, orientation: quality.Orientation | None
     return lambda points: domain.outside_nodes(
         domain.plane_coordinates(points, orientation.normal), edges, candidates)
 
+
+
+def sweep_options(command: Callable) -> Callable:
+    """The ``-n``, ``-t`` and ``--exact`` options of every command that smooths."""
+    options = [
+        click.option("-n", "--sweeps", type=click.IntRange(min=1), default=None,
+                     help=f"Number of sweeps [default: {DEFAULT_SWEEPS}; with -t at most "
+                          f"{MAX_SWEEPS_WITH_TOL}]."),
+        click.option("-t", "--tol", type=click.FloatRange(min=0, min_open=True), default=None,
+                     help="Stop when no node moves by TOL x mean edge length in a sweep."),
+        click.option("--exact", is_flag=True, help="Converged result in one sparse solve."),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def max_sweeps(sweeps: int | None, tol: float | None, exact: bool) -> int:
+    """The sweep budget of ``sweep_options``; ``--exact`` with ``-n`` or ``-t`` is a usage error."""
+    if exact and (sweeps is not None or tol is not None):
+        raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
+    return sweeps or (MAX_SWEEPS_WITH_TOL if tol is not None else DEFAULT_SWEEPS)

@@ -16,15 +16,16 @@ from ._common import (
     dump_json,
     element_counts,
     load,
+    max_sweeps,
     metrics,
     node_counts,
     outside_test,
     plot_format,
     progress,
     stderr,
+    sweep_options,
     write_plot,
 )
-from .smooth import DEFAULT_SWEEPS, MAX_SWEEPS_WITH_TOL
 
 # The paper's pair and whatever ``smooth`` does by default, each once, in this order.
 DEFAULT_METHODS = tuple(dict.fromkeys(("laplace", "parallelogram", DEFAULT_METHOD)))
@@ -35,12 +36,7 @@ DEFAULT_METHODS = tuple(dict.fromkeys(("laplace", "parallelogram", DEFAULT_METHO
 @click.option("-m", "--method", "methods", multiple=True,
               type=click.Choice(sorted(set(METHODS) | set(DEFAULT_METHODS))),
               help=f"A smoother to run; repeat for several [default: {', '.join(DEFAULT_METHODS)}].")
-@click.option("-n", "--sweeps", type=click.IntRange(min=1), default=None,
-              help=f"Sweeps of every method [default: {DEFAULT_SWEEPS}; with -t at most "
-                   f"{MAX_SWEEPS_WITH_TOL}].")
-@click.option("-t", "--tol", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Stop when no node moves by TOL x mean edge length in a sweep.")
-@click.option("--exact", is_flag=True, help="Converged result of every method in one sparse solve.")
+@sweep_options
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Draw the input and every result to this picture (.png, .svg or .pdf).")
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON on stdout.")
@@ -50,10 +46,8 @@ DEFAULT_METHODS = tuple(dict.fromkeys(("laplace", "parallelogram", DEFAULT_METHO
 def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json, bins,
                     quiet) -> None:
     """Smooth IN with each method (same options) and compare the results; IN is not changed."""
-    if exact and (sweeps is not None or tol is not None):
-        raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
+    budget = max_sweeps(sweeps, tol, exact)
     methods = tuple(dict.fromkeys(methods)) or DEFAULT_METHODS
-    max_sweeps = sweeps or (MAX_SWEEPS_WITH_TOL if tol is not None else DEFAULT_SWEEPS)
     fmt = plot_format(plot_path) if plot_path else None
     quiet = quiet or as_json
 
@@ -67,7 +61,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     runs = []
     for method in methods:
         start = time.perf_counter()
-        outcome = _run(em, input_path, method, max_sweeps, tol, exact, not quiet)
+        outcome = _run(em, input_path, method, budget, tol, exact, not quiet)
         seconds = time.perf_counter() - start
         runs.append({"method": method, "sweeps": outcome.sweeps, "converged": outcome.converged,
                      "max_move": outcome.max_move, "seconds": seconds} | outcome.details)
@@ -82,7 +76,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     data = {"input": input_path, "before": blocks[0],
             "methods": [{"method": r["method"], "after": b} | r
                         for r, b in zip(runs, blocks[1:], strict=True)],
-            "exact": exact, "max_sweeps": None if exact else max_sweeps, "tolerance": tol,
+            "exact": exact, "max_sweeps": None if exact else budget, "tolerance": tol,
             "elements": elements, "other_cells": others, "nodes": node_counts(em)}
     if orientation is not None:
         data["orientation"] = orientation.sense
@@ -95,16 +89,16 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
             f"meshsmooth compare: {input_path}",
             {"input": blocks[0]} | {r["method"]: b | r for r, b in zip(runs, blocks[1:], strict=True)},
             f"{len(em.elements)} {em.kind.name} elements; "
-            + ("exact solve" if exact else f"at most {max_sweeps} sweeps")
+            + ("exact solve" if exact else f"at most {budget} sweeps")
             + (f", tolerance {tol:g}" if tol is not None else "")))
 
 
-def _run(em, input_path, method, max_sweeps, tol, exact, show):
+def _run(em, input_path, method, budget, tol, exact, show):
     label = f"{method}: " + ("solve" if exact else "smooth")
-    with progress(label, None if exact else max_sweeps, show and stderr.is_terminal) as tick:
+    with progress(label, None if exact else budget, show and stderr.is_terminal) as tick:
         try:
             return smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
-                               max_sweeps, tol, exact, tick)
+                               budget, tol, exact, tick)
         except SingularSystemError as exc:
             raise Failure(f"{input_path}: the exact solve of {method} failed: {exc}") from None
 

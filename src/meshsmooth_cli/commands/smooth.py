@@ -16,17 +16,16 @@ from ._common import (
     dump_json,
     element_counts,
     load,
+    max_sweeps,
     metrics,
     progress,
     stderr,
     summary,
+    sweep_options,
     timed,
     warn,
     write_text_atomic,
 )
-
-DEFAULT_SWEEPS = 10
-MAX_SWEEPS_WITH_TOL = 1000
 
 
 @click.command("smooth")
@@ -34,12 +33,7 @@ MAX_SWEEPS_WITH_TOL = 1000
 @click.argument("output_path", metavar="OUT", type=click.Path(dir_okay=False))
 @click.option("-m", "--method", type=click.Choice(sorted(METHODS)), default=DEFAULT_METHOD,
               show_default=True, help="Smoother.")
-@click.option("-n", "--sweeps", type=click.IntRange(min=1), default=None,
-              help=f"Number of sweeps [default: {DEFAULT_SWEEPS}; with -t at most "
-                   f"{MAX_SWEEPS_WITH_TOL}].")
-@click.option("-t", "--tol", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Stop when no node moves by TOL x mean edge length in a sweep.")
-@click.option("--exact", is_flag=True, help="Converged result in one sparse solve.")
+@sweep_options
 @click.option("--report", "report_path", type=click.Path(dir_okay=False), default=None,
               help="Write the JSON report to this file.")
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
@@ -49,11 +43,9 @@ MAX_SWEEPS_WITH_TOL = 1000
 def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_path, bins,
                    in_place, quiet) -> None:
     """Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension)."""
-    if exact and (sweeps is not None or tol is not None):
-        raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
+    budget = max_sweeps(sweeps, tol, exact)
     if Path(output_path).resolve() == Path(input_path).resolve() and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
-    max_sweeps = sweeps or (MAX_SWEEPS_WITH_TOL if tol is not None else DEFAULT_SWEEPS)
     for path in (output_path, report_path):
         if path:
             check_writable(Path(path))
@@ -66,10 +58,10 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
                           "meshsmooth smooths planar quad meshes and hex meshes")
     with timed(timings, "smooth"):
         show = stderr.is_terminal and not quiet
-        with progress("solve" if exact else "smooth", None if exact else max_sweeps, show) as tick:
+        with progress("solve" if exact else "smooth", None if exact else budget, show) as tick:
             try:
                 result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
-                                     max_sweeps, tol, exact, tick)
+                                     budget, tol, exact, tick)
             except SingularSystemError as exc:
                 raise Failure(f"{input_path}: the exact solve failed: {exc}") from None
     timings["setup"] = result.setup_seconds
