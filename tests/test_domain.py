@@ -57,3 +57,30 @@ def test_mid_plane_crosses_the_thinnest_direction_through_element_middles():
     points, hexes = grids.box(6, 5, 3, (5.0, 4.0, 1.0))
     axis, value = domain.mid_plane(points, hexes)
     assert axis == 2 and value in (0.25, 0.75)
+
+
+def _brute_force_outside(xy, edges, candidates):
+    a, b = xy[edges[:, 0]], xy[edges[:, 1]]
+    out = np.zeros(len(xy), dtype=bool)
+    for i in np.flatnonzero(candidates):
+        p = xy[i]
+        straddles = (a[:, 1] > p[1]) != (b[:, 1] > p[1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = a[:, 0] + (p[1] - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+        out[i] = np.count_nonzero(straddles & (p[0] < x)) % 2 == 0
+    return out
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_outside_nodes_agrees_with_testing_every_edge(seed):
+    rng = np.random.default_rng(seed)
+    angles = np.sort(rng.uniform(0, 2 * np.pi, 40))
+    radii = rng.uniform(0.3, 1.0, 40)
+    loop = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)  # a star polygon
+    xy = np.concatenate([loop, rng.uniform(-1.1, 1.1, (500, 2))])
+    xy[45] = xy[3] * [0.5, 1.0]  # a node at exactly a vertex's height
+    edges = np.stack([np.arange(40), (np.arange(40) + 1) % 40], axis=1)
+    candidates = np.arange(len(xy)) >= 40
+    found = domain.outside_nodes(xy, edges, candidates)
+    np.testing.assert_array_equal(found, _brute_force_outside(xy, edges, candidates))
+    assert 0 < found.sum() < 500

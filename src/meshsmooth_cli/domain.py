@@ -14,9 +14,6 @@ import numpy as np
 from .cells import HEXAHEDRON, QUAD
 from .topology import boundary_facets
 
-# points x edges pairs tested at once by the crossing test (memory bound, not a tuning knob)
-_CHUNK_PAIRS = 4_000_000
-
 
 def plane_basis(normal: np.ndarray | None) -> np.ndarray:
     """Two orthonormal in-plane axes (2, 3) for viewing a planar mesh with unit ``normal``.
@@ -48,22 +45,26 @@ def outside_nodes(xy: np.ndarray, edges: np.ndarray, candidates: np.ndarray) -> 
     """Boolean mask over ``xy`` of the ``candidates`` (a node mask) outside the region bounded by
     ``edges`` (closed loops of node pairs, holes included), by the even-odd crossing rule.
 
-    Nodes on the outline itself should not be candidates: they are neither inside nor outside.
+    Only the (edge, node) pairs where the edge spans the node's height are tested: with the nodes
+    sorted by y these are one contiguous run per edge, so the work is about the number of nodes
+    times the few outline edges a horizontal line meets, not nodes times edges. Nodes on the
+    outline itself should not be candidates: they are neither inside nor outside.
     """
-    outside = np.zeros(len(xy), dtype=bool)
     nodes = np.flatnonzero(candidates)
-    if len(edges) == 0 or len(nodes) == 0:
-        return outside
+    order = nodes[np.argsort(xy[nodes, 1], kind="stable")]
+    ys = xy[order, 1]
     a, b = xy[edges[:, 0]], xy[edges[:, 1]]
-    step = max(1, _CHUNK_PAIRS // len(edges))
-    for start in range(0, len(nodes), step):
-        p = xy[nodes[start : start + step], np.newaxis, :]  # (k, 1, 2)
-        straddles = (a[:, 1] > p[..., 1]) != (b[:, 1] > p[..., 1])
-        dy = np.where(straddles, b[:, 1] - a[:, 1], 1.0)
-        x_cross = a[:, 0] + (p[..., 1] - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy
-        crossings = np.count_nonzero(straddles & (p[..., 0] < x_cross), axis=1)
-        outside[nodes[start : start + step]] = crossings % 2 == 0
-    return outside
+    # a ray to +x from p crosses edge ab iff min(ay, by) <= py < max(ay, by) and p is left of ab
+    start = np.searchsorted(ys, np.minimum(a[:, 1], b[:, 1]), side="left")
+    stop = np.searchsorted(ys, np.maximum(a[:, 1], b[:, 1]), side="left")
+    runs = stop - start
+    edge = np.repeat(np.arange(len(edges)), runs)
+    offset = np.arange(runs.sum()) - np.repeat(np.cumsum(runs) - runs, runs)
+    node = order[np.repeat(start, runs) + offset]
+    pa, pb, p = a[edge], b[edge], xy[node]
+    x_cross = pa[:, 0] + (p[:, 1] - pa[:, 1]) * (pb[:, 0] - pa[:, 0]) / (pb[:, 1] - pa[:, 1])
+    crossings = np.bincount(node[p[:, 0] < x_cross], minlength=len(xy))
+    return candidates & (crossings % 2 == 0)
 
 
 @dataclass(frozen=True)

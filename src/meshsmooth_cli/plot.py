@@ -96,7 +96,7 @@ def figure(elements: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
     fig.colorbar(image, ax=mesh_axes, label="scaled Jacobian", shrink=0.8, location="right")
     q_ax, sj_ax = fig.add_subplot(grid[-1, :n]), fig.add_subplot(grid[-1, n:])
     _histograms(q_ax, "q", panels, "q (0 = parallelogram)")
-    _histograms(sj_ax, "scaled_jacobian", panels, "scaled Jacobian (1 = rectangle, <= 0 inverted)")
+    _histograms(sj_ax, "scaled_jacobian", panels, "scaled Jacobian (1 = rectangle; shaded: <= 0)")
     sj_ax.axvspan(-1.0, 0.0, color=WARNING, alpha=0.08, lw=0)
     return fig
 
