@@ -195,3 +195,17 @@ def test_panel_counts_and_table_use_invalid_when_the_metrics_have_it():
     (block,) = report.quality_blocks([metrics], 4)
     assert "invalid" not in report.comparison_table("t", {"a": block}).columns[0]._cells
     assert "invalid" in report.comparison_table("t", {"a": block | {"invalid": 2}}).columns[0]._cells
+
+
+def test_a_failed_write_leaves_no_picture(run, tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    def disk_full(self, fname, **kwargs):
+        with open(fname, "wb") as f:
+            f.write(PNG_SIGNATURE)  # half a picture, then the disk is full
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", disk_full)
+    code, _, err = run("compare", SPIKE, "-m", "laplace", "--plot", tmp_path / "x.png", "-q")
+    _one_line_error(code, err)
+    assert "No space left on device" in err and list(tmp_path.iterdir()) == []

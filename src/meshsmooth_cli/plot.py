@@ -101,12 +101,6 @@ def figure(elements: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
     return fig
 
 
-def pixel_size(fig) -> tuple[int, int]:
-    """(width, height) in pixels of the saved raster image."""
-    w, h = fig.get_size_inches() * fig.dpi
-    return int(round(w)), int(round(h))
-
-
 def counts(panel: Panel) -> dict[str, int]:
     """The numbers each panel shows: inverted (and invalid, where the metrics have it), outside."""
     found = {"inverted": int(np.count_nonzero(panel.metrics["inverted"]))}
