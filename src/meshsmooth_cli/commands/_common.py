@@ -14,13 +14,15 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .. import meshfile, quality
+from .. import domain, meshfile, plot, quality
 from ..cells import QUAD
 from ..meshfile import ElementMesh
 from ..smoothing import free_nodes
 
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
+DEFAULT_SWEEPS = 10
+MAX_SWEEPS_WITH_TOL = 1000
 
 stderr = Console(stderr=True)
 
@@ -87,13 +89,42 @@ def dump_json(data: dict) -> str:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
+    write_atomic(path, lambda tmp: tmp.write_text(text + "\n"), "report")
+
+
+def write_atomic(path: Path, write: Callable[[Path], object], what: str) -> None:
+    """``write`` into a temporary file beside ``path``, renamed into place only when complete."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(text + "\n")
+        write(tmp)
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise Failure(f"{path}: cannot write report: {exc.strerror or exc}") from None
+        raise Failure(f"{path}: cannot write {what}: {exc.strerror or exc}") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def plot_format(path: str) -> str:
+    """Check before any work that a picture can be drawn and written at ``path``; its format."""
+    fmt = Path(path).suffix.lower().lstrip(".")
+    if fmt not in plot.FORMATS:
+        raise Failure(f"{path}: --plot writes {', '.join(plot.FORMATS)} files; "
+                      f"give the file one of these extensions")
+    check_writable(Path(path))
+    try:
+        plot.require()
+    except plot.PlotUnavailable as exc:
+        raise Failure(f"--plot: {exc}") from None
+    return fmt
+
+
+def write_plot(path: str, fmt: str, em: ElementMesh, orientation: quality.Orientation | None,
+               panels: list[plot.Panel], title: str) -> None:
+    normal = None if orientation is None else orientation.normal
+    fig = plot.figure(em.elements, em.kind, normal, panels, title)
+    write_atomic(Path(path), lambda tmp: fig.savefig(tmp, format=fmt), "picture")
 
 
 @contextmanager
@@ -134,3 +165,40 @@ def summary(data: dict) -> dict[str, str]:
         state = "converged" if data["converged"] else "not converged"
         summary["run"] = f"{run}, {state}, max move {data['max_move']:.3g}"
     return summary
+
+
+def outside_test(em: ElementMesh, orientation: quality.Orientation | None
+                 ) -> Callable[[np.ndarray], np.ndarray | None]:
+    """For planar quads, a function from coordinates to the mask of the nodes outside the input's
+    outline (outline nodes excluded); otherwise one giving None (not checked)."""
+    if em.kind is not QUAD or orientation is None or orientation.normal is None:
+        return lambda points: None
+    edges = domain.outline(em.elements)
+    candidates = np.zeros(len(em.points), dtype=bool)
+    candidates[em.elements.ravel()] = True
+    candidates[edges.ravel()] = False
+    return lambda points: domain.outside_nodes(
+        domain.plane_coordinates(points, orientation.normal), edges, candidates)
+
+
+
+def sweep_options(command: Callable) -> Callable:
+    """The ``-n``, ``-t`` and ``--exact`` options of every command that smooths."""
+    options = [
+        click.option("-n", "--sweeps", type=click.IntRange(min=1), default=None,
+                     help=f"Number of sweeps [default: {DEFAULT_SWEEPS}; with -t at most "
+                          f"{MAX_SWEEPS_WITH_TOL}]."),
+        click.option("-t", "--tol", type=click.FloatRange(min=0, min_open=True), default=None,
+                     help="Stop when no node moves by TOL x mean edge length in a sweep."),
+        click.option("--exact", is_flag=True, help="Converged result in one sparse solve."),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def max_sweeps(sweeps: int | None, tol: float | None, exact: bool) -> int:
+    """The sweep budget of ``sweep_options``; ``--exact`` with ``-n`` or ``-t`` is a usage error."""
+    if exact and (sweeps is not None or tol is not None):
+        raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
+    return sweeps or (MAX_SWEEPS_WITH_TOL if tol is not None else DEFAULT_SWEEPS)
