@@ -46,6 +46,9 @@ def test_gmsh_variants_keep_tags_names_and_blocks(run, tmp_path, name):
     assert {k: list(v) for k, v in after.field_data.items()} == \
         {k: list(v) for k, v in before.field_data.items()}
     assert meshfile.gmsh_version(out) == meshfile.gmsh_version(DATA / name)
+    if meshfile.gmsh_version(out)[0] == "gmsh":  # 4.1: every physical group of every entity
+        for group in before.field_data:          # (curve 1 is in "bottom" and "bottom_and_right")
+            assert [len(m) for m in after.cell_sets[group]] == [len(m) for m in before.cell_sets[group]]
 
 
 def test_msh41_written_from_other_formats_with_several_blocks(run, tmp_path):

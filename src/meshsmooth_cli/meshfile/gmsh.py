@@ -10,6 +10,8 @@ What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
 - msh 2.2 element node tags of 0 become node -1, the last node, silently: refused here;
 - msh 2.2 writes an element once per physical group it is in (a curve in two groups gives every
   line twice); meshsmooth keeps the copies in the file and counts each smoothed element once;
+- its msh 4.1 writer keeps one physical group per entity (a curve in two groups loses one) and
+  writes "no group" as group 0: meshsmooth writes ``$Entities`` itself;
 - writing msh 4.1 from anything that is not Gmsh's own 4.1 output fails with several blocks
   ("Specify entity information"): meshsmooth synthesises one entity per cell block.
 """
@@ -17,6 +19,7 @@ What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
 from __future__ import annotations
 
 import contextlib
+import contextvars
 from collections.abc import Iterator
 from functools import partial
 from unittest import mock
@@ -80,24 +83,69 @@ def reading_fixes() -> Iterator[None]:
         yield
 
 
-_ORIGINAL_WRITE_ENTITIES = _gmsh41._write_entities
+def _write_entities(fh, cells, tag_data, cell_sets, point_data, binary):
+    """The ``$Entities`` section, replacing meshio's: every entity of a node or a cell block, with
+    all its physical groups (meshio writes the first only, and writes "no group" as group 0)."""
+    geometrical = tag_data["gmsh:geometrical"]
+    physical = tag_data.get("gmsh:physical") or [np.zeros(len(g), int) for g in geometrical]
+    names = _PHYSICAL_SETS.get()
+    groups: dict[tuple[int, int], set[int]] = {}
+    bounds: dict[tuple[int, int], list[int]] = {}
+    for k, block in enumerate(cells):
+        if not len(geometrical[k]):
+            continue
+        key = (CELL_DIM.get(block.type, 3), int(np.asarray(geometrical[k])[0]))
+        found = groups.setdefault(key, set())
+        found |= {int(t) for t in np.unique(physical[k])} - {0}
+        found |= {tag for tag, dim, members in names if dim == key[0] and len(members[k])}
+        bounding = cell_sets.get("gmsh:bounding_entities", [None] * len(cells))[k]
+        if bounding is not None and np.ndim(bounding) == 1:
+            bounds[key] = [int(b) for b in bounding]
+    for dim, tag in np.unique(np.asarray(point_data["gmsh:dim_tags"]).reshape(-1, 2), axis=0):
+        groups.setdefault((int(dim), int(tag)), set())
+    entities = sorted(groups)
+    counts = [sum(1 for d, _ in entities if d == dim) for dim in range(4)]
+    fh.write(b"$Entities\n")
+    if binary:
+        np.array(counts, dtype=_gmsh41.c_size_t).tofile(fh)
+    else:
+        fh.write((" ".join(map(str, counts)) + "\n").encode())
+    for dim, tag in entities:
+        tags, bound = sorted(groups[(dim, tag)]), bounds.get((dim, tag), [])
+        if binary:
+            np.array([tag], dtype=_gmsh41.c_int).tofile(fh)
+            np.zeros(3 if dim == 0 else 6, dtype=_gmsh41.c_double).tofile(fh)
+            np.array([len(tags)], dtype=_gmsh41.c_size_t).tofile(fh)
+            np.array(tags, dtype=_gmsh41.c_int).tofile(fh)
+            if dim > 0:
+                np.array([len(bound)], dtype=_gmsh41.c_size_t).tofile(fh)
+                np.array(bound, dtype=_gmsh41.c_int).tofile(fh)
+        else:
+            fields = [tag] + [0] * (3 if dim == 0 else 6) + [len(tags)] + tags
+            fields += [len(bound)] + bound if dim > 0 else []
+            fh.write((" ".join(map(str, fields)) + "\n").encode())
+    if binary:
+        fh.write(b"\n")
+    fh.write(b"$EndEntities\n")
 
 
-def _entities_of_cells_too(fh, cells, tag_data, cell_sets, point_data, binary):
-    """meshio lists only the entities that hold nodes; an entity whose nodes all sit on another
-    one would be missing: list every cell block's entity as well."""
-    cell_dim_tags = [[CELL_DIM.get(b.type, 3), int(np.asarray(t)[0])]
-                     for b, t in zip(cells, tag_data["gmsh:geometrical"], strict=True) if len(t)]
-    dim_tags = np.concatenate([np.asarray(point_data["gmsh:dim_tags"]).reshape(-1, 2),
-                               np.array(cell_dim_tags, dtype=np.int64).reshape(-1, 2)])
-    _ORIGINAL_WRITE_ENTITIES(fh, cells, tag_data, cell_sets,
-                             dict(point_data) | {"gmsh:dim_tags": dim_tags}, binary)
+_PHYSICAL_SETS: contextvars.ContextVar = contextvars.ContextVar("physical_sets", default=())
+
+
+def physical_sets(mesh: meshio.Mesh) -> tuple:
+    """(physical tag, dim, per-block members) of each physical name meshio made a cell set of."""
+    return tuple((int(v[0]), int(v[1]), mesh.cell_sets[k]) for k, v in mesh.field_data.items()
+                 if k in mesh.cell_sets and len(v) >= 2)
 
 
 @contextlib.contextmanager
-def writing_fixes() -> Iterator[None]:
-    with mock.patch.object(_gmsh41, "_write_entities", _entities_of_cells_too):
-        yield
+def writing_fixes(mesh: meshio.Mesh) -> Iterator[None]:
+    token = _PHYSICAL_SETS.set(physical_sets(mesh))
+    try:
+        with mock.patch.object(_gmsh41, "_write_entities", _write_entities):
+            yield
+    finally:
+        _PHYSICAL_SETS.reset(token)
 
 
 def parametric_22_to_plain(data: bytes) -> bytes:

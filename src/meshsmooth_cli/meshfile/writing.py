@@ -56,7 +56,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[bytes, li
         target = Path(tmp) / f"out{_suffix(fmt)}"
         try:
             with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                    gmsh.writing_fixes():
+                    gmsh.writing_fixes(mesh):
                 meshio.write(target, mesh, file_format=fmt, **kwargs)
         except SystemExit:
             raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
@@ -96,8 +96,8 @@ def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
                   if "point_data" in holds and (keep_gmsh or k != "gmsh:dim_tags")}
     cell_data = {k: [np.array(b) for b in v] for k, v in mesh.cell_data.items()
                  if "cell_data" in holds}
-    cell_sets = {k: [np.array(b) for b in v] for k, v in mesh.cell_sets.items()
-                 if "cell_sets" in holds and (keep_gmsh or not k.startswith("gmsh:"))}
+    cell_sets = {k: [None if b is None else np.array(b) for b in v] for k, v in mesh.cell_sets.items()
+                 if keep_gmsh or ("cell_sets" in holds and not k.startswith("gmsh:"))}
     return meshio.Mesh(
         np.array(mesh.points),
         [meshio.CellBlock(b.type, np.array(b.data)) for b in mesh.cells],
