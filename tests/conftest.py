@@ -50,3 +50,13 @@ def quad_file(tmp_path) -> Path:
     path = tmp_path / "grid.vtu"
     meshio.write(path, meshio.Mesh(points, [("quad", quads)]))
     return path
+
+
+@pytest.fixture(params=["numpy", "compiled"])
+def sweep_kernel(request, monkeypatch):
+    """Run a test with the numpy colour sweep and again with the compiled (numba) sweep, whatever
+    the mesh size."""
+    from meshsmooth_cli import driver
+
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0 if request.param == "compiled" else 10**18)
+    return request.param

@@ -13,6 +13,9 @@ from meshsmooth_cli.smoothing import free_nodes, setup, smooth
 
 from .conftest import perturbed_box, perturbed_grid
 
+# every law below holds for both sweeps: the numpy colour-class sweep and the compiled kernel
+pytestmark = pytest.mark.usefixtures("sweep_kernel")
+
 
 def _one_free_quad_grid(seed: int):
     """A 3 x 3 node grid with random nodes: only the centre (node 4) is free."""

@@ -5,16 +5,26 @@ exact local minimiser, ``p* = (W x)_p`` with ``W = I - diag(A)^-1 A``. Simultane
 diverge for the parallelogram energy, so the free nodes are split into colour classes that share no
 coupling in ``A`` and one class is updated at a time: exactly Gauss-Seidel, one sparse product per
 class, always convergent because the energy is convex.
+
+On meshes with at least ``COMPILED_MIN_FREE`` free nodes and numba installed (the ``fast`` extra),
+the sweep is a compiled kernel instead (``kernels.py``): plain Gauss-Seidel in a node order
+renumbered by reverse Cuthill-McKee for memory locality, over the free rows of ``-A`` stored once
+as int8/int32 CSR. Both orders are Gauss-Seidel on the same energy and converge to the same
+minimiser; their intermediate sweeps differ. Below the threshold the numpy sweep costs
+milliseconds, and numba's import and first-call latency would cost more.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .topology import colour_classes
 
@@ -23,19 +33,50 @@ TIKHONOV = 1e-10
 
 Progress = Callable[[int, float], None]
 
+# Free nodes from which the compiled sweep pays for numba's import (about 0.3 s when cached).
+COMPILED_MIN_FREE = 20_000
+
 
 class SingularSystemError(RuntimeError):
     """The exact solve failed even with the regularisation."""
 
 
 @dataclass(frozen=True)
+class CompiledRows:
+    """The free rows of ``-A`` without their diagonal, renumbered, for the compiled sweep."""
+
+    order: np.ndarray  # node renumbering, new -> old: free nodes first (RCM order), then the rest
+    indptr: np.ndarray  # int64, one row per free node
+    indices: np.ndarray  # int32 columns in the new numbering
+    coef: np.ndarray  # int8 when every entry is a small integer, else float64
+    scale: np.ndarray  # 1 / diag(A) of the free rows
+
+
+@dataclass(frozen=True)
 class Operator:
-    """A smoother prepared for one mesh: its energy matrix, free nodes and Gauss-Seidel classes."""
+    """A smoother prepared for one mesh: its energy matrix, free nodes and sweep data.
+
+    ``classes`` (built on first use) splits the free nodes into sets with no coupling in ``A``,
+    each with its rows of ``W``: updating one set at a time is a Gauss-Seidel sweep, which the numpy
+    path runs and a caller can use to update independent nodes together.
+    """
 
     matrix: sp.csr_matrix
     free: np.ndarray  # indices of the nodes that move
-    classes: tuple[tuple[np.ndarray, sp.csr_matrix], ...]  # (nodes, their rows of W)
     columns: np.ndarray  # coordinate columns that vary (a planar mesh keeps z exactly)
+    compiled: CompiledRows | None = None  # set when sweeps run in the compiled kernel
+
+    @cached_property
+    def classes(self) -> tuple[tuple[np.ndarray, sp.csr_matrix], ...]:
+        """(nodes, their rows of W = I - D^-1 A) for every colour class of the free nodes."""
+        matrix, free = self.matrix, self.free
+        inv_diag = sp.diags(1.0 / matrix.diagonal()[free])
+        # rows of W: zero diagonal, so a class never reads its own members
+        w_rows = (sp.identity(matrix.shape[0], format="csr")[free] - inv_diag @ matrix[free]).tocsr()
+        w_rows.eliminate_zeros()
+        position = np.full(matrix.shape[0], -1)
+        position[free] = np.arange(len(free))
+        return tuple((nodes, w_rows[position[nodes]]) for nodes in colour_classes(matrix, free))
 
 
 @dataclass(frozen=True)
@@ -46,27 +87,60 @@ class SmoothResult:
     max_move: float  # largest node move of the last sweep (for --exact: of one more sweep)
 
 
-def prepare(matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray) -> Operator:
-    """Build the update operator ``W`` once and colour the free nodes by the coupling of ``A``."""
+def prepare(
+    matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, compiled: bool | None = None
+) -> Operator:
+    """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``compiled`` chooses the sweep
+    (None: the compiled kernel when numba is installed and the mesh is large enough)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
-    inv_diag = sp.diags(1.0 / diag[free])
-    rows = matrix[free]
-    # rows of W = I - D^-1 A: zero diagonal, so a class never reads its own members
-    w_rows = (sp.identity(matrix.shape[0], format="csr")[free] - inv_diag @ rows).tocsr()
-    w_rows.eliminate_zeros()
-    position = np.full(matrix.shape[0], -1)
-    position[free] = np.arange(len(free))
-    classes = tuple(
-        (nodes, w_rows[position[nodes]]) for nodes in colour_classes(matrix, free)
-    )
     used = np.unique(matrix.indices)
     varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
-    return Operator(matrix, free, classes, np.flatnonzero(varying))
+    columns = np.flatnonzero(varying)
+    if compiled is None:
+        compiled = compiled_available() and len(free) >= COMPILED_MIN_FREE
+    rows = _compiled_rows(matrix, free) if compiled and len(columns) in (2, 3) else None
+    return Operator(matrix, free, columns, rows)
+
+
+def compiled_available() -> bool:
+    """Whether numba is installed (looked up without importing it: the import takes a while)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
+    n = matrix.shape[0]
+    rcm = reverse_cuthill_mckee(matrix, symmetric_mode=True)
+    is_free = np.zeros(n, dtype=bool)
+    is_free[free] = True
+    order = np.concatenate([rcm[is_free[rcm]], rcm[~is_free[rcm]]]).astype(np.int64)
+    new_index = np.empty(n, dtype=np.int32)
+    new_index[order] = np.arange(n, dtype=np.int32)
+    rows = matrix[order[: len(free)]]
+    columns = new_index[rows.indices]
+    row_of = np.repeat(np.arange(len(free), dtype=np.int32), np.diff(rows.indptr))
+    off_diagonal = columns != row_of
+    indptr = np.zeros(len(free) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(row_of[off_diagonal], minlength=len(free)), out=indptr[1:])
+    values = -rows.data[off_diagonal]
+    small_integers = np.all(values == np.round(values)) and np.abs(values).max(initial=0) <= 127
+    coef = values.astype(np.int8) if small_integers else values
+    scale = 1.0 / matrix.diagonal()[order[: len(free)]]
+    return CompiledRows(order, indptr, columns[off_diagonal], coef, scale)
 
 
 def sweep(op: Operator, coords: np.ndarray) -> float:
     """One Gauss-Seidel sweep over ``coords`` (modified in place); returns the largest move."""
+    if op.compiled is not None:
+        renumbered = coords[op.compiled.order]
+        move = _compiled_sweep(op.compiled, renumbered)
+        coords[op.compiled.order] = renumbered
+        return move
+    return colour_sweep(op, coords)
+
+
+def colour_sweep(op: Operator, coords: np.ndarray) -> float:
+    """One sweep one colour class at a time, a sparse product each (numpy, any mesh)."""
     largest = 0.0
     for nodes, w in op.classes:
         new = w @ coords
@@ -74,6 +148,13 @@ def sweep(op: Operator, coords: np.ndarray) -> float:
         largest = max(largest, float(move))
         coords[nodes] = new
     return largest
+
+
+def _compiled_sweep(rows: CompiledRows, renumbered: np.ndarray) -> float:
+    from .kernels import SWEEPS
+
+    kernel = SWEEPS[renumbered.shape[1]]
+    return float(kernel(rows.indptr, rows.indices, rows.coef, rows.scale, renumbered))
 
 
 def run_sweeps(
@@ -85,15 +166,21 @@ def run_sweeps(
 ) -> SmoothResult:
     """Sweep up to ``max_sweeps`` times; stop early once a sweep moves no node by ``tolerance``
     or more (an absolute length)."""
-    coords = points[:, op.columns].copy()
+    coords = points[:, op.columns]
+    rows = op.compiled
+    # the compiled kernel sweeps renumbered coordinates: renumber once, map back at the end
+    coords = np.ascontiguousarray(coords[rows.order] if rows is not None else coords)
     move, done, converged = 0.0, 0, False
     for done in range(1, max_sweeps + 1):
-        move = sweep(op, coords)
+        move = _compiled_sweep(rows, coords) if rows is not None else colour_sweep(op, coords)
         if progress is not None:
             progress(done, move)
         if tolerance is not None and move < tolerance:
             converged = True
             break
+    if rows is not None:
+        renumbered, coords = coords, np.empty_like(coords)
+        coords[rows.order] = renumbered
     return SmoothResult(_with_columns(points, op.columns, coords), done, converged, move)
 
 

@@ -14,29 +14,57 @@ import scipy.sparse as sp
 from .cells import ElementKind
 
 
-def _group_rows(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Group identical rows of an integer array.
+# An odd 64-bit constant that mixes two sorted-node keys of a quad face into one sort key.
+_MIX = np.uint64(0x9E3779B97F4A7C15)
 
-    Returns (first, inverse, counts): the index of one representative of every distinct row, the
-    group of every row and the size of every group. Rows are compared as given (sort them first).
+
+def _sorted_columns(rows: np.ndarray) -> list[np.ndarray]:
+    """The columns of ``rows`` (2 or 4 nodes a row) sorted within each row, by a sorting network
+    (a few vector min/max passes: much faster than ``np.sort(axis=1)`` on millions of short rows)."""
+    cols = [rows[:, k] for k in range(rows.shape[1])]
+    if len(cols) == 2:
+        return [np.minimum(*cols), np.maximum(*cols)]
+    for i, j in ((0, 1), (2, 3), (0, 2), (1, 3), (1, 2)):
+        cols[i], cols[j] = np.minimum(cols[i], cols[j]), np.maximum(cols[i], cols[j])
+    return cols
+
+
+def _facet_groups(rows: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Group the rows of ``rows`` that hold the same nodes (in any order inside a row).
+
+    Returns (order, starts): ``rows[order]`` puts equal facets next to each other and ``starts``
+    marks the first row of every group in that order. One sort of int64 keys: exact pair keys ``a * n + b`` for edges; for quad
+    faces a mixed key of two such pairs, checked for collisions (then an exact lexsort is used).
     """
-    order = np.lexsort(keys.T[::-1])
-    sorted_keys = keys[order]
-    new_group = np.ones(len(keys), dtype=bool)
-    new_group[1:] = np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)
-    group_of_sorted = np.cumsum(new_group) - 1
-    inverse = np.empty(len(keys), dtype=np.int64)
-    inverse[order] = group_of_sorted
-    first = order[new_group]
-    counts = np.bincount(group_of_sorted)
-    return first, inverse, counts
+    cols = _sorted_columns(rows)
+    n = np.int64(n_points)
+    low = cols[0] * n + cols[1]
+    if len(cols) == 2:
+        order = np.argsort(low)
+        ordered = low[order]
+        starts = np.ones(len(rows), dtype=bool)
+        starts[1:] = ordered[1:] != ordered[:-1]
+        return order, starts
+    high = cols[2] * n + cols[3]
+    mixed = (low.astype(np.uint64) * _MIX) ^ high.astype(np.uint64)
+    order = np.argsort(mixed)
+    same_key = mixed[order][1:] == mixed[order][:-1]
+    same_face = (low[order][1:] == low[order][:-1]) & (high[order][1:] == high[order][:-1])
+    if np.any(same_key & ~same_face):  # two different faces share a mixed key: sort exactly
+        order = np.lexsort((high, low))
+        same_face = (low[order][1:] == low[order][:-1]) & (high[order][1:] == high[order][:-1])
+    starts = np.ones(len(rows), dtype=bool)
+    starts[1:] = ~same_face
+    return order, starts
 
 
 def unique_edges(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
-    """The distinct edges of the mesh as sorted node pairs, shape (n_edges, 2)."""
-    pairs = np.sort(elements[:, kind.edges].reshape(-1, 2), axis=1)
-    first, _, _ = _group_rows(pairs)
-    return pairs[np.sort(first)]
+    """The distinct edges of the mesh as sorted node pairs ``(a < b)``, shape (n_edges, 2), ordered
+    by ``(a, b)``."""
+    n = max(int(elements.max(initial=-1)) + 1, 1)
+    low, high = _sorted_columns(elements[:, kind.edges].reshape(-1, 2))
+    keys = np.unique(low * np.int64(n) + high)
+    return np.stack([keys // n, keys % n], axis=1)
 
 
 def facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
@@ -48,9 +76,11 @@ def facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
 def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
     """Boolean mask of the nodes on facets not shared by exactly two elements."""
     all_facets = facets(elements, kind)
-    first, _, counts = _group_rows(np.sort(all_facets, axis=1))
+    order, starts = _facet_groups(all_facets, n_points)
+    first = np.flatnonzero(starts)
+    counts = np.diff(np.append(first, len(order)))
     mask = np.zeros(n_points, dtype=bool)
-    mask[all_facets[first[counts != 2]].ravel()] = True
+    mask[all_facets[order[first[counts != 2]]].ravel()] = True
     return mask
 
 

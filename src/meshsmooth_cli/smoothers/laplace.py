@@ -16,10 +16,10 @@ from ..topology import unique_edges
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
     """Graph Laplacian of the unique element edges (diagonals of faces are not edges)."""
     edges = unique_edges(elements, kind)
-    rows = np.concatenate([edges[:, 0], edges[:, 1]])
-    cols = np.concatenate([edges[:, 1], edges[:, 0]])
-    adjacency = sp.csr_matrix(
-        (np.ones(len(rows)), (rows, cols)), shape=(n_points, n_points)
-    )
+    # edges come sorted by (a, b) with a < b: they already are the upper triangle in CSR order
+    indptr = np.zeros(n_points + 1, dtype=np.int64)
+    np.cumsum(np.bincount(edges[:, 0], minlength=n_points), out=indptr[1:])
+    upper = sp.csr_matrix((np.ones(len(edges)), edges[:, 1], indptr), shape=(n_points, n_points))
+    adjacency = (upper + upper.T).tocsr()
     degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    return (sp.diags(degree) - adjacency).tocsr()
+    return (sp.diags(degree, format="csr") - adjacency).tocsr()

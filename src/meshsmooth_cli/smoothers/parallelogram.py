@@ -15,21 +15,25 @@ import scipy.sparse as sp
 
 from ..cells import ElementKind
 
-_SIGNS = np.array([1.0, -1.0, 1.0, -1.0])
+_SIGNS = np.array([1, -1, 1, -1])
 
 
-def face_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
-    """``B``: one row per element face (interior faces once per element), +1 -1 +1 -1."""
+def face_matrix(
+    elements: np.ndarray, kind: ElementKind, n_points: int, dtype: type = np.float64
+) -> sp.csr_matrix:
+    """``B``: one row per element face (interior faces once per element), +1 -1 +1 -1; built
+    directly in CSR form (every row holds four entries)."""
     face_nodes = elements[:, kind.faces].reshape(-1, 4)
-    rows = np.repeat(np.arange(len(face_nodes)), 4)
-    data = np.tile(_SIGNS, len(face_nodes))
-    return sp.csr_matrix((data, (rows, face_nodes.ravel())), shape=(len(face_nodes), n_points))
+    indptr = np.arange(0, 4 * len(face_nodes) + 1, 4, dtype=np.int64)
+    data = np.tile(_SIGNS.astype(dtype), len(face_nodes))
+    return sp.csr_matrix((data, face_nodes.ravel(), indptr), shape=(len(face_nodes), n_points))
 
 
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
     """``A = B^T B``: its diagonal counts the faces at a node; off-diagonal -1 per face for the two
-    face neighbours, +1 per face for the opposite node."""
-    b = face_matrix(elements, kind, n_points)
-    a = (b.T @ b).tocsr()
+    face neighbours, +1 per face for the opposite node. The product runs in integers (exact, and
+    a third of the memory traffic of floats)."""
+    b = face_matrix(elements, kind, n_points, np.int32)
+    a = (b.T.tocsr() @ b).tocsr()
     a.eliminate_zeros()
-    return a
+    return a.astype(np.float64)
