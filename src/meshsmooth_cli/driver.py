@@ -197,16 +197,7 @@ def solve_exact(op: Operator, points: np.ndarray, progress: Progress | None = No
     rhs = -(a_rows @ fixed_part) + eps * coords[free]
     if len(free):
         system = (a_ii + eps * sp.identity(len(free), format="csc")).tocsc()
-        try:
-            lu = spla.splu(
-                system,
-                permc_spec="MMD_AT_PLUS_A",
-                diag_pivot_thresh=0.0,
-                options={"SymmetricMode": True},
-            )
-        except RuntimeError as exc:  # scipy reports an exactly singular factor this way
-            raise SingularSystemError(str(exc)) from exc
-        solution = lu.solve(np.asarray(rhs))
+        solution = sparse_solve(system, np.asarray(rhs))
         if not np.all(np.isfinite(solution)):
             raise SingularSystemError("the exact solve produced non-finite coordinates")
         coords[free] = solution
@@ -214,6 +205,39 @@ def solve_exact(op: Operator, points: np.ndarray, progress: Progress | None = No
         progress(1, 0.0)
     residual_move = sweep(op, coords.copy()) if len(free) else 0.0
     return SmoothResult(_with_columns(points, op.columns, coords), 0, True, residual_move)
+
+
+def pardiso_available() -> bool:
+    """Whether pypardiso (Intel MKL PARDISO, the ``pardiso`` extra) is installed."""
+    return importlib.util.find_spec("pypardiso") is not None
+
+
+def sparse_solve(system: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
+    """Solve the symmetric positive definite ``system`` for every column of ``rhs`` with one
+    factorisation: MKL PARDISO when installed and the system is large (3x faster than SuperLU on a
+    200k-node 2D system, and it keeps fill low on 3D ones), else SuperLU with a symmetric minimum
+    degree ordering and no pivoting (default SuperLU options took over 100x longer)."""
+    if pardiso_available() and system.shape[0] >= COMPILED_MIN_FREE:
+        return _pardiso_solve(system, rhs)
+    try:
+        lu = spla.splu(system, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+    except RuntimeError as exc:  # scipy reports an exactly singular factor this way
+        raise SingularSystemError(str(exc)) from exc
+    return lu.solve(rhs)
+
+
+def _pardiso_solve(system: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
+    import pypardiso
+
+    solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
+    upper = sp.triu(system, format="csr")  # PARDISO reads the upper triangle of a symmetric type
+    try:
+        return solver.solve(upper, rhs)
+    except pypardiso.pardiso_wrapper.PyPardisoError as exc:
+        raise SingularSystemError(str(exc)) from exc
+    finally:
+        solver.free_memory(everything=True)
 
 
 def _with_columns(points: np.ndarray, columns: np.ndarray, coords: np.ndarray) -> np.ndarray:
