@@ -106,7 +106,8 @@ def progress(label: str, total: int | None, show: bool) -> Iterator[Callable[[in
     if not show:
         yield lambda done, move: None
         return
-    columns = [TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+    count = [TextColumn("{task.completed}/{task.total}")] if total is not None else []
+    columns = [TextColumn(label), BarColumn(), *count,
                TextColumn("max move {task.fields[move]:.3g}"), TimeElapsedColumn()]
     with Progress(*columns, console=stderr, transient=True) as bar:
         task = bar.add_task(label, total=total, move=0.0)
