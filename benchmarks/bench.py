@@ -31,6 +31,7 @@ from meshsmooth_cli.commands._common import load
 from meshsmooth_cli.smoothers import METHODS
 
 HERE = Path(__file__).resolve().parent
+SWEEPS = 10  # per timing of the sweeps: the renumbering in and out is shared by them
 SIZES = {"10k": 10_000, "100k": 100_000, "1M": 1_000_000}
 
 
@@ -208,7 +209,6 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
     read = best(lambda: load(str(path), True), 2)
     em, orientation = load(str(path), True)
     n_el = len(em.elements)
-    dims = 2 if kind == "quad" else 3
     rows = []
     quality_s = best(lambda: report.quality_blocks(
         [quality.element_metrics(em.points, em.elements, em.kind, orientation)], 10), 3)
@@ -220,9 +220,8 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
         prepared = smoothing.setup(em.points, em.elements, em.kind, em.constrained, method)
         op = prepared.operator
         n_free = len(op.free)
-        sweeps = 10
         smoothing.smooth(prepared, em.points, 1)  # compile or load the cached kernel first
-        sweep_s = best(lambda p=prepared: smoothing.smooth(p, em.points, sweeps), 3) / sweeps
+        sweep_s = best(lambda p=prepared: smoothing.smooth(p, em.points, SWEEPS), 3) / SWEEPS
         coords = np.ascontiguousarray(em.points[:, op.columns])
         numpy_op = driver.Operator(op.matrix, op.free, op.columns)
         numpy_s = best(lambda o=numpy_op, c=coords: driver.colour_sweep(o, c.copy()), 2)

@@ -13,7 +13,6 @@ import scipy.sparse as sp
 
 from .cells import ElementKind
 
-
 # An odd 64-bit constant that mixes two sorted-node keys of a quad face into one sort key.
 _MIX = np.uint64(0x9E3779B97F4A7C15)
 
@@ -33,8 +32,9 @@ def _facet_groups(rows: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarr
     """Group the rows of ``rows`` that hold the same nodes (in any order inside a row).
 
     Returns (order, starts): ``rows[order]`` puts equal facets next to each other and ``starts``
-    marks the first row of every group in that order. One sort of int64 keys: exact pair keys ``a * n + b`` for edges; for quad
-    faces a mixed key of two such pairs, checked for collisions (then an exact lexsort is used).
+    marks the first row of every group in that order. One sort of int64 keys: exact pair keys
+    ``a * n + b`` for edges; for quad faces a mixed key of two such pairs, checked for collisions
+    (then an exact lexsort is used).
     """
     cols = _sorted_columns(rows)
     n = np.int64(n_points)
