@@ -203,3 +203,19 @@ def test_colour_classes_are_independent_and_cover_the_free_nodes():
         block = coupling[nodes][:, nodes].toarray()
         np.fill_diagonal(block, 0)
         assert not block.any()
+
+
+@pytest.mark.parametrize("method", ["laplace", "parallelogram"])
+def test_compiled_sweep_is_chosen_by_size_and_stores_integer_coefficients(method, monkeypatch):
+    from meshsmooth_cli import driver
+
+    points, hexes = perturbed_box(5)
+    constrained = np.zeros(len(points), bool)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 28)  # this box has 27 free nodes
+    assert setup(points, hexes, HEXAHEDRON, constrained, method).operator.compiled is None
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 27)
+    rows = setup(points, hexes, HEXAHEDRON, constrained, method).operator.compiled
+    assert rows is not None and rows.coef.dtype == np.int8
+    free = np.flatnonzero(free_nodes(hexes, HEXAHEDRON, constrained)[0])
+    assert sorted(rows.order[:27].tolist()) == free.tolist()  # free nodes first, renumbered
+    assert sorted(rows.order.tolist()) == list(range(len(points)))
