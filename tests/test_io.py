@@ -3,13 +3,15 @@ atomic writes, and property tests of reading and smoothing random small meshes."
 
 from __future__ import annotations
 
+import json
+
 import meshio
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from meshsmooth_cli import meshfile
+from meshsmooth_cli import grids, meshfile
 from meshsmooth_cli.cells import QUAD
 from meshsmooth_cli.smoothing import free_nodes
 
@@ -183,3 +185,16 @@ def test_reading_and_smoothing_random_meshes(run, tmp_path_factory, nx, ny, seed
     assert np.isfinite(smoothed).all()
     free, _ = free_nodes(quads, QUAD, np.zeros(len(points), bool))
     assert np.array_equal(smoothed[~free], points[~free])  # boundary fixed, bit for bit
+
+
+def test_binary_legacy_vtk_without_final_newline_reads(run, tmp_path):
+    """Gmsh writes binary legacy VTK files that end right after the last array."""
+    points, quads = grids.rectangle(5, 4)
+    path = tmp_path / "gmsh_style.vtk"
+    meshio.write(path, meshio.Mesh(points, [("quad", quads)],
+                                   cell_data={"CellEntityIds": [np.arange(12, dtype=np.int32)]}),
+                 binary=True)
+    path.write_bytes(path.read_bytes().rstrip(b"\n"))
+    code, out, err = run("quality", path, "--json")
+    assert code == 0, err
+    assert json.loads(out)["elements"] == {"quad": 12}

@@ -89,7 +89,10 @@ def _clean(data: bytes, fmt: str) -> bytes:
         data = gmsh.parametric_22_to_plain(data)
     elif fmt == "vtu":
         data = vtk.raw_to_inline(vtk.unpad_offsets(data))
-    elif fmt in ("abaqus",) or (fmt == "vtk" and not _is_binary(data.replace(b"\r", b""), fmt)):
+    elif fmt == "vtk" and _is_binary(data.replace(b"\r", b""), fmt):
+        # Gmsh ends binary legacy files right after the last array; meshio wants a newline there
+        data = data if data.endswith(b"\n") else data + b"\n"
+    elif fmt in ("abaqus", "vtk"):
         data = data.replace(b"\r\n", b"\n")
     return data
 
@@ -109,8 +112,8 @@ def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[s
                     vtk.reading_fixes(), gmsh.reading_fixes():
                 mesh = meshio.read(clean, file_format=fmt)
         except SystemExit:  # meshio exits by itself on some errors
-            raise MeshFileError(f"{path}: cannot read as {fmt}: "
-                                f"{_last_line(captured.getvalue()) or 'not a valid file'}") from None
+            said = _last_line(captured.getvalue()).replace(str(clean), path.name)
+            raise MeshFileError(f"{path}: cannot read as {fmt}: {said or 'not a valid file'}") from None
         except MeshFileError as exc:
             raise MeshFileError(f"{path}: cannot read: {exc}") from None
         except Exception as exc:  # any parser failure of meshio is a failure to read the file
