@@ -1,0 +1,259 @@
+"""Verdict's quadrilateral metrics, each one vectorised function over ``(n, 4, 3)`` node arrays.
+
+Definitions, guards and node order follow Verdict (``V_QuadMetric.cpp``, the library behind
+ParaView/VTK's ``vtkMeshQuality``), so the values equal what ParaView shows. Verdict's conventions
+that matter here:
+
+- the corner areas are measured along the element's own unit centre normal (the cross product of
+  its two principal axes), so a clockwise quad scores like its counter-clockwise mirror image;
+- a *collapsed* quad (node 3 equal to node 2, bit for bit) is handed to the triangle metric
+  (nodes 0, 1, 2) by ``jacobian``, ``scaled_jacobian``, ``condition``, ``min_angle`` and
+  ``max_angle``;
+- lengths and areas below ``DBL_MIN`` count as zero, results are clamped to +-``DBL_MAX``, and
+  the degenerate cases get Verdict's fixed values (listed in each docstring).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Verdict's thresholds: what counts as zero, what stands for "infinite".
+DBL_MIN = 1e-30
+DBL_MAX = 1e30
+# Measured on VTK 9.7: its Verdict takes a centre normal shorter than this as zero (so a quad
+# with an area below about 1e-15 gets zero corner areas), and gives a quad with a corner of zero
+# normal a warpage of this value.
+CENTRE_NORMAL_MIN = 20 * np.finfo(float).eps
+WARPAGE_DEGENERATE = 10 * np.finfo(float).eps
+# ... and treats edges up to this length as zero in the angle metrics.
+ANGLE_EDGE_MIN = 10 * np.finfo(float).eps
+SQRT3 = np.sqrt(3.0)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a * b).sum(axis=-1)
+
+
+def _norm(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(_dot(a, a))
+
+
+def clamp(values: np.ndarray) -> np.ndarray:
+    """Verdict's final clamp to [-DBL_MAX, DBL_MAX]; like its ``fmax`` a NaN becomes -DBL_MAX."""
+    with np.errstate(invalid="ignore"):
+        return np.where(values > 0, np.fmin(values, DBL_MAX), np.fmax(values, -DBL_MAX))
+
+
+def normalized(vectors: np.ndarray, shortest: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors and lengths as Verdict's ``normalize``: a vector not longer than ``shortest``
+    stays as it is (zero) and reports length 0."""
+    length = _norm(vectors)
+    ok = length > shortest
+    unit = np.where(ok[..., None], vectors / np.where(ok, length, 1.0)[..., None], 0.0)
+    return unit, np.where(ok, length, 0.0)
+
+
+def edges(xyz: np.ndarray) -> np.ndarray:
+    """The four edge vectors ``x_{k+1} - x_k``, shape (n, 4, 3)."""
+    return np.roll(xyz, -1, axis=1) - xyz
+
+
+def principal_axes(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two principal axes ``x1 + x2 - x0 - x3`` and ``x2 + x3 - x0 - x1``."""
+    p = xyz
+    return p[:, 1] + p[:, 2] - p[:, 0] - p[:, 3], p[:, 2] + p[:, 3] - p[:, 0] - p[:, 1]
+
+
+def corner_normals(xyz: np.ndarray) -> np.ndarray:
+    """Corner cross products ``e_{k-1} x e_k`` (the corner at node k), shape (n, 4, 3)."""
+    e = edges(xyz)
+    return np.cross(np.roll(e, 1, axis=1), e)
+
+
+def centre_normal(xyz: np.ndarray) -> np.ndarray:
+    """Verdict's unit centre normal: the normalised cross product of the principal axes."""
+    a0, a1 = principal_axes(xyz)
+    return normalized(np.cross(a0, a1), CENTRE_NORMAL_MIN)[0]
+
+
+def signed_corner_areas(xyz: np.ndarray) -> np.ndarray:
+    """The corner cross products along the unit centre normal (twice the corner triangle areas)."""
+    return _dot(corner_normals(xyz), centre_normal(xyz)[:, None, :])
+
+
+def is_collapsed(xyz: np.ndarray) -> np.ndarray:
+    """Verdict's collapsed quad: node 3 equals node 2 exactly."""
+    return (xyz[:, 3] == xyz[:, 2]).all(axis=1)
+
+
+def _with_triangle(xyz: np.ndarray, quad_values: np.ndarray, triangle_metric) -> np.ndarray:
+    collapsed = is_collapsed(xyz)
+    if collapsed.any():
+        quad_values = quad_values.copy()
+        quad_values[collapsed] = triangle_metric(xyz[collapsed, :3])
+    return quad_values
+
+
+def jacobian(xyz: np.ndarray) -> np.ndarray:
+    """Smallest signed corner area (Verdict ``quad_jacobian``). Acceptable [0, DBL_MAX], range
+    [-DBL_MAX, DBL_MAX], 1 for a unit square; a collapsed quad gets twice its triangle's area."""
+    values = clamp(signed_corner_areas(xyz).min(axis=1))
+    return _with_triangle(xyz, values, lambda t: clamp(_norm(np.cross(t[:, 1] - t[:, 0],
+                                                                      t[:, 2] - t[:, 0]))))
+
+
+def scaled_jacobian(xyz: np.ndarray) -> np.ndarray:
+    """Smallest corner area over the product of the corner's two edge lengths (Verdict
+    ``quad_scaled_jacobian``). Acceptable [0.3, 1], range [-1, 1], 1 for a rectangle; 0 if an edge
+    has zero length; a collapsed quad gets the triangle scaled Jacobian."""
+    lengths = _norm(edges(xyz))
+    products = lengths * np.roll(lengths, 1, axis=1)  # corner k: edges k and k-1
+    degenerate = (lengths < DBL_MIN).any(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = signed_corner_areas(xyz) / np.where(degenerate[:, None], 1.0, products)
+    values = np.where(degenerate, 0.0, clamp(np.fmin.reduce(ratios, axis=1)))
+    return _with_triangle(xyz, values, triangle_scaled_jacobian)
+
+
+def skew(xyz: np.ndarray) -> np.ndarray:
+    """``|cos|`` of the angle between the unit principal axes (Verdict ``quad_skew``). Acceptable
+    [0, 0.5], range [0, 1], 0 for a rectangle; 0 when an axis has zero length."""
+    (u0, l0), (u1, l1) = (normalized(a) for a in principal_axes(xyz))
+    degenerate = (l0 < DBL_MIN) | (l1 < DBL_MIN)
+    return np.where(degenerate, 0.0, np.minimum(np.abs(_dot(u0, u1)), DBL_MAX))
+
+
+def taper(xyz: np.ndarray) -> np.ndarray:
+    """Length of the cross derivative ``x0 - x1 + x2 - x3`` over the shorter principal axis
+    (Verdict ``quad_taper``). Acceptable [0, 0.7], range [0, DBL_MAX], 0 for a parallelogram;
+    DBL_MAX when an axis has zero length."""
+    p = xyz
+    cross = _norm(p[:, 0] + p[:, 2] - p[:, 1] - p[:, 3])
+    shortest = np.minimum(*(_norm(a) for a in principal_axes(xyz)))
+    degenerate = shortest < DBL_MIN
+    with np.errstate(divide="ignore", invalid="ignore"):
+        values = np.minimum(cross / np.where(degenerate, 1.0, shortest), DBL_MAX)
+    return np.where(degenerate, DBL_MAX, values)
+
+
+def aspect_ratio(xyz: np.ndarray) -> np.ndarray:
+    """Longest edge times the perimeter over the sum of the corner areas, i.e. over four times
+    the area (Verdict ``quad_aspect_ratio``). Acceptable [1, 1.3], range [1, DBL_MAX], 1 for a
+    square; Verdict has no guard: a zero area gives DBL_MAX, 0/0 gives NaN."""
+    lengths = _norm(edges(xyz))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        values = lengths.max(axis=1) * lengths.sum(axis=1) / signed_corner_areas(xyz).sum(axis=1)
+    return clamp(values)
+
+
+def condition(xyz: np.ndarray) -> np.ndarray:
+    """Largest corner condition number ``(|a|^2 + |b|^2) / (2 area)`` of the four corners
+    (Verdict ``quad_condition``). Acceptable [1, 4], range [1, DBL_MAX], 1 for a square; DBL_MAX
+    when a corner area is below DBL_MIN; a collapsed quad gets the triangle condition."""
+    e = edges(xyz)
+    squares = _dot(e, e)
+    numerators = squares + np.roll(squares, 1, axis=1)  # corner k: edges k and k-1
+    areas = signed_corner_areas(xyz)
+    degenerate = (areas < DBL_MIN).any(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        worst = (numerators / np.where(areas < DBL_MIN, 1.0, areas)).max(axis=1)
+    values = np.where(degenerate | (worst >= DBL_MAX), DBL_MAX, worst / 2.0)
+    return _with_triangle(xyz, values, triangle_condition)
+
+
+def _corner_angles(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The four interior angles in degrees (NaN where rounding pushes the cosine past 1) and a
+    mask of quads with an edge of zero length."""
+    e = edges(xyz)
+    lengths = _norm(e)
+    degenerate = (lengths <= ANGLE_EDGE_MIN).any(axis=1)
+    nxt = np.roll(e, -1, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cosine = -_dot(e, nxt) / (lengths * np.roll(lengths, -1, axis=1))
+        angles = np.degrees(np.arccos(cosine))
+    return angles, degenerate
+
+
+def min_angle(xyz: np.ndarray) -> np.ndarray:
+    """Smallest interior angle in degrees (Verdict ``quad_minimum_angle``). Acceptable [45, 90],
+    range [0, 90] for convex quads; 360 when an edge has zero length; a collapsed quad gets the
+    triangle's smallest angle."""
+    angles, degenerate = _corner_angles(xyz)
+    values = np.where(degenerate, 360.0, np.fmin.reduce(angles, axis=1))
+    return _with_triangle(xyz, clamp(values), lambda t: triangle_angle(t, smallest=True))
+
+
+def max_angle(xyz: np.ndarray) -> np.ndarray:
+    """Largest interior angle in degrees (Verdict ``quad_maximum_angle``); when a corner area is
+    negative (a non-convex or inverted quad), ``360 - largest``. Acceptable [90, 135], range
+    [90, 360]; 0 when an edge has zero length; a collapsed quad gets the triangle's largest
+    angle."""
+    angles, degenerate = _corner_angles(xyz)
+    largest = np.fmax.reduce(angles, axis=1)
+    largest = np.where((signed_corner_areas(xyz) < 0).any(axis=1), 360.0 - largest, largest)
+    values = np.where(degenerate, 0.0, largest)
+    return _with_triangle(xyz, clamp(values), lambda t: triangle_angle(t, smallest=False))
+
+
+def warpage(xyz: np.ndarray) -> np.ndarray:
+    """Cube of the smaller cosine between the unit normals of opposite corners (Verdict
+    ``quad_warpage``). Range [-1, 1], 1 for a planar convex quad (Verdict's own name for a
+    measure where 1 is best); a corner without a normal gives 2.2e-15 (Verdict's guard value)."""
+    units, lengths = normalized(corner_normals(xyz))
+    degenerate = (lengths < DBL_MIN).any(axis=1)
+    cosines = np.fmin(_dot(units[:, 0], units[:, 2]), _dot(units[:, 1], units[:, 3]))
+    return np.where(degenerate, WARPAGE_DEGENERATE, clamp(cosines**3))
+
+
+def area(xyz: np.ndarray) -> np.ndarray:
+    """Area: the mean signed corner area along the centre normal (Verdict ``quad_area``), exact
+    for a planar quad. Range [-DBL_MAX, DBL_MAX], a length squared."""
+    return clamp(0.25 * signed_corner_areas(xyz).sum(axis=1))
+
+
+def triangle_scaled_jacobian(tri: np.ndarray) -> np.ndarray:
+    """Verdict ``tri_scaled_jacobian``: ``2 / sqrt(3)`` times twice the area over the largest
+    product of two edge lengths, 1 for an equilateral triangle; 0 for a point."""
+    a, b, c = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], tri[:, 2] - tri[:, 1]
+    la, lb, lc = _norm(a), _norm(b), _norm(c)
+    largest = np.maximum(la * lb, np.maximum(lb * lc, la * lc))
+    twice_area = _norm(np.cross(b - a, c - a))
+    degenerate = largest < DBL_MIN
+    values = twice_area * (2.0 / SQRT3) / np.where(degenerate, 1.0, largest)
+    return np.where(degenerate, 0.0, clamp(values))
+
+
+def triangle_condition(tri: np.ndarray) -> np.ndarray:
+    """Verdict ``tri_condition``: ``(|a|^2 + |b|^2 - a.b) / (sqrt(3) |a x b|)``, 1 for an
+    equilateral triangle; DBL_MAX for a zero area."""
+    a, b = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    twice_area = _norm(np.cross(a, b))
+    degenerate = twice_area == 0.0
+    values = (_dot(a, a) + _dot(b, b) - _dot(a, b)) / (np.where(degenerate, 1.0, twice_area) * SQRT3)
+    return np.where(degenerate, DBL_MAX, np.minimum(values, DBL_MAX))
+
+
+def triangle_angle(tri: np.ndarray, smallest: bool) -> np.ndarray:
+    """Verdict ``tri_minimum_angle`` / ``tri_maximum_angle``: the angle (degrees) opposite the
+    shortest / longest side; 0 when a side has zero length."""
+    s0, s1, s2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 2] - tri[:, 0]
+    squares = np.stack([_dot(s0, s0), _dot(s1, s1), _dot(s2, s2)], axis=1)
+    # Verdict scans sides 0, 1, 2 and switches only on a strict improvement
+    pick = np.zeros(len(tri), dtype=int)
+    better = np.less if smallest else np.greater
+    for k in (1, 2):
+        pick = np.where(better(squares[:, k], squares[np.arange(len(tri)), pick]), k, pick)
+    # the angle opposite side 0 is between s2 and s1, opposite 1 between s0 and s2, 2: s0 and -s1
+    first = np.where((pick == 0)[:, None], s2, s0)
+    second = np.where((pick == 0)[:, None], s1, np.where((pick == 1)[:, None], s2, -s1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cosine = np.clip(_dot(first, second) / (_norm(first) * _norm(second)), -1.0, 1.0)
+        angles = np.degrees(np.arccos(cosine))
+    return np.where((squares == 0.0).any(axis=1), 0.0, clamp(angles))
+
+
+METRICS = {
+    "scaled_jacobian": scaled_jacobian, "jacobian": jacobian, "skew": skew, "taper": taper,
+    "aspect_ratio": aspect_ratio, "condition": condition, "min_angle": min_angle,
+    "max_angle": max_angle, "warpage": warpage, "area": area,
+}
