@@ -1,6 +1,10 @@
 """Per-element quality metrics, each one vectorised function over ``(n_elements, n_nodes, 3)``.
 
-Node order and corner tables are in ``cells.py``. Every function returns one value per element.
+This module holds the mesh-level pieces (orientation, corner Jacobians, ``inverted``, the paper's
+``Q`` and our ``q``) and ``element_metrics``, which computes every metric of a mesh. Verdict's
+metrics live in ``quad_metrics.py`` and ``hex_metrics.py``, exact hex validity in
+``hex_validity.py``. Node order and corner tables are in ``cells.py``. Every function returns one
+value per element.
 """
 
 from __future__ import annotations
@@ -9,10 +13,46 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import hex_metrics, hex_validity, quad_metrics
 from .cells import HEXAHEDRON, QUAD, ElementKind
+from .quad_metrics import DBL_MIN
 
-# Verdict's guard for lengths and areas that count as zero.
-DBL_MIN = 1e-30
+CHUNK = 65536  # elements per chunk of element_metrics: keeps the temporaries in cache
+
+
+@dataclass(frozen=True)
+class Metric:
+    """What a report needs to know about one metric."""
+
+    name: str
+    histogram: tuple[float, float] | None  # fixed histogram range; None: the data's range
+    bad_end: str  # "low" or "high": which end of the range is bad (for --worst and check)
+
+
+# Every metric of the report, in report order; the README's metric table lists the same.
+METRICS: dict[str, Metric] = {m.name: m for m in (
+    Metric("Q", None, "high"),
+    Metric("q", (0.0, 1.0), "high"),
+    Metric("scaled_jacobian", (-1.0, 1.0), "low"),
+    Metric("jacobian", None, "low"),
+    Metric("skew", (0.0, 1.0), "high"),
+    Metric("taper", (0.0, 1.0), "high"),
+    Metric("aspect_ratio", (1.0, 4.0), "high"),
+    Metric("condition", (1.0, 8.0), "high"),
+    Metric("shape", (0.0, 1.0), "low"),
+    Metric("min_angle", (0.0, 90.0), "low"),
+    Metric("max_angle", (90.0, 180.0), "high"),
+    Metric("warpage", (0.0, 1.0), "low"),
+    Metric("area", None, "low"),
+    Metric("volume", None, "low"),
+)}
+VERDICT_METRICS = {QUAD.name: quad_metrics.METRICS, HEXAHEDRON.name: hex_metrics.METRICS}
+FLAGS = ("inverted", "invalid")  # per-element booleans; the report counts them
+
+
+def metric_names(kind: ElementKind) -> list[str]:
+    """The value metrics of ``kind``, in report order."""
+    return [name for name in METRICS if name in ("Q", "q") or name in VERDICT_METRICS[kind.name]]
 
 
 @dataclass(frozen=True)
@@ -65,17 +105,14 @@ def quad_corner_jacobians(xyz: np.ndarray, normal: np.ndarray | None) -> np.ndar
     c = QUAD.corners
     cross = np.cross(xyz[:, c[:, 1]] - xyz[:, c[:, 0]], xyz[:, c[:, 2]] - xyz[:, c[:, 0]])
     if normal is None:
-        normal_per = _quad_centre_normal(xyz)[:, np.newaxis, :]
+        normal_per = quad_metrics.centre_normal(xyz)[:, np.newaxis, :]
         return (cross * normal_per).sum(axis=2)
     return cross @ normal
 
 
 def hex_corner_jacobians(xyz: np.ndarray) -> np.ndarray:
     """The 8 corner determinants ``det[e1, e2, e3]``, right-handed edges at each corner (n, 8)."""
-    c = HEXAHEDRON.corners
-    base = xyz[:, c[:, 0]]
-    e1, e2, e3 = (xyz[:, c[:, k]] - base for k in (1, 2, 3))
-    return (e1 * np.cross(e2, e3)).sum(axis=2)
+    return hex_metrics.corner_jacobians(xyz)
 
 
 def inverted(corner_jacobians: np.ndarray) -> np.ndarray:
@@ -109,62 +146,24 @@ def parallelogram_ratio(xyz: np.ndarray, kind: ElementKind) -> np.ndarray:
     return np.clip(ratio, 0.0, 1.0).mean(axis=1)
 
 
-def quad_scaled_jacobian(xyz: np.ndarray) -> np.ndarray:
-    """Verdict's quad scaled Jacobian: the smallest corner area, measured along the element's centre
-    normal, over the product of the two edge lengths at that corner. Range [-1, 1], 1 for a
-    rectangle; 0 when an edge has zero length (Verdict's guard)."""
-    c = QUAD.corners
-    e_next = xyz[:, c[:, 1]] - xyz[:, c[:, 0]]
-    e_prev = xyz[:, c[:, 2]] - xyz[:, c[:, 0]]
-    areas = (np.cross(e_next, e_prev) * _quad_centre_normal(xyz)[:, np.newaxis, :]).sum(axis=2)
-    lengths = np.linalg.norm(e_next, axis=2) * np.linalg.norm(e_prev, axis=2)
-    degenerate = (np.linalg.norm(e_next, axis=2) < DBL_MIN).any(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        values = np.min(areas / np.where(lengths > 0, lengths, 1.0), axis=1)
-    return np.where(degenerate, 0.0, values)
-
-
-def hex_scaled_jacobian(xyz: np.ndarray) -> np.ndarray:
-    """Verdict's hex scaled Jacobian: the smallest determinant of unit edge vectors over the eight
-    corners and of the unit principal axes at the centre. Range [-1, 1], 1 for a box; 0 when an
-    edge or axis has zero length (Verdict's guard)."""
-    c = HEXAHEDRON.corners
-    base = xyz[:, c[:, 0]]
-    edges = np.stack([xyz[:, c[:, k]] - base for k in (1, 2, 3)], axis=2)  # (n, 8, 3, 3)
-    axes = _hex_principal_axes(xyz)[:, np.newaxis]  # (n, 1, 3, 3)
-    vectors = np.concatenate([edges, axes], axis=1)  # (n, 9, 3, 3)
-    lengths = np.linalg.norm(vectors, axis=3)
-    degenerate = (lengths < DBL_MIN).any(axis=(1, 2))
-    unit = vectors / np.where(lengths > 0, lengths, 1.0)[..., np.newaxis]
-    dets = (unit[:, :, 0] * np.cross(unit[:, :, 1], unit[:, :, 2])).sum(axis=2)
-    return np.where(degenerate, 0.0, dets.min(axis=1))
-
-
-def _quad_centre_normal(xyz: np.ndarray) -> np.ndarray:
-    """Verdict's unit centre normal: the cross product of the two principal axes."""
-    axis0 = xyz[:, 1] + xyz[:, 2] - xyz[:, 0] - xyz[:, 3]
-    axis1 = xyz[:, 2] + xyz[:, 3] - xyz[:, 0] - xyz[:, 1]
-    normal = np.cross(axis0, axis1)
-    length = np.linalg.norm(normal, axis=1, keepdims=True)
-    return normal / np.where(length > DBL_MIN, length, 1.0)
-
-
-def _hex_principal_axes(xyz: np.ndarray) -> np.ndarray:
-    """The three principal axes (xi, eta, zeta) at the hex centre, shape (n, 3, 3)."""
-    p = xyz
-    xi = (p[:, 1] + p[:, 2] + p[:, 5] + p[:, 6]) - (p[:, 0] + p[:, 3] + p[:, 4] + p[:, 7])
-    eta = (p[:, 2] + p[:, 3] + p[:, 6] + p[:, 7]) - (p[:, 0] + p[:, 1] + p[:, 4] + p[:, 5])
-    zeta = (p[:, 4] + p[:, 5] + p[:, 6] + p[:, 7]) - (p[:, 0] + p[:, 1] + p[:, 2] + p[:, 3])
-    return np.stack([xi, eta, zeta], axis=1)
+# Verdict's scaled Jacobians under the names the foundation exported.
+quad_scaled_jacobian = quad_metrics.scaled_jacobian
+hex_scaled_jacobian = hex_metrics.scaled_jacobian
 
 
 def element_metrics(
     points: np.ndarray, elements: np.ndarray, kind: ElementKind, orientation: Orientation | None
 ) -> dict[str, np.ndarray]:
-    """All metrics of the foundation report for every element, computed in chunks to stay in cache."""
+    """Every metric of every element: the flags ``inverted`` and ``invalid`` (bool) and the values
+    of ``metric_names(kind)`` (float), computed in chunks to stay in cache.
+
+    ``inverted``: a corner Jacobian <= 0 (quad corners along the mesh's normal, see
+    ``quad_corner_jacobians``); ``invalid``: the Jacobian determinant is <= 0 somewhere in the
+    element, which the corners decide for a bilinear quad and ``hex_validity`` decides for a hex.
+    """
     chunks = [
-        _chunk_metrics(points[elements[s : s + 65536]], kind, orientation)
-        for s in range(0, max(len(elements), 1), 65536)
+        _chunk_metrics(points[elements[s : s + CHUNK]], kind, orientation)
+        for s in range(0, max(len(elements), 1), CHUNK)
     ]
     return {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
 
@@ -173,14 +172,17 @@ def _chunk_metrics(
     xyz: np.ndarray, kind: ElementKind, orientation: Orientation | None
 ) -> dict[str, np.ndarray]:
     if kind is QUAD:
-        jac = quad_corner_jacobians(xyz, orientation.normal if orientation else None)
-        sj = quad_scaled_jacobian(xyz)
+        flags = inverted(quad_corner_jacobians(xyz, orientation.normal if orientation else None))
+        bad = flags
     else:
-        jac = hex_corner_jacobians(xyz)
-        sj = hex_scaled_jacobian(xyz)
-    return {
-        "inverted": inverted(jac),
-        "Q": parallelogram_measure(xyz, kind),
-        "q": parallelogram_ratio(xyz, kind),
-        "scaled_jacobian": sj,
-    }
+        flags = inverted(hex_corner_jacobians(xyz))
+        bad = flags | hex_validity.invalid(xyz)
+    functions = {"Q": lambda x: parallelogram_measure(x, kind),
+                 "q": lambda x: parallelogram_ratio(x, kind)} | VERDICT_METRICS[kind.name]
+    return {"inverted": flags, "invalid": bad} | {
+        name: functions[name](xyz) for name in metric_names(kind)}
+
+
+def cell_fields(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The per-element arrays for a viewer: every metric as float64, flags as 0 / 1."""
+    return {name: np.asarray(values, dtype=np.float64) for name, values in metrics.items()}

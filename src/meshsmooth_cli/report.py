@@ -1,7 +1,8 @@
 """Quality reports: JSON-ready dictionaries from metric arrays, and rich tables for people.
 
 The JSON contract (README, "JSON schema") is built here and nowhere else:
-``QUALITY = {"inverted": int, "Q": STATS, "q": STATS, "scaled_jacobian": STATS, ...}`` and
+``QUALITY = {"inverted": int, "invalid": int, "Q": STATS, "q": STATS, "scaled_jacobian": STATS,
+...one STATS per metric of the element kind}`` and
 ``STATS = {"min", "mean", "max", "histogram": {"edges": [k+1], "counts": [k]}}``.
 """
 
@@ -12,19 +13,25 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from rich.table import Table
 
+from .quality import FLAGS, METRICS
+
 # Metrics with a bounded range get fixed histogram edges, so two reports compare bin by bin.
-FIXED_RANGES: dict[str, tuple[float, float]] = {"q": (0.0, 1.0), "scaled_jacobian": (-1.0, 1.0)}
-STATS_METRICS = ("Q", "q", "scaled_jacobian")
+FIXED_RANGES: dict[str, tuple[float, float]] = {
+    m.name: m.histogram for m in METRICS.values() if m.histogram is not None}
+STATS_METRICS = ("Q", "q", "scaled_jacobian")  # the foundation's three, in every report
 BARS = " ▁▂▃▄▅▆▇█"
 
 
 def histogram_edges(name: str, samples: Sequence[np.ndarray], bins: int) -> np.ndarray:
-    """Bin edges of one metric: its fixed range, or [0, largest value seen] for ``Q``."""
+    """Bin edges of one metric: its fixed range, or for a dimensional metric (``Q``, ``jacobian``,
+    ``area``, ``volume``) [min(0, smallest), largest] of the values seen in all ``samples``."""
     if name in FIXED_RANGES:
         low, high = FIXED_RANGES[name]
     else:
-        values = [s for s in samples if len(s)]
-        low = 0.0
+        values = [s[np.isfinite(s)] for s in samples]
+        values = [v for v in values if len(v)]
+        low = min((float(v.min()) for v in values), default=0.0)
+        low = min(low, 0.0)
         high = max((float(v.max()) for v in values), default=0.0)
         if high <= low:
             high = low + 1.0
@@ -32,7 +39,9 @@ def histogram_edges(name: str, samples: Sequence[np.ndarray], bins: int) -> np.n
 
 
 def stats(values: np.ndarray, edges: np.ndarray) -> dict:
-    """min/mean/max and the histogram of one metric (values outside the edges go to the end bins)."""
+    """min/mean/max and the histogram of one metric (values outside the edges go to the end bins;
+    NaN, which Verdict's clamps leave out, is left out here too)."""
+    values = values[~np.isnan(values)]
     counts, _ = np.histogram(np.clip(values, edges[0], edges[-1]), bins=edges)
     empty = len(values) == 0
     return {
@@ -46,15 +55,29 @@ def stats(values: np.ndarray, edges: np.ndarray) -> dict:
 def quality_blocks(
     metric_sets: Sequence[Mapping[str, np.ndarray]], bins: int
 ) -> list[dict]:
-    """One QUALITY block per metric set, with shared histogram edges across the sets."""
-    edges = {
-        name: histogram_edges(name, [m[name] for m in metric_sets], bins) for name in STATS_METRICS
-    }
+    """One QUALITY block per metric set (all of one element kind), with shared histogram edges
+    across the sets: the flags counted, every other metric as STATS."""
+    names = [name for name in metric_sets[0] if name not in FLAGS]
+    edges = {name: histogram_edges(name, [m[name] for m in metric_sets], bins) for name in names}
     return [
-        {"inverted": int(np.count_nonzero(m["inverted"]))}
-        | {name: stats(m[name], edges[name]) for name in STATS_METRICS}
+        {flag: int(np.count_nonzero(m[flag])) for flag in FLAGS if flag in m}
+        | {name: stats(m[name], edges[name]) for name in names}
         for m in metric_sets
     ]
+
+
+def worst_elements(metrics: Mapping[str, np.ndarray], elements: np.ndarray, by: str, count: int,
+                   among: np.ndarray | None = None) -> list[dict]:
+    """The ``count`` worst elements by metric ``by`` (optionally only those in the mask
+    ``among``): index in the file's element order, node indices, and their key metrics."""
+    values = metrics[by]
+    candidates = np.flatnonzero(among) if among is not None else np.arange(len(values))
+    key = values[candidates] if METRICS[by].bad_end == "low" else -values[candidates]
+    order = candidates[np.argsort(np.nan_to_num(key, nan=np.inf), kind="stable")[:count]]
+    shown = dict.fromkeys([by, "scaled_jacobian"])
+    return [{"element": int(i), "nodes": [int(n) for n in elements[i]]}
+            | {flag: bool(metrics[flag][i]) for flag in FLAGS}
+            | {name: float(metrics[name][i]) for name in shown} for i in order]
 
 
 def sparkline(counts: Sequence[int]) -> str:
@@ -75,10 +98,12 @@ def quality_table(title: str, blocks: Mapping[str, dict], summary: Mapping[str, 
     for header in ("metric", "", "min", "mean", "max"):
         table.add_column(header, justify="left" if header in ("metric", "") else "right")
     table.add_column("histogram", no_wrap=True)
-    for label, block in blocks.items():
-        table.add_row("inverted" if label == next(iter(blocks)) else "", label,
-                      str(block["inverted"]), "", "", "", end_section=label == list(blocks)[-1])
-    for name in STATS_METRICS:
+    first = next(iter(blocks.values()))
+    for flag in (f for f in FLAGS if f in first):
+        for i, (label, block) in enumerate(blocks.items()):
+            table.add_row(flag if i == 0 else "", label, str(block[flag]), "", "", "",
+                          end_section=i == len(blocks) - 1)
+    for name in (n for n in first if n not in FLAGS):
         for i, (label, block) in enumerate(blocks.items()):
             s = block[name]
             table.add_row(name if i == 0 else "", label, _fmt(s["min"]), _fmt(s["mean"]),
