@@ -1,7 +1,8 @@
 """The ``meshsmooth`` command line: the click group, its subcommands, and the exit codes.
 
-Exit codes: 0 success; 2 usage error or an input that cannot be read or has nothing to smooth (one
-line on stderr, no output file); 3 an internal error (set MESHSMOOTH_DEBUG=1 for the traceback).
+Exit codes: 0 success; 1 ``check`` found a threshold that fails; 2 usage error or an input that
+cannot be read or has nothing to smooth (one line on stderr, no output file); 3 an internal error
+(set MESHSMOOTH_DEBUG=1 for the traceback).
 Each subcommand lives in ``commands/``; this module only maps failures to one line and a code.
 """
 
@@ -12,6 +13,7 @@ import sys
 
 import click
 
+from .commands import check as check_command
 from .commands import quality as quality_command
 from .commands import smooth as smooth_command
 from .commands._common import EXIT_INTERNAL, EXIT_USAGE, Failure
@@ -26,6 +28,7 @@ def cli() -> None:
 
 cli.add_command(smooth_command.smooth_command)
 cli.add_command(quality_command.quality_command)
+cli.add_command(check_command.check_command)
 
 
 def main(argv: list[str] | None = None) -> int:

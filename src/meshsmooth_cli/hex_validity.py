@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 MAX_DEPTH = 12
 MAX_CELLS = 4096  # undecided sub-cubes one element may keep per level
 

@@ -138,6 +138,34 @@ def with_points(mesh: meshio.Mesh, points: np.ndarray) -> meshio.Mesh:
     )
 
 
+# meshio formats that store per-cell arrays (the others drop them without a word)
+CELL_DATA_FORMATS = {"vtu", "vtk", "gmsh", "gmsh22", "xdmf"}
+
+
+def check_cell_data_format(path: str | os.PathLike, file_format: str | None = None) -> str:
+    """The meshio format of ``path``; fails if it cannot hold per-cell arrays."""
+    path = Path(path)
+    file_format = file_format or _format_from_extension(path)
+    if file_format not in CELL_DATA_FORMATS:
+        raise MeshFileError(f"{path}: the {file_format} format cannot store per-cell fields; "
+                            "write .vtu, .vtk or .msh")
+    return file_format
+
+
+def with_cell_data(mesh: meshio.Mesh, cell_type: str, fields: dict[str, np.ndarray],
+                   fill: float = np.nan) -> meshio.Mesh:
+    """A new meshio mesh with one cell array per field: the values, in file order, on the blocks
+    of ``cell_type``, ``fill`` on every other block. Arrays of the same name are replaced."""
+    sizes = [len(b.data) if b.type == cell_type else 0 for b in mesh.cells]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    out = with_points(mesh, np.asarray(mesh.points))
+    for name, values in fields.items():
+        out.cell_data[name] = [
+            values[offsets[i] : offsets[i + 1]] if b.type == cell_type
+            else np.full(len(b.data), fill) for i, b in enumerate(mesh.cells)]
+    return out
+
+
 def gmsh_version(path: str | os.PathLike) -> tuple[str, bool] | None:
     """The (meshio format, binary) of a Gmsh file, read from its ``$MeshFormat`` header."""
     try:

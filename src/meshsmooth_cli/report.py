@@ -111,3 +111,18 @@ def quality_table(title: str, blocks: Mapping[str, dict], summary: Mapping[str, 
                           end_section=i == len(blocks) - 1)
     table.caption = "\n".join(f"{k}: {v}" for k, v in summary.items())
     return table
+
+
+def worst_table(rows: Sequence[Mapping], title: str = "worst elements") -> Table:
+    """The rows of ``worst_elements``: element index, flags, metric values and node indices."""
+    table = Table(title=title, title_justify="left")
+    if not rows:
+        return table
+    keys = [k for k in rows[0] if k != "nodes"]
+    for key in [*keys, "nodes"]:
+        table.add_column(key, justify="left" if key == "nodes" else "right")
+    for row in rows:
+        cells = [_fmt(row[k]) if isinstance(row[k], float) else str(row[k]).lower()
+                 if isinstance(row[k], bool) else str(row[k]) for k in keys]
+        table.add_row(*cells, " ".join(str(n) for n in row["nodes"]))
+    return table

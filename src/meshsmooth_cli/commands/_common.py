@@ -9,11 +9,12 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import meshio
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .. import meshfile, quality
+from .. import meshfile, quality, report
 from ..cells import QUAD
 from ..meshfile import ElementMesh
 from ..smoothing import free_nodes
@@ -45,6 +46,31 @@ def warn(lines: list[str], quiet: bool) -> None:
 
 def metrics(em: ElementMesh, points: np.ndarray, orientation) -> dict[str, np.ndarray]:
     return quality.element_metrics(points, em.elements, em.kind, orientation)
+
+
+def mesh_report(path: str, em: ElementMesh, orientation, metric_arrays: dict, bins: int) -> dict:
+    """The ``quality --json`` report of one mesh: what it holds plus its QUALITY keys."""
+    (block,) = report.quality_blocks([metric_arrays], bins)
+    elements, others = element_counts(em)
+    data = {"input": path, "elements": elements, "other_cells": others, "nodes": node_counts(em)}
+    if orientation is not None:
+        data["orientation"] = orientation.sense
+    return data | block
+
+
+def with_fields(mesh: meshio.Mesh, em: ElementMesh, metric_arrays: dict, output_path: str,
+                file_format: str | None, binary: bool | None, quiet: bool
+                ) -> tuple[meshio.Mesh, bool | None]:
+    """``mesh`` with one cell array per metric (NaN on cells that are not elements), and the
+    ``binary`` flag to write it with: meshio's ASCII Gmsh writer cannot write cell arrays under
+    numpy 2 (it prints ``np.float64(...)``), so Gmsh files with fields are written binary."""
+    file_format = meshfile.check_cell_data_format(output_path, file_format)
+    if file_format.startswith("gmsh") and binary is False:
+        warn([f"{output_path}: written as binary Gmsh, the only Gmsh encoding meshio writes "
+              "cell fields in"], quiet)
+        binary = True
+    fields = quality.cell_fields(metric_arrays)
+    return meshfile.with_cell_data(mesh, em.kind.name, fields), binary
 
 
 def node_counts(em: ElementMesh) -> dict[str, int]:

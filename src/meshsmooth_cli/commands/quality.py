@@ -1,11 +1,23 @@
-"""``meshsmooth quality``: the quality report of a mesh file."""
+"""``meshsmooth quality``: the quality report of a mesh file, optionally its per-cell fields."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-from .. import report
-from ._common import dump_json, element_counts, load, metrics, node_counts, stderr, summary
+from .. import meshfile, report
+from ._common import (
+    check_writable,
+    dump_json,
+    load,
+    mesh_report,
+    metrics,
+    stderr,
+    summary,
+    warn,
+    with_fields,
+)
 
 
 @click.command("quality")
@@ -13,18 +25,31 @@ from ._common import dump_json, element_counts, load, metrics, node_counts, stde
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
               help="Histogram bins.")
+@click.option("--fields", "fields_path", metavar="OUT", type=click.Path(dir_okay=False),
+              default=None, help="Write the mesh with one cell array per metric to OUT.")
+@click.option("--worst", type=click.IntRange(min=0), default=0, show_default=True,
+              help="List the K elements with the smallest scaled Jacobian.")
 @click.option("-q", "--quiet", is_flag=True, help="No table and no warnings.")
-def quality_command(input_path, as_json, bins, quiet) -> None:
+def quality_command(input_path, as_json, bins, fields_path, worst, quiet) -> None:
     """Report the quality of the quads or hexes of IN."""
+    if fields_path:
+        if Path(fields_path).resolve() == Path(input_path).resolve():
+            raise click.UsageError("--fields OUT is the input file; write the fields elsewhere")
+        check_writable(Path(fields_path))
+        meshfile.check_cell_data_format(fields_path)
     em, orientation = load(input_path, quiet or as_json)
-    (block,) = report.quality_blocks([metrics(em, em.points, orientation)], bins)
-    elements, others = element_counts(em)
-    data = {"input": input_path, "elements": elements, "other_cells": others,
-            "nodes": node_counts(em)} | block
-    if orientation is not None:
-        data["orientation"] = orientation.sense
+    arrays = metrics(em, em.points, orientation)
+    data = mesh_report(input_path, em, orientation, arrays, bins)
+    if worst:
+        data["worst"] = report.worst_elements(arrays, em.elements, "scaled_jacobian", worst)
+    if fields_path:
+        out, binary = with_fields(em.source, em, arrays, fields_path, None, None, quiet or as_json)
+        warn(meshfile.write(fields_path, out, binary=binary), quiet or as_json)
     if as_json:
         click.echo(dump_json(data))
     elif not quiet:
+        block = {k: v for k, v in data.items() if k in arrays}
         stderr.print(report.quality_table(f"meshsmooth quality: {input_path}",
                                           {"mesh": block}, summary(data)))
+        if worst:
+            stderr.print(report.worst_table(data["worst"]))

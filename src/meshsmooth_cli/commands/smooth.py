@@ -22,6 +22,7 @@ from ._common import (
     summary,
     timed,
     warn,
+    with_fields,
     write_text_atomic,
 )
 
@@ -45,9 +46,11 @@ MAX_SWEEPS_WITH_TOL = 1000
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
               help="Histogram bins.")
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the input file.")
+@click.option("--fields", is_flag=True,
+              help="Also write one cell array per quality metric (after smoothing) into OUT.")
 @click.option("-q", "--quiet", is_flag=True, help="No table, no progress, no warnings.")
 def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_path, bins,
-                   in_place, quiet) -> None:
+                   in_place, fields, quiet) -> None:
     """Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension)."""
     if exact and (sweeps is not None or tol is not None):
         raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
@@ -57,6 +60,8 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     for path in (output_path, report_path):
         if path:
             check_writable(Path(path))
+    if fields:
+        meshfile.check_cell_data_format(output_path, output_format(input_path, output_path)[0])
     timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
 
     with timed(timings, "read"):
@@ -75,11 +80,15 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     timings["setup"] = result.setup_seconds
     timings["smooth"] -= result.setup_seconds
     with timed(timings, "quality"):
+        after_arrays = metrics(em, result.points, orientation)
         before, after = report.quality_blocks(
-            [metrics(em, em.points, orientation), metrics(em, result.points, orientation)], bins)
+            [metrics(em, em.points, orientation), after_arrays], bins)
     with timed(timings, "write"):
         out_mesh = meshfile.with_points(em.source, result.points)
         file_format, binary = output_format(input_path, output_path)
+        if fields:
+            out_mesh, binary = with_fields(out_mesh, em, after_arrays, output_path, file_format,
+                                           binary, quiet)
         warn(meshfile.write(output_path, out_mesh, file_format, binary), quiet)
 
     elements, others = element_counts(em)
