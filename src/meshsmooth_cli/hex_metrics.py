@@ -11,16 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from .cells import HEXAHEDRON
-from .quad_metrics import DBL_MAX, DBL_MIN, clamp
+from .quad_metrics import DBL_MAX, DBL_MIN, LENGTH_MIN, NORMALIZE_MIN, clamp
 
-# The node signs of the principal axes and of the three "cross" axes used by taper (Verdict's
-# calc_hex_efg 1, 2, 3 and 12, 13, 23).
-_AXES = np.array([[-1, 1, 1, -1, -1, 1, 1, -1],
-                  [-1, -1, 1, 1, -1, -1, 1, 1],
-                  [-1, -1, -1, -1, 1, 1, 1, 1]], float)
-_CROSS_AXES = np.array([[1, -1, 1, -1, 1, -1, 1, -1],
-                        [1, -1, -1, 1, -1, 1, 1, -1],
-                        [1, 1, -1, -1, -1, -1, 1, 1]], float)
+# The principal axes and the three "cross" axes used by taper (Verdict's calc_hex_efg 1, 2, 3 and
+# 12, 13, 23): the nodes added, then the nodes subtracted, in Verdict's order (so that
+# near-degenerate hexes round the same way).
+_AXES = (((1, 2, 5, 6), (0, 3, 4, 7)), ((2, 3, 6, 7), (0, 1, 4, 5)), ((4, 5, 6, 7), (0, 1, 2, 3)))
+_CROSS_AXES = (((0, 2, 4, 6), (1, 3, 5, 7)), ((0, 3, 5, 6), (1, 2, 4, 7)),
+               ((0, 1, 6, 7), (2, 3, 4, 5)))
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -32,9 +30,22 @@ def _det(m: np.ndarray) -> np.ndarray:
     return _dot(m[..., 0, :], np.cross(m[..., 1, :], m[..., 2, :]))
 
 
+def _signed_sums(xyz: np.ndarray, axes) -> np.ndarray:
+    """For each (plus, minus) node list, the sum of the plus nodes minus the minus nodes, (n, k, 3)."""
+    result = []
+    for plus, minus in axes:
+        total = xyz[:, plus[0]].copy()
+        for node in plus[1:]:
+            total += xyz[:, node]
+        for node in minus:
+            total -= xyz[:, node]
+        result.append(total)
+    return np.stack(result, axis=1)
+
+
 def principal_axes(xyz: np.ndarray) -> np.ndarray:
     """The principal axes ``xi, eta, zeta`` at the centre, shape (n, 3, 3)."""
-    return np.einsum("an,nkc->kac", _AXES, xyz.transpose(1, 0, 2))
+    return _signed_sums(xyz, _AXES)
 
 
 def corner_matrices(xyz: np.ndarray) -> np.ndarray:
@@ -73,7 +84,7 @@ def skew(xyz: np.ndarray) -> np.ndarray:
     [0, 0.5], range [0, 1], 0 for a box; DBL_MAX when an axis has zero length."""
     axes = principal_axes(xyz)
     lengths = np.sqrt(_dot(axes, axes))
-    degenerate = (lengths <= DBL_MIN).any(axis=1)
+    degenerate = (lengths <= NORMALIZE_MIN).any(axis=1)
     unit = axes / np.where(degenerate[:, None], 1.0, lengths)[..., None]
     cosines = np.abs(np.stack([_dot(unit[:, 0], unit[:, 1]), _dot(unit[:, 0], unit[:, 2]),
                                _dot(unit[:, 1], unit[:, 2])], axis=1))
@@ -85,10 +96,10 @@ def taper(xyz: np.ndarray) -> np.ndarray:
     ``hex_taper``). Acceptable [0, 0.5], range [0, DBL_MAX], 0 for a parallelepiped; a ratio
     whose denominator is below DBL_MIN is DBL_MAX."""
     lengths = np.linalg.norm(principal_axes(xyz), axis=2)
-    cross = np.linalg.norm(np.einsum("an,nkc->kac", _CROSS_AXES, xyz.transpose(1, 0, 2)), axis=2)
+    cross = np.linalg.norm(_signed_sums(xyz, _CROSS_AXES), axis=2)
     pairs = ((0, 1), (0, 2), (1, 2))  # cross axis 12, 13, 23
     shorter = np.stack([np.minimum(lengths[:, i], lengths[:, j]) for i, j in pairs], axis=1)
-    small = shorter < DBL_MIN
+    small = shorter < LENGTH_MIN
     ratios = np.where(small, DBL_MAX, cross / np.where(small, 1.0, shorter))
     return clamp(ratios.max(axis=1))
 

@@ -9,24 +9,26 @@ that matter here:
 - a *collapsed* quad (node 3 equal to node 2, bit for bit) is handed to the triangle metric
   (nodes 0, 1, 2) by ``jacobian``, ``scaled_jacobian``, ``condition``, ``min_angle`` and
   ``max_angle``;
-- lengths and areas below ``DBL_MIN`` count as zero, results are clamped to +-``DBL_MAX``, and
-  the degenerate cases get Verdict's fixed values (listed in each docstring).
+- lengths up to ``LENGTH_MIN`` (2.2e-15) and areas, volumes and squared lengths up to
+  ``DBL_MIN`` (1e-30) count as zero, results are clamped to +-``DBL_MAX`` (1e30), and the
+  degenerate cases get Verdict's fixed values (listed in each docstring).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-# Verdict's thresholds: what counts as zero, what stands for "infinite".
+# Verdict's thresholds: what counts as zero, what stands for "infinite". As measured on VTK 9.7,
+# its Verdict takes lengths up to LENGTH_MIN as zero, and areas, volumes and squared lengths up to
+# DBL_MIN.
 DBL_MIN = 1e-30
+LENGTH_MIN = 10 * np.finfo(float).eps
 DBL_MAX = 1e30
-# Measured on VTK 9.7: its Verdict takes a centre normal shorter than this as zero (so a quad
-# with an area below about 1e-15 gets zero corner areas), and gives a quad with a corner of zero
-# normal a warpage of this value.
-CENTRE_NORMAL_MIN = 20 * np.finfo(float).eps
+# Measured on VTK 9.7: its Verdict normalises a vector shorter than this to zero in the quad centre
+# normal (so a quad with an area below about 1e-15 gets zero corner areas) and the hex skew, and
+# gives a quad with a corner of zero normal a warpage of WARPAGE_DEGENERATE.
+NORMALIZE_MIN = 20 * np.finfo(float).eps
 WARPAGE_DEGENERATE = 10 * np.finfo(float).eps
-# ... and treats edges up to this length as zero in the angle metrics.
-ANGLE_EDGE_MIN = 10 * np.finfo(float).eps
 SQRT3 = np.sqrt(3.0)
 
 
@@ -59,9 +61,10 @@ def edges(xyz: np.ndarray) -> np.ndarray:
 
 
 def principal_axes(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The two principal axes ``x1 + x2 - x0 - x3`` and ``x2 + x3 - x0 - x1``."""
+    """The two principal axes ``x1 + x2 - x3 - x0`` and ``x2 + x3 - x0 - x1``, summed in
+    Verdict's order (so near-degenerate quads round the same way)."""
     p = xyz
-    return p[:, 1] + p[:, 2] - p[:, 0] - p[:, 3], p[:, 2] + p[:, 3] - p[:, 0] - p[:, 1]
+    return p[:, 1] + p[:, 2] - p[:, 3] - p[:, 0], p[:, 2] + p[:, 3] - p[:, 0] - p[:, 1]
 
 
 def corner_normals(xyz: np.ndarray) -> np.ndarray:
@@ -71,9 +74,11 @@ def corner_normals(xyz: np.ndarray) -> np.ndarray:
 
 
 def centre_normal(xyz: np.ndarray) -> np.ndarray:
-    """Verdict's unit centre normal: the normalised cross product of the principal axes."""
-    a0, a1 = principal_axes(xyz)
-    return normalized(np.cross(a0, a1), CENTRE_NORMAL_MIN)[0]
+    """Verdict's unit centre normal: the normalised cross product of the principal axes, which
+    Verdict forms here from the edges, ``(e0 - e2) x (e1 - e3)``."""
+    e = edges(xyz)
+    a0, a1 = e[:, 0] - e[:, 2], e[:, 1] - e[:, 3]
+    return normalized(np.cross(a0, a1), NORMALIZE_MIN)[0]
 
 
 def signed_corner_areas(xyz: np.ndarray) -> np.ndarray:
@@ -108,7 +113,7 @@ def scaled_jacobian(xyz: np.ndarray) -> np.ndarray:
     has zero length; a collapsed quad gets the triangle scaled Jacobian."""
     lengths = _norm(edges(xyz))
     products = lengths * np.roll(lengths, 1, axis=1)  # corner k: edges k and k-1
-    degenerate = (lengths < DBL_MIN).any(axis=1)
+    degenerate = (lengths < LENGTH_MIN).any(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratios = signed_corner_areas(xyz) / np.where(degenerate[:, None], 1.0, products)
     values = np.where(degenerate, 0.0, clamp(np.fmin.reduce(ratios, axis=1)))
@@ -119,7 +124,7 @@ def skew(xyz: np.ndarray) -> np.ndarray:
     """``|cos|`` of the angle between the unit principal axes (Verdict ``quad_skew``). Acceptable
     [0, 0.5], range [0, 1], 0 for a rectangle; 0 when an axis has zero length."""
     (u0, l0), (u1, l1) = (normalized(a) for a in principal_axes(xyz))
-    degenerate = (l0 < DBL_MIN) | (l1 < DBL_MIN)
+    degenerate = (l0 < LENGTH_MIN) | (l1 < LENGTH_MIN)
     return np.where(degenerate, 0.0, np.minimum(np.abs(_dot(u0, u1)), DBL_MAX))
 
 
@@ -130,7 +135,7 @@ def taper(xyz: np.ndarray) -> np.ndarray:
     p = xyz
     cross = _norm(p[:, 0] + p[:, 2] - p[:, 1] - p[:, 3])
     shortest = np.minimum(*(_norm(a) for a in principal_axes(xyz)))
-    degenerate = shortest < DBL_MIN
+    degenerate = shortest < LENGTH_MIN
     with np.errstate(divide="ignore", invalid="ignore"):
         values = np.minimum(cross / np.where(degenerate, 1.0, shortest), DBL_MAX)
     return np.where(degenerate, DBL_MAX, values)
@@ -166,7 +171,7 @@ def _corner_angles(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mask of quads with an edge of zero length."""
     e = edges(xyz)
     lengths = _norm(e)
-    degenerate = (lengths <= ANGLE_EDGE_MIN).any(axis=1)
+    degenerate = (lengths <= LENGTH_MIN).any(axis=1)
     nxt = np.roll(e, -1, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         cosine = -_dot(e, nxt) / (lengths * np.roll(lengths, -1, axis=1))
