@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cells import HEXAHEDRON
-from .quad_metrics import DBL_MAX, DBL_MIN, LENGTH_MIN, NORMALIZE_MIN, clamp
+from .quad_metrics import DBL_MAX, DBL_MIN, LENGTH_MIN, NORMALIZE_MIN, clamp, cross
 
 # The principal axes and the three "cross" axes used by taper (Verdict's calc_hex_efg 1, 2, 3 and
 # 12, 13, 23): the nodes added, then the nodes subtracted, in Verdict's order (so that
@@ -27,7 +27,7 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _det(m: np.ndarray) -> np.ndarray:
     """``a . (b x c)`` of the rows (a, b, c) of each 3x3 matrix."""
-    return _dot(m[..., 0, :], np.cross(m[..., 1, :], m[..., 2, :]))
+    return _dot(m[..., 0, :], cross(m[..., 1, :], m[..., 2, :]))
 
 
 def _signed_sums(xyz: np.ndarray, axes) -> np.ndarray:
@@ -96,11 +96,11 @@ def taper(xyz: np.ndarray) -> np.ndarray:
     ``hex_taper``). Acceptable [0, 0.5], range [0, DBL_MAX], 0 for a parallelepiped; a ratio
     whose denominator is below DBL_MIN is DBL_MAX."""
     lengths = np.linalg.norm(principal_axes(xyz), axis=2)
-    cross = np.linalg.norm(_signed_sums(xyz, _CROSS_AXES), axis=2)
+    cross_lengths = np.linalg.norm(_signed_sums(xyz, _CROSS_AXES), axis=2)
     pairs = ((0, 1), (0, 2), (1, 2))  # cross axis 12, 13, 23
     shorter = np.stack([np.minimum(lengths[:, i], lengths[:, j]) for i, j in pairs], axis=1)
     small = shorter < LENGTH_MIN
-    ratios = np.where(small, DBL_MAX, cross / np.where(small, 1.0, shorter))
+    ratios = np.where(small, DBL_MAX, cross_lengths / np.where(small, 1.0, shorter))
     return clamp(ratios.max(axis=1))
 
 
@@ -112,7 +112,7 @@ def condition(xyz: np.ndarray) -> np.ndarray:
     a, b, c = m[..., 0, :], m[..., 1, :], m[..., 2, :]
     det = _det(m)
     frobenius = _dot(a, a) + _dot(b, b) + _dot(c, c)
-    ab, bc, ca = np.cross(a, b), np.cross(b, c), np.cross(c, a)
+    ab, bc, ca = cross(a, b), cross(b, c), cross(c, a)
     adjugate = _dot(ab, ab) + _dot(bc, bc) + _dot(ca, ca)
     bad = det <= DBL_MIN
     with np.errstate(invalid="ignore"):
@@ -144,8 +144,8 @@ def volume(xyz: np.ndarray) -> np.ndarray:
     corners = xyz[:, faces]  # (n, 6, 4, 3)
     to_corner = centre - corners
     to_face = centre - corners.mean(axis=2, keepdims=True)
-    cross = np.cross(np.roll(to_corner, -1, axis=2), to_corner)
-    return clamp((_dot(to_face, cross) / 6.0).sum(axis=(1, 2)))
+    normals = cross(np.roll(to_corner, -1, axis=2), to_corner)
+    return clamp((_dot(to_face, normals) / 6.0).sum(axis=(1, 2)))
 
 
 METRICS = {

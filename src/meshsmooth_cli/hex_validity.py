@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .quad_metrics import cross
+
 MAX_DEPTH = 12
 MAX_CELLS = 4096  # undecided sub-cubes one element may keep per level
 
@@ -67,7 +69,7 @@ def determinant_coefficients(xyz: np.ndarray) -> np.ndarray:
     """The 27 Bernstein coefficients of ``det J`` of each hex, shape (n, 27), index
     ``9 i + 3 j + k`` for the power pattern (i, j, k) in (u, v, w)."""
     jac = (_DERIVATIVES @ xyz).reshape(len(xyz), 27, 3, 3)  # rows d/du, d/dv, d/dw
-    det = (jac[..., 0, :] * np.cross(jac[..., 1, :], jac[..., 2, :])).sum(axis=-1)
+    det = (jac[..., 0, :] * cross(jac[..., 1, :], jac[..., 2, :])).sum(axis=-1)
     return det @ _TO_BERNSTEIN.T
 
 

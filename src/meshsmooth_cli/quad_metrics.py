@@ -36,6 +36,13 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a * b).sum(axis=-1)
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis; the same arithmetic as ``np.cross``, without its copies."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _norm(a: np.ndarray) -> np.ndarray:
     return np.sqrt(_dot(a, a))
 
@@ -70,7 +77,7 @@ def principal_axes(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def corner_normals(xyz: np.ndarray) -> np.ndarray:
     """Corner cross products ``e_{k-1} x e_k`` (the corner at node k), shape (n, 4, 3)."""
     e = edges(xyz)
-    return np.cross(np.roll(e, 1, axis=1), e)
+    return cross(np.roll(e, 1, axis=1), e)
 
 
 def centre_normal(xyz: np.ndarray) -> np.ndarray:
@@ -78,7 +85,7 @@ def centre_normal(xyz: np.ndarray) -> np.ndarray:
     Verdict forms here from the edges, ``(e0 - e2) x (e1 - e3)``."""
     e = edges(xyz)
     a0, a1 = e[:, 0] - e[:, 2], e[:, 1] - e[:, 3]
-    return normalized(np.cross(a0, a1), NORMALIZE_MIN)[0]
+    return normalized(cross(a0, a1), NORMALIZE_MIN)[0]
 
 
 def signed_corner_areas(xyz: np.ndarray) -> np.ndarray:
@@ -103,7 +110,7 @@ def jacobian(xyz: np.ndarray) -> np.ndarray:
     """Smallest signed corner area (Verdict ``quad_jacobian``). Acceptable [0, DBL_MAX], range
     [-DBL_MAX, DBL_MAX], 1 for a unit square; a collapsed quad gets twice its triangle's area."""
     values = clamp(signed_corner_areas(xyz).min(axis=1))
-    return _with_triangle(xyz, values, lambda t: clamp(_norm(np.cross(t[:, 1] - t[:, 0],
+    return _with_triangle(xyz, values, lambda t: clamp(_norm(cross(t[:, 1] - t[:, 0],
                                                                       t[:, 2] - t[:, 0]))))
 
 
@@ -133,11 +140,11 @@ def taper(xyz: np.ndarray) -> np.ndarray:
     (Verdict ``quad_taper``). Acceptable [0, 0.7], range [0, DBL_MAX], 0 for a parallelogram;
     DBL_MAX when an axis has zero length."""
     p = xyz
-    cross = _norm(p[:, 0] + p[:, 2] - p[:, 1] - p[:, 3])
+    derivative = _norm(p[:, 0] + p[:, 2] - p[:, 1] - p[:, 3])
     shortest = np.minimum(*(_norm(a) for a in principal_axes(xyz)))
     degenerate = shortest < LENGTH_MIN
     with np.errstate(divide="ignore", invalid="ignore"):
-        values = np.minimum(cross / np.where(degenerate, 1.0, shortest), DBL_MAX)
+        values = np.minimum(derivative / np.where(degenerate, 1.0, shortest), DBL_MAX)
     return np.where(degenerate, DBL_MAX, values)
 
 
@@ -222,7 +229,7 @@ def triangle_scaled_jacobian(tri: np.ndarray) -> np.ndarray:
     a, b, c = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], tri[:, 2] - tri[:, 1]
     la, lb, lc = _norm(a), _norm(b), _norm(c)
     largest = np.maximum(la * lb, np.maximum(lb * lc, la * lc))
-    twice_area = _norm(np.cross(b - a, c - a))
+    twice_area = _norm(cross(b - a, c - a))
     degenerate = largest < DBL_MIN
     values = twice_area * (2.0 / SQRT3) / np.where(degenerate, 1.0, largest)
     return np.where(degenerate, 0.0, clamp(values))
@@ -232,7 +239,7 @@ def triangle_condition(tri: np.ndarray) -> np.ndarray:
     """Verdict ``tri_condition``: ``(|a|^2 + |b|^2 - a.b) / (sqrt(3) |a x b|)``, 1 for an
     equilateral triangle; DBL_MAX for a zero area."""
     a, b = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    twice_area = _norm(np.cross(a, b))
+    twice_area = _norm(cross(a, b))
     degenerate = twice_area == 0.0
     values = (_dot(a, a) + _dot(b, b) - _dot(a, b)) / (np.where(degenerate, 1.0, twice_area) * SQRT3)
     return np.where(degenerate, DBL_MAX, np.minimum(values, DBL_MAX))

@@ -62,12 +62,12 @@ def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndar
             if len(values) else float("nan")
         by = threshold.metric
     n_offending = int(offending.sum())
+    passed = value <= limit if threshold.count else n_offending == 0
     excess = (limit - value) if threshold.bound == "min" else (value - limit)
     return {
         "threshold": threshold.name,
         "metric": threshold.metric, "bound": threshold.bound, "limit": limit, "value": value,
-        "passed": n_offending == 0, "excess": max(excess, 0) if n_offending else 0,
-        "offending": n_offending,
+        "passed": bool(passed), "excess": 0 if passed else excess, "offending": n_offending,
         "worst": report.worst_elements(arrays, elements, by, worst, among=offending),
     }
 

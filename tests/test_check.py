@@ -1,0 +1,148 @@
+"""``meshsmooth check`` exit codes and verdicts, the per-metric quality report, per-cell fields."""
+
+from __future__ import annotations
+
+import json
+
+import meshio
+import numpy as np
+import pytest
+
+from meshsmooth_cli import meshfile, quality
+
+from .conftest import SAMPLES, perturbed_grid
+
+CHEVRON = np.array([[10, 0, 0], [11, 1.5, 0], [12, 0, 0], [11, 3, 0]], float)
+
+
+@pytest.fixture
+def chevron_file(tmp_path):
+    """A 9 x 7 grid plus one inverted quad (element 48, nodes 63..66)."""
+    points, quads = perturbed_grid(amount=0.1)
+    points = np.concatenate([points, CHEVRON])
+    quads = np.concatenate([quads, [np.arange(4) + len(points) - 4]])
+    path = tmp_path / "chevron.vtu"
+    meshio.write(path, meshio.Mesh(points, [("quad", quads)]))
+    return path
+
+
+def test_check_passes_a_good_mesh(run, quad_file):
+    code, out, err = run("check", quad_file, "--min-scaled-jacobian", "0.2", "--max-q", "0.9")
+    assert code == 0, err
+    assert "PASS" in err and out == ""
+
+
+def test_check_fails_on_an_inverted_element_by_default(run, chevron_file):
+    code, _, err = run("check", chevron_file)
+    assert code == 1
+    assert "FAIL" in err and "inverted: 1 elements, at most 0 allowed" in err
+    assert "48" in err and "63 64 65 66" in err  # the element and its nodes
+
+
+def test_check_unreadable_input_exits_2(run, tmp_path):
+    bad = tmp_path / "bad.msh"
+    bad.write_text("this is not a mesh\n")
+    code, out, err = run("check", bad)
+    assert code == 2 and out == ""
+    assert err.startswith("meshsmooth: error:") and len(err.strip().splitlines()) == 1
+    assert run("check", tmp_path / "missing.vtu")[0] == 2
+
+
+def test_check_json_verdict(run, chevron_file):
+    code, out, _ = run("check", chevron_file, "--json", "--min-scaled-jacobian", "0.5",
+                       "--max-skew", "0.99", "--worst", "2")
+    verdict = json.loads(out)
+    assert code == 1 and verdict["passed"] is False
+    assert {r["threshold"] for r in verdict["checked"]} == {
+        "max_inverted", "min_scaled_jacobian", "max_skew"}
+    failed = {r["threshold"]: r for r in verdict["failed"]}
+    assert set(failed) == {"max_inverted", "min_scaled_jacobian"}
+    sj = failed["min_scaled_jacobian"]
+    assert sj["value"] == pytest.approx(-3 / 3.25)
+    assert sj["excess"] == pytest.approx(0.5 + 3 / 3.25)
+    assert sj["worst"][0]["element"] == 48 and sj["worst"][0]["nodes"] == [63, 64, 65, 66]
+    assert len(sj["worst"]) <= 2 and sj["offending"] >= 1
+    assert failed["max_inverted"]["value"] == 1
+    assert verdict["quality"]["inverted"] == 1 and "skew" in verdict["quality"]
+
+
+def test_check_limits_can_allow_the_inverted_element(run, chevron_file):
+    assert run("check", chevron_file, "--max-inverted", "1", "--max-invalid", "1")[0] == 0
+    assert run("check", chevron_file, "--max-inverted", "1", "-q") == (0, "", "")
+    assert run("check", chevron_file, "--max-invalid", "0", "--max-inverted", "5", "-q")[0] == 1
+
+
+def test_check_a_clockwise_mesh_is_not_inverted(run, tmp_path):
+    points, quads = perturbed_grid(amount=0.1)
+    path = tmp_path / "cw.vtu"
+    meshio.write(path, meshio.Mesh(points, [("quad", quads[:, ::-1])]))
+    assert run("check", path)[0] == 0
+    data = json.loads(run("quality", path, "--json")[1])
+    assert data["orientation"] == "clockwise" and data["inverted"] == data["invalid"] == 0
+
+
+def test_check_hex_mesh_and_quad_only_threshold(run):
+    hexes = SAMPLES / "plate_hole_hexes.msh"
+    code, out, _ = run("check", hexes, "--json", "--max-inverted", "10")
+    verdict = json.loads(out)
+    assert code == 0 and verdict["passed"] and verdict["quality"]["invalid"] >= 4
+    code, _, err = run("check", hexes, "--max-aspect-ratio", "3")
+    assert code == 2 and "quad metric" in err
+
+
+def test_quality_json_has_every_metric_with_fixed_edges(run):
+    data = json.loads(run("quality", SAMPLES / "spike_tfi.msh", "--json", "--bins", "4")[1])
+    assert data["orientation"] == "counter-clockwise"
+    assert data["invalid"] == data["inverted"] == 0
+    for name in quality.metric_names(meshfile.load(SAMPLES / "spike_tfi.msh").kind):
+        stats = data[name]
+        assert set(stats) == {"min", "mean", "max", "histogram"}
+        assert sum(stats["histogram"]["counts"]) == 800
+        fixed = quality.METRICS[name].histogram
+        if fixed:
+            assert stats["histogram"]["edges"] == pytest.approx(np.linspace(*fixed, 5))
+    assert data["min_angle"]["histogram"]["edges"] == [0, 22.5, 45, 67.5, 90]
+    hexes = json.loads(run("quality", SAMPLES / "plate_hole_hexes.vtu", "--json")[1])
+    assert "volume" in hexes and "shape" in hexes and "area" not in hexes
+
+
+def test_quality_worst_lists_smallest_scaled_jacobians(run, chevron_file):
+    data = json.loads(run("quality", chevron_file, "--json", "--worst", "3")[1])
+    values = [row["scaled_jacobian"] for row in data["worst"]]
+    assert values == sorted(values) and data["worst"][0]["element"] == 48
+
+
+def test_quality_fields_write_one_cell_array_per_metric(run, tmp_path):
+    out = tmp_path / "fields.vtu"
+    code, _, err = run("quality", SAMPLES / "plate_hole_hexes.msh", "--fields", out, "-q")
+    assert code == 0, err
+    written = meshio.read(out)
+    em = meshfile.load(SAMPLES / "plate_hole_hexes.msh")
+    expected = quality.element_metrics(em.points, em.elements, em.kind, None)
+    hex_block = [i for i, b in enumerate(written.cells) if b.type == "hexahedron"]
+    assert len(hex_block) == 1
+    for name, values in expected.items():
+        np.testing.assert_allclose(written.cell_data[name][hex_block[0]], values.astype(float))
+        other = [a for i, a in enumerate(written.cell_data[name]) if i != hex_block[0]]
+        assert all(np.isnan(a).all() for a in other)  # boundary quads are not measured
+
+
+def test_fields_refuse_formats_without_cell_data(run, tmp_path):
+    out = tmp_path / "fields.inp"
+    code, _, err = run("quality", SAMPLES / "notch_tfi.inp", "--fields", out)
+    assert code == 2 and "cannot store per-cell fields" in err and not out.exists()
+    code, _, err = run("smooth", SAMPLES / "notch_tfi.inp", out, "--fields")
+    assert code == 2 and not out.exists()
+
+
+def test_smooth_fields_are_the_quality_after_smoothing(run, tmp_path):
+    out, report = tmp_path / "out.msh", tmp_path / "r.json"
+    code, _, err = run("smooth", SAMPLES / "spike_tfi.msh", out, "--fields", "--report", report)
+    assert code == 0, err
+    assert "written as binary Gmsh" in " ".join(err.split())  # the input is ASCII Gmsh 2.2
+    written = meshio.read(out)
+    after = json.loads(report.read_text())["after"]
+    q = np.concatenate(written.cell_data["q"])
+    assert q.max() == pytest.approx(after["q"]["max"])
+    assert np.concatenate(written.cell_data["inverted"]).sum() == after["inverted"] == 0
+    assert set(quality.metric_names(meshfile.load(out).kind)) <= set(written.cell_data)
