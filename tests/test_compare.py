@@ -193,8 +193,10 @@ def test_panel_counts_and_table_use_invalid_when_the_metrics_have_it():
     panel = plot.Panel("m", "", np.zeros((4, 3)), metrics, np.array([False, True, True, False]))
     assert plot.counts(panel) == {"inverted": 1, "invalid": 2, "outside": 2}
     (block,) = report.quality_blocks([metrics], 4)
-    assert "invalid" not in report.comparison_table("t", {"a": block}).columns[0]._cells
-    assert "invalid" in report.comparison_table("t", {"a": block | {"invalid": 2}}).columns[0]._cells
+    assert block["invalid"] == 2
+    assert "invalid" in report.comparison_table("t", {"a": block}).columns[0]._cells
+    without = {k: v for k, v in block.items() if k != "invalid"}
+    assert "invalid" not in report.comparison_table("t", {"a": without}).columns[0]._cells
 
 
 def test_a_failed_write_leaves_no_picture(run, tmp_path, monkeypatch):

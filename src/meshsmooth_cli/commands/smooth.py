@@ -25,6 +25,7 @@ from ._common import (
     sweep_options,
     timed,
     warn,
+    with_fields,
     write_text_atomic,
 )
 
@@ -40,12 +41,14 @@ from ._common import (
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
               help="Histogram bins.")
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the input file.")
+@click.option("--fields", is_flag=True,
+              help="Also write one cell array per quality metric (after smoothing) into OUT.")
 @click.option("-q", "--quiet", is_flag=True, help="No table, no progress, no warnings.")
 @format_option
 @click.option("--out-format", type=click.Choice(meshfile.format_names(), case_sensitive=False),
               default=None, metavar="FMT", help="Format of OUT; default: from its extension.")
 def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_path, bins,
-                   in_place, quiet, file_format, out_format) -> None:
+                   in_place, fields, quiet, file_format, out_format) -> None:
     """Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension)."""
     budget = max_sweeps(sweeps, tol, exact)
     if Path(output_path).resolve() == Path(input_path).resolve() and not in_place:
@@ -53,6 +56,8 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     for path in (output_path, report_path):
         if path:
             check_writable(Path(path))
+    if fields:
+        meshfile.check_cell_data_format(output_path, out_format)
     timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
 
     with timed(timings, "read"):
@@ -71,11 +76,15 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     timings["setup"] = result.setup_seconds
     timings["smooth"] -= result.setup_seconds
     with timed(timings, "quality"):
+        after_arrays = metrics(em, result.points, orientation)
         before, after = report.quality_blocks(
-            [metrics(em, em.points, orientation), metrics(em, result.points, orientation)], bins)
+            [metrics(em, em.points, orientation), after_arrays], bins)
     with timed(timings, "write"):
         out_mesh = meshfile.with_points(em.source, result.points)
         target, binary = output_format(em, output_path, out_format)
+        if fields:
+            out_mesh, binary = with_fields(out_mesh, em, after_arrays, output_path, target,
+                                           binary, quiet)
         warn(meshfile.write(output_path, out_mesh, target, binary), quiet)
 
     elements, others = element_counts(em)

@@ -11,13 +11,17 @@ import meshio
 import numpy as np
 
 from .errors import SOURCE_KEY, MeshFileError, Source, source_of
+from .fields import CELL_DATA_FORMATS, check_cell_data_format, with_cell_data
 from .formats import names as format_names
 from .reading import read
 from .validation import SECOND_ORDER, ElementMesh, extract
 from .writing import write
 
-__all__ = ["SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source", "extract", "format_names",
-           "gmsh_version", "load", "read", "source_of", "with_points", "write"]
+__all__ = [
+    "CELL_DATA_FORMATS", "SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source",
+    "check_cell_data_format", "extract", "format_names", "gmsh_version", "load", "read", "source_of",
+    "with_cell_data", "with_points", "write",
+]
 
 
 def load(path: str | os.PathLike, file_format: str | None = None) -> ElementMesh:
