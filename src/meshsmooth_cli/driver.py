@@ -22,6 +22,9 @@ from .topology import colour_classes
 TIKHONOV = 1e-10
 
 Progress = Callable[[int, float], None]
+# A hook on every class update: (coords, class nodes, proposed positions) -> the positions to take
+# (the move guard of guard.py); it may change ``coords`` of the class nodes only.
+Limit = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 class SingularSystemError(RuntimeError):
@@ -46,8 +49,10 @@ class SmoothResult:
     max_move: float  # largest node move of the last sweep (for --exact: of one more sweep)
 
 
-def prepare(matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray) -> Operator:
-    """Build the update operator ``W`` once and colour the free nodes by the coupling of ``A``."""
+def prepare(matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray,
+            pattern: sp.csr_matrix | None = None) -> Operator:
+    """Build the update operator ``W`` once and colour the free nodes by the coupling of ``A``
+    (or by a wider ``pattern``, e.g. nodes sharing an element, which the move guard needs)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
     inv_diag = sp.diags(1.0 / diag[free])
@@ -58,18 +63,20 @@ def prepare(matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray) -> Oper
     position = np.full(matrix.shape[0], -1)
     position[free] = np.arange(len(free))
     classes = tuple(
-        (nodes, w_rows[position[nodes]]) for nodes in colour_classes(matrix, free)
+        (nodes, w_rows[position[nodes]]) for nodes in colour_classes(matrix if pattern is None else pattern, free)
     )
     used = np.unique(matrix.indices)
     varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
     return Operator(matrix, free, classes, np.flatnonzero(varying))
 
 
-def sweep(op: Operator, coords: np.ndarray) -> float:
+def sweep(op: Operator, coords: np.ndarray, limit: Limit | None = None) -> float:
     """One Gauss-Seidel sweep over ``coords`` (modified in place); returns the largest move."""
     largest = 0.0
     for nodes, w in op.classes:
         new = w @ coords
+        if limit is not None:
+            new = limit(coords, nodes, new)
         move = np.sqrt(((new - coords[nodes]) ** 2).sum(axis=1)).max(initial=0.0)
         largest = max(largest, float(move))
         coords[nodes] = new
@@ -82,13 +89,14 @@ def run_sweeps(
     max_sweeps: int,
     tolerance: float | None = None,
     progress: Progress | None = None,
+    limit: Limit | None = None,
 ) -> SmoothResult:
     """Sweep up to ``max_sweeps`` times; stop early once a sweep moves no node by ``tolerance``
-    or more (an absolute length)."""
+    or more (an absolute length). ``limit`` filters every class update (the move guard)."""
     coords = points[:, op.columns].copy()
     move, done, converged = 0.0, 0, False
     for done in range(1, max_sweeps + 1):
-        move = sweep(op, coords)
+        move = sweep(op, coords, limit)
         if progress is not None:
             progress(done, move)
         if tolerance is not None and move < tolerance:

@@ -10,12 +10,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cells import ElementKind
+from . import auto, quality
+from .cells import QUAD, ElementKind
 from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
+from .guard import Guard, element_pattern
 from .smoothers import METHODS
 from .topology import boundary_nodes, mean_edge_length, unique_edges
+from .untangle import untangle
 
-DEFAULT_METHOD = "parallelogram"
+DEFAULT_METHOD = "auto"
+# every -m choice: the linear smoothers, the barrier untangler, and the measured chain of auto
+ALL_METHODS = ("auto", *sorted(METHODS), "untangle")
+# guarded moves toward an exact solution (or an untangled mesh): passes at most, and the tolerance
+# (in mean edge lengths) below which a pass counts as not moving
+APPROACH_PASSES = 200
+APPROACH_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -61,12 +70,15 @@ def setup(
     kind: ElementKind,
     constrained: np.ndarray,
     method: str,
+    guard: bool = False,
 ) -> Setup:
-    """Topology, free nodes and the prepared operator of ``method``."""
+    """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); with
+    ``guard`` its colour classes share no element, as the move guard needs."""
     free, n_fixed = free_nodes(elements, kind, constrained)
     matrix = METHODS[method](elements, kind, len(points))
     scale = mean_edge_length(points, unique_edges(elements, kind))
-    return Setup(free, n_fixed, scale, prepare(matrix, np.flatnonzero(free), points))
+    pattern = element_pattern(elements, len(points)) if guard else None
+    return Setup(free, n_fixed, scale, prepare(matrix, np.flatnonzero(free), points, pattern))
 
 
 def smooth(
@@ -76,14 +88,34 @@ def smooth(
     tolerance: float | None = None,
     exact: bool = False,
     progress: Progress | None = None,
+    guard: Guard | None = None,
 ) -> SmoothResult:
     """Smooth ``points`` (a new array is returned): ``sweeps`` Gauss-Seidel sweeps, stopping early
     once the largest move of a sweep is below ``tolerance`` times the mean edge length, or with
-    ``exact`` the converged result of one sparse solve."""
+    ``exact`` the converged result of one sparse solve. With a ``guard`` (built on ``points`` and
+    the operator's columns) every move is guarded, and an exact solution is a target that guarded
+    moves approach."""
+    op = prepared.operator
     if exact:
-        return solve_exact(prepared.operator, points, progress)
+        result = solve_exact(op, points, progress)
+        if guard is None:
+            return result
+        return approach(prepared, guard, points, result.points)
     absolute = None if tolerance is None else tolerance * prepared.length_scale
-    return run_sweeps(prepared.operator, points, sweeps, absolute, progress)
+    return run_sweeps(op, points, sweeps, absolute, progress, None if guard is None else guard.limit)
+
+
+def approach(prepared: Setup, guard: Guard, points: np.ndarray, target: np.ndarray) -> SmoothResult:
+    """Guarded moves from ``points`` toward ``target``; ``converged`` if every node reached it."""
+    op = prepared.operator
+    coords = points[:, op.columns].copy()
+    goal = target[:, op.columns]
+    passes, _ = guard.approach([nodes for nodes, _ in op.classes], coords, goal, APPROACH_PASSES,
+                               APPROACH_TOL * prepared.length_scale)
+    out = points.copy()
+    out[:, op.columns] = coords
+    gap = float(np.linalg.norm(coords - goal, axis=1).max(initial=0.0))
+    return SmoothResult(out, passes, gap <= APPROACH_TOL * prepared.length_scale, gap)
 
 
 def smooth_mesh(
@@ -96,12 +128,48 @@ def smooth_mesh(
     tolerance: float | None = None,
     exact: bool = False,
     progress: Progress | None = None,
+    guard: bool = False,
+    keep_min: bool = True,
 ) -> Outcome:
-    """The whole job on arrays: set up ``method`` for this mesh and smooth ``points``."""
+    """The whole job on arrays: set up ``method`` for this mesh and smooth ``points``.
+
+    ``guard`` keeps only moves that invert nothing (and, with ``keep_min``, do not lower the
+    smallest scaled Jacobian around the node). ``auto`` always guards; ``untangle`` with ``guard``
+    approaches the untangled mesh by guarded moves."""
     start = time.perf_counter()
-    prepared = setup(points, elements, kind, constrained, method)
+    linear = method if method in METHODS else "laplace"
+    prepared = setup(points, elements, kind, constrained, linear, guard or method == "auto")
     setup_seconds = time.perf_counter() - start
-    result = smooth(prepared, points, sweeps, tolerance, exact, progress)
+    normal = _mesh_normal(points, elements, kind)
+    checker = Guard(points, elements, kind, normal, prepared.operator.columns,
+                    keep_min=keep_min) if guard and method != "auto" else None
+    details: dict = {}
+    if method == "auto":
+        operators = {name: prepared.operator if name == linear else
+                     setup(points, elements, kind, constrained, name, True).operator
+                     for name in auto.SWEEP_CANDIDATES}
+        new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps)
+        result = SmoothResult(new, sweeps, True, _largest_move(points, new))
+    elif method == "untangle":
+        new, run = untangle(points, elements, kind, prepared.free, normal)
+        details = {"untangle": {"rounds": run.rounds, "evaluations": run.evaluations}}
+        if checker is None:
+            result = SmoothResult(new, run.rounds, run.min_det > 0, _largest_move(points, new))
+        else:
+            result = approach(prepared, checker, points, new)
+    else:
+        result = smooth(prepared, points, sweeps, tolerance, exact, progress, checker)
+    if checker is not None:
+        details["guard"] = checker.stats.as_dict()
     return Outcome(result.points, method, result.sweeps, result.converged, result.max_move,
                    int(prepared.free.sum()), prepared.n_fixed, prepared.length_scale,
-                   setup_seconds)
+                   setup_seconds, details)
+
+
+def _mesh_normal(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> np.ndarray | None:
+    """The orientation the guard measures inversion against (None for hexes)."""
+    return quality.quad_orientation(points[elements]).normal if kind is QUAD else None
+
+
+def _largest_move(before: np.ndarray, after: np.ndarray) -> float:
+    return float(np.linalg.norm(after - before, axis=1).max(initial=0.0))

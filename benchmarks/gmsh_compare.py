@@ -1,0 +1,78 @@
+"""Gmsh's own optimisers against ``meshsmooth smooth -m auto`` on the issue-4 target cases.
+
+For every case of ``cases.py`` (``--scale large``: about 2,000 quads, 5,000-6,000 hexes) the same
+perturbed mesh goes to Gmsh's ``UntangleMeshGeometry``, ``Relocate2D`` (quads) or ``Relocate3D``
+(hexes), and to meshsmooth's ``auto``; the table shows inverted elements and the minimum and mean
+scaled Jacobian (meshsmooth's metric, Verdict's definition) and the wall time of the optimiser
+alone. Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from cases import CASES, make, mesh_of
+from meshsmooth_cli import quality
+from meshsmooth_cli.cells import QUAD
+from meshsmooth_cli.smoothing import smooth_mesh
+
+
+def gmsh_optimise(gmsh, points: np.ndarray, method: str) -> tuple[np.ndarray, float]:
+    """Load ``points`` into the current model's nodes, run ``method``, return its nodes and time."""
+    tags, _, _ = gmsh.model.mesh.getNodes()
+    for tag in tags:
+        xyz = points[tag - 1]
+        _, _, dim, entity = gmsh.model.mesh.getNode(tag)
+        param = gmsh.model.getParametrization(dim, entity, xyz) if dim in (1, 2) else []
+        gmsh.model.mesh.setNode(tag, xyz, param)
+    start = time.perf_counter()
+    gmsh.model.mesh.optimize(method, force=True)
+    seconds = time.perf_counter() - start
+    kind = QUAD if gmsh.model.mesh.getElementsByType(5)[0].size == 0 else None
+    from meshsmooth_cli.cells import HEXAHEDRON
+
+    optimised, _ = mesh_of(gmsh, kind or HEXAHEDRON)
+    return optimised, seconds
+
+
+def measure(points, elements, kind, orientation) -> dict:
+    m = quality.element_metrics(points, elements, kind, orientation)
+    sj = m["scaled_jacobian"]
+    return {"inverted": int(m["inverted"].sum()), "min": float(sj.min()), "mean": float(sj.mean())}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scale", default="large")
+    parser.add_argument("--cases", nargs="*", default=list(CASES))
+    args = parser.parse_args()
+    print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>7}")
+    for name in args.cases:
+        gmsh, points, elements, kind = make(name, args.scale)
+        orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+        used = np.zeros(len(points), bool)
+        used[elements.ravel()] = True
+        rows = [("input", measure(points, elements, kind, orientation), 0.0)]
+        methods = ["UntangleMeshGeometry", "Relocate2D" if kind is QUAD else "Relocate3D"]
+        for method in methods:
+            optimised, seconds = gmsh_optimise(gmsh, points, method)
+            rows.append((f"gmsh {method}", measure(optimised, elements, kind, orientation), seconds))
+        constrained = ~used
+        start = time.perf_counter()
+        outcome = smooth_mesh(points, elements, kind, constrained, "auto")
+        seconds = time.perf_counter() - start
+        chain = " > ".join(outcome.details.get("chain", []))
+        rows.append((f"meshsmooth auto", measure(outcome.points, elements, kind, orientation),
+                     seconds))
+        for label, r, seconds in rows:
+            print(f"{name:18} {len(elements):8d}  {label:22} {r['inverted']:4d} {r['min']:7.3f} "
+                  f"{r['mean']:7.3f} {seconds:6.2f}s")
+        print(f"{'':18} {'':8}  auto chain: {chain}")
+        gmsh.clear()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,132 @@
+"""``-m auto``: untangle when needed, smooth, raise the minimum scaled Jacobian, keep the best.
+
+The chain, each step measured:
+1. if any element is inverted, the barrier untangler (``untangle.py``);
+2. candidates from there: the barrier's shape optimum (also from a valid mesh: it cannot fold it),
+   guarded parallelogram sweeps and guarded Laplacian sweeps; the one with the highest minimum
+   (then mean) scaled Jacobian wins;
+3. the guarded max-min ascent (``shape.py``) on the winner;
+4. the result is returned only if it has no more inverted elements and no lower minimum scaled
+   Jacobian than the input (as the report measures them) and is better in one of the two;
+   otherwise the input's coordinates are kept, and the details say so.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quality
+from .cells import QUAD, ElementKind
+from .driver import run_sweeps
+from .guard import Guard, element_pattern
+from .shape import raise_minimum
+from .topology import colour_classes
+from .untangle import ROUNDS, barrier, frame, minimise
+
+SWEEP_CANDIDATES = ("parallelogram", "laplace")
+
+
+@dataclass(frozen=True)
+class Score:
+    """What ``auto`` compares: the report's inverted count and scaled Jacobian."""
+
+    inverted: int
+    min_sj: float
+    mean_sj: float
+
+    def key(self) -> tuple[int, float, float]:
+        return (-self.inverted, self.min_sj, self.mean_sj)
+
+    def as_dict(self) -> dict:
+        return {"inverted": self.inverted, "min_scaled_jacobian": self.min_sj,
+                "mean_scaled_jacobian": self.mean_sj}
+
+
+def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
+          orientation: quality.Orientation | None) -> Score:
+    m = quality.element_metrics(points, elements, kind, orientation)
+    sj = m["scaled_jacobian"]
+    return Score(int(m["inverted"].sum()), float(sj.min(initial=1.0)),
+                 float(sj.mean()) if len(sj) else 1.0)
+
+
+def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
+        operators: dict, sweeps: int) -> tuple[np.ndarray, dict]:
+    """The auto chain on ``points``; ``operators`` maps the sweep candidates to prepared driver
+    operators (coloured for the guard). Returns the new points and the report details."""
+    orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+    normal = orientation.normal if orientation is not None else None
+    start = score(points, elements, kind, orientation)
+    free_idx = np.flatnonzero(free)
+    where = frame(points, kind, normal)
+    local = where.local(points)
+    energy = barrier(local, elements, kind, free_idx)
+    chain: list[str] = []
+    details: dict = {"auto": {"input": start.as_dict()}}
+    seconds: dict[str, float] = {}
+    clock = time.perf_counter()
+    # the barrier untangles a tangled mesh and improves the shape of a valid one, never folding it
+    result = minimise(energy, local, ROUNDS)
+    shaped = where.place(points, result.local, free_idx)
+    start_sweeps = points
+    if start.inverted:
+        untangled = score(shaped, elements, kind, orientation)
+        chain.append("untangle")
+        details["untangled"] = start.inverted - untangled.inverted
+        details["auto"]["untangle"] = untangled.as_dict() | {"rounds": result.rounds}
+        start_sweeps = shaped
+    candidates = {"shape": shaped}
+    seconds["untangle" if start.inverted else "shape"], clock = _lap(clock)
+    rejections = {}
+    for name in SWEEP_CANDIDATES:
+        op = operators[name]
+        guard = Guard(start_sweeps, elements, kind, normal, op.columns)
+        candidates[name] = run_sweeps(op, start_sweeps, sweeps, limit=guard.limit).points
+        rejections[name] = guard.stats.as_dict()
+        seconds[name], clock = _lap(clock)
+    scores = {name: score(p, elements, kind, orientation) for name, p in candidates.items()}
+    best = max(scores, key=lambda name: scores[name].key())
+    details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
+    details["guard"] = rejections
+    chain.append(best)
+    current, ascent, guard = _ascend(candidates[best], elements, kind, normal, free_idx, where)
+    chain.append("max-min")
+    seconds["max-min"], clock = _lap(clock)
+    details["guard"]["max-min"] = guard.stats.as_dict()
+    final = score(current, elements, kind, orientation)
+    details["auto"]["max-min"] = final.as_dict() | {"passes": ascent.passes}
+    improved = final.inverted <= start.inverted and final.min_sj >= start.min_sj and (
+        final.inverted < start.inverted or final.min_sj > start.min_sj)
+    if not improved:
+        chain.append("kept input")
+        current = points
+    details["chain"] = chain
+    details["auto"]["seconds"] = seconds
+    details["auto"]["improved"] = improved
+    return current, details
+
+
+def _ascend(points, elements, kind, normal, free_idx, where):
+    """The max-min ascent in the working frame (the mesh plane for quads, so nodes stay in it)."""
+    local = where.local(points)
+    d = local.shape[1]
+    base = np.zeros((len(points), 3))
+    base[:, :d] = local
+    guard = Guard(base, elements, kind, np.array([0.0, 0.0, 1.0]) if kind is QUAD else None,
+                  np.arange(d), halvings=6)
+    classes = colour_classes(element_pattern(elements, len(points)), free_idx)
+    pairs = elements[:, kind.edges].reshape(-1, 2)
+    length = np.linalg.norm(local[pairs[:, 1]] - local[pairs[:, 0]], axis=1)
+    h = np.bincount(pairs.ravel(), np.repeat(length, 2), len(points)) / np.maximum(
+        np.bincount(pairs.ravel(), minlength=len(points)), 1)
+    coords = local.copy()
+    ascent = raise_minimum(guard, coords, classes, h)
+    return where.place(points, coords, free_idx), ascent, guard
+
+
+def _lap(clock: float) -> tuple[float, float]:
+    now = time.perf_counter()
+    return now - clock, now

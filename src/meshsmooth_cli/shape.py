@@ -1,0 +1,92 @@
+"""Raising the smallest scaled Jacobian: guarded ascent of each node's worst surrounding element.
+
+Per colour class of the guard (no two nodes share an element), every node whose surrounding
+minimum is among the worst of the mesh proposes a step along the gradient of a soft minimum of the
+scaled Jacobians around it (central differences, all nodes of the class at once); the guard keeps
+the step only if that local minimum does not drop, halving it otherwise. The mesh's minimum scaled
+Jacobian therefore never decreases, pass after pass. This is the max-min node relocation that
+Gmsh's ``Relocate2D``/``Relocate3D`` and Mesquite's shape improvers do, on element arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .guard import Guard, group_min
+
+PASSES = 40
+WORST_FRACTION = 0.15  # nodes whose local minimum is in this lowest fraction of elements move
+SOFTMIN_WIDTH = 0.02  # temperature of the soft minimum (scaled Jacobian units)
+STEP = 0.2  # first trial step, in local edge lengths
+STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1% by less than this
+
+
+@dataclass(frozen=True)
+class AscentResult:
+    passes: int
+    start_min: float
+    end_min: float
+
+
+def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,
+                  passes: int = PASSES) -> AscentResult:
+    """Move ``coords`` (in place) to raise the smallest element measure of ``guard``'s mesh;
+    ``h`` is a length per node (its mean edge length)."""
+    start = float(guard.measure.min())
+    step = STEP * h.copy()
+    done, last = 0, _low_end(guard.measure)
+    for done in range(1, passes + 1):
+        threshold = float(np.quantile(guard.measure, WORST_FRACTION))
+        for nodes in classes:
+            rows = guard.incidence[nodes]
+            owner = np.repeat(np.arange(len(nodes)), np.diff(rows.indptr))
+            local = group_min(guard.measure[rows.indices], owner, len(nodes))
+            active = nodes[local <= threshold]
+            if len(active) == 0:
+                continue
+            direction = _softmin_gradient(guard, coords, active, 1e-3 * h[active])
+            norm = np.linalg.norm(direction, axis=1)
+            ok = norm > 0
+            active, direction = active[ok], direction[ok] / norm[ok, None]
+            old = coords[active].copy()
+            proposed = old + step[active, None] * direction
+            new = guard.limit(coords, active, proposed)
+            moved = np.linalg.norm(new - old, axis=1) / step[active]
+            # grow steps that were taken whole, shrink the others (to what was taken, or a quarter)
+            step[active] = np.where(moved > 0.99, 1.5, np.where(moved > 0, moved, 0.25)) * step[active]
+            np.clip(step, 1e-4 * h, 0.5 * h, out=step)
+        current = _low_end(guard.measure)
+        if np.all(current - last < STALL):
+            break
+        last = current
+    return AscentResult(done, start, float(guard.measure.min()))
+
+
+def _low_end(measure: np.ndarray) -> np.ndarray:
+    """The minimum and the mean of the worst 1% of the measures."""
+    worst = np.partition(measure, max(len(measure) // 100, 1) - 1)[: max(len(measure) // 100, 1)]
+    return np.array([measure.min(), worst.mean()])
+
+
+def _softmin_gradient(guard: Guard, coords: np.ndarray, nodes: np.ndarray,
+                      delta: np.ndarray) -> np.ndarray:
+    """Central-difference gradient of ``-w log sum exp(-q / w)`` over the elements around each node."""
+    rows = guard.incidence[nodes]
+    owner = np.repeat(np.arange(len(nodes)), np.diff(rows.indptr))
+    around = rows.indices
+    old = coords[nodes].copy()
+    grad = np.zeros_like(old)
+    floor = float(guard.measure[around].min())  # a common shift keeps the exponentials in range
+    for k in range(coords.shape[1]):
+        values = []
+        for sign in (1.0, -1.0):
+            coords[nodes] = old
+            coords[nodes, k] += sign * delta
+            weights = np.exp(-(guard.measure_elements(coords, around) - floor) / SOFTMIN_WIDTH)
+            values.append(-SOFTMIN_WIDTH * np.log(np.bincount(owner, weights, len(nodes))))
+        grad[:, k] = (values[0] - values[1]) / (2.0 * delta)
+    coords[nodes] = old
+    return grad

@@ -1,0 +1,265 @@
+"""Untangling by a regularised barrier on the corner Jacobians, after Garanzha, Kaporin, Kudryavtseva,
+Protais, Ray and Sokolov, "Foldover-free maps in 50 lines of code" (ACM TOG 2021).
+
+Every element corner (a quad corner with its two edges, a hex corner with its three) has a Jacobian
+``J`` (its edge vectors as columns, divided by the element's reference size ``h``) and the energy
+
+    f(J) = (1 - theta) * tr(J^T J) / chi(det J)^(2/d) + theta * (det J^2 + 1) / chi(det J),
+    chi(D) = (D + sqrt(eps^2 + D^2)) / 2,
+
+which is finite for inverted corners while ``eps > 0`` and becomes a barrier as ``eps -> 0``. The
+free coordinates minimise the sum by L-BFGS with an exact, vectorised gradient; between rounds
+``eps`` shrinks with the smallest corner determinant (the paper's continuation), so inverted
+corners are pushed out while valid ones can no longer fold. The first term measures shape (it is
+smallest for square corners), the second size, so the result is also a shape-improved mesh.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .cells import QUAD, ElementKind
+from .guard import incidence
+
+THETA = 1.0 / 128.0  # weight of the size term (the paper's choice)
+ROUNDS = 40  # continuation rounds at most
+INNER_ITERATIONS = 200  # L-BFGS iterations per round at most
+ENERGY_STALL = 1e-3  # stop once valid and a round lowers the energy by less than this fraction
+EPS_FLOOR = 1e-10
+
+
+@dataclass(frozen=True)
+class Frame:
+    """The coordinates the barrier works in: the mesh plane for quads (oriented so the mesh's
+    normal is +z there), space for hexes. Fixed nodes are never written back."""
+
+    axes: np.ndarray | None  # columns of ``points`` for an axis-aligned plane or space
+    basis: np.ndarray | None  # (2, 3) orthonormal in-plane basis for a tilted plane
+    origin: np.ndarray
+
+    def local(self, points: np.ndarray) -> np.ndarray:
+        if self.axes is not None:
+            return points[:, self.axes].copy()
+        return (points - self.origin) @ self.basis.T
+
+    def place(self, points: np.ndarray, local: np.ndarray, free: np.ndarray) -> np.ndarray:
+        out = points.copy()
+        if self.axes is not None:
+            out[np.ix_(free, self.axes)] = local[free]
+        else:
+            out[free] = self.origin + local[free] @ self.basis
+        return out
+
+
+def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> Frame:
+    """The working frame: ``normal`` is the quad mesh's (``quality.quad_orientation``)."""
+    if kind is not QUAD:
+        return Frame(np.arange(3), None, np.zeros(3))
+    if normal is None:  # no orientation (zero total area): the plane of least extent
+        axis = int(np.argmin(np.ptp(points, axis=0)))
+        normal = np.eye(3)[axis]
+    axis = int(np.argmax(np.abs(normal)))
+    if np.isclose(abs(normal[axis]), 1.0, rtol=0, atol=1e-12):
+        axes = np.array([(axis + 1) % 3, (axis + 2) % 3])
+        return Frame(axes if normal[axis] > 0 else axes[::-1], None, np.zeros(3))
+    u = np.cross(normal, np.eye(3)[np.argmin(np.abs(normal))])
+    u /= np.linalg.norm(u)
+    return Frame(None, np.stack([u, np.cross(normal, u)]), points[0].copy())
+
+
+@dataclass(frozen=True)
+class Barrier:
+    """The corner energy of one mesh. ``edges`` maps the free coordinates to every corner's edge
+    vectors divided by its element's reference size (one sparse product, whose transpose also
+    scatters the gradient back); ``offset`` holds the fixed nodes' part."""
+
+    edges: sp.csr_matrix  # (m * d, n_free): row (corner, k) = (node_k - corner node) / h
+    offset: np.ndarray  # (m * d, d): the same rows applied to the fixed nodes
+    free: np.ndarray  # indices of the free nodes
+    dim: int
+
+    def corner_edges(self, x: np.ndarray) -> np.ndarray:
+        """(m, d, d): edge k of corner i at [i, k], for free coordinates ``x`` (n_free, d)."""
+        return (self.edges @ x + self.offset).reshape(-1, self.dim, self.dim)
+
+    def determinants(self, x: np.ndarray) -> np.ndarray:
+        return _det(self.corner_edges(x))
+
+    def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
+        """Total energy and its gradient with respect to the free coordinates ``x`` (n_free, d)."""
+        e = self.corner_edges(x)
+        d = self.dim
+        det = _det(e)
+        root = np.sqrt(eps * eps + det * det)
+        chi = _chi(det, root, eps)
+        trace = np.einsum("ijk,ijk->i", e, e)
+        scale = chi ** (-2.0 / d)
+        shape = trace * scale
+        size = (det * det + 1.0) / chi
+        total = float((1.0 - THETA) * shape.sum() + THETA * size.sum())
+        if not want_gradient:
+            return total, None
+        dchi = chi / root
+        d_det = ((1.0 - THETA) * (-2.0 / d) * shape / chi * dchi
+                 + THETA * (2.0 * det - size * dchi) / chi)
+        d_edges = ((2.0 * (1.0 - THETA)) * scale)[:, None, None] * e \
+            + d_det[:, None, None] * _det_gradient(e)
+        return total, self.edges.T @ d_edges.reshape(-1, d)
+
+
+def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
+            free: np.ndarray) -> Barrier:
+    """The corner energy of ``elements``, sizes from ``points_local`` (the input): each element's
+    mean edge length, averaged once over the elements around its nodes to damp perturbations."""
+    n_points, d = len(points_local), kind.dim
+    edges = points_local[elements[:, kind.edges[:, 1]]] - points_local[elements[:, kind.edges[:, 0]]]
+    h = np.linalg.norm(edges, axis=2).mean(axis=1)
+    inc = incidence(elements, n_points)
+    count = np.maximum(np.asarray(inc.sum(axis=1)).ravel(), 1.0)
+    h = np.maximum(((inc @ h) / count)[elements].mean(axis=1), 1e-300)
+    corners = elements[:, kind.corners].reshape(-1, d + 1)
+    rows = np.arange(len(corners) * d)
+    inv_h = np.repeat(1.0 / h, kind.n_nodes * d)
+    matrix = sp.csr_matrix(
+        (np.concatenate([inv_h, -inv_h]),
+         (np.concatenate([rows, rows]),
+          np.concatenate([corners[:, 1:].ravel(), np.repeat(corners[:, 0], d)]))),
+        shape=(len(rows), n_points))
+    fixed = np.ones(n_points, dtype=bool)
+    fixed[free] = False
+    offset = matrix[:, np.flatnonzero(fixed)] @ points_local[fixed][:, :d]
+    return Barrier(matrix[:, free].tocsr(), np.asarray(offset), free, d)
+
+
+@dataclass(frozen=True)
+class UntangleResult:
+    local: np.ndarray  # the node coordinates in the frame
+    rounds: int
+    evaluations: int
+    min_det: float  # smallest normalised corner determinant at the end
+
+
+def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
+             eps: float | None = None) -> UntangleResult:
+    """Continuation on ``eps``: L-BFGS rounds until no corner is inverted and the energy stalls.
+
+    Without ``eps`` it starts from the smallest determinant when tangled, and at the floor when
+    valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds."""
+    d = energy.dim
+    x = local[energy.free, :d].copy()
+    if eps is None:
+        min_det = float(energy.determinants(x).min())
+        eps = EPS_FLOOR if min_det > 0 else _next_eps(min_det, 1.0, sigma=0.1)
+    evaluations, done = 0, 0
+    for done in range(1, rounds + 1):
+        before = energy.energy(x, eps, want_gradient=False)[0]
+        x, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, INNER_ITERATIONS)
+        evaluations += used
+        after = energy.energy(x, eps, want_gradient=False)[0]
+        sigma = max(1.0 - after / before, 0.1) if before > 0 else 0.1
+        min_det = float(energy.determinants(x).min())
+        if min_det > 0 and before - after <= ENERGY_STALL * abs(after):
+            break
+        eps = _next_eps(min_det, eps, sigma)
+    out = local.copy()
+    out[energy.free, :d] = x
+    return UntangleResult(out, done, evaluations, float(energy.determinants(x).min()))
+
+
+def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e-7
+          ) -> tuple[np.ndarray, int]:
+    """Limited-memory BFGS (two-loop recursion) with an Armijo backtracking line search; stops
+    when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, evaluations).
+
+    Hand-written because it is short, and scipy's L-BFGS-B spends most of the time in its own
+    bookkeeping on these problems; backtracking also never accepts a non-finite energy."""
+    value, grad = fun(x)
+    history: list[tuple[np.ndarray, np.ndarray, float]] = []
+    evaluations = 1
+    for _ in range(iterations):
+        direction = -grad
+        alphas = []
+        for s_k, y_k, rho in reversed(history):
+            a = rho * float((s_k * direction).sum())
+            alphas.append(a)
+            direction = direction - a * y_k
+        if history:
+            s_k, y_k, _ = history[-1]
+            direction = direction * (float((s_k * y_k).sum()) / float((y_k * y_k).sum()))
+        else:
+            direction = direction / max(float(np.abs(grad).max()), 1e-300) * 1e-2
+        for (s_k, y_k, rho), a in zip(history, reversed(alphas), strict=True):
+            b = rho * float((y_k * direction).sum())
+            direction = direction + (a - b) * s_k
+        slope = float((grad * direction).sum())
+        if slope >= 0:  # not a descent direction: restart from the gradient
+            history.clear()
+            direction, slope = -grad, -float((grad * grad).sum())
+        step = 1.0
+        for _ in range(40):
+            trial = x + step * direction
+            new_value, new_grad = fun(trial)
+            evaluations += 1
+            if np.isfinite(new_value) and new_value <= value + 1e-4 * step * slope:
+                break
+            step *= 0.5
+        else:
+            break
+        s_k, y_k = trial - x, new_grad - grad
+        sy = float((s_k * y_k).sum())
+        if sy > 1e-300:
+            history.append((s_k, y_k, 1.0 / sy))
+            del history[:-memory]
+        decrease = value - new_value
+        x, value, grad = trial, new_value, new_grad
+        if decrease <= rtol * abs(value):
+            break
+    return x, evaluations
+
+
+def _chi(det: np.ndarray, root: np.ndarray, eps: float) -> np.ndarray:
+    """``(D + sqrt(eps^2 + D^2)) / 2`` without the cancellation that makes it 0 for D << -eps."""
+    negative = np.minimum(det, 0.0)
+    return np.where(det >= 0, 0.5 * (det + root), eps * eps / (2.0 * (root - negative)))
+
+
+def _next_eps(min_det: float, eps: float, sigma: float) -> float:
+    """The paper's update: eps follows the worst corner, and vanishes once all are well valid."""
+    mu = (1.0 - sigma) * 0.5 * (min_det + np.sqrt(eps * eps + min_det * min_det))
+    if min_det < mu:
+        return max(2.0 * np.sqrt(mu * (mu - min_det)), EPS_FLOOR)
+    return EPS_FLOOR
+
+
+def _det(e: np.ndarray) -> np.ndarray:
+    if e.shape[1] == 2:
+        return e[:, 0, 0] * e[:, 1, 1] - e[:, 0, 1] * e[:, 1, 0]
+    return (e[:, 0] * _cross(e[:, 1], e[:, 2])).sum(axis=1)
+
+
+def _det_gradient(e: np.ndarray) -> np.ndarray:
+    """d det / d edge_k for every corner (the cofactors), shape (m, d, d)."""
+    if e.shape[1] == 2:
+        return np.stack([e[:, 1, 1], -e[:, 1, 0], -e[:, 0, 1], e[:, 0, 0]], axis=1).reshape(-1, 2, 2)
+    return np.stack([_cross(e[:, 1], e[:, 2]), _cross(e[:, 2], e[:, 0]), _cross(e[:, 0], e[:, 1])],
+                    axis=1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product (np.cross is several times slower on (m, 3) arrays)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
+def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
+             normal: np.ndarray | None, rounds: int = ROUNDS) -> tuple[np.ndarray, UntangleResult]:
+    """New points with the free nodes (bool mask ``free``) moved by the barrier minimisation."""
+    where = frame(points, kind, normal)
+    local = where.local(points)
+    free_idx = np.flatnonzero(free)
+    result = minimise(barrier(local, elements, kind, free_idx), local, rounds)
+    return where.place(points, result.local, free_idx), result
