@@ -201,8 +201,10 @@ def make(name: str, scale: str, seed: int = 1):
 
 
 def write(path: Path, points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> None:
-    meshio.write(path, meshio.Mesh(points, [(kind.name, elements)]), file_format="gmsh",
-                 binary=False)
+    tags = np.ones(len(elements), dtype=int)  # one physical group and entity, as Gmsh writes
+    mesh = meshio.Mesh(points, [(kind.name, elements)],
+                       cell_data={"gmsh:physical": [tags], "gmsh:geometrical": [tags]})
+    meshio.write(path, mesh, file_format="gmsh", binary=False)
 
 
 def main() -> None:

@@ -13,10 +13,10 @@ import argparse
 import time
 
 import numpy as np
-
 from cases import CASES, make, mesh_of
+
 from meshsmooth_cli import quality
-from meshsmooth_cli.cells import QUAD
+from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import smooth_mesh
 
 
@@ -31,10 +31,8 @@ def gmsh_optimise(gmsh, points: np.ndarray, method: str) -> tuple[np.ndarray, fl
     start = time.perf_counter()
     gmsh.model.mesh.optimize(method, force=True)
     seconds = time.perf_counter() - start
-    kind = QUAD if gmsh.model.mesh.getElementsByType(5)[0].size == 0 else None
-    from meshsmooth_cli.cells import HEXAHEDRON
-
-    optimised, _ = mesh_of(gmsh, kind or HEXAHEDRON)
+    kind = QUAD if gmsh.model.mesh.getElementsByType(5)[0].size == 0 else HEXAHEDRON
+    optimised, _ = mesh_of(gmsh, kind)
     return optimised, seconds
 
 
@@ -48,6 +46,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", default="large")
     parser.add_argument("--cases", nargs="*", default=list(CASES))
+    parser.add_argument("--untangle-hexes", action="store_true",
+                        help="also run UntangleMeshGeometry on hexes (minutes, and it worsens them)")
     args = parser.parse_args()
     print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>7}")
     for name in args.cases:
@@ -56,7 +56,9 @@ def main() -> None:
         used = np.zeros(len(points), bool)
         used[elements.ravel()] = True
         rows = [("input", measure(points, elements, kind, orientation), 0.0)]
-        methods = ["UntangleMeshGeometry", "Relocate2D" if kind is QUAD else "Relocate3D"]
+        methods = ["UntangleMeshGeometry", "Relocate2D"] if kind is QUAD else ["Relocate3D"]
+        if kind is not QUAD and args.untangle_hexes:
+            methods.insert(0, "UntangleMeshGeometry")
         for method in methods:
             optimised, seconds = gmsh_optimise(gmsh, points, method)
             rows.append((f"gmsh {method}", measure(optimised, elements, kind, orientation), seconds))
@@ -65,7 +67,7 @@ def main() -> None:
         outcome = smooth_mesh(points, elements, kind, constrained, "auto")
         seconds = time.perf_counter() - start
         chain = " > ".join(outcome.details.get("chain", []))
-        rows.append((f"meshsmooth auto", measure(outcome.points, elements, kind, orientation),
+        rows.append(("meshsmooth auto", measure(outcome.points, elements, kind, orientation),
                      seconds))
         for label, r, seconds in rows:
             print(f"{name:18} {len(elements):8d}  {label:22} {r['inverted']:4d} {r['min']:7.3f} "

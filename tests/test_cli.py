@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import meshio
 import numpy as np
@@ -50,19 +51,22 @@ def test_smooth_report_follows_the_json_contract(run, tmp_path, quad_file):
 
 def test_tolerance_reports_convergence(run, tmp_path, quad_file):
     rep = tmp_path / "r.json"
-    code, _, _ = run("smooth", quad_file, tmp_path / "o.vtu", "-t", "1e-6", "--report", rep, "-q")
+    code, _, _ = run("smooth", quad_file, tmp_path / "o.vtu", "-m", "parallelogram", "-t", "1e-6",
+                     "--report", rep, "-q")
     assert code == 0
     data = json.loads(rep.read_text())
     assert data["converged"] is True and 1 < data["sweeps"] < 1000
     assert data["max_move"] < 1e-6 * data["length_scale"]
-    run("smooth", quad_file, tmp_path / "o.vtu", "-t", "1e-12", "-n", "3", "--report", rep, "-q")
+    run("smooth", quad_file, tmp_path / "o.vtu", "-m", "parallelogram", "-t", "1e-12", "-n", "3",
+        "--report", rep, "-q")
     data = json.loads(rep.read_text())
     assert data["converged"] is False and data["sweeps"] == 3
 
 
 def test_exact_report(run, tmp_path, quad_file):
     rep = tmp_path / "r.json"
-    assert run("smooth", quad_file, tmp_path / "o.vtu", "--exact", "--report", rep, "-q")[0] == 0
+    assert run("smooth", quad_file, tmp_path / "o.vtu", "-m", "parallelogram", "--exact", "--report",
+               rep, "-q")[0] == 0
     data = json.loads(rep.read_text())
     assert data["converged"] is True and data["sweeps"] == 0 and data["max_move"] < 1e-9
 
@@ -176,3 +180,41 @@ def test_console_script_end_to_end(tmp_path):
     result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", "quality", "nowhere.msh"],
                             capture_output=True, text=True, check=False)
     assert result.returncode == 2 and result.stderr.count("\n") == 1
+
+
+def test_default_method_is_auto_and_reports_its_chain(run, tmp_path):
+    source = Path(__file__).resolve().parent / "data" / "gear_quads.msh"
+    out, rep = tmp_path / "out.msh", tmp_path / "r.json"
+    code, _, err = run("smooth", source, out, "--report", rep)
+    assert code == 0
+    data = json.loads(rep.read_text())
+    assert data["method"] == "auto" and data["guarded"] is True
+    assert data["chain"][0] == "untangle" and data["untangled"] == data["before"]["inverted"] > 0
+    assert data["after"]["inverted"] == 0
+    assert data["after"]["scaled_jacobian"]["min"] > data["before"]["scaled_jacobian"]["min"]
+    assert {"input", "candidates", "max-min", "seconds", "improved"} <= set(data["auto"])
+    assert "chain" in err and "untangle" in err
+
+
+def test_guard_option_reports_rejections(run, tmp_path):
+    source = SAMPLES / "spike_tfi.msh"
+    rep = tmp_path / "r.json"
+    code, _, err = run("smooth", source, tmp_path / "o.vtu", "-m", "laplace", "-n", "20", "--guard",
+                       "--report", rep)
+    assert code == 0 and "moves rejected" in err
+    data = json.loads(rep.read_text())
+    assert data["after"]["inverted"] == 0 and data["guard"]["proposed"] > 0
+    code, _, _ = run("smooth", source, tmp_path / "o.vtu", "-m", "laplace", "-n", "20", "--report",
+                     rep, "-q")
+    assert json.loads(rep.read_text())["after"]["inverted"] > 0  # unguarded, it folds
+    code, _, _ = run("smooth", source, tmp_path / "o.vtu", "-m", "laplace", "--exact",
+                     "--guard-validity-only", "--report", rep, "-q")
+    data = json.loads(rep.read_text())
+    assert code == 0 and data["after"]["inverted"] == 0 and data["guarded"] is True
+
+
+@pytest.mark.parametrize("method", ["auto", "untangle"])
+@pytest.mark.parametrize("extra", [["--exact"], ["-t", "1e-3"]])
+def test_auto_and_untangle_take_no_exact_or_tolerance(run, tmp_path, quad_file, method, extra):
+    _one_line_error(*run("smooth", quad_file, tmp_path / "o.vtu", "-m", method, *extra)[::2])
+    assert not (tmp_path / "o.vtu").exists()

@@ -62,9 +62,8 @@ def prepare(matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray,
     w_rows.eliminate_zeros()
     position = np.full(matrix.shape[0], -1)
     position[free] = np.arange(len(free))
-    classes = tuple(
-        (nodes, w_rows[position[nodes]]) for nodes in colour_classes(matrix if pattern is None else pattern, free)
-    )
+    coupling = matrix if pattern is None else pattern
+    classes = tuple((nodes, w_rows[position[nodes]]) for nodes in colour_classes(coupling, free))
     used = np.unique(matrix.indices)
     varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
     return Operator(matrix, free, classes, np.flatnonzero(varying))

@@ -141,7 +141,8 @@ class Guard:
         Returns the passes made and the largest move of the last one."""
         classes = list(classes)
         done, largest = 0, 0.0
-        for done in range(1, passes + 1):
+        while done < passes:
+            done += 1
             largest = 0.0
             for nodes in classes:
                 start = coords[nodes].copy()

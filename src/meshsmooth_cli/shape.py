@@ -38,7 +38,8 @@ def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray
     start = float(guard.measure.min())
     step = STEP * h.copy()
     done, last = 0, _low_end(guard.measure)
-    for done in range(1, passes + 1):
+    while done < passes:
+        done += 1
         threshold = float(np.quantile(guard.measure, WORST_FRACTION))
         for nodes in classes:
             rows = guard.incidence[nodes]

@@ -150,11 +150,14 @@ def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
     valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds."""
     d = energy.dim
     x = local[energy.free, :d].copy()
+    if len(x) == 0:  # nothing may move
+        return UntangleResult(local.copy(), 0, 0, float(energy.determinants(x).min(initial=np.inf)))
     if eps is None:
         min_det = float(energy.determinants(x).min())
         eps = EPS_FLOOR if min_det > 0 else _next_eps(min_det, 1.0, sigma=0.1)
     evaluations, done = 0, 0
-    for done in range(1, rounds + 1):
+    while done < rounds:
+        done += 1
         before = energy.energy(x, eps, want_gradient=False)[0]
         x, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, INNER_ITERATIONS)
         evaluations += used

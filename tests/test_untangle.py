@@ -1,0 +1,101 @@
+"""Untangling (the corner barrier) and the auto chain on tangled Gmsh meshes (tests/data)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshsmooth_cli import grids, meshfile, quality
+from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+from meshsmooth_cli.smoothing import free_nodes, smooth_mesh
+from meshsmooth_cli.untangle import barrier
+
+DATA = Path(__file__).resolve().parent / "data"
+CASES = sorted(p.name for p in DATA.glob("*.msh"))
+
+
+def _quality(points, elements, kind):
+    orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+    m = quality.element_metrics(points, elements, kind, orientation)
+    return int(m["inverted"].sum()), float(m["scaled_jacobian"].min())
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON])
+@pytest.mark.parametrize("eps", [1.0, 1e-3])
+def test_barrier_gradient_matches_finite_differences(kind, eps):
+    if kind is QUAD:
+        points, elements = grids.rectangle(4, 4)
+    else:
+        points, elements = grids.box(3, 3, 4)
+    rng = np.random.default_rng(5)
+    local = points[:, : kind.dim] + rng.uniform(-0.15, 0.15, (len(points), kind.dim))
+    free = np.flatnonzero(free_nodes(elements, kind, np.zeros(len(points), bool))[0])
+    energy = barrier(local, elements, kind, free)
+    x = local[free]
+    _, grad = energy.energy(x, eps)
+    numeric = np.zeros_like(x)
+    for i, k in np.ndindex(*x.shape):
+        step = np.zeros_like(x)
+        step[i, k] = 1e-6
+        numeric[i, k] = (energy.energy(x + step, eps, False)[0]
+                         - energy.energy(x - step, eps, False)[0]) / 2e-6
+    np.testing.assert_allclose(grad, numeric, rtol=1e-5, atol=1e-6 * np.abs(grad).max())
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_tangled_cases_are_tangled(name):
+    em = meshfile.load(DATA / name)
+    assert _quality(em.points, em.elements, em.kind)[0] > 0 or name.startswith("lshape")
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_untangle_repairs_every_case_and_keeps_the_boundary(name):
+    em = meshfile.load(DATA / name)
+    result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "untangle")
+    assert _quality(result.points, em.elements, em.kind)[0] == 0
+    assert result.converged
+    free = free_nodes(em.elements, em.kind, em.constrained)[0]
+    assert np.array_equal(result.points[~free], em.points[~free])
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_auto_reaches_zero_inverted_and_raises_the_minimum(name):
+    em = meshfile.load(DATA / name)
+    inverted, min_sj = _quality(em.points, em.elements, em.kind)
+    result = smooth_mesh(em.points, em.elements, em.kind, em.constrained)  # auto is the default
+    after_inverted, after_min = _quality(result.points, em.elements, em.kind)
+    assert after_inverted == 0 and after_min > max(min_sj, 0.0)
+    chain = result.details["chain"]
+    assert chain[-1] == "max-min" and (chain[0] == "untangle") == (inverted > 0)
+    assert result.details.get("untangled", 0) == inverted
+    assert set(result.details["guard"]) == {"parallelogram", "laplace", "max-min"}
+    if em.kind is QUAD:
+        assert np.array_equal(result.points[:, 2], em.points[:, 2])
+
+
+def test_auto_keeps_the_input_when_it_cannot_improve():
+    points, quads = grids.rectangle(6, 5, (5.0, 4.0))  # squares: scaled Jacobian 1 everywhere
+    result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "auto")
+    assert result.details["chain"][-1] == "kept input" and result.details["auto"]["improved"] is False
+    assert np.array_equal(result.points, points)
+
+
+def test_auto_and_untangle_keep_a_tilted_planar_mesh_in_its_plane():
+    em = meshfile.load(DATA / "plate_hole_quads.msh")
+    rotation = np.linalg.qr(np.random.default_rng(2).normal(size=(3, 3)))[0]
+    tilted = em.points @ rotation.T
+    normal = rotation[:, 2]
+    for method in ("untangle", "auto"):
+        result = smooth_mesh(tilted, em.elements, em.kind, em.constrained, method)
+        offsets = (result.points - tilted[0]) @ normal
+        assert np.abs(offsets).max() < 1e-9
+        assert _quality(result.points, em.elements, em.kind)[0] == 0
+
+
+def test_auto_never_worsens_an_untanglable_mesh():
+    """A quad whose nodes are all fixed and inverted cannot be repaired: auto keeps the input."""
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)  # a bow-tie
+    result = smooth_mesh(points, np.array([[0, 1, 2, 3]]), QUAD, np.zeros(4, bool), "auto")
+    assert np.array_equal(result.points, points) and result.details["chain"][-1] == "kept input"
