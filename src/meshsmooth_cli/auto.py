@@ -27,6 +27,8 @@ from .topology import colour_classes
 from .untangle import ROUNDS, barrier, frame, minimise
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
+# guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
+CANDIDATE_SWEEPS = 5
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     for name in SWEEP_CANDIDATES:
         op = operators[name]
         guard = Guard(start_sweeps, elements, kind, normal, op.columns)
-        candidates[name] = run_sweeps(op, start_sweeps, sweeps, limit=guard.limit).points
+        candidates[name] = run_sweeps(op, start_sweeps, min(sweeps, CANDIDATE_SWEEPS),
+                                     limit=guard.limit).points
         rejections[name] = guard.stats.as_dict()
         seconds[name], clock = _lap(clock)
     scores = {name: score(p, elements, kind, orientation) for name, p in candidates.items()}

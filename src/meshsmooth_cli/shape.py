@@ -18,7 +18,7 @@ import numpy as np
 from .guard import Guard, group_min
 
 PASSES = 40
-WORST_FRACTION = 0.15  # nodes whose local minimum is in this lowest fraction of elements move
+WORST_FRACTION = 0.05  # nodes whose local minimum is in this lowest fraction of elements move
 SOFTMIN_WIDTH = 0.02  # temperature of the soft minimum (scaled Jacobian units)
 STEP = 0.2  # first trial step, in local edge lengths
 STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1% by less than this
