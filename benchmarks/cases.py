@@ -66,17 +66,24 @@ def plate_hole(size: float):
     return gmsh
 
 
-def lshape(size: float):
-    gmsh = _start("lshape")
-    geo = gmsh.model.geo
-    corners = [(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)]
+def _polygon_loop(geo, corners) -> int:
+    """A closed curve loop through ``corners`` (x, y) with straight sides."""
     pts = [geo.addPoint(x, y, 0) for x, y in corners]
-    lines = [geo.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-    geo.addPlaneSurface([geo.addCurveLoop(lines)])
-    geo.synchronize()
+    return geo.addCurveLoop([geo.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))])
+
+
+def _mesh_planar(gmsh, loops: list[int], size: float):
+    gmsh.model.geo.addPlaneSurface(loops)
+    gmsh.model.geo.synchronize()
     _quad_options(gmsh, size)
     gmsh.model.mesh.generate(2)
     return gmsh
+
+
+def lshape(size: float):
+    gmsh = _start("lshape")
+    corners = [(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)]
+    return _mesh_planar(gmsh, [_polygon_loop(gmsh.model.geo, corners)], size)
 
 
 def gear(size: float, teeth: int = 12):
@@ -90,17 +97,11 @@ def gear(size: float, teeth: int = 12):
         step = 2 * math.pi / teeth
         for frac, r in ((0.0, root), (0.2, tip), (0.45, tip), (0.65, root)):
             outline.append((r * math.cos(a + frac * step), r * math.sin(a + frac * step)))
-    pts = [geo.addPoint(x, y, 0) for x, y in outline]
-    lines = [geo.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
     centre = geo.addPoint(0, 0, 0)
     bore = [geo.addPoint(0.4 * math.cos(t), 0.4 * math.sin(t), 0) for t in (0, math.pi / 2, math.pi,
                                                                           3 * math.pi / 2)]
     arcs = [geo.addCircleArc(bore[i], centre, bore[(i + 1) % 4]) for i in range(4)]
-    geo.addPlaneSurface([geo.addCurveLoop(lines), geo.addCurveLoop(arcs)])
-    geo.synchronize()
-    _quad_options(gmsh, size)
-    gmsh.model.mesh.generate(2)
-    return gmsh
+    return _mesh_planar(gmsh, [_polygon_loop(geo, outline), geo.addCurveLoop(arcs)], size)
 
 
 def tfi_patch(n: int):
