@@ -149,7 +149,7 @@ def smooth_mesh(
                      setup(points, elements, kind, constrained, name, True).operator
                      for name in auto.SWEEP_CANDIDATES}
         new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps)
-        result = SmoothResult(new, sweeps, True, _largest_move(points, new))
+        result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
     elif method == "untangle":
         new, run = untangle(points, elements, kind, prepared.free, normal)
         details = {"untangle": {"rounds": run.rounds, "evaluations": run.evaluations}}
