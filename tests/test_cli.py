@@ -88,7 +88,7 @@ def test_quality_table_on_stderr(run, quad_file):
 
 
 def test_smooth_prints_before_and_after_table(run, tmp_path, quad_file):
-    code, out, err = run("smooth", quad_file, tmp_path / "o.vtu")
+    code, out, err = run("smooth", quad_file, tmp_path / "o.vtu", "-m", "parallelogram")
     assert code == 0 and out == ""
     assert "before" in err and "after" in err and "10 sweeps" in err
 
