@@ -24,7 +24,7 @@ def _fake_stderr(monkeypatch, terminal: bool) -> io.StringIO:
 @pytest.mark.parametrize("extra", [["-n", "30"], ["--exact"]])
 def test_progress_bar_on_a_terminal(run, monkeypatch, tmp_path, quad_file, extra):
     stream = _fake_stderr(monkeypatch, terminal=True)
-    code, _, _ = run("smooth", quad_file, tmp_path / "out.vtu", *extra)
+    code, _, _ = run("smooth", quad_file, tmp_path / "out.vtu", "-m", "parallelogram", *extra)
     assert code == 0
     text = stream.getvalue()
     assert HIDE_CURSOR in text
