@@ -67,7 +67,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
         seconds = time.perf_counter() - start
         runs.append({"method": method, "sweeps": outcome.sweeps, "converged": outcome.converged,
                      "max_move": outcome.max_move, "seconds": seconds} | outcome.details)
-        panels.append(plot.Panel(method, _note(outcome.sweeps, exact, seconds), outcome.points,
+        panels.append(plot.Panel(method, _note(outcome, exact, seconds), outcome.points,
                                  metrics(em, outcome.points, orientation), outside(outcome.points)))
 
     blocks = report.quality_blocks([p.metrics for p in panels], bins)
@@ -105,5 +105,13 @@ def _run(em, input_path, method, budget, tol, exact, show):
             raise Failure(f"{input_path}: the exact solve of {method} failed: {exc}") from None
 
 
-def _note(sweeps: int, exact: bool, seconds: float) -> str:
-    return f"{'exact solve' if exact else f'{sweeps} sweeps'}, {seconds:.2f} s"
+def _note(outcome, exact: bool, seconds: float) -> str:
+    """How a panel's mesh was made: auto's chain, or the exact solve, or the sweeps."""
+    chain = outcome.details.get("chain")
+    if chain:
+        how = " > ".join(chain)
+    elif outcome.method not in METHODS:
+        how = f"{outcome.sweeps} rounds"
+    else:
+        how = "exact solve" if exact else f"{outcome.sweeps} sweeps"
+    return f"{how}, {seconds:.2f} s"
