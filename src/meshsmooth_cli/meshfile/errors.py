@@ -26,6 +26,7 @@ class Source:
 
 
 SOURCE_KEY = "meshsmooth:source"
+ADDED_KEY = "meshsmooth:added"  # names of the cell arrays added since reading (``--fields``)
 
 
 def source_of(mesh) -> Source | None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
-from .errors import MeshFileError
+from .errors import ADDED_KEY, MeshFileError
 from .formats import for_output
 
 # meshio formats that store per-cell arrays (the others drop them without a word)
@@ -38,4 +38,5 @@ def with_cell_data(mesh: meshio.Mesh, cell_type: str, fields: dict[str, np.ndarr
         out.cell_data[name] = [
             values[offsets[i] : offsets[i + 1]] if b.type == cell_type
             else np.full(len(b.data), fill) for i, b in enumerate(mesh.cells)]
+    out.info[ADDED_KEY] = sorted(set(out.info.get(ADDED_KEY, [])) | set(fields))
     return out

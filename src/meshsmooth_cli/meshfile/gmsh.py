@@ -8,6 +8,11 @@ What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
 - nodes saved with ``Mesh.SaveParametric=1``: meshio 4.1 refuses them, 2.2 crashes; meshsmooth
   reads the coordinates and drops the parametric ones (moved nodes would not match them);
 - msh 2.2 element node tags of 0 become node -1, the last node, silently: refused here;
+- binary msh 2.2 nodes must be tagged 1..n in order or meshio fails; any positive tags are read
+  here (ASCII ones already are);
+- ``$NodeData``: binary sections must be tagged 1..n in order or meshio fails, ASCII ones are
+  given to the nodes in row order whatever their tags say; here each row goes to the node of its
+  tag, and a section that does not give every node one value is skipped with a warning;
 - msh 2.2 writes an element once per physical group it is in (a curve in two groups gives every
   line twice); meshsmooth keeps the copies in the file and counts each smoothed element once;
 - its msh 4.1 writer keeps one physical group per entity (a curve in two groups loses one) and
@@ -31,6 +36,7 @@ from meshio.gmsh import _gmsh22, _gmsh41
 from .errors import MeshFileError
 
 _ORIGINAL_ENTITIES = _gmsh41._read_entities
+_NODE_TAGS: contextvars.ContextVar = contextvars.ContextVar("node_tags", default=None)
 
 
 def _entities_all_tagged(f, is_ascii, data_size):
@@ -61,9 +67,66 @@ def _nodes_with_parametric(f, is_ascii, data_size):
         dim_tags[start:stop] = dim, entity
         start = stop
     _gmsh41._fast_forward_to_end_block(f, "Nodes")
+    _NODE_TAGS.set(tags + 1)
     return points, tags, dim_tags
 
 
+def _nodes_22_any_tags(f, is_ascii):
+    """msh 2.2 ``$Nodes``: binary records with any positive tags (meshio wants 1..n in order)."""
+    if is_ascii:
+        points, tags = _ORIGINAL_NODES_22(f, is_ascii)
+    else:
+        count = int(f.readline().decode())
+        record = np.dtype([("tag", _gmsh22.c_int), ("x", _gmsh22.c_double, (3,))])
+        data = np.fromfile(f, count=count, dtype=record)
+        if len(data) != count:
+            raise MeshFileError("the $Nodes section ends early")
+        _gmsh22._fast_forward_to_end_block(f, "Nodes")
+        points, tags = np.ascontiguousarray(data["x"]), data["tag"]
+    if len(tags) and np.min(tags) < 1:
+        raise MeshFileError("a node tag is 0 or below (Gmsh node tags start at 1)")
+    _NODE_TAGS.set(np.asarray(tags, dtype=np.int64))
+    return points, tags
+
+
+_ORIGINAL_DATA = _gmsh22._read_data
+
+
+def _data_by_tag(f, tag, data_dict, data_size, is_ascii):
+    """``$NodeData`` rows placed by node tag; ``$ElementData`` as meshio reads it."""
+    if tag != "NodeData":
+        return _ORIGINAL_DATA(f, tag, data_dict, data_size, is_ascii)
+    names = [f.readline().decode().strip().replace('"', "")
+             for _ in range(int(f.readline().decode()))]
+    for _ in range(int(f.readline().decode())):
+        f.readline()  # real tags (the time)
+    integers = [int(f.readline().decode()) for _ in range(int(f.readline().decode()))]
+    width, count = integers[1], integers[2]
+    if is_ascii:
+        rows = np.fromfile(f, count=count * (1 + width), sep=" ").reshape(-1, 1 + width)
+        index, values = rows[:, 0].astype(np.int64), rows[:, 1:]
+    else:
+        rows = np.fromfile(f, count=count, dtype=[("index", _gmsh22.c_int),
+                                                  ("values", _gmsh22.c_double, (width,))])
+        index, values = rows["index"].astype(np.int64), rows["values"]
+    _gmsh22._fast_forward_to_end_block(f, tag)
+    tags = _NODE_TAGS.get()
+    name = names[0] if names else "NodeData"
+    if tags is None or len(index) != len(tags) or not len(tags):
+        _gmsh22.warn(f"$NodeData '{name}' does not give every node one value; not read")
+        return
+    lookup = np.full(max(int(tags.max()), int(index.max(initial=0))) + 1, -1)
+    lookup[tags] = np.arange(len(tags))
+    where = lookup[np.clip(index, 0, len(lookup) - 1)]
+    if np.any(index < 0) or np.any(where < 0) or len(np.unique(where)) != len(tags):
+        _gmsh22.warn(f"$NodeData '{name}' does not give every node one value; not read")
+        return
+    data = np.empty_like(values)
+    data[where] = values
+    data_dict[name] = data[:, 0] if width == 1 else data
+
+
+_ORIGINAL_NODES_22 = _gmsh22._read_nodes
 _ORIGINAL_ORDER_22 = _gmsh22._gmsh_to_meshio_order
 
 
@@ -76,9 +139,21 @@ def _order_checking_tags(cell_type, values):
 
 
 @contextlib.contextmanager
+def _reset(var: contextvars.ContextVar, token) -> Iterator[None]:
+    try:
+        yield
+    finally:
+        var.reset(token)
+
+
+@contextlib.contextmanager
 def reading_fixes() -> Iterator[None]:
-    with mock.patch.object(_gmsh41, "_read_entities", _entities_all_tagged), \
+    token = _NODE_TAGS.set(None)
+    with _reset(_NODE_TAGS, token), mock.patch.object(_gmsh41, "_read_entities", _entities_all_tagged), \
             mock.patch.object(_gmsh41, "_read_nodes", _nodes_with_parametric), \
+            mock.patch.object(_gmsh22, "_read_nodes", _nodes_22_any_tags), \
+            mock.patch.object(_gmsh22, "_read_data", _data_by_tag), \
+            mock.patch.object(_gmsh41, "_read_data", _data_by_tag), \
             mock.patch.object(_gmsh22, "_gmsh_to_meshio_order", _order_checking_tags):
         yield
 

@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 
 import meshio
+import numpy as np
 
 from . import abaqus, formats, gmsh, vtk
 from .errors import SOURCE_KEY, MeshFileError, Source
@@ -30,11 +31,14 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
     data = _clean(data, fmt)
     if fmt == "abaqus":
         return abaqus.read(data, str(path)), warnings
-    mesh, meshio_warnings = _meshio_read(path, data, fmt)
+    mesh, meshio_warnings = _meshio_read(path, _for_meshio(data, fmt), fmt)
     if fmt in ("vtk", "vtu"):
         mesh.cells = vtk.swap_wedges(mesh.cells)
-    binary = _is_binary(data, fmt)
-    mesh.info = {SOURCE_KEY: Source(fmt if fmt != "gmsh" else gmsh.header(data)[0], binary)}
+    source = Source(fmt, _is_binary(data, fmt))
+    if fmt == "gmsh":  # kept so that Gmsh to Gmsh changes only the coordinates (gmsh_rewrite)
+        source.file_format = gmsh.header(data)[0]
+        source.data, source.nodes = data, np.array(mesh.points, dtype=np.float64)
+    mesh.info = {SOURCE_KEY: source}
     return mesh, warnings + meshio_warnings
 
 
@@ -83,10 +87,6 @@ def _clean(data: bytes, fmt: str) -> bytes:
     data = data.removeprefix(BOM)
     if fmt == "gmsh":
         data = data.replace(b"\r\n", b"\n") if not _is_binary(data, fmt) else _crlf_header(data)
-        if gmsh.is_parametric_22_binary(data):
-            raise MeshFileError("binary msh 2.2 with $ParametricNodes is not supported; "
-                                "save it without Mesh.SaveParametric")
-        data = gmsh.parametric_22_to_plain(data)
     elif fmt == "vtu":
         data = vtk.raw_to_inline(vtk.unpad_offsets(data))
     elif fmt == "vtk" and _is_binary(data.replace(b"\r", b""), fmt):
@@ -95,6 +95,16 @@ def _clean(data: bytes, fmt: str) -> bytes:
     elif fmt in ("abaqus", "vtk"):
         data = data.replace(b"\r\n", b"\n")
     return data
+
+
+def _for_meshio(data: bytes, fmt: str) -> bytes:
+    """What meshio cannot parse itself, rewritten for it (the source keeps the original)."""
+    if fmt != "gmsh":
+        return data
+    if gmsh.is_parametric_22_binary(data):
+        raise MeshFileError("binary msh 2.2 with $ParametricNodes is not supported; "
+                            "save it without Mesh.SaveParametric")
+    return gmsh.parametric_22_to_plain(data)
 
 
 def _crlf_header(data: bytes) -> bytes:

@@ -3,6 +3,9 @@
 The file is written to a temporary file beside the target and renamed into place when complete;
 on any failure the temporary file is removed. meshio's writers change the mesh handed to them,
 so they get a copy. What the target format cannot hold is dropped with one warning line.
+An ``.inp`` from an ``.inp``, and a ``.msh`` from a ``.msh`` of the same version and encoding
+without added fields, is the input file with only the node coordinates changed
+(``abaqus.rewrite``, ``gmsh_rewrite``).
 """
 
 from __future__ import annotations
@@ -16,8 +19,8 @@ from pathlib import Path
 import meshio
 import numpy as np
 
-from . import abaqus, formats, gmsh, vtk
-from .errors import MeshFileError, source_of
+from . import abaqus, formats, gmsh, gmsh_rewrite, vtk
+from .errors import ADDED_KEY, MeshFileError, Source, source_of
 
 _HOLDS = {  # what each writer keeps, of the kinds of data a meshio mesh has
     "gmsh": {"point_data", "cell_data", "field_data"},
@@ -44,7 +47,14 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[bytes, li
         if source is not None and source.file_format == "abaqus":
             return abaqus.rewrite(source, np.asarray(mesh.points, dtype=np.float64)), []
         return abaqus.write_text(mesh).encode(), _lost(mesh, fmt)
-    warnings = _lost(mesh, fmt)
+    warnings = []
+    if _same_gmsh(mesh, source, fmt, binary):
+        try:
+            return gmsh_rewrite.rewrite(source, np.asarray(mesh.points, dtype=np.float64))
+        except gmsh_rewrite.Unmappable as exc:
+            warnings.append(f"the input's $Nodes could not be rewritten in place ({exc}); "
+                            "written by meshio, which renumbers node and element tags from 1")
+    warnings += _lost(mesh, fmt)
     mesh = _copy(mesh, fmt)
     if fmt == "gmsh" and "gmsh:dim_tags" not in mesh.point_data:
         mesh = gmsh.with_entities(mesh)
@@ -63,6 +73,13 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[bytes, li
         except Exception as exc:
             raise MeshFileError(f"cannot write {fmt}: {exc}") from None
         return target.read_bytes(), warnings
+
+
+def _same_gmsh(mesh: meshio.Mesh, source: Source | None, fmt: str, binary: bool | None) -> bool:
+    """Gmsh to Gmsh in the same version and encoding, with nothing added but new coordinates."""
+    return (source is not None and fmt in ("gmsh", "gmsh22") and source.file_format == fmt
+            and binary in (None, source.binary) and bool(source.data)
+            and not (mesh.info or {}).get(ADDED_KEY))
 
 
 def _suffix(fmt: str) -> str:

@@ -1,0 +1,326 @@
+"""Gmsh to Gmsh in the same version and encoding: the input file with only node coordinates changed.
+
+meshio's writers renumber node and element tags from 1 and rebuild every section; here the input's
+bytes are copied and, inside ``$Nodes`` (``$ParametricNodes`` in msh 2.2), only the coordinates
+that moved are replaced: every tag, entity, physical name and every other section stays byte for
+byte. Layouts (the Gmsh reference manual, "MSH file format"):
+
+- msh 2.x ASCII ``tag x y z`` per node; binary ``int tag, double x y z`` records (data-size 8);
+  ``$ParametricNodes`` (ASCII only) ``tag x y z dim entity [u [v]]``;
+- msh 4.1 ``numBlocks numNodes minTag maxTag``, then per entity block ``dim entity parametric
+  count``, ``count`` tags, ``count`` coordinate rows of ``3 + dim * parametric`` doubles; binary
+  tags and counts are ``size_t`` of the header's data-size bytes.
+
+Binary files are read in the byte order the ``$MeshFormat`` int 1 shows. A moved node's
+parametric coordinates no longer match its position: in msh 4.1 an entity block with a moved
+node is written with ``parametric = 0`` and without them (the other blocks keep theirs); msh 2.x
+cannot drop them for single nodes, so a ``$ParametricNodes`` section with a moved node on a curve
+or surface is written as plain ``$Nodes``. Both give one warning line.
+
+Meshio's point ``k`` is the ``k``-th node of ``$Nodes`` in both versions; the coordinates parsed
+here must equal those meshio read, or the file is not rewritten (``Unmappable``).
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import Source
+
+_WHITESPACE = np.frombuffer(b" \t\n\r\v\f", dtype=np.uint8)
+_NON_SPACE = re.compile(rb"\S")
+
+
+class Unmappable(Exception):
+    """The file's ``$Nodes`` cannot be matched to the nodes meshio read; the reason is the text."""
+
+
+@dataclass
+class _Nodes:
+    """Where each node's coordinates are in the file, and what a parametric drop removes."""
+
+    coords: np.ndarray  # (n, 3) float64, as parsed from the file
+    at: np.ndarray  # (n, 3) int64: token index (ASCII) or byte offset (binary) of x, y, z
+    blocks: list[_Block] = field(default_factory=list)  # the 4.1 blocks with parametric data
+    classified: np.ndarray | None = None  # 2.x $ParametricNodes: (n, 2) dim, entity; dim 1, 2
+    # carry u (v)
+
+
+@dataclass
+class _Block:
+    """A msh 4.1 entity block with parametric coordinates: nodes[start:stop]."""
+
+    entity: tuple[int, int]
+    start: int
+    stop: int
+    flag: int  # token index / byte offset of the parametric flag
+    extra: np.ndarray  # (count, 2) per row: first and last token of u, v, w / their byte span
+
+
+def rewrite(source: Source, points: np.ndarray) -> tuple[bytes, list[str]]:
+    """The source file with the coordinates of the moved nodes replaced, and warnings."""
+    data = source.data
+    version, binary, size, order = _mesh_format(data)
+    if binary != source.binary:
+        raise Unmappable("the file's encoding is not the one it was read with")
+    head, body = _section(data, (b"Nodes", b"ParametricNodes"))
+    parametric_22 = data[head:body].strip() == b"$ParametricNodes"
+    if version.startswith(b"2"):
+        nodes, span = (_binary_22(data, body, size, order) if binary
+                       else _ascii_22(data, body, parametric_22))
+    elif version == b"4.1":
+        nodes, span = (_binary_41(data, body, size, order) if binary else _ascii_41(data, body))
+    else:
+        raise Unmappable(f"msh {version.decode(errors='replace')} is not rewritten")
+    original = np.asarray(source.nodes, dtype=np.float64)
+    if nodes.coords.shape != original.shape or not np.array_equal(nodes.coords, original):
+        raise Unmappable("the $Nodes section does not hold the nodes that were read")
+    new = np.asarray(points, dtype=np.float64)[:, :3]
+    moved = new != original
+    moved_nodes = moved.any(axis=1)
+    stale = [b for b in nodes.blocks if moved_nodes[b.start:b.stop].any()]
+    entities = {b.entity for b in stale}
+    to_plain = False
+    if nodes.classified is not None:
+        hit = moved_nodes & (nodes.classified[:, 0] > 0)
+        entities |= {(d, t) for d, t in np.unique(nodes.classified[hit], axis=0).tolist()}
+        to_plain = bool(hit.any())
+    if binary:
+        out = _patch_binary(data, nodes, new, moved, stale, order)
+    else:
+        out = _patch_ascii(data, span, nodes, new, moved, stale, to_plain)
+    return out, _stale_warning(sorted(entities), version)
+
+
+def _mesh_format(data: bytes) -> tuple[bytes, bool, int, str]:
+    """(version, binary, data-size, byte order) from ``$MeshFormat``."""
+    _, body = _section(data, (b"MeshFormat",))
+    line_end = data.find(b"\n", body)
+    fields = data[body:line_end].split()
+    if len(fields) < 3 or fields[1] not in (b"0", b"1"):
+        raise Unmappable("no valid $MeshFormat header")
+    binary, size = fields[1] == b"1", int(fields[2])
+    order = "<"
+    if binary:
+        one = data[line_end + 1:line_end + 5]
+        order = {b"\x01\x00\x00\x00": "<", b"\x00\x00\x00\x01": ">"}.get(one, "")
+        if not order:
+            raise Unmappable("the binary $MeshFormat has no int 1 to tell the byte order")
+    return fields[0], binary, size, order
+
+
+def _section(data: bytes, names: tuple[bytes, ...]) -> tuple[int, int]:
+    """(offset of the header line, offset of the body) of the first section named one of
+    ``names``; other sections are skipped to their ``$End`` line, as meshio and Gmsh do."""
+    pos = 0
+    while True:
+        found = _NON_SPACE.search(data, pos)
+        start = found.start() if found else len(data)
+        end = data.find(b"\n", start)
+        if start >= len(data) or end < 0:
+            raise Unmappable(f"no ${names[0].decode()} section")
+        name = data[start:end].strip()
+        if not name.startswith(b"$"):
+            raise Unmappable(f"unexpected line outside a section at byte {start}")
+        if name[1:] in names:
+            return start, end + 1
+        pos = _end_of(data, name[1:], end + 1)
+
+
+def _end_of(data: bytes, name: bytes, pos: int) -> int:
+    """The offset after the ``$End<name>`` line at or after ``pos``."""
+    marker = b"$End" + name
+    while True:
+        found = data.find(marker, pos)
+        if found < 0:
+            raise Unmappable(f"${name.decode(errors='replace')} has no end")
+        after = found + len(marker)
+        if (found == 0 or data[found - 1:found] in b"\n\r \t") and \
+                (after == len(data) or data[after:after + 1] in b"\n\r \t"):
+            line_end = data.find(b"\n", after)
+            return len(data) if line_end < 0 else line_end + 1
+        pos = after
+
+
+def _tokens(data: bytes, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(starts, ends, values) of the whitespace-separated numbers in data[start:stop]."""
+    chars = np.frombuffer(data, dtype=np.uint8, count=stop - start, offset=start)
+    space = np.concatenate([[True], np.isin(chars, _WHITESPACE), [True]])
+    starts = np.flatnonzero(space[:-1] & ~space[1:])
+    ends = np.flatnonzero(~space[:-1] & space[1:])
+    with warnings.catch_warnings():  # numpy warns where it stops at text that is no number
+        warnings.simplefilter("ignore")
+        values = np.fromstring(data[start:stop], dtype=np.float64, sep=" ")
+    if len(values) != len(starts):
+        raise Unmappable("$Nodes holds text that is not a number")
+    return starts + start, ends + start, values
+
+
+def _ascii_body(data: bytes, body: int, name: bytes) -> int:
+    stop = data.find(b"\n$End" + name, body - 1)
+    if stop < 0:
+        raise Unmappable(f"${name.decode()} has no end")
+    return stop
+
+
+def _ascii_22(data: bytes, body: int, parametric: bool):
+    name = b"ParametricNodes" if parametric else b"Nodes"
+    starts, ends, values = _tokens(data, body, _ascii_body(data, body, name))
+    n = int(values[0]) if len(values) else -1
+    if not parametric:
+        if n < 0 or len(values) != 1 + 4 * n:
+            raise Unmappable("the $Nodes count does not match its data")
+        at = 1 + 4 * np.arange(n)[:, None] + np.arange(1, 4)
+        return _Nodes(values[at], at), (starts, ends)
+    fields = values.tolist()
+    first, classified, t = np.empty(n, dtype=np.int64), np.full((n, 2), -1, dtype=np.int64), 1
+    for k in range(n):  # records have 6 + (dim if dim is 1 or 2) numbers
+        if t + 6 > len(fields):
+            raise Unmappable("$ParametricNodes ends early")
+        dim = int(fields[t + 4])
+        first[k] = t
+        if dim in (1, 2):
+            classified[k] = dim, int(fields[t + 5])
+        t += 6 + (dim if dim in (1, 2) else 0)
+    if t != len(fields):
+        raise Unmappable("the $ParametricNodes count does not match its data")
+    at = first[:, None] + np.arange(1, 4)
+    return _Nodes(values[at], at, classified=classified), (starts, ends)
+
+
+def _ascii_41(data: bytes, body: int):
+    starts, ends, values = _tokens(data, body, _ascii_body(data, body, b"Nodes"))
+    if len(values) < 4:
+        raise Unmappable("$Nodes ends early")
+    n_blocks, n_nodes = int(values[0]), int(values[1])
+    at, blocks, t, node = [], [], 4, 0
+    for _ in range(n_blocks):
+        if t + 4 > len(values):
+            raise Unmappable("$Nodes ends early")
+        dim, entity, parametric, count = (int(v) for v in values[t:t + 4])
+        width = 3 + (dim if parametric else 0)
+        rows = t + 4 + count + width * np.arange(count)
+        at.append(rows[:, None] + np.arange(3))
+        if parametric and dim > 0:
+            blocks.append(_Block((dim, entity), node, node + count, t + 2,
+                                 np.stack([rows + 3, rows + width - 1], axis=1)))
+        t, node = t + 4 + count * (1 + width), node + count
+    if t != len(values) or node != n_nodes:
+        raise Unmappable("the $Nodes counts do not match its data")
+    at = np.concatenate(at) if at else np.empty((0, 3), dtype=np.int64)
+    return _Nodes(values[at], at, blocks), (starts, ends)
+
+
+def _binary_22(data: bytes, body: int, size: int, order: str):
+    if size != 8:
+        raise Unmappable(f"msh 2 binary with data-size {size} (only 8 exists)")
+    line_end = data.find(b"\n", body)
+    n = int(data[body:line_end])
+    record = np.dtype([("tag", f"{order}i4"), ("x", f"{order}f8", (3,))])
+    first = line_end + 1
+    if first + n * record.itemsize > len(data):
+        raise Unmappable("$Nodes ends early")
+    records = np.frombuffer(data, dtype=record, count=n, offset=first)
+    _check_end(data, first + n * record.itemsize)
+    at = first + record.itemsize * np.arange(n)[:, None] + 4 + 8 * np.arange(3)
+    return _Nodes(records["x"].astype(np.float64), at), None
+
+
+def _binary_41(data: bytes, body: int, size: int, order: str):
+    size_t, int_t, double = np.dtype(f"{order}u{size}"), np.dtype(f"{order}i4"), np.dtype(f"{order}f8")
+
+    def read(dtype, count, offset):
+        if offset + count * dtype.itemsize > len(data):
+            raise Unmappable("$Nodes ends early")
+        return np.frombuffer(data, dtype=dtype, count=count, offset=offset), offset + count * dtype.itemsize
+
+    header, pos = read(size_t, 4, body)
+    coords, at, blocks, node = [], [], [], 0
+    for _ in range(int(header[0])):
+        (dim, entity, parametric), after_ints = read(int_t, 3, pos)
+        count_array, pos = read(size_t, 1, after_ints)
+        count = int(count_array[0])
+        _, pos = read(size_t, count, pos)  # the tags stay as they are
+        width = 3 + (int(dim) if parametric else 0)
+        values, stop = read(double, count * width, pos)
+        rows = pos + 8 * width * np.arange(count)
+        coords.append(values.reshape(count, width)[:, :3])
+        at.append(rows[:, None] + 8 * np.arange(3))
+        if parametric and dim > 0:
+            blocks.append(_Block((int(dim), int(entity)), node, node + count, after_ints - 4,
+                                 np.stack([rows + 24, rows + 8 * width], axis=1)))
+        pos, node = stop, node + count
+    if node != int(header[1]):
+        raise Unmappable("the $Nodes counts do not match its data")
+    _check_end(data, pos)
+    coords = np.concatenate(coords).astype(np.float64) if coords else np.empty((0, 3))
+    at = np.concatenate(at) if at else np.empty((0, 3), dtype=np.int64)
+    return _Nodes(coords, at, blocks), None
+
+
+def _check_end(data: bytes, pos: int) -> None:
+    if not data[pos:pos + 64].lstrip().startswith(b"$EndNodes"):
+        raise Unmappable("$Nodes holds more data than its counts say")
+
+
+def _patch_binary(data: bytes, nodes: _Nodes, new: np.ndarray, moved: np.ndarray,
+                  stale: list[_Block], order: str) -> bytes:
+    """Overwrite the moved doubles in place; cut the parametric values of stale blocks."""
+    buffer = np.frombuffer(data, dtype=np.uint8).copy()
+    values = new[moved].astype(f"{order}f8").view(np.uint8).reshape(-1, 8)
+    buffer[nodes.at[moved][:, None] + np.arange(8)] = values
+    keep = np.ones(len(buffer), dtype=bool)
+    for block in stale:  # flag 0, and the rows' u, v, w bytes go
+        buffer[block.flag:block.flag + 4] = 0
+        first, stop = block.extra[:, 0], block.extra[:, 1]
+        keep[(first[:, None] + np.arange(stop[0] - first[0])).ravel()] = False
+    return buffer[keep].tobytes()
+
+
+def _patch_ascii(data: bytes, span, nodes: _Nodes, new: np.ndarray, moved: np.ndarray,
+                 stale: list[_Block], to_plain: bool) -> bytes:
+    """Replace the moved coordinate tokens; drop stale parametric tokens (with the whitespace
+    before each run), set their flag to 0, or turn $ParametricNodes into $Nodes."""
+    starts, ends = span
+    tokens = nodes.at[moved]
+    edits = list(zip(starts[tokens].tolist(), ends[tokens].tolist(),
+                     [repr(v).encode() for v in new[moved].tolist()], strict=True))
+    if to_plain:  # every record loses dim and entity too (msh 2.x has no per-node choice)
+        first = nodes.at[:, 2] + 1
+        last = np.concatenate([nodes.at[1:, 0] - 2, [len(starts) - 1]])
+        edits += zip(ends[first - 1].tolist(), ends[last].tolist(), [b""] * len(first), strict=True)
+        head = data.rfind(b"$ParametricNodes", 0, starts[0])
+        edits.append((head, head + len(b"$ParametricNodes"), b"$Nodes"))
+        tail = data.find(b"$EndParametricNodes", ends[-1])
+        edits.append((tail, tail + len(b"$EndParametricNodes"), b"$EndNodes"))
+    else:
+        for block in stale:
+            edits.append((int(starts[block.flag]), int(ends[block.flag]), b"0"))
+            edits += ((int(ends[a - 1]), int(ends[b]), b"") for a, b in block.extra.tolist())
+    return _splice(data, edits)
+
+
+def _splice(data: bytes, edits: list[tuple[int, int, bytes]]) -> bytes:
+    """``data`` with each (start, stop) span replaced; spans do not overlap."""
+    pieces, pos = [], 0
+    for start, stop, text in sorted(edits, key=lambda e: e[0]):
+        pieces += (data[pos:start], text)
+        pos = stop
+    pieces.append(data[pos:])
+    return b"".join(pieces)
+
+
+def _stale_warning(entities: list[tuple[int, int]], version: bytes) -> list[str]:
+    if not entities:
+        return []
+    names = ", ".join(f"{('point', 'curve', 'surface', 'volume')[d]} {t}" for d, t in entities[:5])
+    names += ", ..." if len(entities) > 5 else ""
+    if version.startswith(b"2"):
+        return [f"moved nodes on {names} had parametric coordinates that no longer match; msh 2 "
+                "cannot drop them per node, so $ParametricNodes was written as plain $Nodes"]
+    return [f"moved nodes on {names} had parametric coordinates that no longer match; their "
+            "entity blocks were written without them (the other blocks keep theirs)"]
