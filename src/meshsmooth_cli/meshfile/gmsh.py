@@ -18,7 +18,9 @@ What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
 - its msh 4.1 writer keeps one physical group per entity (a curve in two groups loses one) and
   writes "no group" as group 0: meshsmooth writes ``$Entities`` itself;
 - writing msh 4.1 from anything that is not Gmsh's own 4.1 output fails with several blocks
-  ("Specify entity information"): meshsmooth synthesises one entity per cell block.
+  ("Specify entity information"): meshsmooth synthesises one entity per cell block;
+- its ASCII ``$NodeData``/``$ElementData`` rows print ``np.float64(0.5)`` under numpy 2, which
+  no reader takes: the values are handed to it as Python floats.
 """
 
 from __future__ import annotations
@@ -213,11 +215,21 @@ def physical_sets(mesh: meshio.Mesh) -> tuple:
                  if k in mesh.cell_sets and len(v) >= 2)
 
 
+_ORIGINAL_WRITE_DATA = _gmsh22._write_data
+
+
+def _write_data_as_floats(fh, tag, name, data, binary):
+    values = data if binary else np.asarray(data, dtype=np.float64).astype(object)
+    _ORIGINAL_WRITE_DATA(fh, tag, name, values, binary)
+
+
 @contextlib.contextmanager
 def writing_fixes(mesh: meshio.Mesh) -> Iterator[None]:
     token = _PHYSICAL_SETS.set(physical_sets(mesh))
     try:
-        with mock.patch.object(_gmsh41, "_write_entities", _write_entities):
+        with mock.patch.object(_gmsh41, "_write_entities", _write_entities), \
+                mock.patch.object(_gmsh41, "_write_data", _write_data_as_floats), \
+                mock.patch.object(_gmsh22, "_write_data", _write_data_as_floats):
             yield
     finally:
         _PHYSICAL_SETS.reset(token)

@@ -1,0 +1,240 @@
+"""Gmsh to Gmsh: the output is the input file with only the moved nodes' coordinates changed.
+
+Checked on every Gmsh file in tests/data (Gmsh 4.15 wrote them; the ``*_renumbered*`` ones have
+sparse shuffled node and element tags, periodic curves, triangles beside the quads, $NodeData and
+$InterpolationScheme sections), read back by Gmsh itself and by meshio.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+
+from meshsmooth_cli import meshfile
+from meshsmooth_cli.commands.smooth import output_format
+from meshsmooth_cli.smoothing import free_nodes
+
+gmsh = pytest.importorskip("gmsh")  # in the test extra
+
+DATA = Path(__file__).resolve().parent / "data"
+FILES = sorted(p.name for p in DATA.glob("gmsh*.msh"))
+RENUMBERED = [n for n in FILES if "renumbered" in n]
+
+
+@pytest.fixture(scope="module")
+def gmsh_session():
+    gmsh.initialize(readConfigFiles=False)
+    gmsh.option.setNumber("General.Verbosity", 1)
+    yield gmsh
+    gmsh.finalize()
+
+
+def _as_gmsh_sees_it(session, path: Path) -> dict:
+    session.open(str(path))
+    nodes, xyz, _ = session.model.mesh.getNodes()
+    parametric = {}
+    for dim, tag in session.model.getEntities():
+        _, _, uvw = session.model.mesh.getNodes(dim, tag, includeBoundary=False,
+                                                returnParametricCoord=True)
+        parametric[(dim, tag)] = uvw
+    types, element_tags, element_nodes = session.model.mesh.getElements()
+    groups = [(d, t, session.model.getPhysicalName(d, t),
+               list(session.model.getEntitiesForPhysicalGroup(d, t)))
+              for d, t in session.model.getPhysicalGroups()]
+    session.clear()
+    return {"nodes": nodes, "xyz": xyz.reshape(-1, 3), "parametric": parametric,
+            "elements": (list(types), [list(t) for t in element_tags],
+                         [list(n) for n in element_nodes]), "groups": groups}
+
+
+def _tags_of(seen: dict, points: np.ndarray) -> np.ndarray:
+    """The tag of each point (meshio's order), found by its coordinates in what Gmsh read."""
+    where = {tuple(p): t for t, p in zip(seen["nodes"].tolist(), seen["xyz"].tolist(), strict=True)}
+    assert len(where) == len(points)  # no two nodes at one place in these files
+    return np.array([where[tuple(p)] for p in points.tolist()])
+
+
+def _by_tag(seen: dict, tags: np.ndarray) -> np.ndarray:
+    order = dict(zip(seen["nodes"].tolist(), range(len(seen["nodes"])), strict=True))
+    return seen["xyz"][[order[t] for t in tags.tolist()]]
+
+
+def _meshio_reads(path: Path) -> bool:
+    try:
+        meshio.read(path)
+    except (Exception, SystemExit):
+        return False
+    return True
+
+
+def _split(data: bytes) -> tuple[bytes, bytes, bytes]:
+    """(before, the node section, after) of a Gmsh file."""
+    start = min(i for i in (data.find(b"\n$Nodes\n"), data.find(b"\n$ParametricNodes\n"))
+                if i >= 0)
+    stop = max(data.find(b"\n$EndNodes\n"), data.find(b"\n$EndParametricNodes\n"))
+    return data[:start], data[start:stop], data[stop:].split(b"\n", 2)[2]
+
+
+def _moved(name: str, path: Path | None = None):
+    """The input read, and new coordinates: every free node moved by a different small step."""
+    em = meshfile.load(path or DATA / name)
+    free, _ = free_nodes(em.elements, em.kind, em.constrained)
+    new = em.points.copy()
+    steps = 1e-4 * (1 + np.arange(int(free.sum())))[:, None] * [1.0, 0.5, 0.25]
+    new[free] += steps if em.kind.name == "hexahedron" else steps * [1, 1, 0]
+    return em, new, free
+
+
+def _write(em, new, out: Path) -> list[str]:
+    fmt, binary = output_format(em, str(out), None)
+    return meshfile.write(out, meshfile.with_points(em.source, new), fmt, binary)
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_only_the_moved_coordinates_change(gmsh_session, tmp_path, name):
+    em, new, free = _moved(name)
+    out = tmp_path / "out.msh"
+    warnings = _write(em, new, out)
+    source, result = (DATA / name).read_bytes(), out.read_bytes()
+    parametric_surface = "parametric" in name and "hex" not in name
+    assert bool(warnings) == parametric_surface, warnings
+    before, nodes_in, after = _split(source)
+    assert _split(result)[0] == before and _split(result)[2] == after  # every other section
+    if meshfile.gmsh_version(out)[1] and not parametric_surface:  # binary: same layout, only
+        # the moved doubles differ
+        changed = np.frombuffer(nodes_in, np.uint8) != np.frombuffer(_split(result)[1], np.uint8)
+        assert 0 < changed.sum() <= 24 * free.sum()
+    theirs, ours = _as_gmsh_sees_it(gmsh_session, DATA / name), _as_gmsh_sees_it(gmsh_session, out)
+    assert sorted(ours["nodes"]) == sorted(theirs["nodes"])
+    assert ours["elements"] == theirs["elements"] and ours["groups"] == theirs["groups"]
+    assert np.array_equal(_by_tag(ours, _tags_of(theirs, em.points)), new)
+    reread = meshfile.read(out)[0]
+    assert np.array_equal(reread.points, new)
+    if _meshio_reads(DATA / name):  # meshio alone fails on some (README)
+        assert np.array_equal(meshio.read(out).points, new)
+
+
+@pytest.mark.parametrize("name", [n for n in FILES if "ascii" in n])
+def test_ascii_lines_of_fixed_nodes_stay(name, tmp_path):
+    em, new, free = _moved(name)
+    out = tmp_path / "out.msh"
+    _write(em, new, out)
+    lines_in = _split((DATA / name).read_bytes())[1].split(b"\n")
+    lines_out = _split(out.read_bytes())[1].split(b"\n")
+    assert len(lines_in) == len(lines_out)
+    differ = [(a, b) for a, b in zip(lines_in, lines_out, strict=True) if a != b]
+    if "gmsh22" in name and "parametric" in name:  # $ParametricNodes became $Nodes: every row
+        assert len(differ) == len(new) + 1
+        return
+    if "gmsh41" in name and "parametric" in name:  # the surface block's flag: 1 -> 0
+        (a, b), *differ = differ
+        assert a.split()[2] == b"1" and b.split() == a.split()[:2] + [b"0"] + a.split()[3:]
+    assert len(differ) == free.sum()  # one coordinate line per moved node, nothing else
+    got = np.array([[float(v) for v in b.split()[-3:]] for a, b in differ])
+    assert np.array_equal(got, new[free])
+
+
+@pytest.mark.parametrize("name", ["gmsh41_ascii_renumbered_parametric.msh",
+                                  "gmsh41_bin_renumbered_parametric.msh",
+                                  "gmsh41_ascii_parametric.msh", "gmsh41_bin_parametric.msh"])
+def test_msh41_drops_parametric_coordinates_only_where_nodes_moved(gmsh_session, tmp_path, name):
+    em, new, _ = _moved(name)
+    out = tmp_path / "out.msh"
+    warnings = _write(em, new, out)
+    assert warnings and "surface 1" in warnings[0] and "without them" in warnings[0]
+    theirs, ours = _as_gmsh_sees_it(gmsh_session, DATA / name), _as_gmsh_sees_it(gmsh_session, out)
+    for entity, uvw in theirs["parametric"].items():
+        if entity == (2, 1):  # the quads' surface: its interior nodes moved
+            assert len(uvw) and not len(ours["parametric"][entity])
+        else:
+            assert np.array_equal(ours["parametric"][entity], uvw)
+
+
+def test_msh22_parametric_nodes_become_plain_when_surface_nodes_move(tmp_path):
+    em, new, _ = _moved("gmsh22_ascii_renumbered_parametric.msh")
+    out = tmp_path / "out.msh"
+    warnings = _write(em, new, out)
+    assert "plain $Nodes" in warnings[0]
+    text = out.read_bytes()
+    assert b"$ParametricNodes" not in text and b"\n$Nodes\n51\n1301 0 0 0\n" in text
+    plain = (DATA / "gmsh22_ascii_renumbered.msh").read_bytes()
+    assert _split(text)[0] == _split(plain)[0]
+
+
+def test_unmoved_parametric_file_is_byte_identical(tmp_path):
+    for name in ("gmsh22_ascii_parametric.msh", "gmsh41_bin_renumbered_parametric.msh"):
+        em = meshfile.load(DATA / name)
+        out = tmp_path / name
+        assert _write(em, em.points, out) == []
+        assert out.read_bytes() == (DATA / name).read_bytes()
+
+
+@pytest.mark.parametrize("name", ["gmsh41_bin_renumbered.msh", "gmsh22_ascii_renumbered.msh"])
+def test_comments_and_unknown_sections_are_kept(tmp_path, name):
+    data = (DATA / name).read_bytes()
+    comment = b"$Comments\nmade by hand $EndNodes is not an end here\n$EndComments\n"
+    unknown = b"$MeshsmoothUnknown\n1 2 3\n$EndMeshsmoothUnknown\n"
+    head, at = data.find(b"$EndMeshFormat\n") + 15, data.find(b"$Elements")
+    edited = tmp_path / "in.msh"
+    edited.write_bytes(data[:head] + comment + data[head:at] + unknown + data[at:] + unknown)
+    em, new, _ = _moved(name, edited)
+    out = tmp_path / "out.msh"
+    assert _write(em, new, out) == []
+    result = out.read_bytes()
+    assert _split(result)[0] == _split(edited.read_bytes())[0]
+    assert _split(result)[2] == _split(edited.read_bytes())[2]
+
+
+def test_cli_smooth_keeps_tags_and_is_deterministic(run, gmsh_session, tmp_path):
+    for name in ("gmsh41_bin_renumbered_parametric.msh", "gmsh22_bin_renumbered.msh",
+                 "gmsh22_ascii_hex_renumbered.msh"):
+        outs = [tmp_path / f"{k}_{name}" for k in range(2)]
+        for out in outs:
+            assert run("smooth", DATA / name, out, "-q")[0] == 0
+        assert outs[0].read_bytes() == outs[1].read_bytes()
+        theirs = _as_gmsh_sees_it(gmsh_session, DATA / name)
+        ours = _as_gmsh_sees_it(gmsh_session, outs[0])
+        assert np.array_equal(ours["nodes"], theirs["nodes"])
+        assert ours["elements"] == theirs["elements"]
+        assert not np.array_equal(ours["xyz"], theirs["xyz"])  # the perturbed nodes moved
+        assert np.array_equal(meshfile.read(outs[0])[0].points,
+                              _by_tag(ours, _tags_of(theirs, meshfile.load(DATA / name).points)))
+        assert _split(outs[0].read_bytes())[2] == _split((DATA / name).read_bytes())[2]
+    in_place = tmp_path / "in_place.msh"
+    shutil.copy(DATA / "gmsh41_ascii_renumbered.msh", in_place)
+    assert run("smooth", in_place, in_place, "--in-place", "-q")[0] == 0
+    assert _split(in_place.read_bytes())[0] == _split((DATA / "gmsh41_ascii_renumbered.msh")
+                                                      .read_bytes())[0]
+
+
+def test_fields_and_other_versions_go_through_meshio(run, tmp_path):
+    name = "gmsh41_bin_renumbered.msh"
+    out = tmp_path / "fields.msh"
+    assert run("smooth", DATA / name, out, "--fields", "-q")[0] == 0
+    mesh = meshio.read(out)
+    assert "scaled_jacobian" in mesh.cell_data
+    assert b"$NodeData" in out.read_bytes() and b"1000" not in _split(out.read_bytes())[1][:40]
+    out22 = tmp_path / "o22.msh"
+    assert run("smooth", DATA / name, out22, "--out-format", "msh22", "-q")[0] == 0
+    assert meshfile.gmsh_version(out22)[0] == "gmsh22"
+
+
+def test_a_source_that_does_not_match_falls_back_with_a_warning(tmp_path):
+    em, new, _ = _moved("gmsh41_ascii_renumbered.msh")
+    source = em.source.info[meshfile.SOURCE_KEY]
+    source.data = source.data.replace(b"\n0 0 0\n", b"\n0 0 1e-300\n", 1)  # not what was read
+    out = tmp_path / "out.msh"
+    warnings = _write(em, new, out)
+    assert any("could not be rewritten" in w and "renumbers" in w for w in warnings)
+    assert np.array_equal(meshio.read(out).points, new)
+
+
+def test_node_data_goes_to_the_node_of_its_tag():
+    for name in RENUMBERED:
+        em = meshfile.load(DATA / name)
+        if "x" in em.source.point_data:  # a view of each node's x, rows sorted by tag
+            assert np.array_equal(em.source.point_data["x"], em.points[:, 0]), name
