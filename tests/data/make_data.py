@@ -1,6 +1,7 @@
 """Regenerate the small files real tools wrote (``pip install gmsh vtk``): ``python make_data.py``.
 
-The tests read these committed files; they never need Gmsh or VTK themselves.
+The tests read these committed files; only tests/test_gmsh_rewrite.py (and the Gmsh comparisons)
+need Gmsh, to read results back.
 """
 
 from __future__ import annotations

@@ -31,7 +31,8 @@ import numpy as np
 
 from .errors import Source
 
-_WHITESPACE = np.frombuffer(b" \t\n\r\v\f", dtype=np.uint8)
+_WHITESPACE = np.zeros(256, dtype=bool)
+_WHITESPACE[list(b" \t\n\r\v\f")] = True
 _NON_SPACE = re.compile(rb"\S")
 
 
@@ -80,6 +81,8 @@ def rewrite(source: Source, points: np.ndarray) -> tuple[bytes, list[str]]:
     if nodes.coords.shape != original.shape or not np.array_equal(nodes.coords, original):
         raise Unmappable("the $Nodes section does not hold the nodes that were read")
     new = np.asarray(points, dtype=np.float64)[:, :3]
+    if new.shape != original.shape:
+        raise Unmappable("the mesh has not the nodes that were read")
     moved = new != original
     moved_nodes = moved.any(axis=1)
     stale = [b for b in nodes.blocks if moved_nodes[b.start:b.stop].any()]
@@ -149,7 +152,7 @@ def _end_of(data: bytes, name: bytes, pos: int) -> int:
 def _tokens(data: bytes, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(starts, ends, values) of the whitespace-separated numbers in data[start:stop]."""
     chars = np.frombuffer(data, dtype=np.uint8, count=stop - start, offset=start)
-    space = np.concatenate([[True], np.isin(chars, _WHITESPACE), [True]])
+    space = np.concatenate([[True], _WHITESPACE[chars], [True]])
     starts = np.flatnonzero(space[:-1] & ~space[1:])
     ends = np.flatnonzero(~space[:-1] & space[1:])
     with warnings.catch_warnings():  # numpy warns where it stops at text that is no number
@@ -273,6 +276,8 @@ def _patch_binary(data: bytes, nodes: _Nodes, new: np.ndarray, moved: np.ndarray
     buffer = np.frombuffer(data, dtype=np.uint8).copy()
     values = new[moved].astype(f"{order}f8").view(np.uint8).reshape(-1, 8)
     buffer[nodes.at[moved][:, None] + np.arange(8)] = values
+    if not stale:
+        return buffer.tobytes()
     keep = np.ones(len(buffer), dtype=bool)
     for block in stale:  # flag 0, and the rows' u, v, w bytes go
         buffer[block.flag:block.flag + 4] = 0
@@ -287,31 +292,34 @@ def _patch_ascii(data: bytes, span, nodes: _Nodes, new: np.ndarray, moved: np.nd
     before each run), set their flag to 0, or turn $ParametricNodes into $Nodes."""
     starts, ends = span
     tokens = nodes.at[moved]
-    edits = list(zip(starts[tokens].tolist(), ends[tokens].tolist(),
-                     [repr(v).encode() for v in new[moved].tolist()], strict=True))
+    first, stop = [starts[tokens]], [ends[tokens]]
+    texts = list(map(float.__repr__, new[moved].tolist()))
     if to_plain:  # every record loses dim and entity too (msh 2.x has no per-node choice)
-        first = nodes.at[:, 2] + 1
         last = np.concatenate([nodes.at[1:, 0] - 2, [len(starts) - 1]])
-        edits += zip(ends[first - 1].tolist(), ends[last].tolist(), [b""] * len(first), strict=True)
+        first.append(ends[nodes.at[:, 2]])
+        stop.append(ends[last])
+        texts += [""] * len(last)
         head = data.rfind(b"$ParametricNodes", 0, starts[0])
-        edits.append((head, head + len(b"$ParametricNodes"), b"$Nodes"))
         tail = data.find(b"$EndParametricNodes", ends[-1])
-        edits.append((tail, tail + len(b"$EndParametricNodes"), b"$EndNodes"))
-    else:
-        for block in stale:
-            edits.append((int(starts[block.flag]), int(ends[block.flag]), b"0"))
-            edits += ((int(ends[a - 1]), int(ends[b]), b"") for a, b in block.extra.tolist())
-    return _splice(data, edits)
+        first.append(np.array([head, tail]))
+        stop.append(np.array([head + len(b"$ParametricNodes"), tail + len(b"$EndParametricNodes")]))
+        texts += ["$Nodes", "$EndNodes"]
+    for block in stale:
+        first += [starts[[block.flag]], ends[block.extra[:, 0] - 1]]
+        stop += [ends[[block.flag]], ends[block.extra[:, 1]]]
+        texts += ["0"] + [""] * len(block.extra)
+    return _splice(data, np.concatenate(first), np.concatenate(stop), texts)
 
 
-def _splice(data: bytes, edits: list[tuple[int, int, bytes]]) -> bytes:
-    """``data`` with each (start, stop) span replaced; spans do not overlap."""
-    pieces, pos = [], 0
-    for start, stop, text in sorted(edits, key=lambda e: e[0]):
-        pieces += (data[pos:start], text)
-        pos = stop
-    pieces.append(data[pos:])
-    return b"".join(pieces)
+def _splice(data: bytes, first: np.ndarray, stop: np.ndarray, texts: list[str]) -> bytes:
+    """``data`` with each span [first, stop) replaced by its text; spans do not overlap."""
+    order = np.argsort(first, kind="stable")
+    text = data.decode("latin-1")  # one byte per character: offsets stay byte offsets
+    keep_from = np.concatenate([[0], stop[order]]).tolist()
+    keep_to = np.concatenate([first[order], [len(text)]]).tolist()
+    kept = [text[a:b] for a, b in zip(keep_from, keep_to, strict=True)]
+    replaced = [texts[k] for k in order.tolist()] + [""]
+    return "".join(part for pair in zip(kept, replaced, strict=True) for part in pair).encode("latin-1")
 
 
 def _stale_warning(entities: list[tuple[int, int]], version: bytes) -> list[str]:
