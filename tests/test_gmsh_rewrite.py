@@ -238,3 +238,25 @@ def test_node_data_goes_to_the_node_of_its_tag():
         em = meshfile.load(DATA / name)
         if "x" in em.source.point_data:  # a view of each node's x, rows sorted by tag
             assert np.array_equal(em.source.point_data["x"], em.points[:, 0]), name
+
+
+def test_big_endian_binary_is_patched_in_its_byte_order():
+    """meshio reads little-endian files only; the rewriter follows the file's int 1."""
+    from meshsmooth_cli.meshfile.errors import Source
+    from meshsmooth_cli.meshfile.gmsh_rewrite import rewrite
+
+    data = (DATA / "gmsh22_bin_groups.msh").read_bytes()
+    little = np.dtype([("tag", "<i4"), ("x", "<f8", (3,))])
+    big = np.dtype([("tag", ">i4"), ("x", ">f8", (3,))])
+    first = data.index(b"$Nodes\n25\n") + len(b"$Nodes\n25\n")
+    records = np.frombuffer(data, little, 25, first)
+    swapped = data.replace(b"\n\x01\x00\x00\x00\n", b"\n\x00\x00\x00\x01\n", 1)
+    swapped = swapped[:first] + records.astype(big).tobytes() + swapped[first + 25 * 28:]
+    coords = records["x"].astype(np.float64)
+    new = coords.copy()
+    new[16:] += 0.01
+    out, warnings = rewrite(Source("gmsh22", True, swapped, coords), new)
+    assert warnings == [] and len(out) == len(swapped)
+    got = np.frombuffer(out, big, 25, first)
+    assert np.array_equal(got["x"], new) and np.array_equal(got["tag"], records["tag"])
+    assert out[:first] == swapped[:first] and out[first + 25 * 28:] == swapped[first + 25 * 28:]

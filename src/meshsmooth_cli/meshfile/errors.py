@@ -15,7 +15,8 @@ class Source:
     same format can change the node coordinates and nothing else.
 
     ``data`` is the file's bytes after the byte-order mark and CR line endings were removed;
-    ``nodes`` is what the format's node parser found (format-specific).
+    ``nodes`` is what the format's node parser found (Abaqus: the line of each node; Gmsh: the
+    coordinates meshio read, which ``gmsh_rewrite`` checks the file's ``$Nodes`` against).
     """
 
     file_format: str  # meshsmooth's name: "gmsh22", "gmsh", "vtk", "vtu", "abaqus", ...
