@@ -260,3 +260,29 @@ def test_big_endian_binary_is_patched_in_its_byte_order():
     got = np.frombuffer(out, big, 25, first)
     assert np.array_equal(got["x"], new) and np.array_equal(got["tag"], records["tag"])
     assert out[:first] == swapped[:first] and out[first + 25 * 28:] == swapped[first + 25 * 28:]
+
+
+PERIODIC = ["gmsh22_ascii_renumbered.msh", "gmsh22_bin_renumbered.msh",
+            "gmsh41_ascii_renumbered.msh", "gmsh41_bin_renumbered.msh"]
+
+
+def _pinned_points(name: str) -> set[tuple[float, ...]]:
+    em = meshfile.load(DATA / name)
+    pinned = em.source.info[meshfile.PINNED_KEY]
+    assert em.constrained[pinned].all()
+    return {tuple(em.points[i]) for i in pinned}
+
+
+def test_periodic_nodes_are_held_fixed_whatever_the_node_tags(gmsh_session):
+    """meshio gives periodic pairs as tag - 1; with sparse tags only $Nodes maps them right."""
+    gmsh_session.open(str(DATA / "gmsh41_bin_renumbered.msh"))
+    tags, coords, _ = gmsh_session.model.mesh.getNodes()
+    where = dict(zip(tags.tolist(), map(tuple, coords.reshape(-1, 3)), strict=True))
+    expected = set()
+    for dim, tag in gmsh_session.model.getEntities(1):
+        master, slaves, masters, _ = gmsh_session.model.mesh.getPeriodicNodes(dim, tag)
+        if master != tag:
+            expected |= {where[t] for t in [*slaves.tolist(), *masters.tolist()]}
+    assert expected
+    for name in PERIODIC:
+        assert _pinned_points(name) == expected

@@ -10,7 +10,7 @@ import os
 import meshio
 import numpy as np
 
-from .errors import SOURCE_KEY, MeshFileError, Source, source_of
+from .errors import PINNED_KEY, SOURCE_KEY, MeshFileError, Source, source_of
 from .fields import CELL_DATA_FORMATS, check_cell_data_format, with_cell_data
 from .formats import names as format_names
 from .reading import read
@@ -18,7 +18,7 @@ from .validation import SECOND_ORDER, ElementMesh, extract
 from .writing import write
 
 __all__ = [
-    "CELL_DATA_FORMATS", "SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source",
+    "CELL_DATA_FORMATS", "PINNED_KEY", "SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source",
     "check_cell_data_format", "extract", "format_names", "gmsh_version", "load", "read", "source_of",
     "with_cell_data", "with_points", "write",
 ]

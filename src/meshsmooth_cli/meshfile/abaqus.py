@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import meshio
 import numpy as np
 
-from .errors import MeshFileError, Source
+from .errors import PINNED_KEY, SOURCE_KEY, MeshFileError, Source
 
 # element families: regular expression of the Abaqus type -> meshio type
 _FAMILIES = [
@@ -262,7 +262,7 @@ def _to_mesh(reader: _Reader, data: bytes, name: str) -> meshio.Mesh:
                             f"their nodes held fixed: {', '.join(sorted(reader.skipped))}")
     mesh = meshio.Mesh(np.array(reader.points, dtype=np.float64), blocks, point_sets=point_sets,
                        cell_sets=cell_sets)
-    mesh.info = {"meshsmooth:source": source, "meshsmooth:pinned": np.array(reader.pinned)}
+    mesh.info = {SOURCE_KEY: source, PINNED_KEY: np.array(reader.pinned)}
     return mesh
 
 

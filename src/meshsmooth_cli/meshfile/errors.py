@@ -27,6 +27,7 @@ class Source:
 
 
 SOURCE_KEY = "meshsmooth:source"
+PINNED_KEY = "meshsmooth:pinned"  # nodes a reader wants held fixed (periodic, unknown elements)
 ADDED_KEY = "meshsmooth:added"  # names of the cell arrays added since reading (``--fields``)
 
 

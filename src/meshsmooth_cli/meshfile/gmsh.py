@@ -36,6 +36,7 @@ import numpy as np
 from meshio.gmsh import _gmsh22, _gmsh41
 
 from .errors import MeshFileError
+from .gmsh_rewrite import Unmappable, node_tags
 
 _ORIGINAL_ENTITIES = _gmsh41._read_entities
 _NODE_TAGS: contextvars.ContextVar = contextvars.ContextVar("node_tags", default=None)
@@ -292,3 +293,20 @@ def with_entities(mesh: meshio.Mesh) -> meshio.Mesh:
                        field_data=dict(mesh.field_data),
                        cell_sets={k: v for k, v in mesh.cell_sets.items()
                                   if k != "gmsh:bounding_entities"})
+
+
+def periodic_nodes(periodic: list, data: bytes, n_points: int) -> np.ndarray:
+    """The point indices of every node in a periodic pair (both sides).
+
+    meshio gives the pairs as node tag - 1, which is the index only when the tags run 1..n;
+    the tags of ``$Nodes`` map them back whatever the numbering."""
+    pairs = np.concatenate([np.asarray(p[3], dtype=np.int64).reshape(-1) for p in periodic]) + 1
+    try:
+        tags = node_tags(data)
+    except Unmappable:
+        tags = np.arange(1, n_points + 1)
+    order = np.argsort(tags)
+    where = np.searchsorted(tags[order], pairs)
+    where = np.clip(where, 0, max(len(tags) - 1, 0))
+    found = tags[order][where] == pairs if len(tags) else np.zeros(len(pairs), dtype=bool)
+    return np.unique(order[where[found]])

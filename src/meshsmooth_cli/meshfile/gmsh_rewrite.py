@@ -46,6 +46,7 @@ class _Nodes:
 
     coords: np.ndarray  # (n, 3) float64, as parsed from the file
     at: np.ndarray  # (n, 3) int64: token index (ASCII) or byte offset (binary) of x, y, z
+    tags: np.ndarray  # (n,) int64 node tags in file order
     blocks: list[_Block] = field(default_factory=list)  # the 4.1 blocks with parametric data
     classified: np.ndarray | None = None  # 2.x $ParametricNodes: (n, 2) dim, entity; dim 1, 2
     # carry u (v)
@@ -65,18 +66,9 @@ class _Block:
 def rewrite(source: Source, points: np.ndarray) -> tuple[bytes, list[str]]:
     """The source file with the coordinates of the moved nodes replaced, and warnings."""
     data = source.data
-    version, binary, size, order = _mesh_format(data)
+    version, binary, order, nodes, span = _parse_nodes(data)
     if binary != source.binary:
         raise Unmappable("the file's encoding is not the one it was read with")
-    head, body = _section(data, (b"Nodes", b"ParametricNodes"))
-    parametric_22 = data[head:body].strip() == b"$ParametricNodes"
-    if version.startswith(b"2"):
-        nodes, span = (_binary_22(data, body, size, order) if binary
-                       else _ascii_22(data, body, parametric_22))
-    elif version == b"4.1":
-        nodes, span = (_binary_41(data, body, size, order) if binary else _ascii_41(data, body))
-    else:
-        raise Unmappable(f"msh {version.decode(errors='replace')} is not rewritten")
     original = np.asarray(source.nodes, dtype=np.float64)
     if nodes.coords.shape != original.shape or not np.array_equal(nodes.coords, original):
         raise Unmappable("the $Nodes section does not hold the nodes that were read")
@@ -97,6 +89,26 @@ def rewrite(source: Source, points: np.ndarray) -> tuple[bytes, list[str]]:
     else:
         out = _patch_ascii(data, span, nodes, new, moved, stale, to_plain)
     return out, _stale_warning(sorted(entities), version)
+
+
+def node_tags(data: bytes) -> np.ndarray:
+    """The node tags of a Gmsh file's ``$Nodes`` in file order (meshio's point order)."""
+    return _parse_nodes(data)[3].tags
+
+
+def _parse_nodes(data: bytes):
+    """(version, binary, byte order, nodes, ASCII token span) of the file's ``$Nodes``."""
+    version, binary, size, order = _mesh_format(data)
+    head, body = _section(data, (b"Nodes", b"ParametricNodes"))
+    parametric_22 = data[head:body].strip() == b"$ParametricNodes"
+    if version.startswith(b"2"):
+        nodes, span = (_binary_22(data, body, size, order) if binary
+                       else _ascii_22(data, body, parametric_22))
+    elif version == b"4.1":
+        nodes, span = (_binary_41(data, body, size, order) if binary else _ascii_41(data, body))
+    else:
+        raise Unmappable(f"msh {version.decode(errors='replace')} is not rewritten")
+    return version, binary, order, nodes, span
 
 
 def _mesh_format(data: bytes) -> tuple[bytes, bool, int, str]:
@@ -178,7 +190,7 @@ def _ascii_22(data: bytes, body: int, parametric: bool):
         if n < 0 or len(values) != 1 + 4 * n:
             raise Unmappable("the $Nodes count does not match its data")
         at = 1 + 4 * np.arange(n)[:, None] + np.arange(1, 4)
-        return _Nodes(values[at], at), (starts, ends)
+        return _Nodes(values[at], at, values[at[:, 0] - 1].astype(np.int64)), (starts, ends)
     fields = values.tolist()
     first, classified, t = np.empty(n, dtype=np.int64), np.full((n, 2), -1, dtype=np.int64), 1
     for k in range(n):  # records have 6 + (dim if dim is 1 or 2) numbers
@@ -192,7 +204,7 @@ def _ascii_22(data: bytes, body: int, parametric: bool):
     if t != len(fields):
         raise Unmappable("the $ParametricNodes count does not match its data")
     at = first[:, None] + np.arange(1, 4)
-    return _Nodes(values[at], at, classified=classified), (starts, ends)
+    return _Nodes(values[at], at, values[first].astype(np.int64), classified=classified), (starts, ends)
 
 
 def _ascii_41(data: bytes, body: int):
@@ -200,13 +212,14 @@ def _ascii_41(data: bytes, body: int):
     if len(values) < 4:
         raise Unmappable("$Nodes ends early")
     n_blocks, n_nodes = int(values[0]), int(values[1])
-    at, blocks, t, node = [], [], 4, 0
+    at, tags, blocks, t, node = [], [], [], 4, 0
     for _ in range(n_blocks):
         if t + 4 > len(values):
             raise Unmappable("$Nodes ends early")
         dim, entity, parametric, count = (int(v) for v in values[t:t + 4])
         width = 3 + (dim if parametric else 0)
         rows = t + 4 + count + width * np.arange(count)
+        tags.append(values[t + 4:t + 4 + count].astype(np.int64))
         at.append(rows[:, None] + np.arange(3))
         if parametric and dim > 0:
             blocks.append(_Block((dim, entity), node, node + count, t + 2,
@@ -215,7 +228,8 @@ def _ascii_41(data: bytes, body: int):
     if t != len(values) or node != n_nodes:
         raise Unmappable("the $Nodes counts do not match its data")
     at = np.concatenate(at) if at else np.empty((0, 3), dtype=np.int64)
-    return _Nodes(values[at], at, blocks), (starts, ends)
+    tags = np.concatenate(tags) if tags else np.empty(0, dtype=np.int64)
+    return _Nodes(values[at], at, tags, blocks), (starts, ends)
 
 
 def _binary_22(data: bytes, body: int, size: int, order: str):
@@ -230,7 +244,7 @@ def _binary_22(data: bytes, body: int, size: int, order: str):
     records = np.frombuffer(data, dtype=record, count=n, offset=first)
     _check_end(data, first + n * record.itemsize)
     at = first + record.itemsize * np.arange(n)[:, None] + 4 + 8 * np.arange(3)
-    return _Nodes(records["x"].astype(np.float64), at), None
+    return _Nodes(records["x"].astype(np.float64), at, records["tag"].astype(np.int64)), None
 
 
 def _binary_41(data: bytes, body: int, size: int, order: str):
@@ -242,12 +256,13 @@ def _binary_41(data: bytes, body: int, size: int, order: str):
         return np.frombuffer(data, dtype=dtype, count=count, offset=offset), offset + count * dtype.itemsize
 
     header, pos = read(size_t, 4, body)
-    coords, at, blocks, node = [], [], [], 0
+    coords, at, tags, blocks, node = [], [], [], [], 0
     for _ in range(int(header[0])):
         (dim, entity, parametric), after_ints = read(int_t, 3, pos)
         count_array, pos = read(size_t, 1, after_ints)
         count = int(count_array[0])
-        _, pos = read(size_t, count, pos)  # the tags stay as they are
+        block_tags, pos = read(size_t, count, pos)  # the tags stay as they are
+        tags.append(block_tags.astype(np.int64))
         width = 3 + (int(dim) if parametric else 0)
         values, stop = read(double, count * width, pos)
         rows = pos + 8 * width * np.arange(count)
@@ -262,7 +277,8 @@ def _binary_41(data: bytes, body: int, size: int, order: str):
     _check_end(data, pos)
     coords = np.concatenate(coords).astype(np.float64) if coords else np.empty((0, 3))
     at = np.concatenate(at) if at else np.empty((0, 3), dtype=np.int64)
-    return _Nodes(coords, at, blocks), None
+    tags = np.concatenate(tags) if tags else np.empty(0, dtype=np.int64)
+    return _Nodes(coords, at, tags, blocks), None
 
 
 def _check_end(data: bytes, pos: int) -> None:

@@ -17,7 +17,7 @@ import meshio
 import numpy as np
 
 from . import abaqus, formats, gmsh, vtk
-from .errors import SOURCE_KEY, MeshFileError, Source
+from .errors import PINNED_KEY, SOURCE_KEY, MeshFileError, Source
 
 BOM = b"\xef\xbb\xbf"
 
@@ -39,6 +39,9 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
         source.file_format = gmsh.header(data)[0]
         source.data, source.nodes = data, np.array(mesh.points, dtype=np.float64)
     mesh.info = {SOURCE_KEY: source}
+    if fmt == "gmsh" and getattr(mesh, "gmsh_periodic", None):
+        # held fixed: moving one side of a periodic pair would break the copy
+        mesh.info[PINNED_KEY] = gmsh.periodic_nodes(mesh.gmsh_periodic, data, len(mesh.points))
     return mesh, warnings + meshio_warnings
 
 

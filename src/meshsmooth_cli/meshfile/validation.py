@@ -15,7 +15,7 @@ import meshio
 import numpy as np
 
 from ..cells import HEXAHEDRON, QUAD, ElementKind
-from .errors import MeshFileError, source_of
+from .errors import PINNED_KEY, MeshFileError, source_of
 
 SECOND_ORDER = {"quad8": "quad", "quad9": "quad", "hexahedron20": "hexahedron",
                 "hexahedron24": "hexahedron", "hexahedron27": "hexahedron"}
@@ -50,7 +50,7 @@ def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
     for block, data in zip(mesh.cells, blocks, strict=True):
         if block.type != kind.name:
             constrained[data.ravel()] = True
-    pinned = (getattr(mesh, "info", None) or {}).get("meshsmooth:pinned")
+    pinned = (getattr(mesh, "info", None) or {}).get(PINNED_KEY)
     if pinned is not None and len(pinned):
         pinned = np.asarray(pinned)
         constrained[pinned[(pinned >= 0) & (pinned < len(points3))]] = True
