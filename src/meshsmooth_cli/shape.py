@@ -38,13 +38,12 @@ def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray
     start = float(guard.measure.min())
     step = STEP * h.copy()
     done, last = 0, _low_end(guard.measure)
+    neighbourhoods = [guard.around(nodes) for nodes in classes]
     while done < passes:
         done += 1
         threshold = float(np.quantile(guard.measure, WORST_FRACTION))
-        for nodes in classes:
-            rows = guard.incidence[nodes]
-            owner = np.repeat(np.arange(len(nodes)), np.diff(rows.indptr))
-            local = group_min(guard.measure[rows.indices], owner, len(nodes))
+        for nodes, (owner, around) in zip(classes, neighbourhoods, strict=True):
+            local = group_min(guard.measure[around], owner, len(nodes))
             active = nodes[local <= threshold]
             if len(active) == 0:
                 continue
@@ -75,9 +74,7 @@ def _low_end(measure: np.ndarray) -> np.ndarray:
 def _softmin_gradient(guard: Guard, coords: np.ndarray, nodes: np.ndarray,
                       delta: np.ndarray) -> np.ndarray:
     """Central-difference gradient of ``-w log sum exp(-q / w)`` over the elements around each node."""
-    rows = guard.incidence[nodes]
-    owner = np.repeat(np.arange(len(nodes)), np.diff(rows.indptr))
-    around = rows.indices
+    owner, around = guard.around(nodes)
     old = coords[nodes].copy()
     grad = np.zeros_like(old)
     floor = float(guard.measure[around].min())  # a common shift keeps the exponentials in range
