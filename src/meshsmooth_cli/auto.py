@@ -14,6 +14,7 @@ The chain, each step measured:
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,9 +22,8 @@ import numpy as np
 from . import quality
 from .cells import QUAD, ElementKind
 from .driver import run_sweeps
-from .guard import Guard, element_pattern
+from .guard import Guard
 from .shape import raise_minimum
-from .topology import colour_classes
 from .untangle import ROUNDS, barrier, frame, minimise
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
@@ -49,16 +49,24 @@ class Score:
 
 def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
           orientation: quality.Orientation | None) -> Score:
-    m = quality.element_metrics(points, elements, kind, orientation)
-    sj = m["scaled_jacobian"]
-    return Score(int(m["inverted"].sum()), float(sj.min(initial=1.0)),
+    """The report's ``inverted`` and ``scaled_jacobian`` (the same functions ``element_metrics``
+    calls), without the report's other metrics."""
+    xyz = points[elements]
+    if kind is QUAD:
+        corners = quality.quad_corner_jacobians(xyz, orientation.normal if orientation else None)
+        sj = quality.quad_scaled_jacobian(xyz)
+    else:
+        corners = quality.hex_corner_jacobians(xyz)
+        sj = quality.hex_scaled_jacobian(xyz)
+    return Score(int(quality.inverted(corners).sum()), float(sj.min(initial=1.0)),
                  float(sj.mean()) if len(sj) else 1.0)
 
 
 def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
-        operators: dict, sweeps: int) -> tuple[np.ndarray, dict]:
+        operators: dict, sweeps: int, classes: Sequence[np.ndarray]) -> tuple[np.ndarray, dict]:
     """The auto chain on ``points``; ``operators`` maps the sweep candidates to prepared driver
-    operators (coloured for the guard). Returns the new points and the report details."""
+    operators coloured by ``classes`` (free nodes sharing no element, ``guard.element_classes``).
+    Returns the new points and the report details."""
     orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
     start = score(points, elements, kind, orientation)
@@ -95,7 +103,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections
     chain.append(best)
-    current, ascent, guard = _ascend(candidates[best], elements, kind, normal, free_idx, where)
+    current, ascent, guard = _ascend(candidates[best], elements, kind, normal, free_idx, where,
+                                    classes)
     chain.append("max-min")
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
@@ -112,7 +121,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     return current, details
 
 
-def _ascend(points, elements, kind, normal, free_idx, where):
+def _ascend(points, elements, kind, normal, free_idx, where, classes):
     """The max-min ascent in the working frame (the mesh plane for quads, so nodes stay in it)."""
     local = where.local(points)
     d = local.shape[1]
@@ -120,7 +129,6 @@ def _ascend(points, elements, kind, normal, free_idx, where):
     base[:, :d] = local
     guard = Guard(base, elements, kind, np.array([0.0, 0.0, 1.0]) if kind is QUAD else None,
                   np.arange(d), halvings=6)
-    classes = colour_classes(element_pattern(elements, len(points)), free_idx)
     pairs = elements[:, kind.edges].reshape(-1, 2)
     length = np.linalg.norm(local[pairs[:, 1]] - local[pairs[:, 0]], axis=1)
     h = np.bincount(pairs.ravel(), np.repeat(length, 2), len(points)) / np.maximum(

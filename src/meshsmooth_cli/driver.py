@@ -69,6 +69,7 @@ class Operator:
     columns: np.ndarray  # coordinate columns that vary (a planar mesh keeps z exactly)
     compiled: CompiledRows | None = None  # set when sweeps run in the compiled kernel
     pattern: sp.csr_matrix | None = None  # the coupling classes avoid, if wider than A's
+    colours: tuple[np.ndarray, ...] | None = None  # classes made by the caller (e.g. the guard's)
 
     @cached_property
     def classes(self) -> tuple[tuple[np.ndarray, sp.csr_matrix], ...]:
@@ -81,7 +82,8 @@ class Operator:
         position = np.full(matrix.shape[0], -1)
         position[free] = np.arange(len(free))
         coupling = matrix if self.pattern is None else self.pattern
-        return tuple((nodes, w_rows[position[nodes]]) for nodes in colour_classes(coupling, free))
+        colours = colour_classes(coupling, free) if self.colours is None else self.colours
+        return tuple((nodes, w_rows[position[nodes]]) for nodes in colours)
 
 
 @dataclass(frozen=True)
@@ -94,21 +96,25 @@ class SmoothResult:
 
 def prepare(
     matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, pattern: sp.csr_matrix | None = None,
-    compiled: bool | None = None,
+    compiled: bool | None = None, colours: tuple[np.ndarray, ...] | None = None,
 ) -> Operator:
     """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``pattern`` widens the coupling the
-    colour classes avoid (nodes sharing an element, which the move guard needs); ``compiled``
-    chooses the sweep (None: the compiled kernel when numba is installed, the mesh is large enough
-    and no pattern asks for classes)."""
+    colour classes avoid (nodes sharing an element, which the move guard needs), or ``colours``
+    gives the classes (each a subset of ``free`` independent in ``A``); ``compiled`` chooses the
+    sweep (None: the compiled kernel when numba is installed, the mesh is large enough and no
+    pattern or colours ask for classes)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
     used = np.unique(matrix.indices)
     varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
     columns = np.flatnonzero(varying)
     if compiled is None:
-        compiled = pattern is None and compiled_available() and len(free) >= COMPILED_MIN_FREE
+        compiled = (pattern is None and colours is None and compiled_available()
+                    and len(free) >= COMPILED_MIN_FREE)
     rows = _compiled_rows(matrix, free) if compiled and len(columns) in (2, 3) else None
-    return Operator(matrix, free, columns, rows, pattern)
+    if colours is not None:  # drop what the diagonal test removed from ``free``
+        colours = tuple(c for c in (np.intersect1d(c, free) for c in colours) if len(c))
+    return Operator(matrix, free, columns, rows, pattern, colours)
 
 
 def compiled_available() -> bool:
@@ -153,8 +159,6 @@ def colour_sweep(op: Operator, coords: np.ndarray, limit: Limit | None = None) -
     largest = 0.0
     for nodes, w in op.classes:
         new = w @ coords
-        if limit is not None:
-            new = limit(coords, nodes, new)
         if limit is not None:
             new = limit(coords, nodes, new)
         move = np.sqrt(((new - coords[nodes]) ** 2).sum(axis=1)).max(initial=0.0)

@@ -26,6 +26,8 @@ from .cells import HEXAHEDRON, QUAD, ElementKind
 HALVINGS = 4
 # Elements per block of the measure (see ``_chunked``).
 CHUNK = 512
+# Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
+RECOLOUR = 2
 
 
 def _edge_table(kind: ElementKind) -> np.ndarray:
@@ -127,6 +129,69 @@ def element_pattern(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
     """Nodes coupled when they share an element: colour classes of it move disjoint elements."""
     inc = incidence(elements, n_points)
     return (inc @ inc.T).tocsr()
+
+
+def element_classes(elements: np.ndarray, n_points: int, nodes: np.ndarray,
+                    seed: int = 0) -> list[np.ndarray]:
+    """Split ``nodes`` into classes of which no two members share an element (the guard's and
+    the max-min ascent's colour classes): greedy colouring in the manner of Jones and Plassmann,
+    vectorised over the elements instead of a node-by-node pattern. Every round, each uncoloured
+    node whose random priority beats every uncoloured node of its elements takes the smallest
+    colour no node of its elements has (a 64-bit mask per element), then ``RECOLOUR`` passes of
+    iterated greedy (Culberson) recolour class by class, which never adds a class and often
+    removes some."""
+    if len(nodes) == 0:
+        return []
+    rng = np.random.default_rng(seed)
+    priority = np.zeros(n_points, dtype=np.int64)
+    priority[nodes] = rng.permutation(len(nodes)) + 1
+    inc = incidence(elements, n_points)
+    counts = inc.indptr[nodes + 1] - inc.indptr[nodes]
+    around = _rows(inc, nodes, counts)
+    first = np.cumsum(counts) - counts
+    bits = np.zeros(n_points, dtype=np.int64)  # 1 << colour of every coloured node
+    colour = np.full(len(nodes), -1)
+    pending = np.ones(len(nodes), dtype=bool)
+    waiting = np.zeros(n_points, dtype=bool)
+    waiting[nodes] = True
+    while pending.any():
+        live = np.where(waiting[elements], priority[elements], 0).max(axis=1)
+        winners = pending & (priority[nodes] == np.maximum.reduceat(live[around], first))
+        if not _take_lowest(winners, nodes, elements, around, first, bits, colour):
+            from .topology import colour_classes  # over 63 colours: independent sets instead
+
+            return colour_classes(element_pattern(elements, n_points), nodes, seed)
+        pending &= ~winners
+        waiting[nodes[winners]] = False
+    for _ in range(RECOLOUR):
+        order = [np.flatnonzero(colour == c) for c in range(colour.max(), -1, -1)]
+        bits[nodes] = 0
+        colour[:] = -1
+        for members in order:
+            chosen = np.zeros(len(nodes), dtype=bool)
+            chosen[members] = True
+            _take_lowest(chosen, nodes, elements, around, first, bits, colour)
+    return [nodes[colour == c] for c in range(colour.max() + 1)]
+
+
+def _rows(inc: sp.csr_matrix, nodes: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The concatenated CSR rows ``nodes`` of ``inc`` (their elements)."""
+    owner = np.repeat(np.arange(len(nodes)), counts)
+    first = np.cumsum(counts) - counts
+    return inc.indices[np.arange(len(owner)) + (inc.indptr[nodes] - first)[owner]]
+
+
+def _take_lowest(chosen, nodes, elements, around, first, bits, colour) -> bool:
+    """Give the ``chosen`` nodes (an independent set) the lowest colour no node of their elements
+    has; False if that needs more colours than the mask holds."""
+    used = np.bitwise_or.reduce(bits[elements], axis=1)
+    mask = np.bitwise_or.reduceat(used[around], first)[chosen]
+    lowest = ~mask & (mask + 1)
+    if (lowest <= 0).any() or (lowest >= 1 << 62).any():
+        return False
+    colour[chosen] = np.log2(lowest).round().astype(np.int64)
+    bits[nodes[chosen]] = lowest
+    return True
 
 
 @dataclass

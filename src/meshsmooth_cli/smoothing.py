@@ -13,7 +13,7 @@ import numpy as np
 from . import auto, quality
 from .cells import QUAD, ElementKind
 from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
-from .guard import Guard, element_pattern
+from .guard import Guard, element_classes
 from .smoothers import METHODS
 from .topology import boundary_nodes, mean_edge_length, unique_edges
 from .untangle import untangle
@@ -77,8 +77,9 @@ def setup(
     free, n_fixed = free_nodes(elements, kind, constrained)
     matrix = METHODS[method](elements, kind, len(points))
     scale = mean_edge_length(points, unique_edges(elements, kind))
-    pattern = element_pattern(elements, len(points)) if guard else None
-    return Setup(free, n_fixed, scale, prepare(matrix, np.flatnonzero(free), points, pattern))
+    free_idx = np.flatnonzero(free)
+    colours = tuple(element_classes(elements, len(points), free_idx)) if guard else None
+    return Setup(free, n_fixed, scale, prepare(matrix, free_idx, points, colours=colours))
 
 
 def smooth(
@@ -145,10 +146,12 @@ def smooth_mesh(
                     keep_min=keep_min) if guard and method != "auto" else None
     details: dict = {}
     if method == "auto":
+        colours = prepared.operator.colours  # one colouring for every candidate and the ascent
         operators = {name: prepared.operator if name == linear else
-                     setup(points, elements, kind, constrained, name, True).operator
+                     prepare(METHODS[name](elements, kind, len(points)),
+                             np.flatnonzero(prepared.free), points, colours=colours)
                      for name in auto.SWEEP_CANDIDATES}
-        new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps)
+        new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps, colours)
         result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
     elif method == "untangle":
         new, run = untangle(points, elements, kind, prepared.free, normal)

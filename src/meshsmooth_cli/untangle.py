@@ -73,29 +73,33 @@ def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> F
 @dataclass(frozen=True)
 class Barrier:
     """The corner energy of one mesh. ``edges`` maps the free coordinates to every corner's edge
-    vectors divided by its element's reference size (one sparse product, whose transpose also
-    scatters the gradient back); ``offset`` holds the fixed nodes' part."""
+    vectors divided by its element's reference size (one sparse product; ``scatter``, its
+    transpose, sends the gradient back); ``offset`` holds the fixed nodes' part. Rows are edge
+    major (edge k of corner i is row k * M + i), so each component of each edge is one contiguous
+    array over the M corners and the arithmetic runs on long vectors."""
 
-    edges: sp.csr_matrix  # (m * d, n_free): row (corner, k) = (node_k - corner node) / h
-    offset: np.ndarray  # (m * d, d): the same rows applied to the fixed nodes
+    edges: sp.csr_matrix  # (d * M, n_free)
+    scatter: sp.csr_matrix  # edges.T
+    offset: np.ndarray  # (d, d * M): component c of every row, applied to the fixed nodes
     free: np.ndarray  # indices of the free nodes
     dim: int
 
     def corner_edges(self, x: np.ndarray) -> np.ndarray:
-        """(m, d, d): edge k of corner i at [i, k], for free coordinates ``x`` (n_free, d)."""
-        return (self.edges @ x + self.offset).reshape(-1, self.dim, self.dim)
+        """(d, d, M): component c of edge k of corner i at [c, k, i], for free coordinates ``x``."""
+        d = self.dim
+        return ((self.edges @ x).T + self.offset).reshape(d, d, -1)
 
     def determinants(self, x: np.ndarray) -> np.ndarray:
-        return _det(self.corner_edges(x))
+        return _det_and_cofactors(self.corner_edges(x))[0]
 
     def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
         """Total energy and its gradient with respect to the free coordinates ``x`` (n_free, d)."""
         e = self.corner_edges(x)
         d = self.dim
-        det = _det(e)
+        det, cofactors = _det_and_cofactors(e)
         root = np.sqrt(eps * eps + det * det)
         chi = _chi(det, root, eps)
-        trace = np.einsum("ijk,ijk->i", e, e)
+        trace = (e * e).sum(axis=(0, 1))
         scale = chi ** (-2.0 / d)
         shape = trace * scale
         size = (det * det + 1.0) / chi
@@ -105,9 +109,9 @@ class Barrier:
         dchi = chi / root
         d_det = ((1.0 - THETA) * (-2.0 / d) * shape / chi * dchi
                  + THETA * (2.0 * det - size * dchi) / chi)
-        d_edges = ((2.0 * (1.0 - THETA)) * scale)[:, None, None] * e \
-            + d_det[:, None, None] * _det_gradient(e)
-        return total, self.edges.T @ d_edges.reshape(-1, d)
+        cofactors *= d_det
+        cofactors += ((2.0 * (1.0 - THETA)) * scale) * e  # d energy / d edges, (d, d, M)
+        return total, self.scatter @ cofactors.reshape(d, -1).T
 
 
 def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
@@ -121,17 +125,18 @@ def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
     count = np.maximum(np.asarray(inc.sum(axis=1)).ravel(), 1.0)
     h = np.maximum(((inc @ h) / count)[elements].mean(axis=1), 1e-300)
     corners = elements[:, kind.corners].reshape(-1, d + 1)
-    rows = np.arange(len(corners) * d)
-    inv_h = np.repeat(1.0 / h, kind.n_nodes * d)
+    rows = np.arange(len(corners) * d)  # edge major: row k * M + i
+    inv_h = np.tile(np.repeat(1.0 / h, kind.n_nodes), d)
     matrix = sp.csr_matrix(
         (np.concatenate([inv_h, -inv_h]),
          (np.concatenate([rows, rows]),
-          np.concatenate([corners[:, 1:].ravel(), np.repeat(corners[:, 0], d)]))),
+          np.concatenate([corners[:, 1:].T.ravel(), np.tile(corners[:, 0], d)]))),
         shape=(len(rows), n_points))
     fixed = np.ones(n_points, dtype=bool)
     fixed[free] = False
-    offset = matrix[:, np.flatnonzero(fixed)] @ points_local[fixed][:, :d]
-    return Barrier(matrix[:, free].tocsr(), np.asarray(offset), free, d)
+    offset = np.ascontiguousarray((matrix[:, np.flatnonzero(fixed)] @ points_local[fixed][:, :d]).T)
+    edges_free = matrix[:, free].tocsr()
+    return Barrier(edges_free, edges_free.T.tocsr(), offset, free, d)
 
 
 @dataclass(frozen=True)
@@ -237,25 +242,20 @@ def _next_eps(min_det: float, eps: float, sigma: float) -> float:
     return EPS_FLOOR
 
 
-def _det(e: np.ndarray) -> np.ndarray:
-    if e.shape[1] == 2:
-        return e[:, 0, 0] * e[:, 1, 1] - e[:, 0, 1] * e[:, 1, 0]
-    return (e[:, 0] * _cross(e[:, 1], e[:, 2])).sum(axis=1)
-
-
-def _det_gradient(e: np.ndarray) -> np.ndarray:
-    """d det / d edge_k for every corner (the cofactors), shape (m, d, d)."""
-    if e.shape[1] == 2:
-        return np.stack([e[:, 1, 1], -e[:, 1, 0], -e[:, 0, 1], e[:, 0, 0]], axis=1).reshape(-1, 2, 2)
-    return np.stack([_cross(e[:, 1], e[:, 2]), _cross(e[:, 2], e[:, 0]), _cross(e[:, 0], e[:, 1])],
-                    axis=1)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product (np.cross is several times slower on (m, 3) arrays)."""
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+def _det_and_cofactors(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Determinants (M,) of the corner matrices ``e`` (d, d, M) [component, edge, corner] and
+    their derivatives with respect to each entry (the cofactors, same layout)."""
+    cof = np.empty_like(e)
+    if e.shape[0] == 2:
+        a, b = e[:, 0], e[:, 1]
+        cof[0, 0], cof[1, 0], cof[0, 1], cof[1, 1] = b[1], -b[0], -a[1], a[0]
+    else:
+        for k in range(3):  # d det / d edge_k = edge_{k+1} x edge_{k+2}
+            u, v = e[:, (k + 1) % 3], e[:, (k + 2) % 3]
+            cof[0, k] = u[1] * v[2] - u[2] * v[1]
+            cof[1, k] = u[2] * v[0] - u[0] * v[2]
+            cof[2, k] = u[0] * v[1] - u[1] * v[0]
+    return (e[:, 0] * cof[:, 0]).sum(axis=0), cof
 
 
 def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
