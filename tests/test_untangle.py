@@ -33,7 +33,7 @@ def test_barrier_gradient_matches_finite_differences(kind, eps):
     local = points[:, : kind.dim] + rng.uniform(-0.15, 0.15, (len(points), kind.dim))
     free = np.flatnonzero(free_nodes(elements, kind, np.zeros(len(points), bool))[0])
     energy = barrier(local, elements, kind, free)
-    x = local[free]
+    x = np.ascontiguousarray(local[free].T)  # the barrier takes coordinates component first
     _, grad = energy.energy(x, eps)
     numeric = np.zeros_like(x)
     for i, k in np.ndindex(*x.shape):

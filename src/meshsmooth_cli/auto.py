@@ -24,6 +24,7 @@ from .cells import QUAD, ElementKind
 from .driver import run_sweeps
 from .guard import Guard
 from .shape import raise_minimum
+from .signed_jacobian import hex_report_measures
 from .untangle import ROUNDS, barrier, frame, minimise
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
@@ -49,15 +50,14 @@ class Score:
 
 def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
           orientation: quality.Orientation | None) -> Score:
-    """The report's ``inverted`` and ``scaled_jacobian`` (the same functions ``element_metrics``
-    calls), without the report's other metrics."""
+    """The report's ``inverted`` and ``scaled_jacobian`` (the functions ``element_metrics`` calls,
+    or for hexes the same values in one fast pass), without the report's other metrics."""
     xyz = points[elements]
     if kind is QUAD:
         corners = quality.quad_corner_jacobians(xyz, orientation.normal if orientation else None)
         sj = quality.quad_scaled_jacobian(xyz)
     else:
-        corners = quality.hex_corner_jacobians(xyz)
-        sj = quality.hex_scaled_jacobian(xyz)
+        sj, corners = hex_report_measures(xyz)
     return Score(int(quality.inverted(corners).sum()), float(sj.min(initial=1.0)),
                  float(sj.mean()) if len(sj) else 1.0)
 

@@ -5,10 +5,10 @@ The guard works on one colour class at a time. Its classes come from ``element_p
 nodes of a class share an element, so every element around a class moves with exactly one node, and
 all the class's trial positions are checked at once with element arrays (no per-node loops).
 
-The element measure is the scaled Jacobian *signed against the mesh*: for planar quads the corner
-cross products along the mesh's own normal (``quality.quad_orientation``), not Verdict's per-element
-normal, under which a flipped quad looks valid; for hexes Verdict's hex scaled Jacobian (already
-signed). An element is valid when its measure is positive.
+The element measure is the scaled Jacobian *signed against the mesh* (``signed_jacobian.py``): for
+planar quads the corner cross products along the mesh's own normal (``quality.quad_orientation``),
+not Verdict's per-element normal, under which a flipped quad looks valid; for hexes Verdict's hex
+scaled Jacobian (already signed). An element is valid when its measure is positive.
 """
 
 from __future__ import annotations
@@ -19,103 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from . import hex_metrics, quality
-from .cells import HEXAHEDRON, QUAD, ElementKind
+from .cells import QUAD, ElementKind
+from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
 
 # A rejected move is halved this many times before it is dropped.
 HALVINGS = 4
-# Elements per block of the measure (see ``_chunked``).
-CHUNK = 512
 # Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
 RECOLOUR = 2
-
-
-def _edge_table(kind: ElementKind) -> np.ndarray:
-    """Node weights (+1, -1, 0) of the edge vectors the scaled Jacobian uses, (dim * k, n_nodes):
-    row ``j * k + q`` gives edge ``j`` of matrix ``q``. Quads: the two edges of each corner; hexes:
-    the centre's principal axes, then the three edges of each corner (Verdict's matrices, taken
-    from ``hex_metrics`` applied to the identity)."""
-    identity = np.eye(kind.n_nodes)[None]  # one "element" whose node i has coordinates e_i
-    if kind is QUAD:
-        c = kind.corners
-        matrices = np.stack([identity[0, c[:, k]] - identity[0, c[:, 0]] for k in (1, 2)], axis=1)
-    else:
-        matrices = np.concatenate([hex_metrics.principal_axes(identity),
-                                   hex_metrics.corner_matrices(identity)[0]], axis=0)
-    return np.ascontiguousarray(matrices.transpose(1, 0, 2).reshape(-1, kind.n_nodes))
-
-
-_TABLES = {QUAD.name: _edge_table(QUAD), HEXAHEDRON.name: _edge_table(HEXAHEDRON)}
-
-
-def _edge_vectors(xyz: np.ndarray, kind: ElementKind) -> np.ndarray:
-    """The edge vectors of every element, (dim, k, d, m) with the element index last (long
-    contiguous rows for the arithmetic): one small matrix product instead of many gathers."""
-    m, n_nodes, d = xyz.shape
-    nodes_first = np.ascontiguousarray(xyz.transpose(1, 2, 0)).reshape(n_nodes, d * m)
-    return (_TABLES[kind.name] @ nodes_first).reshape(kind.dim, -1, d, m)
-
-
-def _chunked(function, xyz: np.ndarray, *args) -> np.ndarray:
-    """``function`` over chunks of ``CHUNK`` elements: on large blocks its temporaries cost more in
-    fresh memory than in arithmetic (measured 10x slower per element from about 1,500 hexes)."""
-    if len(xyz) <= CHUNK:
-        return function(xyz, *args)
-    return np.concatenate([function(xyz[s : s + CHUNK], *args) for s in range(0, len(xyz), CHUNK)])
-
-
-def signed_scaled_jacobian(xyz: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> np.ndarray:
-    """Per element, the scaled Jacobian measured against the mesh orientation (see module doc);
-    range [-1, 1], 0 for an element with a zero-length edge (or, for a hex, centre axis)."""
-    if kind is not QUAD:
-        return _chunked(_hex_measure, xyz)
-    if normal is None:  # a curved quad surface: each element's own normal
-        return _quad_own_normal(xyz)
-    return _chunked(_quad_measure, xyz, normal)
-
-
-def quad_plane_scaled_jacobian(xy: np.ndarray, sign: float) -> np.ndarray:
-    """The signed scaled Jacobian of quads given by two in-plane coordinates (m, 4, 2); ``sign``
-    is +1 when the mesh normal is the cross product of the two coordinate axes, -1 if opposite."""
-    return _chunked(_quad_measure, xy, sign)
-
-
-def _quad_measure(xyz: np.ndarray, normal) -> np.ndarray:
-    a, b = _edge_vectors(xyz, QUAD)  # (4 corners, d, m) each
-    if xyz.shape[2] == 2:  # ``normal`` is the sign of the in-plane cross product
-        area = normal * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-    else:
-        area = (normal[0] * (a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1])
-                + normal[1] * (a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2])
-                + normal[2] * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
-    lengths = (a * a).sum(axis=1) * (b * b).sum(axis=1)  # squared products, (4, m)
-    degenerate = (lengths < quality.DBL_MIN ** 2).any(axis=0)
-    values = np.min(area / np.sqrt(lengths + degenerate), axis=0)
-    return np.where(degenerate, 0.0, values)
-
-
-def _hex_measure(xyz: np.ndarray) -> np.ndarray:
-    """Verdict's hex scaled Jacobian (signed by construction), except 0 instead of DBL_MAX for a
-    zero-length edge or axis: the guard must not take a collapsed hex for a perfect one."""
-    e = _edge_vectors(xyz, HEXAHEDRON)  # (3 edges, 9 matrices, 3, m)
-    a, b, c = e
-    det = (a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1])
-           + a[:, 1] * (b[:, 2] * c[:, 0] - b[:, 0] * c[:, 2])
-           + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]))
-    squares = (e * e).sum(axis=2)  # (3, 9, m)
-    degenerate = (squares <= quality.DBL_MIN).any(axis=(0, 1))
-    values = np.min(det / np.sqrt(squares[0] * squares[1] * squares[2] + degenerate), axis=0)
-    return np.where(degenerate, 0.0, values)
-
-
-def _quad_own_normal(xyz: np.ndarray) -> np.ndarray:
-    c = QUAD.corners
-    areas = quality.quad_corner_jacobians(xyz, None)
-    lengths = (np.linalg.norm(xyz[:, c[:, 1]] - xyz[:, c[:, 0]], axis=2)
-               * np.linalg.norm(xyz[:, c[:, 2]] - xyz[:, c[:, 0]], axis=2))
-    degenerate = (lengths < quality.DBL_MIN).any(axis=1)
-    values = np.min(areas / np.where(degenerate[:, None], 1.0, lengths), axis=1)
-    return np.where(degenerate, 0.0, values)
 
 
 def incidence(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
@@ -241,13 +151,20 @@ class Guard:
 
     def measure_elements(self, coords: np.ndarray, which: np.ndarray) -> np.ndarray:
         """The signed scaled Jacobian of elements ``which`` at ``coords``."""
-        nodes = self.elements[which]
-        if self._plane_sign is not None:  # a planar quad mesh in a coordinate plane
-            return quad_plane_scaled_jacobian(coords[nodes], self._plane_sign)
-        if len(self.columns) == self.base.shape[1]:
-            return signed_scaled_jacobian(coords[nodes], self.kind, self.normal)
+        return self._measure(self._geometry(coords, self.elements[which]))
+
+    def _geometry(self, coords: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        """The node coordinates ``_measure`` takes for element nodes ``nodes`` (m, n_nodes):
+        ``coords`` alone when they hold every coordinate that matters, else merged into ``base``."""
+        if self._plane_sign is not None or len(self.columns) == self.base.shape[1]:
+            return coords[nodes]
         xyz = self.base[nodes]
         xyz[..., self.columns] = coords[nodes]
+        return xyz
+
+    def _measure(self, xyz: np.ndarray) -> np.ndarray:
+        if self._plane_sign is not None:  # a planar quad mesh in a coordinate plane
+            return quad_plane_scaled_jacobian(xyz, self._plane_sign)
         return signed_scaled_jacobian(xyz, self.kind, self.normal)
 
     def reset(self, coords: np.ndarray) -> None:
@@ -257,7 +174,11 @@ class Guard:
     def limit(self, coords: np.ndarray, nodes: np.ndarray, proposed: np.ndarray) -> np.ndarray:
         """The positions the guard allows for ``nodes`` (one element-independent class) when they
         are proposed ``proposed``; ``coords`` holds the current positions and is left with the
-        allowed ones."""
+        allowed ones.
+
+        Each node takes the longest of the steps 1, 1/2, ..., 1/2^halvings that passes: the whole
+        step is tried for all nodes at once, then every shorter step of the nodes that failed, in
+        one evaluation (most nodes pass whole, and per-evaluation overhead dominates the rest)."""
         old = coords[nodes]
         step = proposed - old
         moving = np.flatnonzero(np.any(step != 0, axis=1))
@@ -268,31 +189,50 @@ class Guard:
         owner, around = self.around(movers)
         before = self.measure[around]
         floor = group_min(before, owner, len(moving))
-        t = 1.0
-        trial = np.arange(len(moving))  # the movers still looking for an allowed step
-        for halving in range(self.halvings + 1):
-            coords[movers[trial]] = start[trial] + t * step[trial]
-            after = self.measure_elements(coords, around)
-            bad = after < floor[owner] if self.keep_min else np.zeros(len(after), dtype=bool)
-            bad |= (before > 0) & (after <= 0)
-            failed = np.zeros(len(trial), dtype=bool)
-            failed[owner[bad]] = True
-            ok = ~failed[owner]
-            self.measure[around[ok]] = after[ok]
-            if halving:
-                self.stats.shortened += int(len(trial) - failed.sum())
-            if not failed.any():
-                break
-            # only the failed movers and their elements go on, at half the step
-            keep = failed[owner]
-            renumber = np.cumsum(failed) - 1
-            trial, owner, around, before = trial[failed], renumber[owner[keep]], around[keep], before[keep]
-            floor = floor[failed]
-            t *= 0.5
-        else:
-            self.stats.rejected += len(trial)
-            coords[movers[trial]] = start[trial]
+        coords[movers] = proposed[moving]
+        after = self.measure_elements(coords, around)
+        failed = self._failed(after, before, floor[owner], owner, len(moving))
+        keep = ~failed[owner]
+        self.measure[around[keep]] = after[keep]
+        if not failed.any():
+            return coords[nodes]
+        # the failed movers: every shorter step at once, (halvings, elements of the failed)
+        retry = np.flatnonzero(failed)
+        entries = np.flatnonzero(failed[owner])
+        local_owner = np.cumsum(failed)[owner[entries]] - 1
+        element_nodes = self.elements[around[entries]]
+        coords[movers[retry]] = start[retry]
+        xyz = self._geometry(coords, element_nodes)
+        slot = np.argmax(element_nodes == movers[retry][local_owner][:, None], axis=1)
+        rows = np.arange(len(entries))[:, None]
+        axes = np.arange(xyz.shape[2]) if xyz.shape[2] == coords.shape[1] else self.columns
+        fractions = 0.5 ** np.arange(1, self.halvings + 1)
+        trials = np.repeat(xyz[None], len(fractions), axis=0)
+        for i, f in enumerate(fractions):
+            trials[i, rows, slot[:, None], axes[None, :]] = (start[retry][local_owner]
+                                                             + f * step[retry][local_owner])
+        values = self._measure(trials.reshape(-1, *xyz.shape[1:])).reshape(len(fractions), -1)
+        passes = np.stack([~self._failed(v, before[entries], floor[owner[entries]], local_owner,
+                                         len(retry)) for v in values])  # (halvings, retry)
+        taken = np.where(passes.any(axis=0), np.argmax(passes, axis=0), -1)
+        good = taken >= 0
+        self.stats.shortened += int(good.sum())
+        self.stats.rejected += int((~good).sum())
+        coords[movers[retry[good]]] = start[retry[good]] + fractions[taken[good], None] * step[retry[good]]
+        chosen = taken[local_owner]
+        use = chosen >= 0
+        self.measure[around[entries[use]]] = values[chosen[use], np.flatnonzero(use)]
         return coords[nodes]
+
+    def _failed(self, after, before, floor, owner, n_owners) -> np.ndarray:
+        """Per owner: does any of its elements become inverted (or, with ``keep_min``, fall below
+        the owner's smallest measure before the move)?"""
+        bad = (before > 0) & (after <= 0)
+        if self.keep_min:
+            bad |= after < floor
+        failed = np.zeros(n_owners, dtype=bool)
+        failed[owner[bad]] = True
+        return failed
 
     def approach(self, classes: Iterable[np.ndarray], coords: np.ndarray, target: np.ndarray,
                  passes: int, tolerance: float) -> tuple[int, float]:

@@ -85,33 +85,40 @@ class Barrier:
     dim: int
 
     def corner_edges(self, x: np.ndarray) -> np.ndarray:
-        """(d, d, M): component c of edge k of corner i at [c, k, i], for free coordinates ``x``."""
+        """(d, d, M): component c of edge k of corner i at [c, k, i], for free coordinates ``x``
+        given component first, (d, n_free)."""
         d = self.dim
-        return ((self.edges @ x).T + self.offset).reshape(d, d, -1)
+        out = np.empty_like(self.offset)
+        for c in range(d):
+            out[c] = self.edges @ x[c]
+        out += self.offset
+        return out.reshape(d, d, -1)
 
     def determinants(self, x: np.ndarray) -> np.ndarray:
         return _det_and_cofactors(self.corner_edges(x))[0]
 
     def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
-        """Total energy and its gradient with respect to the free coordinates ``x`` (n_free, d)."""
+        """Total energy and its gradient with respect to the free coordinates ``x`` (d, n_free)."""
         e = self.corner_edges(x)
         d = self.dim
         det, cofactors = _det_and_cofactors(e)
         root = np.sqrt(eps * eps + det * det)
-        chi = _chi(det, root, eps)
-        trace = (e * e).sum(axis=(0, 1))
-        scale = chi ** (-2.0 / d)
-        shape = trace * scale
-        size = (det * det + 1.0) / chi
+        inv_chi = 1.0 / _chi(det, root, eps)
+        scale = inv_chi if d == 2 else np.square(np.cbrt(inv_chi))  # chi^(-2/d)
+        shape = np.einsum("cki,cki->i", e, e)  # the trace of J^T J
+        shape *= scale
+        size = det * det
+        size += 1.0
+        size *= inv_chi
         total = float((1.0 - THETA) * shape.sum() + THETA * size.sum())
         if not want_gradient:
             return total, None
-        dchi = chi / root
-        d_det = ((1.0 - THETA) * (-2.0 / d) * shape / chi * dchi
-                 + THETA * (2.0 * det - size * dchi) / chi)
+        dchi = 1.0 / (inv_chi * root)  # d chi / d det = chi / root
+        d_det = ((1.0 - THETA) * (-2.0 / d) * shape * dchi + THETA * (2.0 * det - size * dchi)) * inv_chi
         cofactors *= d_det
         cofactors += ((2.0 * (1.0 - THETA)) * scale) * e  # d energy / d edges, (d, d, M)
-        return total, self.scatter @ cofactors.reshape(d, -1).T
+        rows = cofactors.reshape(d, -1)
+        return total, np.stack([self.scatter @ rows[c] for c in range(d)])
 
 
 def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
@@ -154,58 +161,58 @@ def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
     Without ``eps`` it starts from the smallest determinant when tangled, and at the floor when
     valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds."""
     d = energy.dim
-    x = local[energy.free, :d].copy()
-    if len(x) == 0:  # nothing may move
+    x = np.ascontiguousarray(local[energy.free, :d].T)  # component first, as the barrier wants
+    if x.shape[1] == 0:  # nothing may move
         return UntangleResult(local.copy(), 0, 0, float(energy.determinants(x).min(initial=np.inf)))
+    min_det = float(energy.determinants(x).min())
     if eps is None:
-        min_det = float(energy.determinants(x).min())
         eps = EPS_FLOOR if min_det > 0 else _next_eps(min_det, 1.0, sigma=0.1)
     evaluations, done = 0, 0
     while done < rounds:
         done += 1
-        before = energy.energy(x, eps, want_gradient=False)[0]
-        x, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, INNER_ITERATIONS)
+        x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, INNER_ITERATIONS)
         evaluations += used
-        after = energy.energy(x, eps, want_gradient=False)[0]
         sigma = max(1.0 - after / before, 0.1) if before > 0 else 0.1
         min_det = float(energy.determinants(x).min())
         if min_det > 0 and before - after <= ENERGY_STALL * abs(after):
             break
         eps = _next_eps(min_det, eps, sigma)
     out = local.copy()
-    out[energy.free, :d] = x
-    return UntangleResult(out, done, evaluations, float(energy.determinants(x).min()))
+    out[energy.free, :d] = x.T
+    return UntangleResult(out, done, evaluations, min_det)
 
 
 def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e-7
-          ) -> tuple[np.ndarray, int]:
+          ) -> tuple[np.ndarray, float, float, int]:
     """Limited-memory BFGS (two-loop recursion) with an Armijo backtracking line search; stops
-    when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, evaluations).
+    when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, the first and
+    the last value, evaluations).
 
     Hand-written because it is short, and scipy's L-BFGS-B spends most of the time in its own
     bookkeeping on these problems; backtracking also never accepts a non-finite energy."""
     value, grad = fun(x)
+    first = value
     history: list[tuple[np.ndarray, np.ndarray, float]] = []
     evaluations = 1
     for _ in range(iterations):
         direction = -grad
         alphas = []
         for s_k, y_k, rho in reversed(history):
-            a = rho * float((s_k * direction).sum())
+            a = rho * float(np.vdot(s_k, direction))
             alphas.append(a)
-            direction = direction - a * y_k
+            direction -= a * y_k
         if history:
             s_k, y_k, _ = history[-1]
-            direction = direction * (float((s_k * y_k).sum()) / float((y_k * y_k).sum()))
+            direction *= float(np.vdot(s_k, y_k)) / float(np.vdot(y_k, y_k))
         else:
-            direction = direction / max(float(np.abs(grad).max()), 1e-300) * 1e-2
+            direction *= 1e-2 / max(float(np.abs(grad).max()), 1e-300)
         for (s_k, y_k, rho), a in zip(history, reversed(alphas), strict=True):
-            b = rho * float((y_k * direction).sum())
-            direction = direction + (a - b) * s_k
-        slope = float((grad * direction).sum())
+            b = rho * float(np.vdot(y_k, direction))
+            direction += (a - b) * s_k
+        slope = float(np.vdot(grad, direction))
         if slope >= 0:  # not a descent direction: restart from the gradient
             history.clear()
-            direction, slope = -grad, -float((grad * grad).sum())
+            direction, slope = -grad, -float(np.vdot(grad, grad))
         step = 1.0
         for _ in range(40):
             trial = x + step * direction
@@ -217,7 +224,7 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
         else:
             break
         s_k, y_k = trial - x, new_grad - grad
-        sy = float((s_k * y_k).sum())
+        sy = float(np.vdot(s_k, y_k))
         if sy > 1e-300:
             history.append((s_k, y_k, 1.0 / sy))
             del history[:-memory]
@@ -225,7 +232,7 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
         x, value, grad = trial, new_value, new_grad
         if decrease <= rtol * abs(value):
             break
-    return x, evaluations
+    return x, first, value, evaluations
 
 
 def _chi(det: np.ndarray, root: np.ndarray, eps: float) -> np.ndarray:
