@@ -29,7 +29,7 @@ from .untangle import ROUNDS, barrier, frame, minimise
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
-CANDIDATE_SWEEPS = 5
+CANDIDATE_SWEEPS = 3
 
 
 @dataclass(frozen=True)

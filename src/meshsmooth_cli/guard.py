@@ -200,29 +200,36 @@ class Guard:
         retry = np.flatnonzero(failed)
         entries = np.flatnonzero(failed[owner])
         local_owner = np.cumsum(failed)[owner[entries]] - 1
-        element_nodes = self.elements[around[entries]]
         coords[movers[retry]] = start[retry]
-        xyz = self._geometry(coords, element_nodes)
-        slot = np.argmax(element_nodes == movers[retry][local_owner][:, None], axis=1)
-        rows = np.arange(len(entries))[:, None]
-        axes = np.arange(xyz.shape[2]) if xyz.shape[2] == coords.shape[1] else self.columns
         fractions = 0.5 ** np.arange(1, self.halvings + 1)
-        trials = np.repeat(xyz[None], len(fractions), axis=0)
-        for i, f in enumerate(fractions):
-            trials[i, rows, slot[:, None], axes[None, :]] = (start[retry][local_owner]
-                                                             + f * step[retry][local_owner])
-        values = self._measure(trials.reshape(-1, *xyz.shape[1:])).reshape(len(fractions), -1)
+        trials = start[retry] + fractions[:, None, None] * step[retry]  # (halvings, retry, d)
+        values = self.measure_moved(coords, movers[retry], local_owner, around[entries], trials)
         passes = np.stack([~self._failed(v, before[entries], floor[owner[entries]], local_owner,
                                          len(retry)) for v in values])  # (halvings, retry)
         taken = np.where(passes.any(axis=0), np.argmax(passes, axis=0), -1)
         good = taken >= 0
         self.stats.shortened += int(good.sum())
         self.stats.rejected += int((~good).sum())
-        coords[movers[retry[good]]] = start[retry[good]] + fractions[taken[good], None] * step[retry[good]]
+        coords[movers[retry[good]]] = trials[taken[good], np.flatnonzero(good)]
         chosen = taken[local_owner]
         use = chosen >= 0
         self.measure[around[entries[use]]] = values[chosen[use], np.flatnonzero(use)]
         return coords[nodes]
+
+    def measure_moved(self, coords: np.ndarray, nodes: np.ndarray, owner: np.ndarray,
+                      around: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """The measures (k, len(around)) of elements ``around`` (of node ``nodes[owner]`` each,
+        no element shared by two of ``nodes``) with the nodes at each of ``positions`` (k,
+        len(nodes), d) in turn and everything else at ``coords``: one evaluation for all k."""
+        element_nodes = self.elements[around]
+        xyz = self._geometry(coords, element_nodes)
+        slot = np.argmax(element_nodes == nodes[owner][:, None], axis=1)
+        rows = np.arange(len(around))[:, None]
+        axes = np.arange(xyz.shape[2]) if xyz.shape[2] == coords.shape[1] else self.columns
+        trials = np.repeat(xyz[None], len(positions), axis=0)
+        for i, where in enumerate(positions):
+            trials[i, rows, slot[:, None], axes[None, :]] = where[owner]
+        return self._measure(trials.reshape(-1, *xyz.shape[1:])).reshape(len(positions), -1)
 
     def _failed(self, after, before, floor, owner, n_owners) -> np.ndarray:
         """Per owner: does any of its elements become inverted (or, with ``keep_min``, fall below

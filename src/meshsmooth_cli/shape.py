@@ -73,18 +73,16 @@ def _low_end(measure: np.ndarray) -> np.ndarray:
 
 def _softmin_gradient(guard: Guard, coords: np.ndarray, nodes: np.ndarray,
                       delta: np.ndarray) -> np.ndarray:
-    """Central-difference gradient of ``-w log sum exp(-q / w)`` over the elements around each node."""
+    """Central-difference gradient of ``-w log sum exp(-q / w)`` over the elements around each
+    node, all 2 d displaced positions measured in one evaluation."""
     owner, around = guard.around(nodes)
-    old = coords[nodes].copy()
-    grad = np.zeros_like(old)
+    d = coords.shape[1]
+    old = coords[nodes]
+    shifts = np.zeros((2 * d, len(nodes), d))
+    for k in range(d):
+        shifts[2 * k, :, k], shifts[2 * k + 1, :, k] = delta, -delta
+    values = guard.measure_moved(coords, nodes, owner, around, old + shifts)
     floor = float(guard.measure[around].min())  # a common shift keeps the exponentials in range
-    for k in range(coords.shape[1]):
-        values = []
-        for sign in (1.0, -1.0):
-            coords[nodes] = old
-            coords[nodes, k] += sign * delta
-            weights = np.exp(-(guard.measure_elements(coords, around) - floor) / SOFTMIN_WIDTH)
-            values.append(-SOFTMIN_WIDTH * np.log(np.bincount(owner, weights, len(nodes))))
-        grad[:, k] = (values[0] - values[1]) / (2.0 * delta)
-    coords[nodes] = old
-    return grad
+    weights = np.exp(-(values - floor) / SOFTMIN_WIDTH)  # (2 d, elements)
+    soft = -SOFTMIN_WIDTH * np.log(np.stack([np.bincount(owner, w, len(nodes)) for w in weights]))
+    return ((soft[0::2] - soft[1::2]) / (2.0 * delta)).T

@@ -6,12 +6,12 @@ Verdict's ``hex_scaled_jacobian`` (signed by construction), with the same arithm
 order, so its values are identical, bit for bit, to ``hex_metrics.scaled_jacobian``'s.
 
 Why not the Verdict functions themselves: the guard measures a few hundred to a few thousand
-elements per colour-class step, thousands of times a run. Here the corner edge vectors come from
-one small matrix product of the element's node coordinates with a table of +-1 (exact: each entry
-has one +1 and one -1), laid out with the element index last so the arithmetic runs on long
-contiguous rows, in blocks of ``CHUNK`` elements (larger blocks were up to 10x slower per element
-here: their temporaries cost more in fresh memory than in arithmetic). About 7x faster than
-``hex_metrics.scaled_jacobian`` on hexes.
+elements per colour-class step, thousands of times a run. Here the node coordinates are laid out
+node first with the element index last, so every corner edge vector is one difference of two
+contiguous rows and the arithmetic runs on long vectors, in blocks of ``CHUNK`` elements (larger
+blocks were up to 10x slower per element here: their temporaries cost more in fresh memory than
+in arithmetic). About 7x faster than ``hex_metrics.scaled_jacobian`` on hexes. No BLAS call:
+OpenBLAS threads on small products cost seconds on a busy machine.
 """
 
 from __future__ import annotations
@@ -25,13 +25,11 @@ from .quad_metrics import DBL_MAX, DBL_MIN, clamp
 CHUNK = 512
 
 
-def _corner_table(kind: ElementKind) -> np.ndarray:
-    """Node weights of every corner's edge vectors, (n_corners * dim, n_nodes): row ``q * dim + j``
-    is edge ``j`` of corner ``q`` (``kind.corners``, Verdict's order for hexes)."""
-    identity = np.eye(kind.n_nodes)
+def _corner_nodes(kind: ElementKind) -> tuple[np.ndarray, np.ndarray]:
+    """For every corner edge, (n_corners * dim,) its end node and its corner node: entry
+    ``q * dim + j`` is edge ``j`` of corner ``q`` (``kind.corners``, Verdict's order for hexes)."""
     c = kind.corners
-    edges = np.stack([identity[c[:, k]] - identity[c[:, 0]] for k in range(1, kind.dim + 1)], axis=1)
-    return np.ascontiguousarray(edges.reshape(-1, kind.n_nodes))
+    return c[:, 1:].ravel(), np.repeat(c[:, 0], kind.dim)
 
 
 def _axis_nodes() -> list[tuple[np.ndarray, np.ndarray]]:
@@ -41,7 +39,7 @@ def _axis_nodes() -> list[tuple[np.ndarray, np.ndarray]]:
     return [(np.flatnonzero(w > 0), np.flatnonzero(w < 0)) for w in weights]
 
 
-_CORNERS = {QUAD.name: _corner_table(QUAD), HEXAHEDRON.name: _corner_table(HEXAHEDRON)}
+_CORNERS = {QUAD.name: _corner_nodes(QUAD), HEXAHEDRON.name: _corner_nodes(HEXAHEDRON)}
 _AXIS_NODES = _axis_nodes()
 
 
@@ -90,7 +88,8 @@ def hex_parts(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     m = len(xyz)
     nodes = _nodes_first(xyz)  # (8, 3, m)
     e = np.empty((9, 3, 3, m))  # matrix (8 corners, then the centre), edge, component, element
-    np.matmul(_CORNERS[HEXAHEDRON.name], nodes.reshape(8, 3 * m), out=e[:8].reshape(24, 3 * m))
+    ends, corners = _CORNERS[HEXAHEDRON.name]
+    np.subtract(nodes[ends], nodes[corners], out=e[:8].reshape(24, 3, m))
     for j, (plus, minus) in enumerate(_AXIS_NODES):  # Verdict's summation order
         axis = e[8, j]
         axis[:] = nodes[plus[0]]
@@ -110,7 +109,9 @@ def hex_parts(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _quad_measure(xyz: np.ndarray, normal) -> np.ndarray:
     m, _, d = xyz.shape
-    e = (_CORNERS[QUAD.name] @ _nodes_first(xyz).reshape(4, d * m)).reshape(4, 2, d, m)
+    nodes = _nodes_first(xyz)
+    ends, corners = _CORNERS[QUAD.name]
+    e = (nodes[ends] - nodes[corners]).reshape(4, 2, d, m)
     a, b = e[:, 0], e[:, 1]  # (4 corners, d, m)
     if d == 2:  # ``normal`` is the sign of the in-plane cross product
         area = normal * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])

@@ -198,21 +198,21 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
         direction = -grad
         alphas = []
         for s_k, y_k, rho in reversed(history):
-            a = rho * float(np.vdot(s_k, direction))
+            a = rho * _dot(s_k, direction)
             alphas.append(a)
             direction -= a * y_k
         if history:
             s_k, y_k, _ = history[-1]
-            direction *= float(np.vdot(s_k, y_k)) / float(np.vdot(y_k, y_k))
+            direction *= _dot(s_k, y_k) / _dot(y_k, y_k)
         else:
             direction *= 1e-2 / max(float(np.abs(grad).max()), 1e-300)
         for (s_k, y_k, rho), a in zip(history, reversed(alphas), strict=True):
-            b = rho * float(np.vdot(y_k, direction))
+            b = rho * _dot(y_k, direction)
             direction += (a - b) * s_k
-        slope = float(np.vdot(grad, direction))
+        slope = _dot(grad, direction)
         if slope >= 0:  # not a descent direction: restart from the gradient
             history.clear()
-            direction, slope = -grad, -float(np.vdot(grad, grad))
+            direction, slope = -grad, -_dot(grad, grad)
         step = 1.0
         for _ in range(40):
             trial = x + step * direction
@@ -224,7 +224,7 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
         else:
             break
         s_k, y_k = trial - x, new_grad - grad
-        sy = float(np.vdot(s_k, y_k))
+        sy = _dot(s_k, y_k)
         if sy > 1e-300:
             history.append((s_k, y_k, 1.0 / sy))
             del history[:-memory]
@@ -233,6 +233,11 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
         if decrease <= rtol * abs(value):
             break
     return x, first, value, evaluations
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Sum of the products, without BLAS (whose threads stall on a busy machine)."""
+    return float(np.einsum("ij,ij->", a, b))
 
 
 def _chi(det: np.ndarray, root: np.ndarray, eps: float) -> np.ndarray:
