@@ -57,30 +57,37 @@ def element_classes(elements: np.ndarray, n_points: int, nodes: np.ndarray,
     priority[nodes] = rng.permutation(len(nodes)) + 1
     inc = incidence(elements, n_points)
     counts = inc.indptr[nodes + 1] - inc.indptr[nodes]
+    owner = np.repeat(np.arange(len(nodes)), counts)
     around = _rows(inc, nodes, counts)
-    first = np.cumsum(counts) - counts
+    # the nodes of every (node, element) pair, element node first: reductions over the long axis
+    pair_nodes = np.ascontiguousarray(elements[around].T)
     bits = np.zeros(n_points, dtype=np.int64)  # 1 << colour of every coloured node
     colour = np.full(len(nodes), -1)
-    pending = np.ones(len(nodes), dtype=bool)
     waiting = np.zeros(n_points, dtype=bool)
     waiting[nodes] = True
-    while pending.any():
-        live = np.where(waiting[elements], priority[elements], 0).max(axis=1)
-        winners = pending & (priority[nodes] == np.maximum.reduceat(live[around], first))
-        if not _take_lowest(winners, nodes, elements, around, first, bits, colour):
+    pending = np.arange(len(nodes))  # the uncoloured, by position in ``nodes``
+    while len(pending):
+        entries = np.flatnonzero(colour[owner] < 0)  # only the elements of uncoloured nodes
+        element_nodes = pair_nodes[:, entries]
+        first = np.cumsum(counts[pending]) - counts[pending]
+        live = np.where(waiting, priority, 0)[element_nodes].max(axis=0)
+        winners = priority[nodes[pending]] == np.maximum.reduceat(live, first)
+        if not _take_lowest(pending[winners], winners, nodes, element_nodes, first, bits, colour):
             from .topology import colour_classes  # over 63 colours: independent sets instead
 
             return colour_classes(element_pattern(elements, n_points), nodes, seed)
-        pending &= ~winners
-        waiting[nodes[winners]] = False
+        waiting[nodes[pending[winners]]] = False
+        pending = pending[~winners]
     for _ in range(RECOLOUR):
         order = [np.flatnonzero(colour == c) for c in range(colour.max(), -1, -1)]
         bits[nodes] = 0
-        colour[:] = -1
         for members in order:
-            chosen = np.zeros(len(nodes), dtype=bool)
-            chosen[members] = True
-            _take_lowest(chosen, nodes, elements, around, first, bits, colour)
+            mask = np.zeros(len(nodes), dtype=bool)
+            mask[members] = True
+            entries = np.flatnonzero(mask[owner])
+            member_first = np.cumsum(counts[members]) - counts[members]
+            _take_lowest(members, slice(None), nodes, pair_nodes[:, entries], member_first, bits,
+                         colour)
     return [nodes[colour == c] for c in range(colour.max() + 1)]
 
 
@@ -91,11 +98,14 @@ def _rows(inc: sp.csr_matrix, nodes: np.ndarray, counts: np.ndarray) -> np.ndarr
     return inc.indices[np.arange(len(owner)) + (inc.indptr[nodes] - first)[owner]]
 
 
-def _take_lowest(chosen, nodes, elements, around, first, bits, colour) -> bool:
-    """Give the ``chosen`` nodes (an independent set) the lowest colour no node of their elements
-    has; False if that needs more colours than the mask holds."""
-    used = np.bitwise_or.reduce(bits[elements], axis=1)
-    mask = np.bitwise_or.reduceat(used[around], first)[chosen]
+def _take_lowest(chosen, select, nodes, element_nodes, starts, bits, colour) -> bool:
+    """Give the ``chosen`` nodes (positions in ``nodes``, an independent set) the lowest colour no
+    node of their elements has. ``element_nodes`` (n_nodes, k) holds the elements of a run of
+    nodes, each node's columns from its entry of ``starts`` on; ``select`` picks the chosen among
+    that run.
+    False if that needs more colours than the mask holds."""
+    used = np.bitwise_or.reduce(bits[element_nodes], axis=0)
+    mask = np.bitwise_or.reduceat(used, starts)[select]
     lowest = ~mask & (mask + 1)
     if (lowest <= 0).any() or (lowest >= 1 << 62).any():
         return False

@@ -29,6 +29,7 @@ ROUNDS = 40  # continuation rounds at most
 INNER_ITERATIONS = 200  # L-BFGS iterations per round at most
 ENERGY_STALL = 1e-3  # stop once valid and a round lowers the energy by less than this fraction
 EPS_FLOOR = 1e-10
+LBFGS_RTOL = 1e-6  # an L-BFGS run stops when an iteration lowers the energy by less than this fraction
 
 
 @dataclass(frozen=True)
@@ -182,7 +183,7 @@ def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
     return UntangleResult(out, done, evaluations, min_det)
 
 
-def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e-7
+def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | None = None
           ) -> tuple[np.ndarray, float, float, int]:
     """Limited-memory BFGS (two-loop recursion) with an Armijo backtracking line search; stops
     when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, the first and
@@ -190,6 +191,7 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
 
     Hand-written because it is short, and scipy's L-BFGS-B spends most of the time in its own
     bookkeeping on these problems; backtracking also never accepts a non-finite energy."""
+    rtol = LBFGS_RTOL if rtol is None else rtol
     value, grad = fun(x)
     first = value
     history: list[tuple[np.ndarray, np.ndarray, float]] = []
