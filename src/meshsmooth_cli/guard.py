@@ -208,9 +208,12 @@ class Guard:
             return coords[nodes]
         # the failed movers: every shorter step at once, (halvings, elements of the failed)
         retry = np.flatnonzero(failed)
+        coords[movers[retry]] = start[retry]
+        if self.halvings == 0:
+            self.stats.rejected += len(retry)
+            return coords[nodes]
         entries = np.flatnonzero(failed[owner])
         local_owner = np.cumsum(failed)[owner[entries]] - 1
-        coords[movers[retry]] = start[retry]
         fractions = 0.5 ** np.arange(1, self.halvings + 1)
         trials = start[retry] + fractions[:, None, None] * step[retry]  # (halvings, retry, d)
         values = self.measure_moved(coords, movers[retry], local_owner, around[entries], trials)

@@ -27,6 +27,7 @@ from .guard import incidence
 THETA = 1.0 / 128.0  # weight of the size term (the paper's choice)
 ROUNDS = 40  # continuation rounds at most
 INNER_ITERATIONS = 200  # L-BFGS iterations per round at most
+CHECK_ITERATIONS = 3  # ... in a round after one that left the mesh valid
 ENERGY_STALL = 1e-3  # stop once valid and a round lowers the energy by less than this fraction
 EPS_FLOOR = 1e-10
 LBFGS_RTOL = 1e-6  # an L-BFGS run stops when an iteration lowers the energy by less than this fraction
@@ -171,7 +172,9 @@ def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
     evaluations, done = 0, 0
     while done < rounds:
         done += 1
-        x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, INNER_ITERATIONS)
+        # once valid after a round, the next mostly confirms the stall: a few iterations tell
+        budget = CHECK_ITERATIONS if done > 1 and min_det > 0 else INNER_ITERATIONS
+        x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, budget)
         evaluations += used
         sigma = max(1.0 - after / before, 0.1) if before > 0 else 0.1
         min_det = float(energy.determinants(x).min())
