@@ -24,6 +24,8 @@ from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
 
 # A rejected move is halved this many times before it is dropped.
 HALVINGS = 4
+# Shorter steps tried in the first batch after a failed whole step (most pass by then).
+FIRST_RETRY = 2
 # Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
 RECOLOUR = 2
 
@@ -187,8 +189,9 @@ class Guard:
         allowed ones.
 
         Each node takes the longest of the steps 1, 1/2, ..., 1/2^halvings that passes: the whole
-        step is tried for all nodes at once, then every shorter step of the nodes that failed, in
-        one evaluation (most nodes pass whole, and per-evaluation overhead dominates the rest)."""
+        step is tried for all nodes at once, then the next ``FIRST_RETRY`` shorter steps of the
+        nodes that failed in one evaluation, then all the others of those still failing (most
+        nodes pass whole, and per-evaluation overhead would dominate one halving at a time)."""
         old = coords[nodes]
         step = proposed - old
         moving = np.flatnonzero(np.any(step != 0, axis=1))
@@ -206,28 +209,36 @@ class Guard:
         self.measure[around[keep]] = after[keep]
         if not failed.any():
             return coords[nodes]
-        # the failed movers: every shorter step at once, (halvings, elements of the failed)
+        # the failed movers: the next shorter steps at once, then the rest for those still failing
+        coords[movers[failed]] = start[failed]
+        fractions = 0.5 ** np.arange(1, self.halvings + 1)
+        for group in (fractions[:FIRST_RETRY], fractions[FIRST_RETRY:]):
+            if len(group) and failed.any():
+                failed = self._retry(coords, movers, start, step, owner, around, before, floor,
+                                     failed, group)
+        self.stats.rejected += int(failed.sum())
+        return coords[nodes]
+
+    def _retry(self, coords, movers, start, step, owner, around, before, floor, failed, fractions):
+        """The ``fractions`` of the steps of the ``failed`` movers (now at ``start``) in one
+        evaluation; each takes the longest that passes. Returns the movers that still fail."""
         retry = np.flatnonzero(failed)
-        coords[movers[retry]] = start[retry]
-        if self.halvings == 0:
-            self.stats.rejected += len(retry)
-            return coords[nodes]
         entries = np.flatnonzero(failed[owner])
         local_owner = np.cumsum(failed)[owner[entries]] - 1
-        fractions = 0.5 ** np.arange(1, self.halvings + 1)
-        trials = start[retry] + fractions[:, None, None] * step[retry]  # (halvings, retry, d)
+        trials = start[retry] + fractions[:, None, None] * step[retry]  # (k, retry, d)
         values = self.measure_moved(coords, movers[retry], local_owner, around[entries], trials)
         passes = np.stack([~self._failed(v, before[entries], floor[owner[entries]], local_owner,
-                                         len(retry)) for v in values])  # (halvings, retry)
+                                         len(retry)) for v in values])  # (k, retry)
         taken = np.where(passes.any(axis=0), np.argmax(passes, axis=0), -1)
         good = taken >= 0
         self.stats.shortened += int(good.sum())
-        self.stats.rejected += int((~good).sum())
         coords[movers[retry[good]]] = trials[taken[good], np.flatnonzero(good)]
         chosen = taken[local_owner]
         use = chosen >= 0
         self.measure[around[entries[use]]] = values[chosen[use], np.flatnonzero(use)]
-        return coords[nodes]
+        still = failed.copy()
+        still[retry[good]] = False
+        return still
 
     def measure_moved(self, coords: np.ndarray, nodes: np.ndarray, owner: np.ndarray,
                       around: np.ndarray, positions: np.ndarray) -> np.ndarray:
