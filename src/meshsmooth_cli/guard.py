@@ -5,10 +5,10 @@ The guard works on one colour class at a time. Its classes come from ``element_p
 nodes of a class share an element, so every element around a class moves with exactly one node, and
 all the class's trial positions are checked at once with element arrays (no per-node loops).
 
-The element measure is the scaled Jacobian *signed against the mesh*: for planar quads the corner
-cross products along the mesh's own normal (``quality.quad_orientation``), not Verdict's per-element
-normal, under which a flipped quad looks valid; for hexes Verdict's hex scaled Jacobian (already
-signed). An element is valid when its measure is positive.
+The element measure is the scaled Jacobian *signed against the mesh* (``signed_jacobian.py``): for
+planar quads the corner cross products along the mesh's own normal (``quality.quad_orientation``),
+not Verdict's per-element normal, under which a flipped quad looks valid; for hexes Verdict's hex
+scaled Jacobian (already signed). An element is valid when its measure is positive.
 """
 
 from __future__ import annotations
@@ -19,25 +19,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from . import quality
 from .cells import QUAD, ElementKind
+from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
 
 # A rejected move is halved this many times before it is dropped.
 HALVINGS = 4
-
-
-def signed_scaled_jacobian(xyz: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> np.ndarray:
-    """Per element, the scaled Jacobian measured against the mesh orientation (see module doc);
-    range [-1, 1], 0 for an element with a zero-length edge."""
-    if kind is not QUAD:
-        return quality.hex_scaled_jacobian(xyz)
-    c = QUAD.corners
-    areas = quality.quad_corner_jacobians(xyz, normal)
-    lengths = (np.linalg.norm(xyz[:, c[:, 1]] - xyz[:, c[:, 0]], axis=2)
-               * np.linalg.norm(xyz[:, c[:, 2]] - xyz[:, c[:, 0]], axis=2))
-    degenerate = (lengths < quality.DBL_MIN).any(axis=1)
-    values = np.min(areas / np.where(degenerate[:, None], 1.0, lengths), axis=1)
-    return np.where(degenerate, 0.0, values)
+# Shorter steps tried in the first batch after a failed whole step (most pass by then).
+FIRST_RETRY = 2
+# Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
+RECOLOUR = 2
 
 
 def incidence(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
@@ -51,6 +41,79 @@ def element_pattern(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
     """Nodes coupled when they share an element: colour classes of it move disjoint elements."""
     inc = incidence(elements, n_points)
     return (inc @ inc.T).tocsr()
+
+
+def element_classes(elements: np.ndarray, n_points: int, nodes: np.ndarray,
+                    seed: int = 0) -> list[np.ndarray]:
+    """Split ``nodes`` into classes of which no two members share an element (the guard's and
+    the max-min ascent's colour classes): greedy colouring in the manner of Jones and Plassmann,
+    vectorised over the elements instead of a node-by-node pattern. Every round, each uncoloured
+    node whose random priority beats every uncoloured node of its elements takes the smallest
+    colour no node of its elements has (a 64-bit mask per element), then ``RECOLOUR`` passes of
+    iterated greedy (Culberson) recolour class by class, which never adds a class and often
+    removes some."""
+    if len(nodes) == 0:
+        return []
+    rng = np.random.default_rng(seed)
+    priority = np.zeros(n_points, dtype=np.int64)
+    priority[nodes] = rng.permutation(len(nodes)) + 1
+    inc = incidence(elements, n_points)
+    counts = inc.indptr[nodes + 1] - inc.indptr[nodes]
+    owner = np.repeat(np.arange(len(nodes)), counts)
+    around = _rows(inc, nodes, counts)
+    # the nodes of every (node, element) pair, element node first: reductions over the long axis
+    pair_nodes = np.ascontiguousarray(elements[around].T)
+    bits = np.zeros(n_points, dtype=np.int64)  # 1 << colour of every coloured node
+    colour = np.full(len(nodes), -1)
+    waiting = np.zeros(n_points, dtype=bool)
+    waiting[nodes] = True
+    pending = np.arange(len(nodes))  # the uncoloured, by position in ``nodes``
+    while len(pending):
+        entries = np.flatnonzero(colour[owner] < 0)  # only the elements of uncoloured nodes
+        element_nodes = pair_nodes[:, entries]
+        first = np.cumsum(counts[pending]) - counts[pending]
+        live = np.where(waiting, priority, 0)[element_nodes].max(axis=0)
+        winners = priority[nodes[pending]] == np.maximum.reduceat(live, first)
+        if not _take_lowest(pending[winners], winners, nodes, element_nodes, first, bits, colour):
+            from .topology import colour_classes  # over 63 colours: independent sets instead
+
+            return colour_classes(element_pattern(elements, n_points), nodes, seed)
+        waiting[nodes[pending[winners]]] = False
+        pending = pending[~winners]
+    for _ in range(RECOLOUR):
+        order = [np.flatnonzero(colour == c) for c in range(colour.max(), -1, -1)]
+        bits[nodes] = 0
+        for members in order:
+            mask = np.zeros(len(nodes), dtype=bool)
+            mask[members] = True
+            entries = np.flatnonzero(mask[owner])
+            member_first = np.cumsum(counts[members]) - counts[members]
+            _take_lowest(members, slice(None), nodes, pair_nodes[:, entries], member_first, bits,
+                         colour)
+    return [nodes[colour == c] for c in range(colour.max() + 1)]
+
+
+def _rows(inc: sp.csr_matrix, nodes: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The concatenated CSR rows ``nodes`` of ``inc`` (their elements)."""
+    owner = np.repeat(np.arange(len(nodes)), counts)
+    first = np.cumsum(counts) - counts
+    return inc.indices[np.arange(len(owner)) + (inc.indptr[nodes] - first)[owner]]
+
+
+def _take_lowest(chosen, select, nodes, element_nodes, starts, bits, colour) -> bool:
+    """Give the ``chosen`` nodes (positions in ``nodes``, an independent set) the lowest colour no
+    node of their elements has. ``element_nodes`` (n_nodes, k) holds the elements of a run of
+    nodes, each node's columns from its entry of ``starts`` on; ``select`` picks the chosen among
+    that run.
+    False if that needs more colours than the mask holds."""
+    used = np.bitwise_or.reduce(bits[element_nodes], axis=0)
+    mask = np.bitwise_or.reduceat(used, starts)[select]
+    lowest = ~mask & (mask + 1)
+    if (lowest <= 0).any() or (lowest >= 1 << 62).any():
+        return False
+    colour[chosen] = np.log2(lowest).round().astype(np.int64)
+    bits[nodes[chosen]] = lowest
+    return True
 
 
 @dataclass
@@ -83,14 +146,37 @@ class Guard:
     stats: GuardStats = field(default_factory=GuardStats)
 
     def __post_init__(self) -> None:
-        self.incidence = incidence(self.elements, len(self.base))
+        inc = incidence(self.elements, len(self.base))
+        self.incidence_ptr, self.incidence_elements = inc.indptr, inc.indices
+        self._plane_sign = _plane_sign(self.kind, self.normal, self.columns)
         self.measure = self.measure_elements(self.base[:, self.columns], np.arange(len(self.elements)))
+
+    def around(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The elements around ``nodes``: (owner, element) pairs, owner the position in ``nodes``
+        (sorted, every node owns at least one element). Direct CSR gathers: scipy's row slicing
+        costs more than the arithmetic on a colour class."""
+        starts = self.incidence_ptr[nodes]
+        counts = self.incidence_ptr[nodes + 1] - starts
+        owner = np.repeat(np.arange(len(nodes)), counts)
+        first = np.cumsum(counts) - counts
+        return owner, self.incidence_elements[np.arange(len(owner)) + (starts - first)[owner]]
 
     def measure_elements(self, coords: np.ndarray, which: np.ndarray) -> np.ndarray:
         """The signed scaled Jacobian of elements ``which`` at ``coords``."""
-        nodes = self.elements[which]
+        return self._measure(self._geometry(coords, self.elements[which]))
+
+    def _geometry(self, coords: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        """The node coordinates ``_measure`` takes for element nodes ``nodes`` (m, n_nodes):
+        ``coords`` alone when they hold every coordinate that matters, else merged into ``base``."""
+        if self._plane_sign is not None or len(self.columns) == self.base.shape[1]:
+            return coords[nodes]
         xyz = self.base[nodes]
         xyz[..., self.columns] = coords[nodes]
+        return xyz
+
+    def _measure(self, xyz: np.ndarray) -> np.ndarray:
+        if self._plane_sign is not None:  # a planar quad mesh in a coordinate plane
+            return quad_plane_scaled_jacobian(xyz, self._plane_sign)
         return signed_scaled_jacobian(xyz, self.kind, self.normal)
 
     def reset(self, coords: np.ndarray) -> None:
@@ -100,39 +186,84 @@ class Guard:
     def limit(self, coords: np.ndarray, nodes: np.ndarray, proposed: np.ndarray) -> np.ndarray:
         """The positions the guard allows for ``nodes`` (one element-independent class) when they
         are proposed ``proposed``; ``coords`` holds the current positions and is left with the
-        allowed ones."""
-        old = coords[nodes].copy()
+        allowed ones.
+
+        Each node takes the longest of the steps 1, 1/2, ..., 1/2^halvings that passes: the whole
+        step is tried for all nodes at once, then the next ``FIRST_RETRY`` shorter steps of the
+        nodes that failed in one evaluation, then all the others of those still failing (most
+        nodes pass whole, and per-evaluation overhead would dominate one halving at a time)."""
+        old = coords[nodes]
         step = proposed - old
         moving = np.flatnonzero(np.any(step != 0, axis=1))
         self.stats.proposed += len(moving)
         if len(moving) == 0:
             return old
-        rows = self.incidence[nodes[moving]]
-        owner = np.repeat(np.arange(len(moving)), np.diff(rows.indptr))
-        around = rows.indices
+        movers, start, step = nodes[moving], old[moving], step[moving]
+        owner, around = self.around(movers)
         before = self.measure[around]
         floor = group_min(before, owner, len(moving))
-        t = np.ones(len(moving))
-        pending = np.ones(len(moving), dtype=bool)
-        for halving in range(self.halvings + 1):
-            coords[nodes[moving[pending]]] = old[moving[pending]] + t[pending, None] * step[moving[pending]]
-            entries = pending[owner]
-            after = self.measure_elements(coords, around[entries])
-            bad = (before[entries] > 0) & (after <= 0)
-            if self.keep_min:
-                bad |= after < floor[owner[entries]]
-            failed = np.zeros(len(moving), dtype=bool)
-            failed[owner[entries][bad]] = True
-            passed = pending & ~failed
-            self.measure[around[passed[owner]]] = after[passed[owner[entries]]]
-            self.stats.shortened += int(passed.sum()) if halving else 0
-            pending &= failed
-            if not pending.any():
-                break
-            t[pending] *= 0.5
-        self.stats.rejected += int(pending.sum())
-        coords[nodes[moving[pending]]] = old[moving[pending]]
-        return coords[nodes].copy()
+        coords[movers] = proposed[moving]
+        after = self.measure_elements(coords, around)
+        failed = self._failed(after, before, floor[owner], owner, len(moving))
+        keep = ~failed[owner]
+        self.measure[around[keep]] = after[keep]
+        if not failed.any():
+            return coords[nodes]
+        # the failed movers: the next shorter steps at once, then the rest for those still failing
+        coords[movers[failed]] = start[failed]
+        fractions = 0.5 ** np.arange(1, self.halvings + 1)
+        for group in (fractions[:FIRST_RETRY], fractions[FIRST_RETRY:]):
+            if len(group) and failed.any():
+                failed = self._retry(coords, movers, start, step, owner, around, before, floor,
+                                     failed, group)
+        self.stats.rejected += int(failed.sum())
+        return coords[nodes]
+
+    def _retry(self, coords, movers, start, step, owner, around, before, floor, failed, fractions):
+        """The ``fractions`` of the steps of the ``failed`` movers (now at ``start``) in one
+        evaluation; each takes the longest that passes. Returns the movers that still fail."""
+        retry = np.flatnonzero(failed)
+        entries = np.flatnonzero(failed[owner])
+        local_owner = np.cumsum(failed)[owner[entries]] - 1
+        trials = start[retry] + fractions[:, None, None] * step[retry]  # (k, retry, d)
+        values = self.measure_moved(coords, movers[retry], local_owner, around[entries], trials)
+        passes = np.stack([~self._failed(v, before[entries], floor[owner[entries]], local_owner,
+                                         len(retry)) for v in values])  # (k, retry)
+        taken = np.where(passes.any(axis=0), np.argmax(passes, axis=0), -1)
+        good = taken >= 0
+        self.stats.shortened += int(good.sum())
+        coords[movers[retry[good]]] = trials[taken[good], np.flatnonzero(good)]
+        chosen = taken[local_owner]
+        use = chosen >= 0
+        self.measure[around[entries[use]]] = values[chosen[use], np.flatnonzero(use)]
+        still = failed.copy()
+        still[retry[good]] = False
+        return still
+
+    def measure_moved(self, coords: np.ndarray, nodes: np.ndarray, owner: np.ndarray,
+                      around: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """The measures (k, len(around)) of elements ``around`` (of node ``nodes[owner]`` each,
+        no element shared by two of ``nodes``) with the nodes at each of ``positions`` (k,
+        len(nodes), d) in turn and everything else at ``coords``: one evaluation for all k."""
+        element_nodes = self.elements[around]
+        xyz = self._geometry(coords, element_nodes)
+        slot = np.argmax(element_nodes == nodes[owner][:, None], axis=1)
+        rows = np.arange(len(around))[:, None]
+        axes = np.arange(xyz.shape[2]) if xyz.shape[2] == coords.shape[1] else self.columns
+        trials = np.repeat(xyz[None], len(positions), axis=0)
+        for i, where in enumerate(positions):
+            trials[i, rows, slot[:, None], axes[None, :]] = where[owner]
+        return self._measure(trials.reshape(-1, *xyz.shape[1:])).reshape(len(positions), -1)
+
+    def _failed(self, after, before, floor, owner, n_owners) -> np.ndarray:
+        """Per owner: does any of its elements become inverted (or, with ``keep_min``, fall below
+        the owner's smallest measure before the move)?"""
+        bad = (before > 0) & (after <= 0)
+        if self.keep_min:
+            bad |= after < floor
+        failed = np.zeros(n_owners, dtype=bool)
+        failed[owner[bad]] = True
+        return failed
 
     def approach(self, classes: Iterable[np.ndarray], coords: np.ndarray, target: np.ndarray,
                  passes: int, tolerance: float) -> tuple[int, float]:
@@ -151,6 +282,16 @@ class Guard:
             if largest < tolerance:
                 break
         return done, largest
+
+
+def _plane_sign(kind: ElementKind, normal: np.ndarray | None, columns: np.ndarray) -> float | None:
+    """For quads in a coordinate plane varying in two ``columns`` with the normal along the third
+    axis: +1 or -1, the sign of the normal along the columns' cross product. None otherwise."""
+    if kind is not QUAD or normal is None or len(columns) != 2:
+        return None
+    axes = np.eye(3)
+    sign = float(normal @ np.cross(axes[columns[0]], axes[columns[1]]))
+    return sign if abs(sign) == 1.0 else None
 
 
 def group_min(values: np.ndarray, owner: np.ndarray, n_groups: int) -> np.ndarray:

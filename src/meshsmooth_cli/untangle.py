@@ -27,8 +27,10 @@ from .guard import incidence
 THETA = 1.0 / 128.0  # weight of the size term (the paper's choice)
 ROUNDS = 40  # continuation rounds at most
 INNER_ITERATIONS = 200  # L-BFGS iterations per round at most
+CHECK_ITERATIONS = 3  # ... in a round after one that left the mesh valid
 ENERGY_STALL = 1e-3  # stop once valid and a round lowers the energy by less than this fraction
 EPS_FLOOR = 1e-10
+LBFGS_RTOL = 1e-6  # an L-BFGS run stops when an iteration lowers the energy by less than this fraction
 
 
 @dataclass(frozen=True)
@@ -73,41 +75,52 @@ def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> F
 @dataclass(frozen=True)
 class Barrier:
     """The corner energy of one mesh. ``edges`` maps the free coordinates to every corner's edge
-    vectors divided by its element's reference size (one sparse product, whose transpose also
-    scatters the gradient back); ``offset`` holds the fixed nodes' part."""
+    vectors divided by its element's reference size (one sparse product; ``scatter``, its
+    transpose, sends the gradient back); ``offset`` holds the fixed nodes' part. Rows are edge
+    major (edge k of corner i is row k * M + i), so each component of each edge is one contiguous
+    array over the M corners and the arithmetic runs on long vectors."""
 
-    edges: sp.csr_matrix  # (m * d, n_free): row (corner, k) = (node_k - corner node) / h
-    offset: np.ndarray  # (m * d, d): the same rows applied to the fixed nodes
+    edges: sp.csr_matrix  # (d * M, n_free)
+    scatter: sp.csr_matrix  # edges.T
+    offset: np.ndarray  # (d, d * M): component c of every row, applied to the fixed nodes
     free: np.ndarray  # indices of the free nodes
     dim: int
 
     def corner_edges(self, x: np.ndarray) -> np.ndarray:
-        """(m, d, d): edge k of corner i at [i, k], for free coordinates ``x`` (n_free, d)."""
-        return (self.edges @ x + self.offset).reshape(-1, self.dim, self.dim)
+        """(d, d, M): component c of edge k of corner i at [c, k, i], for free coordinates ``x``
+        given component first, (d, n_free)."""
+        d = self.dim
+        out = np.empty_like(self.offset)
+        for c in range(d):
+            out[c] = self.edges @ x[c]
+        out += self.offset
+        return out.reshape(d, d, -1)
 
     def determinants(self, x: np.ndarray) -> np.ndarray:
-        return _det(self.corner_edges(x))
+        return _det_and_cofactors(self.corner_edges(x))[0]
 
     def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
-        """Total energy and its gradient with respect to the free coordinates ``x`` (n_free, d)."""
+        """Total energy and its gradient with respect to the free coordinates ``x`` (d, n_free)."""
         e = self.corner_edges(x)
         d = self.dim
-        det = _det(e)
+        det, cofactors = _det_and_cofactors(e)
         root = np.sqrt(eps * eps + det * det)
-        chi = _chi(det, root, eps)
-        trace = np.einsum("ijk,ijk->i", e, e)
-        scale = chi ** (-2.0 / d)
-        shape = trace * scale
-        size = (det * det + 1.0) / chi
+        inv_chi = 1.0 / _chi(det, root, eps)
+        scale = inv_chi if d == 2 else np.square(np.cbrt(inv_chi))  # chi^(-2/d)
+        shape = np.einsum("cki,cki->i", e, e)  # the trace of J^T J
+        shape *= scale
+        size = det * det
+        size += 1.0
+        size *= inv_chi
         total = float((1.0 - THETA) * shape.sum() + THETA * size.sum())
         if not want_gradient:
             return total, None
-        dchi = chi / root
-        d_det = ((1.0 - THETA) * (-2.0 / d) * shape / chi * dchi
-                 + THETA * (2.0 * det - size * dchi) / chi)
-        d_edges = ((2.0 * (1.0 - THETA)) * scale)[:, None, None] * e \
-            + d_det[:, None, None] * _det_gradient(e)
-        return total, self.edges.T @ d_edges.reshape(-1, d)
+        dchi = 1.0 / (inv_chi * root)  # d chi / d det = chi / root
+        d_det = ((1.0 - THETA) * (-2.0 / d) * shape * dchi + THETA * (2.0 * det - size * dchi)) * inv_chi
+        cofactors *= d_det
+        cofactors += ((2.0 * (1.0 - THETA)) * scale) * e  # d energy / d edges, (d, d, M)
+        rows = cofactors.reshape(d, -1)
+        return total, np.stack([self.scatter @ rows[c] for c in range(d)])
 
 
 def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
@@ -121,17 +134,18 @@ def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
     count = np.maximum(np.asarray(inc.sum(axis=1)).ravel(), 1.0)
     h = np.maximum(((inc @ h) / count)[elements].mean(axis=1), 1e-300)
     corners = elements[:, kind.corners].reshape(-1, d + 1)
-    rows = np.arange(len(corners) * d)
-    inv_h = np.repeat(1.0 / h, kind.n_nodes * d)
+    rows = np.arange(len(corners) * d)  # edge major: row k * M + i
+    inv_h = np.tile(np.repeat(1.0 / h, kind.n_nodes), d)
     matrix = sp.csr_matrix(
         (np.concatenate([inv_h, -inv_h]),
          (np.concatenate([rows, rows]),
-          np.concatenate([corners[:, 1:].ravel(), np.repeat(corners[:, 0], d)]))),
+          np.concatenate([corners[:, 1:].T.ravel(), np.tile(corners[:, 0], d)]))),
         shape=(len(rows), n_points))
     fixed = np.ones(n_points, dtype=bool)
     fixed[free] = False
-    offset = matrix[:, np.flatnonzero(fixed)] @ points_local[fixed][:, :d]
-    return Barrier(matrix[:, free].tocsr(), np.asarray(offset), free, d)
+    offset = np.ascontiguousarray((matrix[:, np.flatnonzero(fixed)] @ points_local[fixed][:, :d]).T)
+    edges_free = matrix[:, free].tocsr()
+    return Barrier(edges_free, edges_free.T.tocsr(), offset, free, d)
 
 
 @dataclass(frozen=True)
@@ -149,58 +163,61 @@ def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
     Without ``eps`` it starts from the smallest determinant when tangled, and at the floor when
     valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds."""
     d = energy.dim
-    x = local[energy.free, :d].copy()
-    if len(x) == 0:  # nothing may move
+    x = np.ascontiguousarray(local[energy.free, :d].T)  # component first, as the barrier wants
+    if x.shape[1] == 0:  # nothing may move
         return UntangleResult(local.copy(), 0, 0, float(energy.determinants(x).min(initial=np.inf)))
+    min_det = float(energy.determinants(x).min())
     if eps is None:
-        min_det = float(energy.determinants(x).min())
         eps = EPS_FLOOR if min_det > 0 else _next_eps(min_det, 1.0, sigma=0.1)
     evaluations, done = 0, 0
     while done < rounds:
         done += 1
-        before = energy.energy(x, eps, want_gradient=False)[0]
-        x, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, INNER_ITERATIONS)
+        # once valid after a round, the next mostly confirms the stall: a few iterations tell
+        budget = CHECK_ITERATIONS if done > 1 and min_det > 0 else INNER_ITERATIONS
+        x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, budget)
         evaluations += used
-        after = energy.energy(x, eps, want_gradient=False)[0]
         sigma = max(1.0 - after / before, 0.1) if before > 0 else 0.1
         min_det = float(energy.determinants(x).min())
         if min_det > 0 and before - after <= ENERGY_STALL * abs(after):
             break
         eps = _next_eps(min_det, eps, sigma)
     out = local.copy()
-    out[energy.free, :d] = x
-    return UntangleResult(out, done, evaluations, float(energy.determinants(x).min()))
+    out[energy.free, :d] = x.T
+    return UntangleResult(out, done, evaluations, min_det)
 
 
-def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e-7
-          ) -> tuple[np.ndarray, int]:
+def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | None = None
+          ) -> tuple[np.ndarray, float, float, int]:
     """Limited-memory BFGS (two-loop recursion) with an Armijo backtracking line search; stops
-    when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, evaluations).
+    when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, the first and
+    the last value, evaluations).
 
     Hand-written because it is short, and scipy's L-BFGS-B spends most of the time in its own
     bookkeeping on these problems; backtracking also never accepts a non-finite energy."""
+    rtol = LBFGS_RTOL if rtol is None else rtol
     value, grad = fun(x)
+    first = value
     history: list[tuple[np.ndarray, np.ndarray, float]] = []
     evaluations = 1
     for _ in range(iterations):
         direction = -grad
         alphas = []
         for s_k, y_k, rho in reversed(history):
-            a = rho * float((s_k * direction).sum())
+            a = rho * _dot(s_k, direction)
             alphas.append(a)
-            direction = direction - a * y_k
+            direction -= a * y_k
         if history:
             s_k, y_k, _ = history[-1]
-            direction = direction * (float((s_k * y_k).sum()) / float((y_k * y_k).sum()))
+            direction *= _dot(s_k, y_k) / _dot(y_k, y_k)
         else:
-            direction = direction / max(float(np.abs(grad).max()), 1e-300) * 1e-2
+            direction *= 1e-2 / max(float(np.abs(grad).max()), 1e-300)
         for (s_k, y_k, rho), a in zip(history, reversed(alphas), strict=True):
-            b = rho * float((y_k * direction).sum())
-            direction = direction + (a - b) * s_k
-        slope = float((grad * direction).sum())
+            b = rho * _dot(y_k, direction)
+            direction += (a - b) * s_k
+        slope = _dot(grad, direction)
         if slope >= 0:  # not a descent direction: restart from the gradient
             history.clear()
-            direction, slope = -grad, -float((grad * grad).sum())
+            direction, slope = -grad, -_dot(grad, grad)
         step = 1.0
         for _ in range(40):
             trial = x + step * direction
@@ -212,7 +229,7 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
         else:
             break
         s_k, y_k = trial - x, new_grad - grad
-        sy = float((s_k * y_k).sum())
+        sy = _dot(s_k, y_k)
         if sy > 1e-300:
             history.append((s_k, y_k, 1.0 / sy))
             del history[:-memory]
@@ -220,7 +237,12 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float = 1e
         x, value, grad = trial, new_value, new_grad
         if decrease <= rtol * abs(value):
             break
-    return x, evaluations
+    return x, first, value, evaluations
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Sum of the products, without BLAS (whose threads stall on a busy machine)."""
+    return float(np.einsum("ij,ij->", a, b))
 
 
 def _chi(det: np.ndarray, root: np.ndarray, eps: float) -> np.ndarray:
@@ -237,25 +259,20 @@ def _next_eps(min_det: float, eps: float, sigma: float) -> float:
     return EPS_FLOOR
 
 
-def _det(e: np.ndarray) -> np.ndarray:
-    if e.shape[1] == 2:
-        return e[:, 0, 0] * e[:, 1, 1] - e[:, 0, 1] * e[:, 1, 0]
-    return (e[:, 0] * _cross(e[:, 1], e[:, 2])).sum(axis=1)
-
-
-def _det_gradient(e: np.ndarray) -> np.ndarray:
-    """d det / d edge_k for every corner (the cofactors), shape (m, d, d)."""
-    if e.shape[1] == 2:
-        return np.stack([e[:, 1, 1], -e[:, 1, 0], -e[:, 0, 1], e[:, 0, 0]], axis=1).reshape(-1, 2, 2)
-    return np.stack([_cross(e[:, 1], e[:, 2]), _cross(e[:, 2], e[:, 0]), _cross(e[:, 0], e[:, 1])],
-                    axis=1)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product (np.cross is several times slower on (m, 3) arrays)."""
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+def _det_and_cofactors(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Determinants (M,) of the corner matrices ``e`` (d, d, M) [component, edge, corner] and
+    their derivatives with respect to each entry (the cofactors, same layout)."""
+    cof = np.empty_like(e)
+    if e.shape[0] == 2:
+        a, b = e[:, 0], e[:, 1]
+        cof[0, 0], cof[1, 0], cof[0, 1], cof[1, 1] = b[1], -b[0], -a[1], a[0]
+    else:
+        for k in range(3):  # d det / d edge_k = edge_{k+1} x edge_{k+2}
+            u, v = e[:, (k + 1) % 3], e[:, (k + 2) % 3]
+            cof[0, k] = u[1] * v[2] - u[2] * v[1]
+            cof[1, k] = u[2] * v[0] - u[0] * v[2]
+            cof[2, k] = u[0] * v[1] - u[1] * v[0]
+    return (e[:, 0] * cof[:, 0]).sum(axis=0), cof
 
 
 def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
