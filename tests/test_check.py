@@ -146,3 +146,30 @@ def test_smooth_fields_are_the_quality_after_smoothing(run, tmp_path):
     assert q.max() == pytest.approx(after["q"]["max"])
     assert np.concatenate(written.cell_data["inverted"]).sum() == after["inverted"] == 0
     assert set(quality.metric_names(meshfile.load(out).kind)) <= set(written.cell_data)
+
+
+DATA = SAMPLES.parent / "tests" / "data"
+
+
+def test_worst_elements_name_the_files_own_node_numbers(run, tmp_path):
+    """Gmsh node tags (sparse here) and Abaqus node numbers, not 0-based positions."""
+    gmsh_file = DATA / "gmsh41_bin_renumbered.msh"
+    source = meshfile.load(gmsh_file)
+    tags = meshfile.node_ids(source.source)
+    assert tags is not None and not np.array_equal(tags, np.arange(1, len(tags) + 1))
+    code, out, _ = run("check", gmsh_file, "--min-scaled-jacobian", "0.99", "--json")
+    assert code == 1
+    worst = json.loads(out)["failed"][0]["worst"][0]
+    position = {int(t): i for i, t in enumerate(tags)}
+    assert [position[t] for t in worst["nodes"]] == source.elements[worst["element"]].tolist()
+
+    inp = tmp_path / "shifted.inp"
+    points, quads = perturbed_grid(4, 4)
+    lines = ["*NODE"] + [f"{1000 + i}, {x}, {y}, 0" for i, (x, y, _) in enumerate(points)]
+    lines += ["*ELEMENT, TYPE=CPS4"] + [f"{i + 1}, " + ", ".join(str(1000 + n) for n in q)
+                                        for i, q in enumerate(quads)]
+    inp.write_text("\n".join(lines) + "\n")
+    code, out, _ = run("quality", inp, "--json", "--worst", "1")
+    assert code == 0
+    (row,) = json.loads(out)["worst"]
+    assert row["nodes"] == [1000 + int(n) for n in quads[row["element"]]]

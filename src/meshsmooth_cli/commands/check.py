@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import click
 import numpy as np
 
-from .. import report
-from ._common import dump_json, load, mesh_report, metrics, stderr
+from .. import meshfile, report
+from ._common import dump_json, format_option, load, mesh_report, metrics, stderr
 
 EXIT_FAILED = 1
 
@@ -48,7 +48,7 @@ THRESHOLDS = (
 
 
 def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndarray,
-             worst: int) -> dict:
+             worst: int, node_ids: np.ndarray | None = None) -> dict:
     """The verdict of one threshold: the value it saw, whether it holds, by how much it misses,
     how many elements offend and the worst of them."""
     if threshold.count:
@@ -68,7 +68,8 @@ def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndar
         "threshold": threshold.name,
         "metric": threshold.metric, "bound": threshold.bound, "limit": limit, "value": value,
         "passed": bool(passed), "excess": 0 if passed else excess, "offending": n_offending,
-        "worst": report.worst_elements(arrays, elements, by, worst, among=offending),
+        "worst": report.worst_elements(arrays, elements, by, worst, among=offending,
+                                       node_ids=node_ids),
     }
 
 
@@ -105,13 +106,15 @@ def _with_threshold_options(command):
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
               help="Histogram bins of the quality report in the JSON verdict.")
 @click.option("-q", "--quiet", is_flag=True, help="Print nothing; the exit code tells.")
-def check_command(input_path, worst, as_json, bins, quiet, **limits) -> int:
+@format_option
+def check_command(input_path, worst, as_json, bins, quiet, file_format, **limits) -> int:
     """Check the quads or hexes of IN against thresholds: exit 0 if all hold, 1 if one fails.
 
     Without options it fails on any inverted element (--max-inverted 0).
     """
-    em, orientation = load(input_path, quiet or as_json)
+    em, orientation = load(input_path, quiet or as_json, file_format)
     arrays = metrics(em, em.points, orientation)
+    ids = meshfile.node_ids(em.source)
     results = []
     for threshold in THRESHOLDS:
         limit = limits[threshold.name]
@@ -120,7 +123,7 @@ def check_command(input_path, worst, as_json, bins, quiet, **limits) -> int:
         if threshold.metric not in arrays:
             raise click.UsageError(f"{threshold.option}: {em.kind.name} elements have no "
                                    f"{threshold.metric} (it is a quad metric)")
-        results.append(evaluate(threshold, limit, arrays, em.elements, worst))
+        results.append(evaluate(threshold, limit, arrays, em.elements, worst, ids))
     passed = all(r["passed"] for r in results)
     if as_json:
         click.echo(dump_json({

@@ -19,8 +19,8 @@ from .writing import write
 
 __all__ = [
     "CELL_DATA_FORMATS", "PINNED_KEY", "SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source",
-    "check_cell_data_format", "extract", "format_names", "gmsh_version", "load", "read", "source_of",
-    "with_cell_data", "with_points", "write",
+    "check_cell_data_format", "extract", "format_names", "gmsh_version", "load", "node_ids", "read",
+    "source_of", "with_cell_data", "with_points", "write",
 ]
 
 
@@ -63,3 +63,22 @@ def gmsh_version(path: str | os.PathLike) -> tuple[str, bool] | None:
         return header(head)
     except (OSError, MeshFileError):
         return None
+
+
+def node_ids(mesh: meshio.Mesh) -> np.ndarray | None:
+    """The file's own number of every point (Gmsh node tags, Abaqus node numbers), or None
+    for formats whose nodes are just their 0-based order (VTK)."""
+    source = source_of(mesh)
+    if source is None:
+        return None
+    if source.node_ids is not None:
+        return np.asarray(source.node_ids)
+    if source.file_format in ("gmsh", "gmsh22") and source.data:
+        from .gmsh_rewrite import Unmappable, node_tags
+
+        try:
+            tags = node_tags(source.data)
+        except Unmappable:
+            return None
+        return tags if len(tags) == len(mesh.points) else None
+    return None

@@ -65,6 +65,7 @@ class _Reader:
     lines: list[str]
     points: list[list[float]] = field(default_factory=list)
     node_lines: list[int] = field(default_factory=list)  # line number of each node
+    node_ids: list[int] = field(default_factory=list)  # the file's number of each node
     node_index: dict[tuple[str, int], int] = field(default_factory=dict)
     blocks: list[tuple[str, list[list[int]]]] = field(default_factory=list)
     element_index: dict[tuple[str, int], tuple[int, int]] = field(default_factory=dict)
@@ -182,6 +183,7 @@ def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
         reader.node_index[(reader.scope, node_id)] = len(reader.points)
         reader.points.append(coords + [0.0] * (3 - len(coords)))
         reader.node_lines.append(j)
+        reader.node_ids.append(node_id)
     if "NSET" in params:
         reader.point_sets.setdefault(_set_name(reader, params["NSET"]), []).extend(
             range(first, len(reader.points)))
@@ -256,7 +258,8 @@ def _to_mesh(reader: _Reader, data: bytes, name: str) -> meshio.Mesh:
             per_block[b].append(k)
         cell_sets[key] = [np.unique(np.array(p, dtype=np.int64)) for p in per_block]
     point_sets = {k: np.unique(np.array(v, dtype=np.int64)) for k, v in reader.point_sets.items()}
-    source = Source("abaqus", False, data, nodes=reader.node_lines)
+    source = Source("abaqus", False, data, nodes=reader.node_lines,
+                    node_ids=np.array(reader.node_ids, dtype=np.int64))
     if reader.skipped:
         source.notes.append("element types meshsmooth does not know were kept in the file and "
                             f"their nodes held fixed: {', '.join(sorted(reader.skipped))}")

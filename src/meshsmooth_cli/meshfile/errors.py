@@ -23,6 +23,7 @@ class Source:
     binary: bool
     data: bytes = b""
     nodes: object = None
+    node_ids: object = None  # the file's own node numbers, where the reader keeps them (Abaqus)
     notes: list[str] = field(default_factory=list)  # facts to warn about when writing
 
 
