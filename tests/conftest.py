@@ -8,7 +8,7 @@ import meshio
 import numpy as np
 import pytest
 
-from meshsmooth_cli import grids
+from meshsmooth_cli import grids, meshfile
 from meshsmooth_cli.cli import main
 
 SAMPLES = Path(__file__).resolve().parent.parent / "sample_meshes"
@@ -60,3 +60,29 @@ def sweep_kernel(request, monkeypatch):
 
     monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0 if request.param == "compiled" else 10**18)
     return request.param
+
+
+def sample_elements(name: str) -> np.ndarray:
+    """The element coordinates of a sample mesh, (n, nodes, 3)."""
+    em = meshfile.load(SAMPLES / name)
+    return em.points[em.elements]
+
+
+def with_degenerate(xyz: np.ndarray, seed: int) -> np.ndarray:
+    """The mesh's elements, perturbed copies, copies with two nodes merged (collapsed quads,
+    zero-length edges, collapsed hexes) or flattened, and copies shrunk to 1e-8 .. 1e-20."""
+    rng = np.random.default_rng(seed)
+    scale = np.linalg.norm(xyz[:, 1] - xyz[:, 0], axis=1).mean()
+    perturbed = xyz + rng.normal(scale=0.3 * scale, size=xyz.shape) * (xyz.std(axis=(0, 1)) > 0)
+    merged = xyz[rng.choice(len(xyz), 200)].copy()
+    n = xyz.shape[1]
+    for element in merged:
+        i, j = rng.choice(n, 2, replace=False)
+        element[j] = element[i]
+    collapsed = xyz[:50].copy()
+    if n == 4:
+        collapsed[:, 3] = collapsed[:, 2]  # Verdict's collapsed quad: the triangle metrics
+    else:
+        collapsed[:, 4:] = collapsed[:, :4]  # a flat hex
+    tiny = [xyz[:20] * s for s in (1e-8, 3e-8, 1e-15, 1e-20)]  # Verdict's absolute thresholds
+    return np.concatenate([xyz, perturbed, merged, collapsed, *tiny])

@@ -1,154 +1,261 @@
-"""Verdict's hexahedron metrics, each one vectorised function over ``(n, 8, 3)`` node arrays.
+"""Verdict's hexahedron metrics and the parallelogram measures of a hex, each formula written once.
 
 Definitions and guards follow Verdict (``V_HexMetric.cpp``, behind ParaView/VTK's
 ``vtkMeshQuality``). The corner Jacobian matrices use the edges of ``cells.HEXAHEDRON.corners``
 (corner 0: edges to nodes 1, 3, 4; ...), which is Verdict's order; the centre matrix uses the three
 principal axes ``xi, eta, zeta`` (sums of the four edges in each direction).
+
+The formulas (the functions starting with ``_``) follow ``formulas.py``: they index nodes as
+``p[node, axis]`` and run either with numpy over all elements or compiled per element by numba.
+``all_metrics`` computes every value of the report in one pass, sharing the corner matrices
+between the metrics; the public one-metric functions take ``(n, 8, 3)`` arrays and read their
+value from the same formulas.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import hex_validity
 from .cells import HEXAHEDRON
-from .quad_metrics import DBL_MAX, DBL_MIN, LENGTH_MIN, NORMALIZE_MIN, clamp, cross
+from .formulas import (
+    DBL_MAX,
+    DBL_MIN,
+    clamp,
+    cross,
+    dot,
+    edge,
+    face_parallelogram,
+    nodes_first,
+    norm,
+    select,
+    sub,
+    vec,
+)
+from .quad_metrics import LENGTH_MIN, NORMALIZE_MIN
 
+_CORNERS = HEXAHEDRON.corners
 # The principal axes and the three "cross" axes used by taper (Verdict's calc_hex_efg 1, 2, 3 and
-# 12, 13, 23): the nodes added, then the nodes subtracted, in Verdict's order (so that
-# near-degenerate hexes round the same way).
-_AXES = (((1, 2, 5, 6), (0, 3, 4, 7)), ((2, 3, 6, 7), (0, 1, 4, 5)), ((4, 5, 6, 7), (0, 1, 2, 3)))
-_CROSS_AXES = (((0, 2, 4, 6), (1, 3, 5, 7)), ((0, 3, 5, 6), (1, 2, 4, 7)),
-               ((0, 1, 6, 7), (2, 3, 4, 5)))
+# 12, 13, 23): four nodes added, then four subtracted, in Verdict's order (so that near-degenerate
+# hexes round the same way).
+_AXES = ((1, 2, 5, 6, 0, 3, 4, 7), (2, 3, 6, 7, 0, 1, 4, 5), (4, 5, 6, 7, 0, 1, 2, 3))
+_CROSS_AXES = ((0, 2, 4, 6, 1, 3, 5, 7), (0, 3, 5, 6, 1, 2, 4, 7), (0, 1, 6, 7, 2, 3, 4, 5))
+# Verdict's hex_volume faces (outward) and the faces of the parallelogram measures (cells.py)
+_VOLUME_FACES = np.array([[0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7],
+                          [3, 2, 1, 0], [4, 5, 6, 7]])
+_FACES = HEXAHEDRON.faces
+
+# Columns of all_metrics' output, in order; "validity" is 0 valid, 1 invalid, 2 undecided.
+VALUES = ("inverted", "validity", "Q", "q", "scaled_jacobian", "jacobian", "skew", "taper",
+          "condition", "shape", "volume")
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(axis=-1)
+def _signed_sum(p, n, d):
+    return p[n[0], d] + p[n[1], d] + p[n[2], d] + p[n[3], d] - p[n[4], d] - p[n[5], d] - \
+        p[n[6], d] - p[n[7], d]
 
 
-def _det(m: np.ndarray) -> np.ndarray:
-    """``a . (b x c)`` of the rows (a, b, c) of each 3x3 matrix."""
-    return _dot(m[..., 0, :], cross(m[..., 1, :], m[..., 2, :]))
+def _axis(p, n):
+    """Four nodes minus four nodes, a 3-vector."""
+    return (_signed_sum(p, n, 0), _signed_sum(p, n, 1), _signed_sum(p, n, 2))
 
 
-def _signed_sums(xyz: np.ndarray, axes) -> np.ndarray:
-    """For each (plus, minus) node list, the sum of the plus nodes minus the minus nodes, (n, k, 3)."""
-    result = []
-    for plus, minus in axes:
-        total = xyz[:, plus[0]].copy()
-        for node in plus[1:]:
-            total += xyz[:, node]
-        for node in minus:
-            total -= xyz[:, node]
-        result.append(total)
-    return np.stack(result, axis=1)
+def _matrix_terms(a, b, c):
+    """What the metrics need of the matrix with rows a, b, c: (det, |a|^2, |b|^2, |c|^2,
+    |A|_F^2, |adj A|_F^2)."""
+    bc = cross(b, c)
+    ab, ca = cross(a, b), cross(c, a)
+    sa, sb, sc = dot(a, a), dot(b, b), dot(c, c)
+    return (dot(a, bc), sa, sb, sc, sa + sb + sc, dot(ab, ab) + dot(bc, bc) + dot(ca, ca))
 
 
-def principal_axes(xyz: np.ndarray) -> np.ndarray:
-    """The principal axes ``xi, eta, zeta`` at the centre, shape (n, 3, 3)."""
-    return _signed_sums(xyz, _AXES)
+def _corner(p, i):
+    v, a, b, c = _CORNERS[i, 0], _CORNERS[i, 1], _CORNERS[i, 2], _CORNERS[i, 3]
+    return _matrix_terms(edge(p, v, a), edge(p, v, b), edge(p, v, c))
 
 
-def corner_matrices(xyz: np.ndarray) -> np.ndarray:
-    """The three edge vectors at each of the 8 corners, shape (n, 8, 3, 3)."""
-    c = HEXAHEDRON.corners
-    base = xyz[:, c[:, 0]]
-    return np.stack([xyz[:, c[:, k]] - base for k in (1, 2, 3)], axis=2)
+def _corners(p):
+    return (_corner(p, 0), _corner(p, 1), _corner(p, 2), _corner(p, 3), _corner(p, 4),
+            _corner(p, 5), _corner(p, 6), _corner(p, 7))
+
+
+def _principal_axes(p):
+    return (_axis(p, _AXES[0]), _axis(p, _AXES[1]), _axis(p, _AXES[2]))
+
+
+def _inverted(corners):
+    """A corner Jacobian <= 0 (degenerate corners count)."""
+    bad = corners[0][0] <= 0
+    for i in range(1, 8):
+        bad = bad | (corners[i][0] <= 0)
+    return bad
+
+
+def _jacobian(centre, corners):
+    """Smallest of the 8 corner determinants and the centre determinant / 64 (Verdict
+    ``hex_jacobian``)."""
+    smallest = centre[0] / 64.0
+    for i in range(8):
+        smallest = np.minimum(smallest, corners[i][0])
+    return clamp(smallest)
+
+
+def _scaled_jacobian(centre, corners):
+    """Smallest determinant over the product of its three edge lengths, over the centre axes and
+    the 8 corners; DBL_MAX when an edge or axis has zero length (Verdict's guard)."""
+    degenerate = (centre[1] <= DBL_MIN) | (centre[2] <= DBL_MIN) | (centre[3] <= DBL_MIN)
+    smallest = centre[0] / np.sqrt(centre[1] * centre[2] * centre[3])
+    for i in range(8):
+        m = corners[i]
+        degenerate = degenerate | (m[1] <= DBL_MIN) | (m[2] <= DBL_MIN) | (m[3] <= DBL_MIN)
+        smallest = np.minimum(smallest, m[0] / np.sqrt(m[1] * m[2] * m[3]))
+    return select(degenerate, DBL_MAX, clamp(smallest))
+
+
+def _skew(axes, lengths):
+    """Largest ``|cos|`` between two unit principal axes; DBL_MAX when an axis has zero length."""
+    degenerate = (lengths[0] <= NORMALIZE_MIN) | (lengths[1] <= NORMALIZE_MIN) | \
+        (lengths[2] <= NORMALIZE_MIN)
+    u0 = _scaled(axes[0], select(degenerate, 1.0, lengths[0]))
+    u1 = _scaled(axes[1], select(degenerate, 1.0, lengths[1]))
+    u2 = _scaled(axes[2], select(degenerate, 1.0, lengths[2]))
+    largest = np.maximum(np.maximum(np.abs(dot(u0, u1)), np.abs(dot(u0, u2))), np.abs(dot(u1, u2)))
+    return select(degenerate, DBL_MAX, clamp(largest))
+
+
+def _scaled(a, length):
+    return (a[0] / length, a[1] / length, a[2] / length)
+
+
+def _taper(p, lengths):
+    """Largest ratio of a cross axis to the shorter of its two principal axes; a ratio whose
+    denominator is below LENGTH_MIN is DBL_MAX."""
+    largest = -np.inf
+    for k in range(3):  # cross axis 12, 13, 23: principal axes (0, 1), (0, 2), (1, 2)
+        shorter = np.minimum(lengths[k // 2], lengths[(k + 3) // 2])
+        small = shorter < LENGTH_MIN
+        ratio = select(small, DBL_MAX, norm(_axis(p, _CROSS_AXES[k])) / select(small, 1.0, shorter))
+        largest = np.maximum(largest, ratio)
+    return clamp(largest)
+
+
+def _condition(corners):
+    """Largest corner Frobenius condition number ``|A| |adj A| / (3 det A)`` (Verdict
+    ``hex_condition``); DBL_MAX when a corner determinant is below DBL_MIN."""
+    worst = -np.inf
+    for i in range(8):
+        det, frobenius, adjugate = corners[i][0], corners[i][4], corners[i][5]
+        bad = det <= DBL_MIN
+        worst = np.maximum(worst, select(bad, DBL_MAX, np.sqrt(frobenius * adjugate)
+                                         / select(bad, 1.0, det)))
+    return select(worst >= DBL_MAX, DBL_MAX, worst / 3.0)
+
+
+def _shape(corners):
+    """Smallest corner ``3 det^(2/3) / |A|^2`` (Verdict ``hex_shape``); 0 when a corner
+    determinant is not above DBL_MIN."""
+    bad = corners[0][0] <= DBL_MIN
+    smallest = np.inf
+    for i in range(8):
+        det = corners[i][0]
+        bad = bad | (det <= DBL_MIN)
+        root = np.cbrt(select(det > 0, det, 0.0))
+        smallest = np.minimum(smallest, 3.0 * (root * root) / corners[i][4])
+    smallest = np.minimum(smallest, 1.0)
+    return select(bad | (smallest <= DBL_MIN), 0.0, smallest)
+
+
+def _volume(p):
+    """The sum over 24 tetrahedra, each from a face edge, the face centre and the hex centre
+    (Verdict ``hex_volume``); exact for a trilinear hex with planar faces."""
+    centre = (_mean8(p, 0), _mean8(p, 1), _mean8(p, 2))
+    total = 0.0
+    for f in range(6):
+        a, b, c, d = _VOLUME_FACES[f, 0], _VOLUME_FACES[f, 1], _VOLUME_FACES[f, 2], _VOLUME_FACES[f, 3]
+        to_corner = (sub(centre, vec(p, a)), sub(centre, vec(p, b)), sub(centre, vec(p, c)),
+                     sub(centre, vec(p, d)))
+        face_centre = (_mean4(p, a, b, c, d, 0), _mean4(p, a, b, c, d, 1), _mean4(p, a, b, c, d, 2))
+        to_face = sub(centre, face_centre)
+        for k in range(4):
+            total = total + dot(to_face, cross(to_corner[(k + 1) % 4], to_corner[k])) / 6.0
+    return clamp(total)
+
+
+def _mean8(p, d):
+    return (p[0, d] + p[1, d] + p[2, d] + p[3, d] + p[4, d] + p[5, d] + p[6, d] + p[7, d]) / 8.0
+
+
+def _mean4(p, a, b, c, d, axis):
+    return (p[a, axis] + p[b, axis] + p[c, axis] + p[d, axis]) / 4.0
+
+
+def _parallelogram(p):
+    """The paper's ``Q`` (half the summed face measures, a length) and ``q`` (the mean of the
+    faces' ratios): ``formulas.face_parallelogram`` over the six faces."""
+    total, ratios = 0.0, 0.0
+    for f in range(6):
+        length, ratio = face_parallelogram(p, _FACES[f, 0], _FACES[f, 1], _FACES[f, 2], _FACES[f, 3])
+        total = total + length
+        ratios = ratios + ratio
+    return 0.5 * total, ratios / 6.0
+
+
+def _all(p, coefficients):
+    """Every value of ``VALUES`` for the element(s) ``p``; ``coefficients`` is scratch space for
+    the 27 Bernstein coefficients (``hex_validity``), computed only for elements not inverted."""
+    corners = _corners(p)
+    axes = _principal_axes(p)
+    centre = _matrix_terms(axes[0], axes[1], axes[2])
+    lengths = (norm(axes[0]), norm(axes[1]), norm(axes[2]))
+    inverted = _inverted(corners)
+    q_measure, q_ratio = _parallelogram(p)
+    return (inverted, hex_validity.validity(p, coefficients, inverted), q_measure, q_ratio,
+            _scaled_jacobian(centre, corners), _jacobian(centre, corners), _skew(axes, lengths),
+            _taper(p, lengths), _condition(corners), _shape(corners), _volume(p))
+
+
+def fill(points, elements, out, p, coefficients):  # pragma: no cover - compiled by kernels.py
+    """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of element
+    ``e``; ``p`` (8, 3) and ``coefficients`` (27,) are scratch arrays."""
+    for e in range(len(elements)):
+        for k in range(8):
+            for d in range(3):
+                p[k, d] = points[elements[e, k], d]
+        (out[0, e], out[1, e], out[2, e], out[3, e], out[4, e], out[5, e], out[6, e], out[7, e],
+         out[8, e], out[9, e], out[10, e]) = _all(p, coefficients)
+
+
+FORMULAS = (_signed_sum, _axis, _matrix_terms, _corner, _corners, _principal_axes, _inverted,
+            _jacobian, _scaled_jacobian, _skew, _scaled, _taper, _condition, _shape, _volume,
+            _mean8, _mean4, _parallelogram, _all)
+
+
+def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:
+    """Every value of ``VALUES`` for ``(n, 8, 3)`` hexes with numpy (the compiled path is
+    ``kernels.hex_metrics``); ``validity`` as in ``hex_validity.validity``."""
+    p = nodes_first(xyz)
+    coefficients = np.empty((27, len(xyz)))
+    with np.errstate(all="ignore"):
+        values = _all(p, coefficients)
+    return {name: np.broadcast_to(v, len(xyz)) for name, v in zip(VALUES, values, strict=True)}
+
+
+def _one(name: str):
+    def metric(xyz: np.ndarray) -> np.ndarray:
+        return np.array(all_metrics(xyz)[name], dtype=np.float64)
+
+    metric.__name__ = name
+    return metric
 
 
 def corner_jacobians(xyz: np.ndarray) -> np.ndarray:
     """The 8 corner determinants, shape (n, 8)."""
-    return _det(corner_matrices(xyz))
+    with np.errstate(all="ignore"):
+        return np.stack([c[0] for c in _corners(nodes_first(xyz))], axis=1)
 
 
-def jacobian(xyz: np.ndarray) -> np.ndarray:
-    """Smallest of the 8 corner determinants and the centre determinant / 64 (Verdict
-    ``hex_jacobian``). Acceptable [0, DBL_MAX], a volume; 1 for a unit cube."""
-    centre = _det(principal_axes(xyz)) / 64.0
-    return clamp(np.minimum(corner_jacobians(xyz).min(axis=1), centre))
-
-
-def scaled_jacobian(xyz: np.ndarray) -> np.ndarray:
-    """Smallest determinant over the product of its three edge lengths, over the 8 corners and
-    the centre axes (Verdict ``hex_scaled_jacobian``). Acceptable [0.5, 1], range [-1, 1], 1 for a
-    box; DBL_MAX when an edge or axis has zero length (Verdict's guard)."""
-    matrices = np.concatenate([principal_axes(xyz)[:, None], corner_matrices(xyz)], axis=1)
-    squares = _dot(matrices, matrices)  # (n, 9, 3)
-    degenerate = (squares <= DBL_MIN).any(axis=(1, 2))
-    scale = np.sqrt(np.where(degenerate[:, None], 1.0, squares.prod(axis=2)))
-    values = clamp((_det(matrices) / scale).min(axis=1))
-    return np.where(degenerate, DBL_MAX, values)
-
-
-def skew(xyz: np.ndarray) -> np.ndarray:
-    """Largest ``|cos|`` between two unit principal axes (Verdict ``hex_skew``). Acceptable
-    [0, 0.5], range [0, 1], 0 for a box; DBL_MAX when an axis has zero length."""
-    axes = principal_axes(xyz)
-    lengths = np.sqrt(_dot(axes, axes))
-    degenerate = (lengths <= NORMALIZE_MIN).any(axis=1)
-    unit = axes / np.where(degenerate[:, None], 1.0, lengths)[..., None]
-    cosines = np.abs(np.stack([_dot(unit[:, 0], unit[:, 1]), _dot(unit[:, 0], unit[:, 2]),
-                               _dot(unit[:, 1], unit[:, 2])], axis=1))
-    return np.where(degenerate, DBL_MAX, clamp(cosines.max(axis=1)))
-
-
-def taper(xyz: np.ndarray) -> np.ndarray:
-    """Largest ratio of a cross axis to the shorter of its two principal axes (Verdict
-    ``hex_taper``). Acceptable [0, 0.5], range [0, DBL_MAX], 0 for a parallelepiped; a ratio
-    whose denominator is below DBL_MIN is DBL_MAX."""
-    lengths = np.linalg.norm(principal_axes(xyz), axis=2)
-    cross_lengths = np.linalg.norm(_signed_sums(xyz, _CROSS_AXES), axis=2)
-    pairs = ((0, 1), (0, 2), (1, 2))  # cross axis 12, 13, 23
-    shorter = np.stack([np.minimum(lengths[:, i], lengths[:, j]) for i, j in pairs], axis=1)
-    small = shorter < LENGTH_MIN
-    ratios = np.where(small, DBL_MAX, cross_lengths / np.where(small, 1.0, shorter))
-    return clamp(ratios.max(axis=1))
-
-
-def condition(xyz: np.ndarray) -> np.ndarray:
-    """Largest corner Frobenius condition number ``|A| |adj A| / (3 det A)`` (Verdict
-    ``hex_condition`` = ``hex_max_aspect_frobenius``). Acceptable [1, 8], range [1, DBL_MAX], 1
-    for a cube; DBL_MAX when a corner determinant is below DBL_MIN."""
-    m = corner_matrices(xyz)
-    a, b, c = m[..., 0, :], m[..., 1, :], m[..., 2, :]
-    det = _det(m)
-    frobenius = _dot(a, a) + _dot(b, b) + _dot(c, c)
-    ab, bc, ca = cross(a, b), cross(b, c), cross(c, a)
-    adjugate = _dot(ab, ab) + _dot(bc, bc) + _dot(ca, ca)
-    bad = det <= DBL_MIN
-    with np.errstate(invalid="ignore"):
-        corner = np.where(bad, DBL_MAX, np.sqrt(frobenius * adjugate) / np.where(bad, 1.0, det))
-    worst = corner.max(axis=1)
-    return np.where(worst >= DBL_MAX, DBL_MAX, worst / 3.0)
-
-
-def shape(xyz: np.ndarray) -> np.ndarray:
-    """Smallest corner ``3 det^(2/3) / |A|^2`` (Verdict ``hex_shape``). Acceptable [0.3, 1], range
-    [0, 1], 1 for a cube; 0 when a corner determinant is not above DBL_MIN."""
-    m = corner_matrices(xyz)
-    det = _det(m)
-    bad = (det <= DBL_MIN).any(axis=1)
-    frobenius = _dot(m, m).sum(axis=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        corner = 3.0 * np.cbrt(np.where(det > 0, det, 0.0)) ** 2 / frobenius
-    smallest = np.minimum(corner.min(axis=1), 1.0)
-    return np.where(bad | (smallest <= DBL_MIN), 0.0, smallest)
-
-
-def volume(xyz: np.ndarray) -> np.ndarray:
-    """Volume: the sum over 24 tetrahedra, each from a face edge, the face centre and the hex
-    centre (Verdict ``hex_volume``); exact for a trilinear hex with planar faces. Range
-    [-DBL_MAX, DBL_MAX], a length cubed."""
-    faces = np.array([[0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7],
-                      [3, 2, 1, 0], [4, 5, 6, 7]])
-    centre = xyz.mean(axis=1)[:, None, None, :]
-    corners = xyz[:, faces]  # (n, 6, 4, 3)
-    to_corner = centre - corners
-    to_face = centre - corners.mean(axis=2, keepdims=True)
-    normals = cross(np.roll(to_corner, -1, axis=2), to_corner)
-    return clamp((_dot(to_face, normals) / 6.0).sum(axis=(1, 2)))
-
-
-METRICS = {
-    "scaled_jacobian": scaled_jacobian, "jacobian": jacobian, "skew": skew, "taper": taper,
-    "condition": condition, "shape": shape, "volume": volume,
-}
+# One function per Verdict metric, (n, 8, 3) -> (n,); acceptable ranges (Verdict's): scaled
+# Jacobian [0.5, 1], skew [0, 0.5], taper [0, 0.5], condition [1, 8], shape [0.3, 1].
+METRICS = {name: _one(name) for name in
+           ("scaled_jacobian", "jacobian", "skew", "taper", "condition", "shape", "volume")}
+scaled_jacobian = METRICS["scaled_jacobian"]

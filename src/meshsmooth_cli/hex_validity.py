@@ -15,62 +15,82 @@ The control net converges quadratically to the polynomial, so only the cubes nea
 few levels. Cubes still undecided after ``MAX_DEPTH`` levels (or elements that keep more than
 ``MAX_CELLS`` of them) have a determinant within round-off of zero over a region 1/4096 of the
 element wide: they count as invalid (a determinant that touches zero is not positive).
+
+The coefficients and the first decision are formulas in the sense of ``formulas.py`` (numpy over
+all elements, or compiled per element); only the rare undecided elements are subdivided, with numpy.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .quad_metrics import cross
+from .formulas import cross, dot, edge, nodes_first, select
 
 MAX_DEPTH = 12
 MAX_CELLS = 4096  # undecided sub-cubes one element may keep per level
 
-# reference coordinates of the nodes (VTK order) and the 3 sample positions per axis
-_REFERENCE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
-                       [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
-_SAMPLES = np.array([0.0, 0.5, 1.0])
-# Bernstein coefficients of a quadratic from its values at 0, 1/2, 1
-_FROM_VALUES = np.array([[1.0, 0.0, 0.0], [-0.5, 2.0, -0.5], [0.0, 0.0, 1.0]])
 # de Casteljau at t = 1/2: coefficients of the left and right halves of a quadratic
 _HALVES = np.array([[[1.0, 0.0, 0.0], [0.5, 0.5, 0.0], [0.25, 0.5, 0.25]],
                     [[0.25, 0.5, 0.25], [0.0, 0.5, 0.5], [0.0, 0.0, 1.0]]])
-
-
-def _shape_derivatives() -> np.ndarray:
-    """d N_k / d (u, v, w) of the 8 trilinear shape functions at the 27 sample points, (27, 3, 8)."""
-    u, v, w = (g.ravel() for g in np.meshgrid(_SAMPLES, _SAMPLES, _SAMPLES, indexing="ij"))
-    points = np.stack([u, v, w], axis=1)  # (27, 3)
-    # N_k = prod_d (r_kd t_d + (1 - r_kd)(1 - t_d)); each factor and its derivative
-    factor = np.where(_REFERENCE[None] == 1, points[:, None, :], 1 - points[:, None, :])
-    slope = np.where(_REFERENCE == 1, 1.0, -1.0)[None].repeat(len(points), axis=0)
-    result = np.empty((len(points), 3, 8))
-    for d in range(3):
-        others = [e for e in range(3) if e != d]
-        result[:, d] = slope[:, :, d] * factor[:, :, others[0]] * factor[:, :, others[1]]
-    return result
-
-
-def _kron3(a: np.ndarray) -> np.ndarray:
-    return np.kron(np.kron(a, a), a)
-
-
-# everything below is one matrix product per step, on flattened (u, v, w) coefficient arrays
-_DERIVATIVES = _shape_derivatives().reshape(-1, 8)  # (81, 8): rows (point, direction)
-_TO_BERNSTEIN = _kron3(_FROM_VALUES)  # (27, 27)
 # sub-cube (x, y, z) of a split: the 27 x 27 block of kron over the three axes of the halves
 _SPLIT = np.concatenate([np.kron(np.kron(_HALVES[x], _HALVES[y]), _HALVES[z])
                          for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # (216, 27)
 _CORNERS = np.ravel_multi_index(np.meshgrid([0, 2], [0, 2], [0, 2], indexing="ij"),
                                 (3, 3, 3)).ravel()
+VALID, INVALID, UNDECIDED = 0, 1, 2
+
+
+def _half(a, b):
+    return ((a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5, (a[2] + b[2]) * 0.5)
+
+
+def _grid(e00, e10, e01, e11):
+    """A bilinear vector field from its corner values ``e_st``, sampled at s, t in {0, 1/2, 1}:
+    ``grid[t][s]``."""
+    low = (e00, _half(e00, e10), e10)
+    high = (e01, _half(e01, e11), e11)
+    return (low, (_half(low[0], high[0]), _half(low[1], high[1]), _half(low[2], high[2])), high)
+
+
+def _coefficients(p, c):
+    """Fill ``c[9 i + 3 j + k]`` with the Bernstein coefficients of ``det J``: the determinant at
+    the 27 points (u, v, w) = (i, j, k) / 2, then per axis the quadratic's middle coefficient
+    ``2 f(1/2) - (f(0) + f(1)) / 2``."""
+    # d/du is bilinear in (v, w), d/dv in (u, w), d/dw in (u, v): grids [w][v], [w][u], [v][u]
+    du = _grid(edge(p, 0, 1), edge(p, 3, 2), edge(p, 4, 5), edge(p, 7, 6))
+    dv = _grid(edge(p, 0, 3), edge(p, 1, 2), edge(p, 4, 7), edge(p, 5, 6))
+    dw = _grid(edge(p, 0, 4), edge(p, 1, 5), edge(p, 3, 7), edge(p, 2, 6))
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                c[9 * i + 3 * j + k] = dot(du[k][j], cross(dv[k][i], dw[j][i]))
+    for stride in (1, 3, 9):  # one axis after the other: k, j, i
+        for line in range(9):
+            start = line % stride + (line // stride) * 3 * stride
+            c[start + stride] = 2.0 * c[start + stride] - 0.5 * (c[start] + c[start + 2 * stride])
+
+
+def validity(p, c, inverted):
+    """``INVALID`` for elements ``inverted`` or with a corner coefficient <= 0, ``VALID`` when every
+    coefficient is positive, else ``UNDECIDED`` (``c``: scratch for the coefficients)."""
+    _coefficients(p, c)
+    corner_min, smallest = c[0], c[0]
+    for i in range(1, 27):
+        smallest = np.minimum(smallest, c[i])
+    for i in (2, 6, 8, 18, 20, 24, 26):
+        corner_min = np.minimum(corner_min, c[i])
+    return select(inverted | (corner_min <= 0), INVALID, select(smallest > 0, VALID, UNDECIDED))
+
+
+FORMULAS = (_half, _grid, _coefficients, validity)
 
 
 def determinant_coefficients(xyz: np.ndarray) -> np.ndarray:
     """The 27 Bernstein coefficients of ``det J`` of each hex, shape (n, 27), index
     ``9 i + 3 j + k`` for the power pattern (i, j, k) in (u, v, w)."""
-    jac = (_DERIVATIVES @ xyz).reshape(len(xyz), 27, 3, 3)  # rows d/du, d/dv, d/dw
-    det = (jac[..., 0, :] * cross(jac[..., 1, :], jac[..., 2, :])).sum(axis=-1)
-    return det @ _TO_BERNSTEIN.T
+    c = np.empty((27, len(xyz)))
+    _coefficients(nodes_first(xyz), c)
+    return c.T
 
 
 def _split(cells: np.ndarray) -> np.ndarray:
@@ -82,28 +102,26 @@ def _corner_min(cells: np.ndarray) -> np.ndarray:
     return cells[:, _CORNERS].min(axis=1)
 
 
-def _coefficient_min(cells: np.ndarray) -> np.ndarray:
-    return cells.min(axis=1)
-
-
 def invalid(xyz: np.ndarray) -> np.ndarray:
-    """Whether ``det J <= 0`` somewhere in each trilinear hex (corners included), shape (n,).
+    """Whether ``det J <= 0`` somewhere in each trilinear hex (corners included), shape (n,)."""
+    return refine(determinant_coefficients(xyz))
 
-    Only elements whose coefficients do not decide are subdivided; the work is vectorised over
-    all undecided sub-cubes of all elements at once, level by level.
-    """
-    coefficients = determinant_coefficients(xyz)
+
+def refine(coefficients: np.ndarray) -> np.ndarray:
+    """Decide validity from the (n, 27) coefficients: only elements whose coefficients do not
+    decide are subdivided, vectorised over all undecided sub-cubes of all elements at once, level
+    by level. True where the hex is invalid."""
     bad = _corner_min(coefficients) <= 0
-    open_ = ~bad & (_coefficient_min(coefficients) <= 0)
+    open_ = ~bad & (coefficients.min(axis=1) <= 0)
     cells, owner = coefficients[open_], np.flatnonzero(open_)
     for _ in range(MAX_DEPTH):
         if not len(cells):
             break
         cells, owner = _split(cells), np.repeat(owner, 8)
         bad[owner[_corner_min(cells) <= 0]] = True
-        keep = (_coefficient_min(cells) <= 0) & ~bad[owner]
+        keep = (cells.min(axis=1) <= 0) & ~bad[owner]
         cells, owner = cells[keep], owner[keep]
-        crowded = np.bincount(owner, minlength=len(xyz)) > MAX_CELLS
+        crowded = np.bincount(owner, minlength=len(coefficients)) > MAX_CELLS
         if crowded.any():
             bad |= crowded
             keep = ~crowded[owner]

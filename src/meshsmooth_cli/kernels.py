@@ -10,8 +10,14 @@ the compilation. ``driver.py`` imports this module only for meshes large enough 
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numba
+import numba.extending
 import numpy as np
+
+from . import formulas, hex_metrics, hex_validity
 
 
 @numba.njit(cache=True, nogil=True)
@@ -61,3 +67,42 @@ def sweep3(indptr, indices, coef, scale, x):  # pragma: no cover - compiled
 
 
 SWEEPS = {2: sweep2, 3: sweep3}
+
+
+# --- the quality formulas, compiled ----------------------------------------------------------------
+# The formulas of formulas.py, hex_metrics.py and hex_validity.py are plain Python functions; numba
+# compiles a call to one from compiled code once it is registered. ``select`` gets a scalar body
+# (numba's np.where of scalars returns an array). The element loop lives in hex_metrics.py, so its
+# on-disk cache is keyed to the file that holds the formulas.
+
+
+@numba.extending.overload(formulas.select)
+def _select_scalar(condition, if_true, if_false):  # pragma: no cover - compiled
+    return lambda condition, if_true, if_false: if_true if condition else if_false
+
+
+for _formula in (*formulas.FORMULAS, *hex_metrics.FORMULAS, *hex_validity.FORMULAS):
+    if _formula is not formulas.select:
+        numba.extending.register_jitable(error_model="numpy")(_formula)
+
+_fill_hex = numba.njit(cache=True, nogil=True, error_model="numpy")(hex_metrics.fill)
+
+
+def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
+    """``hex_metrics.all_metrics`` of ``points[elements]`` in one compiled pass over the elements
+    (no (n, 8, 3) copy of the coordinates), split over the cores: the kernel releases the GIL."""
+    out = np.empty((len(hex_metrics.VALUES), len(elements)))
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    elements = np.ascontiguousarray(elements)
+    bounds = np.linspace(0, len(elements), _threads() + 1).astype(int)
+
+    def block(start: int, stop: int) -> None:
+        _fill_hex(points, elements[start:stop], out[:, start:stop], np.empty((8, 3)), np.empty(27))
+
+    with ThreadPoolExecutor(len(bounds) - 1) as pool:
+        list(pool.map(block, bounds[:-1], bounds[1:]))
+    return dict(zip(hex_metrics.VALUES, out, strict=True))
+
+
+def _threads() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)

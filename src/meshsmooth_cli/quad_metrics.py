@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import numpy as np
 
-# Verdict's thresholds: what counts as zero, what stands for "infinite". As measured on VTK 9.7,
-# its Verdict takes lengths up to LENGTH_MIN as zero, and areas, volumes and squared lengths up to
-# DBL_MIN.
-DBL_MIN = 1e-30
+from . import formulas
+from .formulas import DBL_MAX, DBL_MIN
+
+# Verdict's thresholds: what counts as zero, what stands for "infinite" (DBL_MIN, DBL_MAX are in
+# formulas.py). As measured on VTK 9.7, its Verdict takes lengths up to LENGTH_MIN as zero, and
+# areas, volumes and squared lengths up to DBL_MIN.
 LENGTH_MIN = 10 * np.finfo(float).eps
-DBL_MAX = 1e30
 # Measured on VTK 9.7: its Verdict normalises a vector shorter than this to zero in the quad centre
 # normal (so a quad with an area below about 1e-15 gets zero corner areas) and the hex skew, and
 # gives a quad with a corner of zero normal a warpage of WARPAGE_DEGENERATE.
@@ -50,7 +51,7 @@ def _norm(a: np.ndarray) -> np.ndarray:
 def clamp(values: np.ndarray) -> np.ndarray:
     """Verdict's final clamp to [-DBL_MAX, DBL_MAX]; like its ``fmax`` a NaN becomes -DBL_MAX."""
     with np.errstate(invalid="ignore"):
-        return np.where(values > 0, np.fmin(values, DBL_MAX), np.fmax(values, -DBL_MAX))
+        return formulas.clamp(values)
 
 
 def normalized(vectors: np.ndarray, shortest: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

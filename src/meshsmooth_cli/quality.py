@@ -9,15 +9,23 @@ value per element.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import hex_metrics, hex_validity, quad_metrics
 from .cells import HEXAHEDRON, QUAD, ElementKind
+from .driver import compiled_available
+from .formulas import face_parallelogram, nodes_first
 from .quad_metrics import DBL_MIN
 
-CHUNK = 65536  # elements per chunk of element_metrics: keeps the temporaries in cache
+CHUNK = 65536  # quads per chunk of element_metrics: keeps the temporaries in cache
+HEX_CHUNK = 8192  # hexes per numpy chunk: the formulas' rows of one chunk stay in the L2 cache
+# Hexes from which the compiled pass pays for numba's start-up (about 0.5 s: its import and first
+# call), and from which it runs once numba is loaded anyway (by the compiled sweep).
+COMPILED_MIN_ELEMENTS = 300_000
+COMPILED_MIN_LOADED = 2_000
 
 
 @dataclass(frozen=True)
@@ -120,30 +128,33 @@ def inverted(corner_jacobians: np.ndarray) -> np.ndarray:
     return (corner_jacobians <= 0).any(axis=1)
 
 
-def face_parallelogram_vectors(xyz: np.ndarray, kind: ElementKind) -> np.ndarray:
-    """``v1 - v2 + v3 - v4`` for every quad face of every element, shape (n, n_faces, 3)."""
-    f = kind.faces
-    return xyz[:, f[:, 0]] - xyz[:, f[:, 1]] + xyz[:, f[:, 2]] - xyz[:, f[:, 3]]
+def _face_measures(xyz: np.ndarray, kind: ElementKind) -> tuple[np.ndarray, np.ndarray]:
+    """``formulas.face_parallelogram`` of every quad face: (lengths, ratios), each (n_faces, n)."""
+    p = nodes_first(xyz)
+    with np.errstate(all="ignore"):
+        measures = [face_parallelogram(p, *face) for face in kind.faces]
+    return np.array([m[0] for m in measures]), np.array([m[1] for m in measures])
 
 
 def parallelogram_measure(xyz: np.ndarray, kind: ElementKind) -> np.ndarray:
     """The paper's ``Q``: distance between the diagonal midpoints, ``||v1 - v2 + v3 - v4|| / 2``,
     summed over the six faces for a hex (paper eq. 1 and 2). A length; 0 for a parallelogram or a
     parallelepiped. Range [0, inf)."""
-    return 0.5 * np.linalg.norm(face_parallelogram_vectors(xyz, kind), axis=2).sum(axis=1)
+    lengths = _face_measures(xyz, kind)[0]
+    total = lengths[0]
+    for face in lengths[1:]:
+        total = total + face
+    return 0.5 * total
 
 
 def parallelogram_ratio(xyz: np.ndarray, kind: ElementKind) -> np.ndarray:
     """The dimensionless ``q = ||v1 - v2 + v3 - v4|| / (perimeter / 2)`` of the math note, in [0, 1];
     for a hex the mean over its six faces. A face of zero perimeter gets 1 (worst)."""
-    f = kind.faces
-    faces = xyz[:, f]  # (n, n_faces, 4, 3)
-    perimeter = np.linalg.norm(np.roll(faces, -1, axis=2) - faces, axis=3).sum(axis=2)
-    numerator = np.linalg.norm(face_parallelogram_vectors(xyz, kind), axis=2)
-    ratio = np.ones_like(perimeter)
-    ok = perimeter > DBL_MIN
-    ratio[ok] = numerator[ok] / (0.5 * perimeter[ok])
-    return np.clip(ratio, 0.0, 1.0).mean(axis=1)
+    ratios = _face_measures(xyz, kind)[1]
+    total = ratios[0]
+    for face in ratios[1:]:
+        total = total + face
+    return total / len(ratios)
 
 
 # Verdict's scaled Jacobians under the names the foundation exported.
@@ -155,32 +166,48 @@ def element_metrics(
     points: np.ndarray, elements: np.ndarray, kind: ElementKind, orientation: Orientation | None
 ) -> dict[str, np.ndarray]:
     """Every metric of every element: the flags ``inverted`` and ``invalid`` (bool) and the values
-    of ``metric_names(kind)`` (float), computed in chunks to stay in cache.
+    of ``metric_names(kind)`` (float).
 
     ``inverted``: a corner Jacobian <= 0 (quad corners along the mesh's normal, see
     ``quad_corner_jacobians``); ``invalid``: the Jacobian determinant is <= 0 somewhere in the
     element, which the corners decide for a bilinear quad and ``hex_validity`` decides for a hex.
+    Hexes run in one compiled pass when numba is installed and the mesh is large (``kernels``),
+    else in numpy chunks; quads in numpy chunks that stay in cache.
     """
+    if kind is HEXAHEDRON:
+        return _hex_metrics(points, elements)
     chunks = [
-        _chunk_metrics(points[elements[s : s + CHUNK]], kind, orientation)
+        _quad_chunk(points[elements[s : s + CHUNK]], orientation)
         for s in range(0, max(len(elements), 1), CHUNK)
     ]
     return {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
 
 
-def _chunk_metrics(
-    xyz: np.ndarray, kind: ElementKind, orientation: Orientation | None
-) -> dict[str, np.ndarray]:
-    if kind is QUAD:
-        flags = inverted(quad_corner_jacobians(xyz, orientation.normal if orientation else None))
-        bad = flags
+def _quad_chunk(xyz: np.ndarray, orientation: Orientation | None) -> dict[str, np.ndarray]:
+    flags = inverted(quad_corner_jacobians(xyz, orientation.normal if orientation else None))
+    functions = {"Q": lambda x: parallelogram_measure(x, QUAD),
+                 "q": lambda x: parallelogram_ratio(x, QUAD)} | quad_metrics.METRICS
+    return {"inverted": flags, "invalid": flags} | {
+        name: functions[name](xyz) for name in metric_names(QUAD)}
+
+
+def _hex_metrics(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
+    loaded = "numba" in sys.modules
+    if compiled_available() and len(elements) >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS):
+        from .kernels import hex_metrics_compiled as compiled
+
+        values = compiled(points, elements)
     else:
-        flags = inverted(hex_corner_jacobians(xyz))
-        bad = flags | hex_validity.invalid(xyz)
-    functions = {"Q": lambda x: parallelogram_measure(x, kind),
-                 "q": lambda x: parallelogram_ratio(x, kind)} | VERDICT_METRICS[kind.name]
-    return {"inverted": flags, "invalid": bad} | {
-        name: functions[name](xyz) for name in metric_names(kind)}
+        chunks = [hex_metrics.all_metrics(points[elements[s : s + HEX_CHUNK]])
+                  for s in range(0, max(len(elements), 1), HEX_CHUNK)]
+        values = {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
+    validity = values.pop("validity")
+    invalid = validity == hex_validity.INVALID
+    undecided = np.flatnonzero(validity == hex_validity.UNDECIDED)
+    if len(undecided):  # coefficients of both signs: subdivide these few
+        invalid[undecided] = hex_validity.invalid(points[elements[undecided]])
+    out = {"inverted": values.pop("inverted").astype(bool), "invalid": invalid}
+    return out | {name: values[name].astype(np.float64) for name in metric_names(HEXAHEDRON)}
 
 
 def cell_fields(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -1,0 +1,48 @@
+"""The compiled hex quality pass (numba, the ``fast`` extra) gives the numpy formulas' values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshsmooth_cli import hex_metrics, hex_validity, quality
+from meshsmooth_cli.cells import HEXAHEDRON
+
+from .conftest import sample_elements, with_degenerate
+
+kernels = pytest.importorskip("meshsmooth_cli.kernels")  # numba is in the test extra
+
+
+def _hexes() -> np.ndarray:
+    xyz = with_degenerate(sample_elements("plate_hole_hexes.vtu"), seed=3)
+    rng = np.random.default_rng(5)
+    cube = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                     [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    twisted = cube + rng.uniform(-0.45, 0.45, (2000, 8, 3))  # some valid only at the corners
+    return np.concatenate([xyz, twisted])
+
+
+def test_compiled_hex_values_equal_the_numpy_formulas():
+    xyz = _hexes()
+    points, elements = xyz.reshape(-1, 3), np.arange(8 * len(xyz)).reshape(-1, 8)
+    compiled = kernels.hex_metrics_compiled(points, elements)
+    reference = hex_metrics.all_metrics(xyz)
+    assert (compiled["validity"] == hex_validity.UNDECIDED).any()  # the subdivision is reached
+    for name in hex_metrics.VALUES:
+        np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0,
+                                   err_msg=name)
+
+
+def test_element_metrics_are_the_same_on_both_paths(monkeypatch):
+    xyz = _hexes()
+    points, elements = xyz.reshape(-1, 3), np.arange(8 * len(xyz)).reshape(-1, 8)
+    monkeypatch.setattr(quality, "COMPILED_MIN_ELEMENTS", 0)
+    monkeypatch.setattr(quality, "COMPILED_MIN_LOADED", 0)
+    compiled = quality.element_metrics(points, elements, HEXAHEDRON, None)
+    monkeypatch.setattr(quality, "compiled_available", lambda: False)
+    numpy_path = quality.element_metrics(points, elements, HEXAHEDRON, None)
+    assert list(compiled) == list(numpy_path)
+    assert (compiled["invalid"] == hex_validity.invalid(xyz)).all()
+    assert (compiled["invalid"] & ~compiled["inverted"]).any()
+    for name, values in numpy_path.items():
+        np.testing.assert_allclose(compiled[name], values, rtol=1e-13, atol=0, err_msg=name)
