@@ -32,7 +32,7 @@ from meshsmooth_cli.smoothers import METHODS
 
 HERE = Path(__file__).resolve().parent
 SWEEPS = 10  # per timing of the sweeps: the renumbering in and out is shared by them
-SIZES = {"10k": 10_000, "100k": 100_000, "1M": 1_000_000}
+SIZES = {"10k": 10_000, "100k": 100_000, "200k": 200_000, "500k": 500_000, "1M": 1_000_000}
 
 
 def best(fn, repeat: int = 3) -> float:
@@ -154,27 +154,36 @@ def compiled_reference():
     return seconds_per_sweep
 
 
-def vtk_scaled_jacobian_seconds(mesh: meshio.Mesh) -> float | None:
-    """vtkMeshQuality's hex scaled Jacobian alone on the same hexes."""
+def vtk_scaled_jacobian_seconds(mesh: meshio.Mesh, kind: str) -> float | None:
+    """vtkMeshQuality's scaled Jacobian alone on the same elements (None: VTK not installed)."""
     try:
         import vtk
         from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
     except ImportError:
         return None
-    hexes = np.concatenate([b.data for b in mesh.cells if b.type == "hexahedron"])
+    cell_type, n_nodes = ("hexahedron", 8) if kind == "hex" else ("quad", 4)
+    cells_of_kind = np.concatenate([b.data for b in mesh.cells if b.type == cell_type])
+    points = np.zeros((len(mesh.points), 3))
+    points[:, : mesh.points.shape[1]] = mesh.points
     grid = vtk.vtkUnstructuredGrid()
     pts = vtk.vtkPoints()
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(mesh.points, dtype=np.float64), deep=True))
+    pts.SetData(numpy_to_vtk(points, deep=True))
     grid.SetPoints(pts)
     cells = vtk.vtkCellArray()
-    offsets = np.arange(0, 8 * len(hexes) + 1, 8, dtype=np.int64)
+    offsets = np.arange(0, n_nodes * len(cells_of_kind) + 1, n_nodes, dtype=np.int64)
     cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
-                  numpy_to_vtkIdTypeArray(hexes.astype(np.int64).ravel(), deep=True))
-    grid.SetCells(vtk.VTK_HEXAHEDRON, cells)
+                  numpy_to_vtkIdTypeArray(cells_of_kind.astype(np.int64).ravel(), deep=True))
+    grid.SetCells(vtk.VTK_HEXAHEDRON if kind == "hex" else vtk.VTK_QUAD, cells)
     filt = vtk.vtkMeshQuality()
     filt.SetInputData(grid)
     filt.SetHexQualityMeasureToScaledJacobian()
-    return best(filt.Update)
+    filt.SetQuadQualityMeasureToScaledJacobian()
+
+    def run() -> None:
+        filt.Modified()  # else a second Update does nothing
+        filt.Update()
+
+    return best(run, 5)
 
 
 def exact_seconds(op: driver.Operator, points: np.ndarray, pardiso: bool) -> float | None:
@@ -207,12 +216,13 @@ def peak_rss_bytes(path: Path, args: list[str]) -> tuple[float, int]:
 
 def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]:
     read = best(lambda: load(str(path), True), 2)
+    raw_read = best(lambda: meshio.read(path), 3)
     em, orientation = load(str(path), True)
     n_el = len(em.elements)
     rows = []
     quality_s = best(lambda: report.quality_blocks(
         [quality.element_metrics(em.points, em.elements, em.kind, orientation)], 10), 3)
-    vtk_s = vtk_scaled_jacobian_seconds(em.source) if kind == "hex" else None
+    vtk_s = vtk_scaled_jacobian_seconds(em.source, kind)
     gmsh_s = gmsh_smoothing_per_sweep(kind, path) if opts.gmsh_smoothing and label == "gmsh" else {}
     for method in ("laplace", "parallelogram"):
         setup_s = best(lambda m=method: smoothing.setup(em.points, em.elements, em.kind,
@@ -229,7 +239,7 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
         ref_lap = reference(laplacian, op.free, coords)
         ref_same = reference(op.matrix, op.free, coords)
         row = {"mesh": f"{label} {kind}", "elements": n_el, "method": method, "free": n_free,
-               "read": read, "setup": setup_s, "sweep": sweep_s,
+               "read": read, "meshio read": raw_read, "setup": setup_s, "sweep": sweep_s,
                "updates/s": n_free / sweep_s, "numpy sweep": numpy_s,
                "C ref (laplacian)": ref_lap, "C ref (same A)": ref_same,
                "quality": quality_s, "vtk sJ": vtk_s}
@@ -258,7 +268,8 @@ def format_row(row: dict) -> str:
     ratios = [f"sweep/Cref(lap) {row['sweep'] / row['C ref (laplacian)']:.2f}",
               f"sweep/Cref(same A) {row['sweep'] / row['C ref (same A)']:.2f}",
               f"numpy/sweep {row['numpy sweep'] / row['sweep']:.1f}",
-              f"setup/read {row['setup'] / row['read']:.1f}"]
+              f"setup/read {row['setup'] / row['read']:.1f}",
+              f"setup/meshio read {row['setup'] / row['meshio read']:.1f}"]
     for key in ("gmsh Laplace2D", "gmsh Relocate2D", "gmsh Relocate3D"):
         if key in row:
             ratios.append(f"{key}/sweep {row[key] / row['sweep']:.0f}")
@@ -270,7 +281,7 @@ def format_row(row: dict) -> str:
         ratios.append(f"splu/pardiso {row['exact splu'] / row['pardiso']:.2f}")
     memory = f" {row['bytes/element']:.0f} B/el" if "bytes/element" in row else ""
     return (f"{row['mesh']:<14} {row['elements']:>8} {row['method']:<13} free {row['free']:>8} | "
-            f"read {ms('read')} setup {ms('setup')} sweep {ms('sweep')} "
+            f"read {ms('read')} (meshio {ms('meshio read')}) setup {ms('setup')} sweep {ms('sweep')} "
             f"({row['updates/s'] / 1e6:.0f} M upd/s) numpy {ms('numpy sweep')} "
             f"Cref {ms('C ref (laplacian)')}/{ms('C ref (same A)')} quality {ms('quality')} "
             f"vtk {ms('vtk sJ')} exact {ms('exact')} splu {ms('exact splu')} "

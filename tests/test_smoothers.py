@@ -219,3 +219,24 @@ def test_compiled_sweep_is_chosen_by_size_and_stores_integer_coefficients(method
     free = np.flatnonzero(free_nodes(hexes, HEXAHEDRON, constrained)[0])
     assert sorted(rows.order[:27].tolist()) == free.tolist()  # free nodes first, renumbered
     assert sorted(rows.order.tolist()) == list(range(len(points)))
+
+
+def test_3d_exact_solve_by_preconditioned_cg_equals_the_direct_solve(monkeypatch):
+    pytest.importorskip("numba")
+    from meshsmooth_cli import driver
+
+    points, hexes = perturbed_box(9, amount=0.3, seed=2)
+    constrained = np.zeros(len(points), bool)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "pardiso_available", lambda: False)
+    prepared = setup(points, hexes, HEXAHEDRON, constrained, "parallelogram")
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 10**18)
+    assert not driver._iterative(prepared.operator)
+    direct = smooth(prepared, points, 0, exact=True)
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
+    assert driver._iterative(prepared.operator)
+    iterative = smooth(prepared, points, 0, exact=True)
+    np.testing.assert_allclose(iterative.points, direct.points, rtol=0, atol=1e-11)
+    assert iterative.max_move < 1e-9  # one more sweep barely moves a node of this 8-wide box
+    fixed = ~prepared.free
+    assert (iterative.points[fixed] == points[fixed]).all()

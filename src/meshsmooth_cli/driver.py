@@ -35,6 +35,10 @@ Progress = Callable[[int, float], None]
 
 # Free nodes from which the compiled sweep pays for numba's import (about 0.3 s when cached).
 COMPILED_MIN_FREE = 20_000
+# 3D systems from which the exact solve without PARDISO runs as compiled PCG instead of SuperLU
+ITERATIVE_MIN_FREE = 20_000
+ITERATIVE_TOLERANCE = 1e-13  # relative residual; the solution then agrees with PARDISO's to 1e-11
+ITERATIVE_MAX_STEPS = 50_000
 
 
 class SingularSystemError(RuntimeError):
@@ -94,7 +98,7 @@ def prepare(
     (None: the compiled kernel when numba is installed and the mesh is large enough)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
-    used = np.unique(matrix.indices)
+    used = np.flatnonzero(np.diff(matrix.indptr))  # nodes with a row (A is symmetric)
     varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
     columns = np.flatnonzero(varying)
     if compiled is None:
@@ -109,6 +113,8 @@ def compiled_available() -> bool:
 
 
 def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
+    from .kernels import renumbered_rows
+
     n = matrix.shape[0]
     rcm = reverse_cuthill_mckee(matrix, symmetric_mode=True)
     is_free = np.zeros(n, dtype=bool)
@@ -116,17 +122,12 @@ def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
     order = np.concatenate([rcm[is_free[rcm]], rcm[~is_free[rcm]]]).astype(np.int64)
     new_index = np.empty(n, dtype=np.int32)
     new_index[order] = np.arange(n, dtype=np.int32)
-    rows = matrix[order[: len(free)]]
-    columns = new_index[rows.indices]
-    row_of = np.repeat(np.arange(len(free), dtype=np.int32), np.diff(rows.indptr))
-    off_diagonal = columns != row_of
-    indptr = np.zeros(len(free) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(row_of[off_diagonal], minlength=len(free)), out=indptr[1:])
-    values = -rows.data[off_diagonal]
-    small_integers = np.all(values == np.round(values)) and np.abs(values).max(initial=0) <= 127
+    rows = order[: len(free)]
+    indptr, columns, values, small_integers = renumbered_rows(
+        matrix.indptr, matrix.indices, matrix.data, rows, new_index)
     coef = values.astype(np.int8) if small_integers else values
-    scale = 1.0 / matrix.diagonal()[order[: len(free)]]
-    return CompiledRows(order, indptr, columns[off_diagonal], coef, scale)
+    scale = 1.0 / matrix.diagonal()[rows]
+    return CompiledRows(order, indptr, columns, coef, scale)
 
 
 def sweep(op: Operator, coords: np.ndarray) -> float:
@@ -196,8 +197,11 @@ def solve_exact(op: Operator, points: np.ndarray, progress: Progress | None = No
     eps = TIKHONOV * float(a_ii.diagonal().mean()) if len(free) else 0.0
     rhs = -(a_rows @ fixed_part) + eps * coords[free]
     if len(free):
-        system = (a_ii + eps * sp.identity(len(free), format="csc")).tocsc()
-        solution = sparse_solve(system, np.asarray(rhs))
+        if _iterative(op):
+            solution = _pcg_solve(op, eps, np.asarray(rhs))
+        else:
+            system = (a_ii + eps * sp.identity(len(free), format="csc")).tocsc()
+            solution = sparse_solve(system, np.asarray(rhs))
         if not np.all(np.isfinite(solution)):
             raise SingularSystemError("the exact solve produced non-finite coordinates")
         coords[free] = solution
@@ -205,6 +209,44 @@ def solve_exact(op: Operator, points: np.ndarray, progress: Progress | None = No
         progress(1, 0.0)
     residual_move = sweep(op, coords.copy()) if len(free) else 0.0
     return SmoothResult(_with_columns(points, op.columns, coords), 0, True, residual_move)
+
+
+def _iterative(op: Operator) -> bool:
+    """Whether the exact solve runs as preconditioned CG: a large 3D system without PARDISO. On
+    the 91k-node hex parallelogram system SuperLU took 212 s and 6.9 GB (its fill in 3D), the
+    compiled PCG 45-53 s and almost no memory, PARDISO 5 s and 0.7 GB."""
+    return (not pardiso_available() and op.compiled is not None and len(op.columns) == 3
+            and len(op.free) >= ITERATIVE_MIN_FREE)
+
+
+def _pcg_solve(op: Operator, eps: float, rhs: np.ndarray) -> np.ndarray:
+    """``(A_II + eps I) x = rhs`` (rows in ``op.free`` order) by conjugate gradients on all
+    columns at once, preconditioned by a symmetric Gauss-Seidel sweep pair, in the compiled
+    rows' renumbering, to a relative residual of ``ITERATIVE_TOLERANCE`` per column."""
+    from .kernels import free_product, symmetric_gauss_seidel
+
+    rows, n = op.compiled, len(op.free)
+    position = np.empty(op.matrix.shape[0], dtype=np.int64)
+    position[op.free] = np.arange(n)
+    renumbered = position[rows.order[:n]]
+    b = np.ascontiguousarray(rhs[renumbered])
+    x, r, z, q = np.zeros_like(b), b.copy(), np.empty_like(b), np.empty_like(b)
+    target = ITERATIVE_TOLERANCE * np.sqrt((b * b).sum(axis=0))
+    symmetric_gauss_seidel(rows.indptr, rows.indices, rows.coef, rows.scale, r, z)
+    p, rz = z.copy(), (r * z).sum(axis=0)
+    for _ in range(ITERATIVE_MAX_STEPS):
+        if (np.sqrt((r * r).sum(axis=0)) <= target).all():
+            solution = np.empty_like(x)
+            solution[renumbered] = x
+            return solution
+        free_product(rows.indptr, rows.indices, rows.coef, rows.scale, eps, p, q)
+        step = rz / np.where(rz == 0, 1.0, (p * q).sum(axis=0))
+        x += step * p
+        r -= step * q
+        symmetric_gauss_seidel(rows.indptr, rows.indices, rows.coef, rows.scale, r, z)
+        rz, previous = (r * z).sum(axis=0), rz
+        p = z + (rz / np.where(previous == 0, 1.0, previous)) * p
+    raise SingularSystemError(f"conjugate gradients did not converge in {ITERATIVE_MAX_STEPS} steps")
 
 
 def pardiso_available() -> bool:

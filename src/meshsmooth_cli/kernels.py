@@ -69,6 +69,32 @@ def sweep3(indptr, indices, coef, scale, x):  # pragma: no cover - compiled
 SWEEPS = {2: sweep2, 3: sweep3}
 
 
+@numba.njit(cache=True, nogil=True)
+def renumbered_rows(indptr, indices, data, rows, new_index):  # pragma: no cover - compiled
+    """The rows ``rows`` of the CSR matrix (indptr, indices, data) without their diagonal, negated,
+    with columns renumbered by ``new_index``: (indptr, int32 columns, values, whether every value
+    is an integer in [-127, 127], so int8 holds them exactly)."""
+    out_ptr = np.zeros(len(rows) + 1, dtype=np.int64)
+    size = 0
+    for i in range(len(rows)):
+        size += indptr[rows[i] + 1] - indptr[rows[i]]
+    columns = np.empty(size, dtype=np.int32)
+    values = np.empty(size, dtype=np.float64)
+    small = True
+    k = 0
+    for i in range(len(rows)):
+        for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
+            j = new_index[indices[m]]
+            if j != i:
+                v = -data[m]
+                columns[k] = j
+                values[k] = v
+                small = small and abs(v) <= 127 and v == np.floor(v)
+                k += 1
+        out_ptr[i + 1] = k
+    return out_ptr, columns[:k].copy(), values[:k].copy(), small
+
+
 # --- the quality formulas, compiled ----------------------------------------------------------------
 # The formulas of formulas.py, hex_metrics.py and hex_validity.py are plain Python functions; numba
 # compiles a call to one from compiled code once it is registered. ``select`` gets a scalar body
@@ -106,3 +132,45 @@ def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, 
 
 def _threads() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+# --- the exact solve's kernels: A_II products and the symmetric Gauss-Seidel preconditioner -------
+# Over the compiled rows (free nodes first, renumbered): ``A_II x = x / scale - C x`` with only the
+# columns of free nodes (j < n) kept.
+
+
+@numba.njit(cache=True, nogil=True)
+def free_product(indptr, indices, coef, scale, eps, x, out):  # pragma: no cover - compiled
+    """``out = (A_II + eps I) x`` for a block ``x`` of shape (n_free, k)."""
+    n, k = x.shape
+    for i in range(n):
+        for c in range(k):
+            out[i, c] = x[i, c] / scale[i] + eps * x[i, c]
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if j < n:
+                for c in range(k):
+                    out[i, c] -= coef[m] * x[j, c]
+
+
+@numba.njit(cache=True, nogil=True)
+def symmetric_gauss_seidel(indptr, indices, coef, scale, r, z):  # pragma: no cover - compiled
+    """``z = M^-1 r`` for ``M = (D - L) D^-1 (D - U)``: a forward then a backward Gauss-Seidel
+    sweep on ``A_II z = r`` from zero (a symmetric positive definite preconditioner)."""
+    n, k = r.shape
+    for i in range(n):
+        for c in range(k):
+            z[i, c] = r[i, c]
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if j < i:
+                for c in range(k):
+                    z[i, c] += coef[m] * z[j, c]
+        for c in range(k):
+            z[i, c] *= scale[i]
+    for i in range(n - 1, -1, -1):
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if i < j < n:
+                for c in range(k):
+                    z[i, c] += scale[i] * coef[m] * z[j, c]

@@ -48,9 +48,11 @@ def _facet_groups(rows: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarr
     high = cols[2] * n + cols[3]
     mixed = (low.astype(np.uint64) * _MIX) ^ high.astype(np.uint64)
     order = np.argsort(mixed)
-    same_key = mixed[order][1:] == mixed[order][:-1]
-    same_face = (low[order][1:] == low[order][:-1]) & (high[order][1:] == high[order][:-1])
-    if np.any(same_key & ~same_face):  # two different faces share a mixed key: sort exactly
+    ordered = mixed[order]
+    same_face = ordered[1:] == ordered[:-1]
+    first, second = order[:-1][same_face], order[1:][same_face]
+    if np.any((low[first] != low[second]) | (high[first] != high[second])):
+        # two different faces share a mixed key: sort exactly
         order = np.lexsort((high, low))
         same_face = (low[order][1:] == low[order][:-1]) & (high[order][1:] == high[order][:-1])
     starts = np.ones(len(rows), dtype=bool)
@@ -63,8 +65,17 @@ def unique_edges(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
     by ``(a, b)``."""
     n = max(int(elements.max(initial=-1)) + 1, 1)
     low, high = _sorted_columns(elements[:, kind.edges].reshape(-1, 2))
-    keys = np.unique(low * np.int64(n) + high)
+    keys = sorted_unique(low * np.int64(n) + high)
     return np.stack([keys // n, keys % n], axis=1)
+
+
+def sorted_unique(values: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D array by one sort (numpy 2's ``np.unique`` hashes first, and on
+    millions of int64 keys that took 30x longer than the sort)."""
+    ordered = np.sort(values)
+    keep = np.ones(len(ordered), dtype=bool)
+    keep[1:] = ordered[1:] != ordered[:-1]
+    return ordered[keep]
 
 
 def facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
