@@ -74,6 +74,12 @@ def _corner(p, i):
     return _matrix_terms(edge(p, v, a), edge(p, v, b), edge(p, v, c))
 
 
+def _corner_det(p, i):
+    """``_corner(p, i)[0]`` alone: the same arithmetic, none of the other terms."""
+    v, a, b, c = _CORNERS[i, 0], _CORNERS[i, 1], _CORNERS[i, 2], _CORNERS[i, 3]
+    return dot(edge(p, v, a), cross(edge(p, v, b), edge(p, v, c)))
+
+
 def _corners(p):
     return (_corner(p, 0), _corner(p, 1), _corner(p, 2), _corner(p, 3), _corner(p, 4),
             _corner(p, 5), _corner(p, 6), _corner(p, 7))
@@ -225,7 +231,7 @@ def fill(points, elements, out, p, coefficients):  # pragma: no cover - compiled
          out[8, e], out[9, e], out[10, e]) = _all(p, coefficients)
 
 
-FORMULAS = (_signed_sum, _axis, _matrix_terms, _corner, _corners, _principal_axes, _inverted,
+FORMULAS = (_signed_sum, _axis, _matrix_terms, _corner, _corner_det, _corners, _principal_axes, _inverted,
             _jacobian, _scaled_jacobian, _skew, _scaled, _taper, _condition, _shape, _volume,
             _mean8, _mean4, _parallelogram, _all)
 
@@ -250,8 +256,8 @@ def _one(name: str):
 
 def corner_jacobians(xyz: np.ndarray) -> np.ndarray:
     """The 8 corner determinants, shape (n, 8)."""
-    with np.errstate(all="ignore"):
-        return np.stack([c[0] for c in _corners(nodes_first(xyz))], axis=1)
+    p = nodes_first(xyz)
+    return np.stack([_corner_det(p, i) for i in range(8)], axis=1)
 
 
 # One function per Verdict metric, (n, 8, 3) -> (n,); acceptable ranges (Verdict's): scaled

@@ -115,16 +115,36 @@ def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple[np.ndarra
     """Each element once (msh 2.2 repeats an element per physical group it is in)."""
     warnings = []
     if len(elements):
-        _, first = np.unique(np.sort(elements, axis=1), axis=0, return_index=True)
-        if len(first) < len(elements):
+        node_sets = np.sort(elements, axis=1)
+        if _has_repeated_rows(node_sets):
+            _, first = np.unique(node_sets, axis=0, return_index=True)
             warnings.append(f"{len(elements) - len(first)} {kind.name} element(s) repeat another "
                             "one (same nodes); the file keeps them, smoothing counts each once")
-            elements = elements[np.sort(first)]
-        collapsed = (np.diff(np.sort(elements, axis=1), axis=1) == 0).any(axis=1)
+            elements, node_sets = elements[np.sort(first)], node_sets[np.sort(first)]
+        collapsed = (np.diff(node_sets, axis=1) == 0).any(axis=1)
         if collapsed.any():
             warnings.append(f"{int(collapsed.sum())} collapsed {kind.name} element(s) (a node "
                             "used twice); they are degenerate and count as inverted")
     return elements, warnings
+
+
+def _has_repeated_rows(rows: np.ndarray) -> bool:
+    """Whether two rows of ``rows`` hold the same values (bit for bit): one sort of a 64-bit hash
+    of each row, exact comparison of the rows whose hashes meet (``np.unique(axis=0)`` sorts the
+    rows themselves, about 10x slower on a million nodes)."""
+    if len(rows) < 2:
+        return False
+    words = np.ascontiguousarray(rows).view(np.uint64).reshape(len(rows), -1)
+    key = np.zeros(len(rows), dtype=np.uint64)
+    for column in words.T:
+        key = (key ^ column) * np.uint64(0x9E3779B97F4A7C15)
+        key ^= key >> np.uint64(29)
+    order = np.argsort(key)
+    meet = np.flatnonzero(key[order][1:] == key[order][:-1])
+    equal = (words[order[meet]] == words[order[meet + 1]]).all(axis=1)
+    if not equal.all():  # two different rows share a hash: decide exactly
+        return len(np.unique(rows, axis=0)) < len(rows)
+    return bool(len(equal))
 
 
 def _node_warnings(points: np.ndarray, blocks: list[np.ndarray]) -> list[str]:
@@ -135,8 +155,8 @@ def _node_warnings(points: np.ndarray, blocks: list[np.ndarray]) -> list[str]:
     if not used.all():
         warnings.append(f"{int((~used).sum())} node(s) belong to no element; they are kept "
                         "and not moved")
-    n_unique = len(np.unique(points, axis=0))
-    if n_unique < len(points):
+    if _has_repeated_rows(points + 0.0):  # + 0.0: -0.0 and 0.0 are one coordinate
+        n_unique = len(np.unique(points, axis=0))
         warnings.append(f"{len(points) - n_unique} node(s) repeat the coordinates of another "
                         "node; they are not merged (elements meeting only there are not joined)")
     return warnings
