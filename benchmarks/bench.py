@@ -186,29 +186,43 @@ def vtk_scaled_jacobian_seconds(mesh: meshio.Mesh, kind: str) -> float | None:
     return best(run, 5)
 
 
-def exact_seconds(op: driver.Operator, points: np.ndarray, pardiso: bool) -> float | None:
-    """One exact solve forced through PARDISO or through SuperLU (None: PARDISO not installed)."""
-    if pardiso and not driver.pardiso_available():
+def exact_seconds(op: driver.Operator, points: np.ndarray, solver: str) -> float | None:
+    """One exact solve forced through ``solver``: "pardiso", "splu" or "pcg" (None: not
+    available here)."""
+    if solver == "pardiso" and not driver.pardiso_available():
         return None
-    saved = driver.pardiso_available
-    driver.pardiso_available = lambda: pardiso
+    if solver == "pcg" and (op.compiled is None or len(op.columns) != 3):
+        return None
+    saved = driver.pardiso_available, driver.ITERATIVE_MIN_FREE
+    driver.pardiso_available = lambda: solver == "pardiso"
+    driver.ITERATIVE_MIN_FREE = 0 if solver == "pcg" else 10**18
     try:
         return best(lambda: driver.solve_exact(op, points), 1)
     finally:
-        driver.pardiso_available = saved
+        driver.pardiso_available, driver.ITERATIVE_MIN_FREE = saved
 
 
 def peak_rss_bytes(path: Path, args: list[str]) -> tuple[float, int]:
-    """Wall time and peak resident memory of a whole ``meshsmooth smooth`` run in a child process."""
+    """Wall time and peak resident memory of a whole ``meshsmooth smooth`` run in a child process.
+
+    The child starts under GNU ``time``: a process forked from this (large) one reports this
+    one's pages as its peak, since Linux keeps the peak across ``exec``; ``time`` is small."""
     out = path.with_name(path.stem + "-out.msh")
+    report_path = path.with_name(path.stem + "-rss.txt")
+    command = [sys.executable, "-m", "meshsmooth_cli", "smooth", str(path), str(out), "-q", *args]
+    if Path("/usr/bin/time").exists():
+        command = ["/usr/bin/time", "-f", "%M", "-o", str(report_path), *command]
     start = time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-m", "meshsmooth_cli", "smooth", str(path),
-                              str(out), "-q", *args])
+    child = subprocess.Popen(command)
     _, status, usage = os.wait4(child.pid, 0)
     wall = time.perf_counter() - start
     if status != 0:
         raise RuntimeError(f"meshsmooth smooth failed on {path}")
     out.unlink(missing_ok=True)
+    if report_path.exists():
+        kilobytes = int(report_path.read_text().split()[-1])
+        report_path.unlink()
+        return wall, kilobytes * 1024
     return wall, usage.ru_maxrss * 1024  # Linux reports kilobytes
 
 
@@ -221,7 +235,7 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
     n_el = len(em.elements)
     rows = []
     quality_s = best(lambda: report.quality_blocks(
-        [quality.element_metrics(em.points, em.elements, em.kind, orientation)], 10), 3)
+        [quality.element_metrics(em.points, em.elements, em.kind, orientation)], 10), 5)
     vtk_s = vtk_scaled_jacobian_seconds(em.source, kind)
     gmsh_s = gmsh_smoothing_per_sweep(kind, path) if opts.gmsh_smoothing and label == "gmsh" else {}
     for method in ("laplace", "parallelogram"):
@@ -249,9 +263,12 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
             row[f"gmsh {name}"] = seconds
         if method == "parallelogram" and n_free <= opts.exact_max_free:
             row["exact"] = best(lambda o=op: driver.solve_exact(o, em.points), 1)
-            if n_free <= opts.splu_max_free:
-                row["exact splu"] = exact_seconds(op, em.points, pardiso=False)
-            row["pardiso"] = exact_seconds(op, em.points, pardiso=True)
+            splu_limit = opts.splu_max_free if kind == "quad" else opts.splu_max_free_3d
+            if n_free <= splu_limit:
+                row["exact splu"] = exact_seconds(op, em.points, "splu")
+            if kind == "hex" and n_free <= opts.pcg_max_free:
+                row["exact pcg"] = exact_seconds(op, em.points, "pcg")
+            row["pardiso"] = exact_seconds(op, em.points, "pardiso")
         if not opts.no_memory:
             row["smooth run"], rss = peak_rss_bytes(path, ["-m", method, "-n", "10"])
             row["bytes/element"] = rss / n_el
@@ -277,14 +294,15 @@ def format_row(row: dict) -> str:
         ratios.append(f"quality/vtk {row['quality'] / row['vtk sJ']:.1f}")
     if row.get("exact") and row.get("pardiso"):
         ratios.append(f"exact/pardiso {row['exact'] / row['pardiso']:.2f}")
-    if row.get("exact splu") and row.get("pardiso"):
-        ratios.append(f"splu/pardiso {row['exact splu'] / row['pardiso']:.2f}")
+    for key in ("exact splu", "exact pcg"):
+        if row.get(key) and row.get("pardiso"):
+            ratios.append(f"{key.split()[1]}/pardiso {row[key] / row['pardiso']:.2f}")
     memory = f" {row['bytes/element']:.0f} B/el" if "bytes/element" in row else ""
     return (f"{row['mesh']:<14} {row['elements']:>8} {row['method']:<13} free {row['free']:>8} | "
             f"read {ms('read')} (meshio {ms('meshio read')}) setup {ms('setup')} sweep {ms('sweep')} "
             f"({row['updates/s'] / 1e6:.0f} M upd/s) numpy {ms('numpy sweep')} "
             f"Cref {ms('C ref (laplacian)')}/{ms('C ref (same A)')} quality {ms('quality')} "
-            f"vtk {ms('vtk sJ')} exact {ms('exact')} splu {ms('exact splu')} "
+            f"vtk {ms('vtk sJ')} exact {ms('exact')} splu {ms('exact splu')} pcg {ms('exact pcg')} "
             f"pardiso {ms('pardiso')}{memory} | " + ", ".join(ratios))
 
 
@@ -304,11 +322,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-memory", action="store_true")
     parser.add_argument("--exact-max-free", type=int, default=600_000)
     parser.add_argument("--splu-max-free", type=int, default=250_000)
+    parser.add_argument("--splu-max-free-3d", type=int, default=40_000,
+                        help="SuperLU's fill in 3D: 212 s and 6.9 GB at 91k free nodes")
+    parser.add_argument("--pcg-max-free", type=int, default=150_000)
     opts = parser.parse_args(argv)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numba sweep: {driver.compiled_available()}, "
           f"pardiso: {driver.pardiso_available()}")
     reference = compiled_reference()
+    if driver.compiled_available():  # as in a smooth run, where the sweep has loaded numba
+        import meshsmooth_cli.kernels  # noqa: F401
     try:
         import gmsh  # noqa: F401
         have_gmsh = not opts.no_gmsh
