@@ -72,8 +72,13 @@ def test_compare_json_on_the_papers_folding_example(spike_json):
     assert parallelogram["after"]["inverted"] == 0  # ... parallelogram smoothing does not
     assert laplace["after"]["outside_nodes"] > 0 and parallelogram["after"]["outside_nodes"] == 0
     assert laplace["after"]["scaled_jacobian"]["min"] < 0 < parallelogram["after"]["scaled_jacobian"]["min"]
+    default = by_method[DEFAULT_METHOD]  # the default never makes the mesh worse
+    assert default["after"]["inverted"] == 0
+    assert default["after"]["scaled_jacobian"]["min"] >= data["before"]["scaled_jacobian"]["min"]
     for run in data["methods"]:
-        assert run["sweeps"] == 10 and run["converged"] is False and run["seconds"] > 0
+        assert run["seconds"] > 0
+        if run["method"] in ("laplace", "parallelogram"):
+            assert run["sweeps"] == 10 and run["converged"] is False
         # one set of histogram edges for every state, so they compare bin by bin
         assert run["after"]["Q"]["histogram"]["edges"] == data["before"]["Q"]["histogram"]["edges"]
         assert sum(run["after"]["q"]["histogram"]["counts"]) == 800

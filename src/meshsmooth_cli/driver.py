@@ -32,6 +32,9 @@ from .topology import colour_classes
 TIKHONOV = 1e-10
 
 Progress = Callable[[int, float], None]
+# A hook on every class update: (coords, class nodes, proposed positions) -> the positions to take
+# (the move guard of guard.py); it may change ``coords`` of the class nodes only.
+Limit = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 # Free nodes from which the compiled sweep pays for numba's import (about 0.3 s when cached).
 COMPILED_MIN_FREE = 20_000
@@ -69,6 +72,8 @@ class Operator:
     free: np.ndarray  # indices of the nodes that move
     columns: np.ndarray  # coordinate columns that vary (a planar mesh keeps z exactly)
     compiled: CompiledRows | None = None  # set when sweeps run in the compiled kernel
+    pattern: sp.csr_matrix | None = None  # the coupling classes avoid, if wider than A's
+    colours: tuple[np.ndarray, ...] | None = None  # classes made by the caller (e.g. the guard's)
 
     @cached_property
     def classes(self) -> tuple[tuple[np.ndarray, sp.csr_matrix], ...]:
@@ -80,7 +85,9 @@ class Operator:
         w_rows.eliminate_zeros()
         position = np.full(matrix.shape[0], -1)
         position[free] = np.arange(len(free))
-        return tuple((nodes, w_rows[position[nodes]]) for nodes in colour_classes(matrix, free))
+        coupling = matrix if self.pattern is None else self.pattern
+        colours = colour_classes(coupling, free) if self.colours is None else self.colours
+        return tuple((nodes, w_rows[position[nodes]]) for nodes in colours)
 
 
 @dataclass(frozen=True)
@@ -92,19 +99,26 @@ class SmoothResult:
 
 
 def prepare(
-    matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, compiled: bool | None = None
+    matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, pattern: sp.csr_matrix | None = None,
+    compiled: bool | None = None, colours: tuple[np.ndarray, ...] | None = None,
 ) -> Operator:
-    """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``compiled`` chooses the sweep
-    (None: the compiled kernel when numba is installed and the mesh is large enough)."""
+    """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``pattern`` widens the coupling the
+    colour classes avoid (nodes sharing an element, which the move guard needs), or ``colours``
+    gives the classes (each a subset of ``free`` independent in ``A``); ``compiled`` chooses the
+    sweep (None: the compiled kernel when numba is installed, the mesh is large enough and no
+    pattern or colours ask for classes)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
     used = np.flatnonzero(np.diff(matrix.indptr))  # nodes with a row (A is symmetric)
     varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
     columns = np.flatnonzero(varying)
     if compiled is None:
-        compiled = compiled_available() and len(free) >= COMPILED_MIN_FREE
+        compiled = (pattern is None and colours is None and compiled_available()
+                    and len(free) >= COMPILED_MIN_FREE)
     rows = _compiled_rows(matrix, free) if compiled and len(columns) in (2, 3) else None
-    return Operator(matrix, free, columns, rows)
+    if colours is not None:  # drop what the diagonal test removed from ``free``
+        colours = tuple(c for c in (np.intersect1d(c, free) for c in colours) if len(c))
+    return Operator(matrix, free, columns, rows, pattern, colours)
 
 
 def compiled_available() -> bool:
@@ -130,21 +144,24 @@ def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
     return CompiledRows(order, indptr, columns, coef, scale)
 
 
-def sweep(op: Operator, coords: np.ndarray) -> float:
+def sweep(op: Operator, coords: np.ndarray, limit: Limit | None = None) -> float:
     """One Gauss-Seidel sweep over ``coords`` (modified in place); returns the largest move."""
-    if op.compiled is not None:
+    if op.compiled is not None and limit is None:
         renumbered = coords[op.compiled.order]
         move = _compiled_sweep(op.compiled, renumbered)
         coords[op.compiled.order] = renumbered
         return move
-    return colour_sweep(op, coords)
+    return colour_sweep(op, coords, limit)
 
 
-def colour_sweep(op: Operator, coords: np.ndarray) -> float:
-    """One sweep one colour class at a time, a sparse product each (numpy, any mesh)."""
+def colour_sweep(op: Operator, coords: np.ndarray, limit: Limit | None = None) -> float:
+    """One sweep one colour class at a time, a sparse product each (numpy, any mesh); ``limit``
+    filters every class update (the move guard)."""
     largest = 0.0
     for nodes, w in op.classes:
         new = w @ coords
+        if limit is not None:
+            new = limit(coords, nodes, new)
         move = np.sqrt(((new - coords[nodes]) ** 2).sum(axis=1)).max(initial=0.0)
         largest = max(largest, float(move))
         coords[nodes] = new
@@ -164,16 +181,18 @@ def run_sweeps(
     max_sweeps: int,
     tolerance: float | None = None,
     progress: Progress | None = None,
+    limit: Limit | None = None,
 ) -> SmoothResult:
     """Sweep up to ``max_sweeps`` times; stop early once a sweep moves no node by ``tolerance``
-    or more (an absolute length)."""
+    or more (an absolute length). ``limit`` filters every class update (the move guard), which
+    runs the colour-class sweep."""
     coords = points[:, op.columns]
-    rows = op.compiled
+    rows = op.compiled if limit is None else None
     # the compiled kernel sweeps renumbered coordinates: renumber once, map back at the end
     coords = np.ascontiguousarray(coords[rows.order] if rows is not None else coords)
     move, done, converged = 0.0, 0, False
     for done in range(1, max_sweeps + 1):
-        move = _compiled_sweep(rows, coords) if rows is not None else colour_sweep(op, coords)
+        move = _compiled_sweep(rows, coords) if rows is not None else colour_sweep(op, coords, limit)
         if progress is not None:
             progress(done, move)
         if tolerance is not None and move < tolerance:

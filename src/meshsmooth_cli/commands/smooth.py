@@ -8,8 +8,7 @@ import click
 
 from .. import meshfile, report
 from ..driver import SingularSystemError
-from ..smoothers import METHODS
-from ..smoothing import DEFAULT_METHOD, smooth_mesh
+from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
     check_writable,
@@ -33,9 +32,16 @@ from ._common import (
 @click.command("smooth")
 @click.argument("input_path", metavar="IN", type=click.Path(dir_okay=False))
 @click.argument("output_path", metavar="OUT", type=click.Path(dir_okay=False))
-@click.option("-m", "--method", type=click.Choice(sorted(METHODS)), default=DEFAULT_METHOD,
-              show_default=True, help="Smoother.")
+@click.option("-m", "--method", type=click.Choice(ALL_METHODS), default=DEFAULT_METHOD,
+              show_default=True, help="Smoother; auto untangles, smooths and improves the "
+                                      "minimum scaled Jacobian, never making the mesh worse.")
 @sweep_options
+@click.option("--guard", is_flag=True,
+              help="Keep a node move only if it inverts no element around the node and does not "
+                   "lower the smallest scaled Jacobian there (shorten or drop it otherwise).")
+@click.option("--guard-validity-only", is_flag=True,
+              help="Like --guard, but allow moves that lower the local minimum if they invert "
+                   "nothing.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False), default=None,
               help="Write the JSON report to this file.")
 @click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
@@ -47,10 +53,13 @@ from ._common import (
 @format_option
 @click.option("--out-format", type=click.Choice(meshfile.format_names(), case_sensitive=False),
               default=None, metavar="FMT", help="Format of OUT; default: from its extension.")
-def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_path, bins,
-                   in_place, fields, quiet, file_format, out_format) -> None:
+def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, guard_validity_only,
+                   report_path, bins, in_place, fields, quiet, file_format, out_format) -> None:
     """Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension)."""
     budget = max_sweeps(sweeps, tol, exact)
+    if method in ("auto", "untangle") and (exact or tol is not None):
+        raise click.UsageError(f"-m {method} chooses its own steps; --exact and -t are for "
+                               "-m laplace and -m parallelogram")
     if Path(output_path).resolve() == Path(input_path).resolve() and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
     for path in (output_path, report_path):
@@ -67,10 +76,14 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
                           "meshsmooth smooths planar quad meshes and hex meshes")
     with timed(timings, "smooth"):
         show = stderr.is_terminal and not quiet
-        with progress("solve" if exact else "smooth", None if exact else budget, show) as tick:
+        stepwise = not exact and method not in ("auto", "untangle")  # these report no sweep count
+        label = "solve" if exact else method if not stepwise else "smooth"
+        with progress(label, budget if stepwise else None, show) as tick:
             try:
                 result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
-                                     budget, tol, exact, tick)
+                                     budget, tol, exact, tick,
+                                     guard=guard or guard_validity_only,
+                                     keep_min=not guard_validity_only)
             except SingularSystemError as exc:
                 raise Failure(f"{input_path}: the exact solve failed: {exc}") from None
     timings["setup"] = result.setup_seconds
@@ -90,7 +103,8 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     elements, others = element_counts(em)
     data = {
         "input": input_path, "output": output_path, "method": method,
-        "exact": exact, "sweeps": result.sweeps, "converged": result.converged,
+        "exact": exact, "guarded": guard or guard_validity_only or method == "auto",
+        "sweeps": result.sweeps, "converged": result.converged,
         "max_move": result.max_move, "tolerance": tol,
         "length_scale": result.length_scale,
         "timings": timings, "elements": elements, "other_cells": others,
@@ -104,7 +118,23 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, report_p
     if not quiet:
         stderr.print(report.quality_table(
             f"meshsmooth {method}: {input_path} -> {output_path}",
-            {"before": before, "after": after}, summary(data)))
+            {"before": before, "after": after}, summary(data) | guard_summary(data)))
+
+
+def guard_summary(data: dict) -> dict[str, str]:
+    """The chain auto chose, elements untangled and the guard's rejections, for the table."""
+    lines = {}
+    if "chain" in data:
+        lines["chain"] = " > ".join(data["chain"])
+    if "untangled" in data:
+        lines["untangled"] = f"{data['untangled']} elements"
+    if "guard" in data:
+        stats = data["guard"]
+        groups = stats.values() if "proposed" not in stats else [stats]
+        rejected = sum(g["rejected"] for g in groups)
+        shortened = sum(g["shortened"] for g in groups)
+        lines["guard"] = f"{rejected} moves rejected, {shortened} shortened"
+    return lines
 
 
 def output_format(em, output_path: str, out_format: str | None) -> tuple[str | None, bool | None]:

@@ -15,7 +15,8 @@ class Source:
     same format can change the node coordinates and nothing else.
 
     ``data`` is the file's bytes after the byte-order mark and CR line endings were removed;
-    ``nodes`` is what the format's node parser found (format-specific).
+    ``nodes`` is what the format's node parser found (Abaqus: the line of each node; Gmsh: the
+    coordinates meshio read, which ``gmsh_rewrite`` checks the file's ``$Nodes`` against).
     """
 
     file_format: str  # meshsmooth's name: "gmsh22", "gmsh", "vtk", "vtu", "abaqus", ...
@@ -26,6 +27,8 @@ class Source:
 
 
 SOURCE_KEY = "meshsmooth:source"
+PINNED_KEY = "meshsmooth:pinned"  # nodes a reader wants held fixed (periodic, unknown elements)
+ADDED_KEY = "meshsmooth:added"  # names of the cell arrays added since reading (``--fields``)
 
 
 def source_of(mesh) -> Source | None:

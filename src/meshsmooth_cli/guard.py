@@ -1,0 +1,300 @@
+"""Guarded node moves: a move is kept only if it inverts no element around the node and (by default)
+does not lower the smallest scaled Jacobian around it; otherwise it is halved, and dropped at last.
+
+The guard works on one colour class at a time. Its classes come from ``element_pattern``: no two
+nodes of a class share an element, so every element around a class moves with exactly one node, and
+all the class's trial positions are checked at once with element arrays (no per-node loops).
+
+The element measure is the scaled Jacobian *signed against the mesh* (``signed_jacobian.py``): for
+planar quads the corner cross products along the mesh's own normal (``quality.quad_orientation``),
+not Verdict's per-element normal, under which a flipped quad looks valid; for hexes Verdict's hex
+scaled Jacobian (already signed). An element is valid when its measure is positive.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .cells import QUAD, ElementKind
+from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
+
+# A rejected move is halved this many times before it is dropped.
+HALVINGS = 4
+# Shorter steps tried in the first batch after a failed whole step (most pass by then).
+FIRST_RETRY = 2
+# Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
+RECOLOUR = 2
+
+
+def incidence(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
+    """Node-by-element incidence (1 where the node belongs to the element)."""
+    rows = elements.ravel()
+    cols = np.repeat(np.arange(len(elements)), elements.shape[1])
+    return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_points, len(elements)))
+
+
+def element_pattern(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
+    """Nodes coupled when they share an element: colour classes of it move disjoint elements."""
+    inc = incidence(elements, n_points)
+    return (inc @ inc.T).tocsr()
+
+
+def element_classes(elements: np.ndarray, n_points: int, nodes: np.ndarray,
+                    seed: int = 0) -> list[np.ndarray]:
+    """Split ``nodes`` into classes of which no two members share an element (the guard's and
+    the max-min ascent's colour classes): greedy colouring in the manner of Jones and Plassmann,
+    vectorised over the elements instead of a node-by-node pattern. Every round, each uncoloured
+    node whose random priority beats every uncoloured node of its elements takes the smallest
+    colour no node of its elements has (a 64-bit mask per element), then ``RECOLOUR`` passes of
+    iterated greedy (Culberson) recolour class by class, which never adds a class and often
+    removes some."""
+    if len(nodes) == 0:
+        return []
+    rng = np.random.default_rng(seed)
+    priority = np.zeros(n_points, dtype=np.int64)
+    priority[nodes] = rng.permutation(len(nodes)) + 1
+    inc = incidence(elements, n_points)
+    counts = inc.indptr[nodes + 1] - inc.indptr[nodes]
+    owner = np.repeat(np.arange(len(nodes)), counts)
+    around = _rows(inc, nodes, counts)
+    # the nodes of every (node, element) pair, element node first: reductions over the long axis
+    pair_nodes = np.ascontiguousarray(elements[around].T)
+    bits = np.zeros(n_points, dtype=np.int64)  # 1 << colour of every coloured node
+    colour = np.full(len(nodes), -1)
+    waiting = np.zeros(n_points, dtype=bool)
+    waiting[nodes] = True
+    pending = np.arange(len(nodes))  # the uncoloured, by position in ``nodes``
+    while len(pending):
+        entries = np.flatnonzero(colour[owner] < 0)  # only the elements of uncoloured nodes
+        element_nodes = pair_nodes[:, entries]
+        first = np.cumsum(counts[pending]) - counts[pending]
+        live = np.where(waiting, priority, 0)[element_nodes].max(axis=0)
+        winners = priority[nodes[pending]] == np.maximum.reduceat(live, first)
+        if not _take_lowest(pending[winners], winners, nodes, element_nodes, first, bits, colour):
+            from .topology import colour_classes  # over 63 colours: independent sets instead
+
+            return colour_classes(element_pattern(elements, n_points), nodes, seed)
+        waiting[nodes[pending[winners]]] = False
+        pending = pending[~winners]
+    for _ in range(RECOLOUR):
+        order = [np.flatnonzero(colour == c) for c in range(colour.max(), -1, -1)]
+        bits[nodes] = 0
+        for members in order:
+            mask = np.zeros(len(nodes), dtype=bool)
+            mask[members] = True
+            entries = np.flatnonzero(mask[owner])
+            member_first = np.cumsum(counts[members]) - counts[members]
+            _take_lowest(members, slice(None), nodes, pair_nodes[:, entries], member_first, bits,
+                         colour)
+    return [nodes[colour == c] for c in range(colour.max() + 1)]
+
+
+def _rows(inc: sp.csr_matrix, nodes: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The concatenated CSR rows ``nodes`` of ``inc`` (their elements)."""
+    owner = np.repeat(np.arange(len(nodes)), counts)
+    first = np.cumsum(counts) - counts
+    return inc.indices[np.arange(len(owner)) + (inc.indptr[nodes] - first)[owner]]
+
+
+def _take_lowest(chosen, select, nodes, element_nodes, starts, bits, colour) -> bool:
+    """Give the ``chosen`` nodes (positions in ``nodes``, an independent set) the lowest colour no
+    node of their elements has. ``element_nodes`` (n_nodes, k) holds the elements of a run of
+    nodes, each node's columns from its entry of ``starts`` on; ``select`` picks the chosen among
+    that run.
+    False if that needs more colours than the mask holds."""
+    used = np.bitwise_or.reduce(bits[element_nodes], axis=0)
+    mask = np.bitwise_or.reduceat(used, starts)[select]
+    lowest = ~mask & (mask + 1)
+    if (lowest <= 0).any() or (lowest >= 1 << 62).any():
+        return False
+    colour[chosen] = np.log2(lowest).round().astype(np.int64)
+    bits[nodes[chosen]] = lowest
+    return True
+
+
+@dataclass
+class GuardStats:
+    """How the guard treated the moves it saw."""
+
+    proposed: int = 0  # node moves of non-zero length
+    shortened: int = 0  # kept after halving
+    rejected: int = 0  # dropped: even the shortest trial would invert or lower the local minimum
+
+    def as_dict(self) -> dict[str, int]:
+        return {"proposed": self.proposed, "shortened": self.shortened, "rejected": self.rejected}
+
+
+@dataclass
+class Guard:
+    """The guard of one mesh during one run: geometry, incidence, the current element measures.
+
+    ``coords`` passed to ``limit`` hold the columns ``columns`` of the points (the driver's varying
+    coordinates); ``base`` supplies the others.
+    """
+
+    base: np.ndarray  # (n, 3) points: the coordinates outside ``columns``
+    elements: np.ndarray
+    kind: ElementKind
+    normal: np.ndarray | None
+    columns: np.ndarray
+    keep_min: bool = True  # also refuse moves that lower the smallest measure around the node
+    halvings: int = HALVINGS
+    stats: GuardStats = field(default_factory=GuardStats)
+
+    def __post_init__(self) -> None:
+        inc = incidence(self.elements, len(self.base))
+        self.incidence_ptr, self.incidence_elements = inc.indptr, inc.indices
+        self._plane_sign = _plane_sign(self.kind, self.normal, self.columns)
+        self.measure = self.measure_elements(self.base[:, self.columns], np.arange(len(self.elements)))
+
+    def around(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The elements around ``nodes``: (owner, element) pairs, owner the position in ``nodes``
+        (sorted, every node owns at least one element). Direct CSR gathers: scipy's row slicing
+        costs more than the arithmetic on a colour class."""
+        starts = self.incidence_ptr[nodes]
+        counts = self.incidence_ptr[nodes + 1] - starts
+        owner = np.repeat(np.arange(len(nodes)), counts)
+        first = np.cumsum(counts) - counts
+        return owner, self.incidence_elements[np.arange(len(owner)) + (starts - first)[owner]]
+
+    def measure_elements(self, coords: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """The signed scaled Jacobian of elements ``which`` at ``coords``."""
+        return self._measure(self._geometry(coords, self.elements[which]))
+
+    def _geometry(self, coords: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        """The node coordinates ``_measure`` takes for element nodes ``nodes`` (m, n_nodes):
+        ``coords`` alone when they hold every coordinate that matters, else merged into ``base``."""
+        if self._plane_sign is not None or len(self.columns) == self.base.shape[1]:
+            return coords[nodes]
+        xyz = self.base[nodes]
+        xyz[..., self.columns] = coords[nodes]
+        return xyz
+
+    def _measure(self, xyz: np.ndarray) -> np.ndarray:
+        if self._plane_sign is not None:  # a planar quad mesh in a coordinate plane
+            return quad_plane_scaled_jacobian(xyz, self._plane_sign)
+        return signed_scaled_jacobian(xyz, self.kind, self.normal)
+
+    def reset(self, coords: np.ndarray) -> None:
+        """Re-measure every element at ``coords`` (after an unguarded change)."""
+        self.measure = self.measure_elements(coords, np.arange(len(self.elements)))
+
+    def limit(self, coords: np.ndarray, nodes: np.ndarray, proposed: np.ndarray) -> np.ndarray:
+        """The positions the guard allows for ``nodes`` (one element-independent class) when they
+        are proposed ``proposed``; ``coords`` holds the current positions and is left with the
+        allowed ones.
+
+        Each node takes the longest of the steps 1, 1/2, ..., 1/2^halvings that passes: the whole
+        step is tried for all nodes at once, then the next ``FIRST_RETRY`` shorter steps of the
+        nodes that failed in one evaluation, then all the others of those still failing (most
+        nodes pass whole, and per-evaluation overhead would dominate one halving at a time)."""
+        old = coords[nodes]
+        step = proposed - old
+        moving = np.flatnonzero(np.any(step != 0, axis=1))
+        self.stats.proposed += len(moving)
+        if len(moving) == 0:
+            return old
+        movers, start, step = nodes[moving], old[moving], step[moving]
+        owner, around = self.around(movers)
+        before = self.measure[around]
+        floor = group_min(before, owner, len(moving))
+        coords[movers] = proposed[moving]
+        after = self.measure_elements(coords, around)
+        failed = self._failed(after, before, floor[owner], owner, len(moving))
+        keep = ~failed[owner]
+        self.measure[around[keep]] = after[keep]
+        if not failed.any():
+            return coords[nodes]
+        # the failed movers: the next shorter steps at once, then the rest for those still failing
+        coords[movers[failed]] = start[failed]
+        fractions = 0.5 ** np.arange(1, self.halvings + 1)
+        for group in (fractions[:FIRST_RETRY], fractions[FIRST_RETRY:]):
+            if len(group) and failed.any():
+                failed = self._retry(coords, movers, start, step, owner, around, before, floor,
+                                     failed, group)
+        self.stats.rejected += int(failed.sum())
+        return coords[nodes]
+
+    def _retry(self, coords, movers, start, step, owner, around, before, floor, failed, fractions):
+        """The ``fractions`` of the steps of the ``failed`` movers (now at ``start``) in one
+        evaluation; each takes the longest that passes. Returns the movers that still fail."""
+        retry = np.flatnonzero(failed)
+        entries = np.flatnonzero(failed[owner])
+        local_owner = np.cumsum(failed)[owner[entries]] - 1
+        trials = start[retry] + fractions[:, None, None] * step[retry]  # (k, retry, d)
+        values = self.measure_moved(coords, movers[retry], local_owner, around[entries], trials)
+        passes = np.stack([~self._failed(v, before[entries], floor[owner[entries]], local_owner,
+                                         len(retry)) for v in values])  # (k, retry)
+        taken = np.where(passes.any(axis=0), np.argmax(passes, axis=0), -1)
+        good = taken >= 0
+        self.stats.shortened += int(good.sum())
+        coords[movers[retry[good]]] = trials[taken[good], np.flatnonzero(good)]
+        chosen = taken[local_owner]
+        use = chosen >= 0
+        self.measure[around[entries[use]]] = values[chosen[use], np.flatnonzero(use)]
+        still = failed.copy()
+        still[retry[good]] = False
+        return still
+
+    def measure_moved(self, coords: np.ndarray, nodes: np.ndarray, owner: np.ndarray,
+                      around: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """The measures (k, len(around)) of elements ``around`` (of node ``nodes[owner]`` each,
+        no element shared by two of ``nodes``) with the nodes at each of ``positions`` (k,
+        len(nodes), d) in turn and everything else at ``coords``: one evaluation for all k."""
+        element_nodes = self.elements[around]
+        xyz = self._geometry(coords, element_nodes)
+        slot = np.argmax(element_nodes == nodes[owner][:, None], axis=1)
+        rows = np.arange(len(around))[:, None]
+        axes = np.arange(xyz.shape[2]) if xyz.shape[2] == coords.shape[1] else self.columns
+        trials = np.repeat(xyz[None], len(positions), axis=0)
+        for i, where in enumerate(positions):
+            trials[i, rows, slot[:, None], axes[None, :]] = where[owner]
+        return self._measure(trials.reshape(-1, *xyz.shape[1:])).reshape(len(positions), -1)
+
+    def _failed(self, after, before, floor, owner, n_owners) -> np.ndarray:
+        """Per owner: does any of its elements become inverted (or, with ``keep_min``, fall below
+        the owner's smallest measure before the move)?"""
+        bad = (before > 0) & (after <= 0)
+        if self.keep_min:
+            bad |= after < floor
+        failed = np.zeros(n_owners, dtype=bool)
+        failed[owner[bad]] = True
+        return failed
+
+    def approach(self, classes: Iterable[np.ndarray], coords: np.ndarray, target: np.ndarray,
+                 passes: int, tolerance: float) -> tuple[int, float]:
+        """Move ``coords`` toward ``target`` (e.g. an exact solve) by guarded steps, class by class,
+        until every node is within ``tolerance`` of it or a pass moves no node by ``tolerance``.
+        Returns the passes made and the largest move of the last one."""
+        classes = list(classes)
+        done, largest = 0, 0.0
+        while done < passes:
+            done += 1
+            largest = 0.0
+            for nodes in classes:
+                start = coords[nodes].copy()
+                coords[nodes] = self.limit(coords, nodes, target[nodes])
+                largest = max(largest, float(np.linalg.norm(coords[nodes] - start, axis=1).max(initial=0)))
+            if largest < tolerance:
+                break
+        return done, largest
+
+
+def _plane_sign(kind: ElementKind, normal: np.ndarray | None, columns: np.ndarray) -> float | None:
+    """For quads in a coordinate plane varying in two ``columns`` with the normal along the third
+    axis: +1 or -1, the sign of the normal along the columns' cross product. None otherwise."""
+    if kind is not QUAD or normal is None or len(columns) != 2:
+        return None
+    axes = np.eye(3)
+    sign = float(normal @ np.cross(axes[columns[0]], axes[columns[1]]))
+    return sign if abs(sign) == 1.0 else None
+
+
+def group_min(values: np.ndarray, owner: np.ndarray, n_groups: int) -> np.ndarray:
+    """Minimum of ``values`` per owner; owners are sorted and every group is non-empty."""
+    starts = np.searchsorted(owner, np.arange(n_groups))
+    return np.minimum.reduceat(values, starts)

@@ -1,0 +1,285 @@
+"""Untangling by a regularised barrier on the corner Jacobians, after Garanzha, Kaporin, Kudryavtseva,
+Protais, Ray and Sokolov, "Foldover-free maps in 50 lines of code" (ACM TOG 2021).
+
+Every element corner (a quad corner with its two edges, a hex corner with its three) has a Jacobian
+``J`` (its edge vectors as columns, divided by the element's reference size ``h``) and the energy
+
+    f(J) = (1 - theta) * tr(J^T J) / chi(det J)^(2/d) + theta * (det J^2 + 1) / chi(det J),
+    chi(D) = (D + sqrt(eps^2 + D^2)) / 2,
+
+which is finite for inverted corners while ``eps > 0`` and becomes a barrier as ``eps -> 0``. The
+free coordinates minimise the sum by L-BFGS with an exact, vectorised gradient; between rounds
+``eps`` shrinks with the smallest corner determinant (the paper's continuation), so inverted
+corners are pushed out while valid ones can no longer fold. The first term measures shape (it is
+smallest for square corners), the second size, so the result is also a shape-improved mesh.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .cells import QUAD, ElementKind
+from .guard import incidence
+
+THETA = 1.0 / 128.0  # weight of the size term (the paper's choice)
+ROUNDS = 40  # continuation rounds at most
+INNER_ITERATIONS = 200  # L-BFGS iterations per round at most
+CHECK_ITERATIONS = 3  # ... in a round after one that left the mesh valid
+ENERGY_STALL = 1e-3  # stop once valid and a round lowers the energy by less than this fraction
+EPS_FLOOR = 1e-10
+LBFGS_RTOL = 1e-6  # an L-BFGS run stops when an iteration lowers the energy by less than this fraction
+
+
+@dataclass(frozen=True)
+class Frame:
+    """The coordinates the barrier works in: the mesh plane for quads (oriented so the mesh's
+    normal is +z there), space for hexes. Fixed nodes are never written back."""
+
+    axes: np.ndarray | None  # columns of ``points`` for an axis-aligned plane or space
+    basis: np.ndarray | None  # (2, 3) orthonormal in-plane basis for a tilted plane
+    origin: np.ndarray
+
+    def local(self, points: np.ndarray) -> np.ndarray:
+        if self.axes is not None:
+            return points[:, self.axes].copy()
+        return (points - self.origin) @ self.basis.T
+
+    def place(self, points: np.ndarray, local: np.ndarray, free: np.ndarray) -> np.ndarray:
+        out = points.copy()
+        if self.axes is not None:
+            out[np.ix_(free, self.axes)] = local[free]
+        else:
+            out[free] = self.origin + local[free] @ self.basis
+        return out
+
+
+def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> Frame:
+    """The working frame: ``normal`` is the quad mesh's (``quality.quad_orientation``)."""
+    if kind is not QUAD:
+        return Frame(np.arange(3), None, np.zeros(3))
+    if normal is None:  # no orientation (zero total area): the plane of least extent
+        axis = int(np.argmin(np.ptp(points, axis=0)))
+        normal = np.eye(3)[axis]
+    axis = int(np.argmax(np.abs(normal)))
+    if np.isclose(abs(normal[axis]), 1.0, rtol=0, atol=1e-12):
+        axes = np.array([(axis + 1) % 3, (axis + 2) % 3])
+        return Frame(axes if normal[axis] > 0 else axes[::-1], None, np.zeros(3))
+    u = np.cross(normal, np.eye(3)[np.argmin(np.abs(normal))])
+    u /= np.linalg.norm(u)
+    return Frame(None, np.stack([u, np.cross(normal, u)]), points[0].copy())
+
+
+@dataclass(frozen=True)
+class Barrier:
+    """The corner energy of one mesh. ``edges`` maps the free coordinates to every corner's edge
+    vectors divided by its element's reference size (one sparse product; ``scatter``, its
+    transpose, sends the gradient back); ``offset`` holds the fixed nodes' part. Rows are edge
+    major (edge k of corner i is row k * M + i), so each component of each edge is one contiguous
+    array over the M corners and the arithmetic runs on long vectors."""
+
+    edges: sp.csr_matrix  # (d * M, n_free)
+    scatter: sp.csr_matrix  # edges.T
+    offset: np.ndarray  # (d, d * M): component c of every row, applied to the fixed nodes
+    free: np.ndarray  # indices of the free nodes
+    dim: int
+
+    def corner_edges(self, x: np.ndarray) -> np.ndarray:
+        """(d, d, M): component c of edge k of corner i at [c, k, i], for free coordinates ``x``
+        given component first, (d, n_free)."""
+        d = self.dim
+        out = np.empty_like(self.offset)
+        for c in range(d):
+            out[c] = self.edges @ x[c]
+        out += self.offset
+        return out.reshape(d, d, -1)
+
+    def determinants(self, x: np.ndarray) -> np.ndarray:
+        return _det_and_cofactors(self.corner_edges(x))[0]
+
+    def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
+        """Total energy and its gradient with respect to the free coordinates ``x`` (d, n_free)."""
+        e = self.corner_edges(x)
+        d = self.dim
+        det, cofactors = _det_and_cofactors(e)
+        root = np.sqrt(eps * eps + det * det)
+        inv_chi = 1.0 / _chi(det, root, eps)
+        scale = inv_chi if d == 2 else np.square(np.cbrt(inv_chi))  # chi^(-2/d)
+        shape = np.einsum("cki,cki->i", e, e)  # the trace of J^T J
+        shape *= scale
+        size = det * det
+        size += 1.0
+        size *= inv_chi
+        total = float((1.0 - THETA) * shape.sum() + THETA * size.sum())
+        if not want_gradient:
+            return total, None
+        dchi = 1.0 / (inv_chi * root)  # d chi / d det = chi / root
+        d_det = ((1.0 - THETA) * (-2.0 / d) * shape * dchi + THETA * (2.0 * det - size * dchi)) * inv_chi
+        cofactors *= d_det
+        cofactors += ((2.0 * (1.0 - THETA)) * scale) * e  # d energy / d edges, (d, d, M)
+        rows = cofactors.reshape(d, -1)
+        return total, np.stack([self.scatter @ rows[c] for c in range(d)])
+
+
+def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
+            free: np.ndarray) -> Barrier:
+    """The corner energy of ``elements``, sizes from ``points_local`` (the input): each element's
+    mean edge length, averaged once over the elements around its nodes to damp perturbations."""
+    n_points, d = len(points_local), kind.dim
+    edges = points_local[elements[:, kind.edges[:, 1]]] - points_local[elements[:, kind.edges[:, 0]]]
+    h = np.linalg.norm(edges, axis=2).mean(axis=1)
+    inc = incidence(elements, n_points)
+    count = np.maximum(np.asarray(inc.sum(axis=1)).ravel(), 1.0)
+    h = np.maximum(((inc @ h) / count)[elements].mean(axis=1), 1e-300)
+    corners = elements[:, kind.corners].reshape(-1, d + 1)
+    rows = np.arange(len(corners) * d)  # edge major: row k * M + i
+    inv_h = np.tile(np.repeat(1.0 / h, kind.n_nodes), d)
+    matrix = sp.csr_matrix(
+        (np.concatenate([inv_h, -inv_h]),
+         (np.concatenate([rows, rows]),
+          np.concatenate([corners[:, 1:].T.ravel(), np.tile(corners[:, 0], d)]))),
+        shape=(len(rows), n_points))
+    fixed = np.ones(n_points, dtype=bool)
+    fixed[free] = False
+    offset = np.ascontiguousarray((matrix[:, np.flatnonzero(fixed)] @ points_local[fixed][:, :d]).T)
+    edges_free = matrix[:, free].tocsr()
+    return Barrier(edges_free, edges_free.T.tocsr(), offset, free, d)
+
+
+@dataclass(frozen=True)
+class UntangleResult:
+    local: np.ndarray  # the node coordinates in the frame
+    rounds: int
+    evaluations: int
+    min_det: float  # smallest normalised corner determinant at the end
+
+
+def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
+             eps: float | None = None) -> UntangleResult:
+    """Continuation on ``eps``: L-BFGS rounds until no corner is inverted and the energy stalls.
+
+    Without ``eps`` it starts from the smallest determinant when tangled, and at the floor when
+    valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds."""
+    d = energy.dim
+    x = np.ascontiguousarray(local[energy.free, :d].T)  # component first, as the barrier wants
+    if x.shape[1] == 0:  # nothing may move
+        return UntangleResult(local.copy(), 0, 0, float(energy.determinants(x).min(initial=np.inf)))
+    min_det = float(energy.determinants(x).min())
+    if eps is None:
+        eps = EPS_FLOOR if min_det > 0 else _next_eps(min_det, 1.0, sigma=0.1)
+    evaluations, done = 0, 0
+    while done < rounds:
+        done += 1
+        # once valid after a round, the next mostly confirms the stall: a few iterations tell
+        budget = CHECK_ITERATIONS if done > 1 and min_det > 0 else INNER_ITERATIONS
+        x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, budget)
+        evaluations += used
+        sigma = max(1.0 - after / before, 0.1) if before > 0 else 0.1
+        min_det = float(energy.determinants(x).min())
+        if min_det > 0 and before - after <= ENERGY_STALL * abs(after):
+            break
+        eps = _next_eps(min_det, eps, sigma)
+    out = local.copy()
+    out[energy.free, :d] = x.T
+    return UntangleResult(out, done, evaluations, min_det)
+
+
+def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | None = None
+          ) -> tuple[np.ndarray, float, float, int]:
+    """Limited-memory BFGS (two-loop recursion) with an Armijo backtracking line search; stops
+    when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, the first and
+    the last value, evaluations).
+
+    Hand-written because it is short, and scipy's L-BFGS-B spends most of the time in its own
+    bookkeeping on these problems; backtracking also never accepts a non-finite energy."""
+    rtol = LBFGS_RTOL if rtol is None else rtol
+    value, grad = fun(x)
+    first = value
+    history: list[tuple[np.ndarray, np.ndarray, float]] = []
+    evaluations = 1
+    for _ in range(iterations):
+        direction = -grad
+        alphas = []
+        for s_k, y_k, rho in reversed(history):
+            a = rho * _dot(s_k, direction)
+            alphas.append(a)
+            direction -= a * y_k
+        if history:
+            s_k, y_k, _ = history[-1]
+            direction *= _dot(s_k, y_k) / _dot(y_k, y_k)
+        else:
+            direction *= 1e-2 / max(float(np.abs(grad).max()), 1e-300)
+        for (s_k, y_k, rho), a in zip(history, reversed(alphas), strict=True):
+            b = rho * _dot(y_k, direction)
+            direction += (a - b) * s_k
+        slope = _dot(grad, direction)
+        if slope >= 0:  # not a descent direction: restart from the gradient
+            history.clear()
+            direction, slope = -grad, -_dot(grad, grad)
+        step = 1.0
+        for _ in range(40):
+            trial = x + step * direction
+            new_value, new_grad = fun(trial)
+            evaluations += 1
+            if np.isfinite(new_value) and new_value <= value + 1e-4 * step * slope:
+                break
+            step *= 0.5
+        else:
+            break
+        s_k, y_k = trial - x, new_grad - grad
+        sy = _dot(s_k, y_k)
+        if sy > 1e-300:
+            history.append((s_k, y_k, 1.0 / sy))
+            del history[:-memory]
+        decrease = value - new_value
+        x, value, grad = trial, new_value, new_grad
+        if decrease <= rtol * abs(value):
+            break
+    return x, first, value, evaluations
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Sum of the products, without BLAS (whose threads stall on a busy machine)."""
+    return float(np.einsum("ij,ij->", a, b))
+
+
+def _chi(det: np.ndarray, root: np.ndarray, eps: float) -> np.ndarray:
+    """``(D + sqrt(eps^2 + D^2)) / 2`` without the cancellation that makes it 0 for D << -eps."""
+    negative = np.minimum(det, 0.0)
+    return np.where(det >= 0, 0.5 * (det + root), eps * eps / (2.0 * (root - negative)))
+
+
+def _next_eps(min_det: float, eps: float, sigma: float) -> float:
+    """The paper's update: eps follows the worst corner, and vanishes once all are well valid."""
+    mu = (1.0 - sigma) * 0.5 * (min_det + np.sqrt(eps * eps + min_det * min_det))
+    if min_det < mu:
+        return max(2.0 * np.sqrt(mu * (mu - min_det)), EPS_FLOOR)
+    return EPS_FLOOR
+
+
+def _det_and_cofactors(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Determinants (M,) of the corner matrices ``e`` (d, d, M) [component, edge, corner] and
+    their derivatives with respect to each entry (the cofactors, same layout)."""
+    cof = np.empty_like(e)
+    if e.shape[0] == 2:
+        a, b = e[:, 0], e[:, 1]
+        cof[0, 0], cof[1, 0], cof[0, 1], cof[1, 1] = b[1], -b[0], -a[1], a[0]
+    else:
+        for k in range(3):  # d det / d edge_k = edge_{k+1} x edge_{k+2}
+            u, v = e[:, (k + 1) % 3], e[:, (k + 2) % 3]
+            cof[0, k] = u[1] * v[2] - u[2] * v[1]
+            cof[1, k] = u[2] * v[0] - u[0] * v[2]
+            cof[2, k] = u[0] * v[1] - u[1] * v[0]
+    return (e[:, 0] * cof[:, 0]).sum(axis=0), cof
+
+
+def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
+             normal: np.ndarray | None, rounds: int = ROUNDS) -> tuple[np.ndarray, UntangleResult]:
+    """New points with the free nodes (bool mask ``free``) moved by the barrier minimisation."""
+    where = frame(points, kind, normal)
+    local = where.local(points)
+    free_idx = np.flatnonzero(free)
+    result = minimise(barrier(local, elements, kind, free_idx), local, rounds)
+    return where.place(points, result.local, free_idx), result
