@@ -254,6 +254,13 @@ def _one(name: str):
     return metric
 
 
+def principal_axes(xyz: np.ndarray) -> np.ndarray:
+    """The principal axes ``xi, eta, zeta`` at the centre, shape (n, 3, d) for (n, 8, d) nodes."""
+    p = nodes_first(xyz)
+    return np.stack([np.stack([_signed_sum(p, nodes, d) for d in range(xyz.shape[2])], axis=-1)
+                     for nodes in _AXES], axis=1)
+
+
 def corner_jacobians(xyz: np.ndarray) -> np.ndarray:
     """The 8 corner determinants, shape (n, 8)."""
     p = nodes_first(xyz)
