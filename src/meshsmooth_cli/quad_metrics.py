@@ -31,10 +31,12 @@ LENGTH_MIN = 10 * np.finfo(float).eps
 NORMALIZE_MIN = 20 * np.finfo(float).eps
 WARPAGE_DEGENERATE = 10 * np.finfo(float).eps
 SQRT3 = np.sqrt(3.0)
+_NEXT, _PREVIOUS = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])  # node k + 1 and k - 1
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(axis=-1)
+    # written out: a sum over an axis of length 3 costs numpy more than the products
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -65,7 +67,7 @@ def normalized(vectors: np.ndarray, shortest: float = 0.0) -> tuple[np.ndarray, 
 
 def edges(xyz: np.ndarray) -> np.ndarray:
     """The four edge vectors ``x_{k+1} - x_k``, shape (n, 4, 3)."""
-    return np.roll(xyz, -1, axis=1) - xyz
+    return xyz[:, _NEXT] - xyz
 
 
 def principal_axes(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +80,7 @@ def principal_axes(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def corner_normals(xyz: np.ndarray) -> np.ndarray:
     """Corner cross products ``e_{k-1} x e_k`` (the corner at node k), shape (n, 4, 3)."""
     e = edges(xyz)
-    return cross(np.roll(e, 1, axis=1), e)
+    return cross(e[:, _PREVIOUS], e)
 
 
 def centre_normal(xyz: np.ndarray) -> np.ndarray:
@@ -120,7 +122,7 @@ def scaled_jacobian(xyz: np.ndarray) -> np.ndarray:
     ``quad_scaled_jacobian``). Acceptable [0.3, 1], range [-1, 1], 1 for a rectangle; 0 if an edge
     has zero length; a collapsed quad gets the triangle scaled Jacobian."""
     lengths = _norm(edges(xyz))
-    products = lengths * np.roll(lengths, 1, axis=1)  # corner k: edges k and k-1
+    products = lengths * lengths[:, _PREVIOUS]  # corner k: edges k and k-1
     degenerate = (lengths < LENGTH_MIN).any(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratios = signed_corner_areas(xyz) / np.where(degenerate[:, None], 1.0, products)
@@ -165,7 +167,7 @@ def condition(xyz: np.ndarray) -> np.ndarray:
     when a corner area is below DBL_MIN; a collapsed quad gets the triangle condition."""
     e = edges(xyz)
     squares = _dot(e, e)
-    numerators = squares + np.roll(squares, 1, axis=1)  # corner k: edges k and k-1
+    numerators = squares + squares[:, _PREVIOUS]  # corner k: edges k and k-1
     areas = signed_corner_areas(xyz)
     degenerate = (areas < DBL_MIN).any(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -180,9 +182,9 @@ def _corner_angles(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     e = edges(xyz)
     lengths = _norm(e)
     degenerate = (lengths <= LENGTH_MIN).any(axis=1)
-    nxt = np.roll(e, -1, axis=1)
+    nxt = e[:, _NEXT]
     with np.errstate(divide="ignore", invalid="ignore"):
-        cosine = -_dot(e, nxt) / (lengths * np.roll(lengths, -1, axis=1))
+        cosine = -_dot(e, nxt) / (lengths * lengths[:, _NEXT])
         angles = np.degrees(np.arccos(cosine))
     return angles, degenerate
 
