@@ -99,7 +99,9 @@ def renumbered_rows(indptr, indices, data, rows, new_index):  # pragma: no cover
 # The formulas of formulas.py, hex_metrics.py and hex_validity.py are plain Python functions; numba
 # compiles a call to one from compiled code once it is registered. ``select`` gets a scalar body
 # (numba's np.where of scalars returns an array). The element loop lives in hex_metrics.py, so its
-# on-disk cache is keyed to the file that holds the formulas.
+# on-disk cache is keyed to the file that holds the formulas; numba does not see edits of
+# formulas.py or hex_validity.py alone: after one, delete __pycache__/hex_metrics.fill-*.nb*
+# (tests/test_compiled_metrics.py fails on a stale kernel). A fresh install has fresh files.
 
 
 @numba.extending.overload(formulas.select)
