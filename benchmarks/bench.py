@@ -32,7 +32,7 @@ from meshsmooth_cli.smoothers import METHODS
 
 HERE = Path(__file__).resolve().parent
 SWEEPS = 10  # per timing of the sweeps: the renumbering in and out is shared by them
-SIZES = {"10k": 10_000, "100k": 100_000, "1M": 1_000_000}
+SIZES = {"10k": 10_000, "100k": 100_000, "200k": 200_000, "500k": 500_000, "1M": 1_000_000}
 
 
 def best(fn, repeat: int = 3) -> float:
@@ -154,52 +154,75 @@ def compiled_reference():
     return seconds_per_sweep
 
 
-def vtk_scaled_jacobian_seconds(mesh: meshio.Mesh) -> float | None:
-    """vtkMeshQuality's hex scaled Jacobian alone on the same hexes."""
+def vtk_scaled_jacobian_seconds(mesh: meshio.Mesh, kind: str) -> float | None:
+    """vtkMeshQuality's scaled Jacobian alone on the same elements (None: VTK not installed)."""
     try:
         import vtk
         from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
     except ImportError:
         return None
-    hexes = np.concatenate([b.data for b in mesh.cells if b.type == "hexahedron"])
+    cell_type, n_nodes = ("hexahedron", 8) if kind == "hex" else ("quad", 4)
+    cells_of_kind = np.concatenate([b.data for b in mesh.cells if b.type == cell_type])
+    points = np.zeros((len(mesh.points), 3))
+    points[:, : mesh.points.shape[1]] = mesh.points
     grid = vtk.vtkUnstructuredGrid()
     pts = vtk.vtkPoints()
-    pts.SetData(numpy_to_vtk(np.ascontiguousarray(mesh.points, dtype=np.float64), deep=True))
+    pts.SetData(numpy_to_vtk(points, deep=True))
     grid.SetPoints(pts)
     cells = vtk.vtkCellArray()
-    offsets = np.arange(0, 8 * len(hexes) + 1, 8, dtype=np.int64)
+    offsets = np.arange(0, n_nodes * len(cells_of_kind) + 1, n_nodes, dtype=np.int64)
     cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=True),
-                  numpy_to_vtkIdTypeArray(hexes.astype(np.int64).ravel(), deep=True))
-    grid.SetCells(vtk.VTK_HEXAHEDRON, cells)
+                  numpy_to_vtkIdTypeArray(cells_of_kind.astype(np.int64).ravel(), deep=True))
+    grid.SetCells(vtk.VTK_HEXAHEDRON if kind == "hex" else vtk.VTK_QUAD, cells)
     filt = vtk.vtkMeshQuality()
     filt.SetInputData(grid)
     filt.SetHexQualityMeasureToScaledJacobian()
-    return best(filt.Update)
+    filt.SetQuadQualityMeasureToScaledJacobian()
+
+    def run() -> None:
+        filt.Modified()  # else a second Update does nothing
+        filt.Update()
+
+    return best(run, 5)
 
 
-def exact_seconds(op: driver.Operator, points: np.ndarray, pardiso: bool) -> float | None:
-    """One exact solve forced through PARDISO or through SuperLU (None: PARDISO not installed)."""
-    if pardiso and not driver.pardiso_available():
+def exact_seconds(op: driver.Operator, points: np.ndarray, solver: str) -> float | None:
+    """One exact solve forced through ``solver``: "pardiso", "splu" or "pcg" (None: not
+    available here)."""
+    if solver == "pardiso" and not driver.pardiso_available():
         return None
-    saved = driver.pardiso_available
-    driver.pardiso_available = lambda: pardiso
+    if solver == "pcg" and (op.compiled is None or len(op.columns) != 3):
+        return None
+    saved = driver.pardiso_available, driver.ITERATIVE_MIN_FREE
+    driver.pardiso_available = lambda: solver == "pardiso"
+    driver.ITERATIVE_MIN_FREE = 0 if solver == "pcg" else 10**18
     try:
         return best(lambda: driver.solve_exact(op, points), 1)
     finally:
-        driver.pardiso_available = saved
+        driver.pardiso_available, driver.ITERATIVE_MIN_FREE = saved
 
 
 def peak_rss_bytes(path: Path, args: list[str]) -> tuple[float, int]:
-    """Wall time and peak resident memory of a whole ``meshsmooth smooth`` run in a child process."""
+    """Wall time and peak resident memory of a whole ``meshsmooth smooth`` run in a child process.
+
+    The child starts under GNU ``time``: a process forked from this (large) one reports this
+    one's pages as its peak, since Linux keeps the peak across ``exec``; ``time`` is small."""
     out = path.with_name(path.stem + "-out.msh")
+    report_path = path.with_name(path.stem + "-rss.txt")
+    command = [sys.executable, "-m", "meshsmooth_cli", "smooth", str(path), str(out), "-q", *args]
+    if Path("/usr/bin/time").exists():
+        command = ["/usr/bin/time", "-f", "%M", "-o", str(report_path), *command]
     start = time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-m", "meshsmooth_cli", "smooth", str(path),
-                              str(out), "-q", *args])
+    child = subprocess.Popen(command)
     _, status, usage = os.wait4(child.pid, 0)
     wall = time.perf_counter() - start
     if status != 0:
         raise RuntimeError(f"meshsmooth smooth failed on {path}")
     out.unlink(missing_ok=True)
+    if report_path.exists():
+        kilobytes = int(report_path.read_text().split()[-1])
+        report_path.unlink()
+        return wall, kilobytes * 1024
     return wall, usage.ru_maxrss * 1024  # Linux reports kilobytes
 
 
@@ -207,12 +230,13 @@ def peak_rss_bytes(path: Path, args: list[str]) -> tuple[float, int]:
 
 def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]:
     read = best(lambda: load(str(path), True), 2)
+    raw_read = best(lambda: meshio.read(path), 3)
     em, orientation = load(str(path), True)
     n_el = len(em.elements)
     rows = []
     quality_s = best(lambda: report.quality_blocks(
-        [quality.element_metrics(em.points, em.elements, em.kind, orientation)], 10), 3)
-    vtk_s = vtk_scaled_jacobian_seconds(em.source) if kind == "hex" else None
+        [quality.element_metrics(em.points, em.elements, em.kind, orientation)], 10), 5)
+    vtk_s = vtk_scaled_jacobian_seconds(em.source, kind)
     gmsh_s = gmsh_smoothing_per_sweep(kind, path) if opts.gmsh_smoothing and label == "gmsh" else {}
     for method in ("laplace", "parallelogram"):
         setup_s = best(lambda m=method: smoothing.setup(em.points, em.elements, em.kind,
@@ -229,7 +253,7 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
         ref_lap = reference(laplacian, op.free, coords)
         ref_same = reference(op.matrix, op.free, coords)
         row = {"mesh": f"{label} {kind}", "elements": n_el, "method": method, "free": n_free,
-               "read": read, "setup": setup_s, "sweep": sweep_s,
+               "read": read, "meshio read": raw_read, "setup": setup_s, "sweep": sweep_s,
                "updates/s": n_free / sweep_s, "numpy sweep": numpy_s,
                "C ref (laplacian)": ref_lap, "C ref (same A)": ref_same,
                "quality": quality_s, "vtk sJ": vtk_s}
@@ -239,9 +263,12 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
             row[f"gmsh {name}"] = seconds
         if method == "parallelogram" and n_free <= opts.exact_max_free:
             row["exact"] = best(lambda o=op: driver.solve_exact(o, em.points), 1)
-            if n_free <= opts.splu_max_free:
-                row["exact splu"] = exact_seconds(op, em.points, pardiso=False)
-            row["pardiso"] = exact_seconds(op, em.points, pardiso=True)
+            splu_limit = opts.splu_max_free if kind == "quad" else opts.splu_max_free_3d
+            if n_free <= splu_limit:
+                row["exact splu"] = exact_seconds(op, em.points, "splu")
+            if kind == "hex" and n_free <= opts.pcg_max_free:
+                row["exact pcg"] = exact_seconds(op, em.points, "pcg")
+            row["pardiso"] = exact_seconds(op, em.points, "pardiso")
         if not opts.no_memory:
             row["smooth run"], rss = peak_rss_bytes(path, ["-m", method, "-n", "10"])
             row["bytes/element"] = rss / n_el
@@ -258,7 +285,8 @@ def format_row(row: dict) -> str:
     ratios = [f"sweep/Cref(lap) {row['sweep'] / row['C ref (laplacian)']:.2f}",
               f"sweep/Cref(same A) {row['sweep'] / row['C ref (same A)']:.2f}",
               f"numpy/sweep {row['numpy sweep'] / row['sweep']:.1f}",
-              f"setup/read {row['setup'] / row['read']:.1f}"]
+              f"setup/read {row['setup'] / row['read']:.1f}",
+              f"setup/meshio read {row['setup'] / row['meshio read']:.1f}"]
     for key in ("gmsh Laplace2D", "gmsh Relocate2D", "gmsh Relocate3D"):
         if key in row:
             ratios.append(f"{key}/sweep {row[key] / row['sweep']:.0f}")
@@ -266,14 +294,15 @@ def format_row(row: dict) -> str:
         ratios.append(f"quality/vtk {row['quality'] / row['vtk sJ']:.1f}")
     if row.get("exact") and row.get("pardiso"):
         ratios.append(f"exact/pardiso {row['exact'] / row['pardiso']:.2f}")
-    if row.get("exact splu") and row.get("pardiso"):
-        ratios.append(f"splu/pardiso {row['exact splu'] / row['pardiso']:.2f}")
+    for key in ("exact splu", "exact pcg"):
+        if row.get(key) and row.get("pardiso"):
+            ratios.append(f"{key.split()[1]}/pardiso {row[key] / row['pardiso']:.2f}")
     memory = f" {row['bytes/element']:.0f} B/el" if "bytes/element" in row else ""
     return (f"{row['mesh']:<14} {row['elements']:>8} {row['method']:<13} free {row['free']:>8} | "
-            f"read {ms('read')} setup {ms('setup')} sweep {ms('sweep')} "
+            f"read {ms('read')} (meshio {ms('meshio read')}) setup {ms('setup')} sweep {ms('sweep')} "
             f"({row['updates/s'] / 1e6:.0f} M upd/s) numpy {ms('numpy sweep')} "
             f"Cref {ms('C ref (laplacian)')}/{ms('C ref (same A)')} quality {ms('quality')} "
-            f"vtk {ms('vtk sJ')} exact {ms('exact')} splu {ms('exact splu')} "
+            f"vtk {ms('vtk sJ')} exact {ms('exact')} splu {ms('exact splu')} pcg {ms('exact pcg')} "
             f"pardiso {ms('pardiso')}{memory} | " + ", ".join(ratios))
 
 
@@ -293,11 +322,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-memory", action="store_true")
     parser.add_argument("--exact-max-free", type=int, default=600_000)
     parser.add_argument("--splu-max-free", type=int, default=250_000)
+    parser.add_argument("--splu-max-free-3d", type=int, default=40_000,
+                        help="SuperLU's fill in 3D: 212 s and 6.9 GB at 91k free nodes")
+    parser.add_argument("--pcg-max-free", type=int, default=150_000)
     opts = parser.parse_args(argv)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numba sweep: {driver.compiled_available()}, "
           f"pardiso: {driver.pardiso_available()}")
     reference = compiled_reference()
+    if driver.compiled_available():  # as in a smooth run, where the sweep has loaded numba
+        import meshsmooth_cli.kernels  # noqa: F401
     try:
         import gmsh  # noqa: F401
         have_gmsh = not opts.no_gmsh

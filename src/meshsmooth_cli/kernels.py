@@ -10,8 +10,14 @@ the compilation. ``driver.py`` imports this module only for meshes large enough 
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numba
+import numba.extending
 import numpy as np
+
+from . import formulas, hex_metrics, hex_validity
 
 
 @numba.njit(cache=True, nogil=True)
@@ -61,3 +67,112 @@ def sweep3(indptr, indices, coef, scale, x):  # pragma: no cover - compiled
 
 
 SWEEPS = {2: sweep2, 3: sweep3}
+
+
+@numba.njit(cache=True, nogil=True)
+def renumbered_rows(indptr, indices, data, rows, new_index):  # pragma: no cover - compiled
+    """The rows ``rows`` of the CSR matrix (indptr, indices, data) without their diagonal, negated,
+    with columns renumbered by ``new_index``: (indptr, int32 columns, values, whether every value
+    is an integer in [-127, 127], so int8 holds them exactly)."""
+    out_ptr = np.zeros(len(rows) + 1, dtype=np.int64)
+    size = 0
+    for i in range(len(rows)):
+        size += indptr[rows[i] + 1] - indptr[rows[i]]
+    columns = np.empty(size, dtype=np.int32)
+    values = np.empty(size, dtype=np.float64)
+    small = True
+    k = 0
+    for i in range(len(rows)):
+        for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
+            j = new_index[indices[m]]
+            if j != i:
+                v = -data[m]
+                columns[k] = j
+                values[k] = v
+                small = small and abs(v) <= 127 and v == np.floor(v)
+                k += 1
+        out_ptr[i + 1] = k
+    return out_ptr, columns[:k].copy(), values[:k].copy(), small
+
+
+# --- the quality formulas, compiled ----------------------------------------------------------------
+# The formulas of formulas.py, hex_metrics.py and hex_validity.py are plain Python functions; numba
+# compiles a call to one from compiled code once it is registered. ``select`` gets a scalar body
+# (numba's np.where of scalars returns an array). The element loop lives in hex_metrics.py, so its
+# on-disk cache is keyed to the file that holds the formulas; numba does not see edits of
+# formulas.py or hex_validity.py alone: after one, delete __pycache__/hex_metrics.fill-*.nb*
+# (tests/test_compiled_metrics.py fails on a stale kernel). A fresh install has fresh files.
+
+
+@numba.extending.overload(formulas.select)
+def _select_scalar(condition, if_true, if_false):  # pragma: no cover - compiled
+    return lambda condition, if_true, if_false: if_true if condition else if_false
+
+
+for _formula in (*formulas.FORMULAS, *hex_metrics.FORMULAS, *hex_validity.FORMULAS):
+    if _formula is not formulas.select:
+        numba.extending.register_jitable(error_model="numpy")(_formula)
+
+_fill_hex = numba.njit(cache=True, nogil=True, error_model="numpy")(hex_metrics.fill)
+
+
+def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
+    """``hex_metrics.all_metrics`` of ``points[elements]`` in one compiled pass over the elements
+    (no (n, 8, 3) copy of the coordinates), split over the cores: the kernel releases the GIL."""
+    out = np.empty((len(hex_metrics.VALUES), len(elements)))
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    elements = np.ascontiguousarray(elements)
+    bounds = np.linspace(0, len(elements), _threads() + 1).astype(int)
+
+    def block(start: int, stop: int) -> None:
+        _fill_hex(points, elements[start:stop], out[:, start:stop], np.empty((8, 3)), np.empty(27))
+
+    with ThreadPoolExecutor(len(bounds) - 1) as pool:
+        list(pool.map(block, bounds[:-1], bounds[1:]))
+    return dict(zip(hex_metrics.VALUES, out, strict=True))
+
+
+def _threads() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+# --- the exact solve's kernels: A_II products and the symmetric Gauss-Seidel preconditioner -------
+# Over the compiled rows (free nodes first, renumbered): ``A_II x = x / scale - C x`` with only the
+# columns of free nodes (j < n) kept.
+
+
+@numba.njit(cache=True, nogil=True)
+def free_product(indptr, indices, coef, scale, eps, x, out):  # pragma: no cover - compiled
+    """``out = (A_II + eps I) x`` for a block ``x`` of shape (n_free, k)."""
+    n, k = x.shape
+    for i in range(n):
+        for c in range(k):
+            out[i, c] = x[i, c] / scale[i] + eps * x[i, c]
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if j < n:
+                for c in range(k):
+                    out[i, c] -= coef[m] * x[j, c]
+
+
+@numba.njit(cache=True, nogil=True)
+def symmetric_gauss_seidel(indptr, indices, coef, scale, r, z):  # pragma: no cover - compiled
+    """``z = M^-1 r`` for ``M = (D - L) D^-1 (D - U)``: a forward then a backward Gauss-Seidel
+    sweep on ``A_II z = r`` from zero (a symmetric positive definite preconditioner)."""
+    n, k = r.shape
+    for i in range(n):
+        for c in range(k):
+            z[i, c] = r[i, c]
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if j < i:
+                for c in range(k):
+                    z[i, c] += coef[m] * z[j, c]
+        for c in range(k):
+            z[i, c] *= scale[i]
+    for i in range(n - 1, -1, -1):
+        for m in range(indptr[i], indptr[i + 1]):
+            j = indices[m]
+            if i < j < n:
+                for c in range(k):
+                    z[i, c] += scale[i] * coef[m] * z[j, c]
