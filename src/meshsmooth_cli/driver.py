@@ -126,6 +126,11 @@ def compiled_available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+def compiled_wanted(n_nodes: int) -> bool:
+    """Whether a mesh of ``n_nodes`` nodes is set up and swept by the compiled kernels."""
+    return n_nodes >= COMPILED_MIN_FREE and compiled_available()
+
+
 def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
     from .kernels import renumbered_rows
 

@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numba.extending
 import numpy as np
+import scipy.sparse as sp
 
 from . import formulas, hex_metrics, hex_validity
 
@@ -176,3 +177,122 @@ def symmetric_gauss_seidel(indptr, indices, coef, scale, r, z):  # pragma: no co
             if i < j < n:
                 for c in range(k):
                     z[i, c] += scale[i] * coef[m] * z[j, c]
+
+
+# --- setup: the energy matrices straight from the element table ------------------------------------
+# Per node, the element corners it occupies (a counting sort of the element table, no key sort), then
+# per node a row built in a scratch array: no COO triplets, no sort of millions of keys.
+
+
+@numba.njit(cache=True, nogil=True)
+def node_corners(elements, n_points):  # pragma: no cover - compiled
+    """CSR of the element corners every node occupies, in element order: (indptr, element, corner)."""
+    n_elements, per = elements.shape
+    ptr = np.zeros(n_points + 1, dtype=np.int64)
+    for e in range(n_elements):
+        for k in range(per):
+            ptr[elements[e, k] + 1] += 1
+    for p in range(n_points):
+        ptr[p + 1] += ptr[p]
+    fill = ptr[:-1].copy()
+    owner = np.empty(ptr[-1], dtype=np.int64)
+    corner = np.empty(ptr[-1], dtype=np.int8)
+    for e in range(n_elements):
+        for k in range(per):
+            p = elements[e, k]
+            owner[fill[p]] = e
+            corner[fill[p]] = k
+            fill[p] += 1
+    return ptr, owner, corner
+
+
+@numba.njit(cache=True, nogil=True)
+def assemble(elements, n_points, stencil_ptr, stencil_local, stencil_weight, laplacian):  # pragma: no cover - compiled
+    """CSR (indptr, sorted int32 columns, float64 values) of a node-coupling matrix.
+
+    Corner ``k`` of an element couples its node to node ``stencil_local[s]`` of the element with
+    weight ``stencil_weight[s]`` for ``s`` in ``stencil_ptr[k]:stencil_ptr[k+1]``. Weights add up,
+    zero sums are dropped; with ``laplacian`` each distinct neighbour gets -1 once and the diagonal
+    their number (the graph Laplacian of the coupling; self-couplings drop out). Two passes (row
+    sizes, then rows) so the arrays are allocated once at their size: memory traffic is the cost."""
+    ptr, owner, corner = node_corners(elements, n_points)
+    mark = np.full(n_points, -1, dtype=np.int64)  # the row that last met a column
+    indptr = np.zeros(n_points + 1, dtype=np.int64)
+    for p in range(n_points):
+        size = 1 if laplacian and ptr[p + 1] > ptr[p] else 0
+        mark[p] = p if laplacian else -1
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            k = corner[c]
+            for s in range(stencil_ptr[k], stencil_ptr[k + 1]):
+                q = elements[e, stencil_local[s]]
+                if mark[q] != p:
+                    mark[q] = p
+                    size += 1
+        indptr[p + 1] = indptr[p] + size
+    columns = np.empty(indptr[-1], dtype=np.int32)
+    values = np.empty(indptr[-1], dtype=np.float64)
+    slot = np.empty(n_points, dtype=np.int64)  # position of a column in the current row
+    mark[:] = -1
+    count = 0
+    for p in range(n_points):
+        start = count
+        if laplacian and ptr[p + 1] > ptr[p]:
+            columns[count] = p
+            slot[p] = count
+            mark[p] = p
+            count += 1
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            k = corner[c]
+            for s in range(stencil_ptr[k], stencil_ptr[k + 1]):
+                q = elements[e, stencil_local[s]]
+                if laplacian and q == p:
+                    continue
+                if mark[q] != p:
+                    mark[q] = p
+                    slot[q] = count
+                    columns[count] = q
+                    values[count] = 0.0
+                    count += 1
+                    if laplacian:
+                        values[count - 1] = -1.0
+                        values[slot[p]] += 1.0
+                if not laplacian:
+                    values[slot[q]] += stencil_weight[s]
+        # sort the row by column (insertion sort: rows hold at most a few dozen entries), drop zeros
+        for a in range(start + 1, count):
+            col = columns[a]
+            val = values[a]
+            b = a - 1
+            while b >= start and columns[b] > col:
+                columns[b + 1] = columns[b]
+                values[b + 1] = values[b]
+                b -= 1
+            columns[b + 1] = col
+            values[b + 1] = val
+        kept = start
+        for a in range(start, count):
+            if values[a] != 0.0:
+                columns[kept] = columns[a]
+                values[kept] = values[a]
+                kept += 1
+        count = kept
+        indptr[p + 1] = count
+    if count == len(columns):
+        return indptr, columns, values
+    return indptr, columns[:count].copy(), values[:count].copy()
+
+
+def coupling_matrix(elements: np.ndarray, n_points: int, pairs: np.ndarray, weights: np.ndarray,
+                    laplacian: bool) -> sp.csr_matrix:
+    """The matrix of ``assemble`` for local ``pairs`` (corner, coupled corner) with ``weights``."""
+    order = np.argsort(pairs[:, 0], kind="stable")
+    stencil_ptr = np.zeros(elements.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(pairs[:, 0], minlength=elements.shape[1]), out=stencil_ptr[1:])
+    indptr, columns, values = assemble(
+        np.ascontiguousarray(elements), n_points, stencil_ptr, pairs[order, 1].astype(np.int64),
+        weights[order].astype(np.float64), laplacian)
+    matrix = sp.csr_matrix((values, columns, indptr), shape=(n_points, n_points))
+    matrix.has_sorted_indices = True
+    return matrix

@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..cells import ElementKind
+from ..driver import compiled_wanted
 
 _SIGNS = np.array([1, -1, 1, -1])
 
@@ -32,8 +33,22 @@ def face_matrix(
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
     """``A = B^T B``: its diagonal counts the faces at a node; off-diagonal -1 per face for the two
     face neighbours, +1 per face for the opposite node. The product runs in integers (exact, and
-    a third of the memory traffic of floats)."""
+    a third of the memory traffic of floats). On large meshes with numba the same matrix is
+    assembled per node by a compiled pass instead (no sparse product)."""
+    if compiled_wanted(n_points):
+        from ..kernels import coupling_matrix
+
+        return coupling_matrix(elements, n_points, *_face_couplings(kind), laplacian=False)
     b = face_matrix(elements, kind, n_points, np.int32)
     a = (b.T.tocsr() @ b).tocsr()
     a.eliminate_zeros()
     return a.astype(np.float64)
+
+
+def _face_couplings(kind: ElementKind) -> tuple[np.ndarray, np.ndarray]:
+    """Every (corner, corner) pair of each quad face with its entry ``s_i s_j`` in ``B^T B``."""
+    faces = kind.faces
+    i, j = np.meshgrid(np.arange(4), np.arange(4), indexing="ij")
+    pairs = np.stack([faces[:, i.ravel()], faces[:, j.ravel()]], axis=-1).reshape(-1, 2)
+    weights = np.tile((_SIGNS[i] * _SIGNS[j]).ravel(), len(faces))
+    return pairs, weights
