@@ -207,7 +207,8 @@ def node_corners(elements, n_points):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def assemble(elements, n_points, stencil_ptr, stencil_local, stencil_weight, laplacian):  # pragma: no cover - compiled
+def assemble(elements, n_points, stencil_ptr, stencil_local, stencil_weight,
+             laplacian):  # pragma: no cover - compiled
     """CSR (indptr, sorted int32 columns, float64 values) of a node-coupling matrix.
 
     Corner ``k`` of an element couples its node to node ``stencil_local[s]`` of the element with
@@ -239,6 +240,7 @@ def assemble(elements, n_points, stencil_ptr, stencil_local, stencil_weight, lap
         start = count
         if laplacian and ptr[p + 1] > ptr[p]:
             columns[count] = p
+            values[count] = 0.0
             slot[p] = count
             mark[p] = p
             count += 1

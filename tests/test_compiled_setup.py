@@ -1,0 +1,37 @@
+"""The compiled setup (numba, the ``fast`` extra) builds exactly what the numpy setup builds."""
+
+import numpy as np
+import pytest
+
+from meshsmooth_cli import driver, grids
+from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+from meshsmooth_cli.smoothers import METHODS
+
+pytest.importorskip("numba")
+
+
+def _scrambled(kind, seed):
+    """A grid with nodes and elements in random order, one collapsed element and unused nodes."""
+    rng = np.random.default_rng(seed)
+    points, elements = grids.rectangle(13, 9, (1.0, 1.0)) if kind is QUAD else grids.box(6, 5, 4)
+    elements = rng.permutation(len(points))[elements][rng.permutation(len(elements))]
+    elements[3, 1] = elements[3, 0]
+    return elements, len(points) + 2
+
+
+def _build(method, elements, kind, n_points, threshold, monkeypatch):
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", threshold)
+    matrix = METHODS[method](elements, kind, n_points)
+    matrix.sort_indices()
+    return matrix
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_compiled_matrices_equal_the_numpy_ones(method, kind, seed, monkeypatch):
+    elements, n_points = _scrambled(kind, seed)
+    numpy_built = _build(method, elements, kind, n_points, 10**18, monkeypatch)
+    compiled = _build(method, elements, kind, n_points, 0, monkeypatch)
+    for name in ("indptr", "indices", "data"):
+        np.testing.assert_array_equal(getattr(compiled, name), getattr(numpy_built, name))
