@@ -6,6 +6,7 @@ import pytest
 from meshsmooth_cli import driver, grids
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothers import METHODS
+from meshsmooth_cli.topology import boundary_nodes
 
 pytest.importorskip("numba")
 
@@ -35,3 +36,15 @@ def test_compiled_matrices_equal_the_numpy_ones(method, kind, seed, monkeypatch)
     compiled = _build(method, elements, kind, n_points, 0, monkeypatch)
     for name in ("indptr", "indices", "data"):
         np.testing.assert_array_equal(getattr(compiled, name), getattr(numpy_built, name))
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_compiled_boundary_equals_the_numpy_one(kind, seed, monkeypatch):
+    elements, n_points = _scrambled(kind, seed)
+    elements = np.concatenate([elements, elements[:2]])  # facets of three or four elements
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 10**18)
+    expected = boundary_nodes(elements, kind, n_points)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    np.testing.assert_array_equal(boundary_nodes(elements, kind, n_points), expected)
+    assert expected.any() and not expected.all()

@@ -298,3 +298,51 @@ def coupling_matrix(elements: np.ndarray, n_points: int, pairs: np.ndarray, weig
     matrix = sp.csr_matrix((values, columns, indptr), shape=(n_points, n_points))
     matrix.has_sorted_indices = True
     return matrix
+
+
+@numba.njit(cache=True, nogil=True)
+def unshared_facet_nodes(elements, local, n_points):  # pragma: no cover - compiled
+    """Mask of the nodes on facets (``local``: the facets' corners, one row each) not shared by
+    exactly two elements. Facets are bucketed by their smallest node (a counting sort) and compared
+    within their bucket: linear time, no sort of keys."""
+    n_elements = elements.shape[0]
+    n_facets, width = local.shape
+    keys = np.empty((n_elements * n_facets, width), dtype=elements.dtype)
+    for e in range(n_elements):
+        for f in range(n_facets):
+            r = e * n_facets + f
+            for i in range(width):  # insertion sort of the facet's nodes
+                v = elements[e, local[f, i]]
+                j = i - 1
+                while j >= 0 and keys[r, j] > v:
+                    keys[r, j + 1] = keys[r, j]
+                    j -= 1
+                keys[r, j + 1] = v
+    ptr = np.zeros(n_points + 1, dtype=np.int64)
+    for r in range(len(keys)):
+        ptr[keys[r, 0] + 1] += 1
+    for p in range(n_points):
+        ptr[p + 1] += ptr[p]
+    fill = ptr[:-1].copy()
+    members = np.empty(len(keys), dtype=np.int64)
+    for r in range(len(keys)):
+        members[fill[keys[r, 0]]] = r
+        fill[keys[r, 0]] += 1
+    mask = np.zeros(n_points, dtype=np.bool_)
+    for p in range(n_points):
+        for a in range(ptr[p], ptr[p + 1]):
+            ra = members[a]
+            count = 0
+            for b in range(ptr[p], ptr[p + 1]):
+                rb = members[b]
+                same = True
+                for i in range(1, width):
+                    if keys[ra, i] != keys[rb, i]:
+                        same = False
+                        break
+                if same:
+                    count += 1
+            if count != 2:
+                for i in range(width):
+                    mask[keys[ra, i]] = True
+    return mask

@@ -100,10 +100,18 @@ def boundary_facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
 
 
 def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
-    """Boolean mask of the nodes on facets not shared by exactly two elements."""
+    """Boolean mask of the nodes on facets not shared by exactly two elements (on large meshes
+    with numba counted by a compiled bucket pass instead of a sort)."""
+    from .driver import compiled_wanted  # the driver imports this module
+
+    if compiled_wanted(n_points):
+        from .kernels import unshared_facet_nodes
+
+        local = kind.edges if kind.dim == 2 else kind.faces
+        return unshared_facet_nodes(np.ascontiguousarray(elements), local, n_points)
     all_facets = facets(elements, kind)
-    rows, counts = _facet_uses(all_facets, n_points)
     mask = np.zeros(n_points, dtype=bool)
+    rows, counts = _facet_uses(all_facets, n_points)
     mask[all_facets[rows[counts != 2]].ravel()] = True
     return mask
 
