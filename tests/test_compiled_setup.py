@@ -6,7 +6,7 @@ import pytest
 from meshsmooth_cli import driver, grids
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothers import METHODS
-from meshsmooth_cli.topology import boundary_nodes
+from meshsmooth_cli.topology import boundary_nodes, laplacian_edges, unique_edges
 
 pytest.importorskip("numba")
 
@@ -48,3 +48,14 @@ def test_compiled_boundary_equals_the_numpy_one(kind, seed, monkeypatch):
     monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
     np.testing.assert_array_equal(boundary_nodes(elements, kind, n_points), expected)
     assert expected.any() and not expected.all()
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_compiled_edges_equal_the_numpy_ones(kind, monkeypatch):
+    elements, n_points = _scrambled(kind, 0)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 10**18)
+    expected = unique_edges(elements, kind)
+    assert np.array_equal(laplacian_edges(METHODS["laplace"](elements, kind, n_points)), expected)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    assert np.array_equal(unique_edges(elements, kind), expected)
+    assert np.array_equal(laplacian_edges(METHODS["laplace"](elements, kind, n_points)), expected)

@@ -15,7 +15,7 @@ from .cells import QUAD, ElementKind
 from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
 from .guard import Guard, element_classes
 from .smoothers import METHODS
-from .topology import boundary_nodes, mean_edge_length, unique_edges
+from .topology import boundary_nodes, laplacian_edges, mean_edge_length, unique_edges
 from .untangle import untangle
 
 DEFAULT_METHOD = "auto"
@@ -76,7 +76,9 @@ def setup(
     ``guard`` its colour classes share no element, as the move guard needs."""
     free, n_fixed = free_nodes(elements, kind, constrained)
     matrix = METHODS[method](elements, kind, len(points))
-    scale = mean_edge_length(points, unique_edges(elements, kind))
+    # the Laplacian holds the edges: no second pass over the elements for them
+    edges = laplacian_edges(matrix) if method == "laplace" else unique_edges(elements, kind)
+    scale = mean_edge_length(points, edges)
     free_idx = np.flatnonzero(free)
     colours = tuple(element_classes(elements, len(points), free_idx)) if guard else None
     return Setup(free, n_fixed, scale, prepare(matrix, free_idx, points, colours=colours))

@@ -61,12 +61,28 @@ def _facet_groups(rows: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarr
 
 
 def unique_edges(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
-    """The distinct edges of the mesh as sorted node pairs ``(a < b)``, shape (n_edges, 2), ordered
-    by ``(a, b)``."""
+    """The distinct edges of the mesh as node pairs ``(a < b)``, shape (n_edges, 2), ordered by
+    ``(a, b)``; a collapsed edge joins no two nodes and is left out. On large meshes with numba
+    they are read off the compiled Laplacian (no key sort)."""
+    from .driver import compiled_wanted  # both import this module
+    from .smoothers import laplace
+
     n = max(int(elements.max(initial=-1)) + 1, 1)
+    if compiled_wanted(n):
+        return laplacian_edges(laplace.system_matrix(elements, kind, n))
     low, high = _sorted_columns(elements[:, kind.edges].reshape(-1, 2))
-    keys = sorted_unique(low * np.int64(n) + high)
+    joins = low != high  # a collapsed edge joins no two nodes
+    keys = sorted_unique(low[joins] * np.int64(n) + high[joins])
     return np.stack([keys // n, keys % n], axis=1)
+
+
+def laplacian_edges(laplacian: sp.csr_matrix) -> np.ndarray:
+    """The edges ``(a < b)`` of a graph Laplacian (its off-diagonal entries), ordered by (a, b)."""
+    if not laplacian.has_sorted_indices:
+        laplacian = laplacian.sorted_indices()
+    rows = np.repeat(np.arange(laplacian.shape[0]), np.diff(laplacian.indptr))
+    upper = laplacian.indices > rows
+    return np.stack([rows[upper], laplacian.indices[upper].astype(rows.dtype)], axis=1)
 
 
 def sorted_unique(values: np.ndarray) -> np.ndarray:
