@@ -59,3 +59,13 @@ def test_compiled_edges_equal_the_numpy_ones(kind, monkeypatch):
     monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
     assert np.array_equal(unique_edges(elements, kind), expected)
     assert np.array_equal(laplacian_edges(METHODS["laplace"](elements, kind, n_points)), expected)
+
+
+def test_sweep_order_keeps_a_local_file_order_and_reorders_a_scrambled_one():
+    points, quads = grids.rectangle(40, 30, (1.0, 1.0))
+    matrix = METHODS["parallelogram"](quads, QUAD, len(points))
+    assert np.array_equal(driver.sweep_order(matrix), np.arange(len(points)))
+    scramble = np.random.default_rng(0).permutation(len(points))
+    order = driver.sweep_order(matrix[scramble][:, scramble].tocsr())
+    assert not np.array_equal(order, np.arange(len(points)))
+    assert np.array_equal(np.sort(order), np.arange(len(points)))

@@ -38,6 +38,10 @@ Limit = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 # Free nodes from which the compiled sweep pays for numba's import (about 0.3 s when cached).
 COMPILED_MIN_FREE = 20_000
+# the file's node order is kept for the sweep when its coupled nodes lie at most this many times as
+# far apart (mean index distance, over this many sampled matrix entries) as in RCM order
+LOCAL_ENOUGH = 1.5
+LOCALITY_SAMPLE = 1 << 16
 # 3D systems from which the exact solve without PARDISO runs as compiled PCG instead of SuperLU
 ITERATIVE_MIN_FREE = 20_000
 ITERATIVE_TOLERANCE = 1e-13  # relative residual; the solution then agrees with PARDISO's to 1e-11
@@ -131,20 +135,36 @@ def compiled_wanted(n_nodes: int) -> bool:
     return n_nodes >= COMPILED_MIN_FREE and compiled_available()
 
 
+def sweep_order(matrix: sp.csr_matrix) -> np.ndarray:
+    """The node order of the compiled sweep: the file's own when it is about as local as reverse
+    Cuthill-McKee's (mean index distance of coupled nodes at most ``LOCAL_ENOUGH`` times RCM's),
+    else RCM's. Reading the matrix rows in file order costs a third to a fifth of reading them in
+    RCM order, and on grids the sweep then runs at the same speed."""
+    rcm = reverse_cuthill_mckee(matrix, symmetric_mode=True)
+    if matrix.nnz == 0:
+        return rcm
+    entries = np.linspace(0, matrix.nnz - 1, min(matrix.nnz, LOCALITY_SAMPLE)).astype(np.int64)
+    rows = np.searchsorted(matrix.indptr, entries, side="right") - 1
+    cols = matrix.indices[entries]
+    position = np.empty(len(rcm), dtype=np.int64)
+    position[rcm] = np.arange(len(rcm))
+    file_distance = np.abs(rows - cols).mean()
+    rcm_distance = np.abs(position[rows] - position[cols]).mean()
+    return np.arange(len(rcm)) if file_distance <= LOCAL_ENOUGH * rcm_distance else rcm
+
+
 def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
     from .kernels import renumbered_rows
 
     n = matrix.shape[0]
-    rcm = reverse_cuthill_mckee(matrix, symmetric_mode=True)
+    base = sweep_order(matrix)
     is_free = np.zeros(n, dtype=bool)
     is_free[free] = True
-    order = np.concatenate([rcm[is_free[rcm]], rcm[~is_free[rcm]]]).astype(np.int64)
+    order = np.concatenate([base[is_free[base]], base[~is_free[base]]]).astype(np.int64)
     new_index = np.empty(n, dtype=np.int32)
     new_index[order] = np.arange(n, dtype=np.int32)
     rows = order[: len(free)]
-    indptr, columns, values, small_integers = renumbered_rows(
-        matrix.indptr, matrix.indices, matrix.data, rows, new_index)
-    coef = values.astype(np.int8) if small_integers else values
+    indptr, columns, coef = renumbered_rows(matrix.indptr, matrix.indices, matrix.data, rows, new_index)
     scale = 1.0 / matrix.diagonal()[rows]
     return CompiledRows(order, indptr, columns, coef, scale)
 

@@ -71,29 +71,45 @@ SWEEPS = {2: sweep2, 3: sweep3}
 
 
 @numba.njit(cache=True, nogil=True)
-def renumbered_rows(indptr, indices, data, rows, new_index):  # pragma: no cover - compiled
-    """The rows ``rows`` of the CSR matrix (indptr, indices, data) without their diagonal, negated,
-    with columns renumbered by ``new_index``: (indptr, int32 columns, values, whether every value
-    is an integer in [-127, 127], so int8 holds them exactly)."""
+def off_diagonal_rows(indptr, indices, data, rows):  # pragma: no cover - compiled
+    """For the rows ``rows`` of the CSR matrix (indptr, indices, data) without their diagonal: the
+    new indptr and whether every value is an integer in [-127, 127] (so int8 holds it exactly)."""
     out_ptr = np.zeros(len(rows) + 1, dtype=np.int64)
-    size = 0
-    for i in range(len(rows)):
-        size += indptr[rows[i] + 1] - indptr[rows[i]]
-    columns = np.empty(size, dtype=np.int32)
-    values = np.empty(size, dtype=np.float64)
     small = True
+    for i in range(len(rows)):
+        size = 0
+        for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
+            if indices[m] != rows[i]:
+                v = data[m]
+                small = small and abs(v) <= 127 and v == np.floor(v)
+                size += 1
+        out_ptr[i + 1] = out_ptr[i] + size
+    return out_ptr, small
+
+
+@numba.njit(cache=True, nogil=True)
+def fill_renumbered_rows(indptr, indices, data, rows, new_index, columns,
+                         coef):  # pragma: no cover - compiled
+    """Write those rows, negated, with columns renumbered by ``new_index``, into ``columns`` and
+    ``coef`` (sized by ``off_diagonal_rows``; ``coef`` int8 or float64)."""
     k = 0
     for i in range(len(rows)):
         for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
-            j = new_index[indices[m]]
-            if j != i:
-                v = -data[m]
-                columns[k] = j
-                values[k] = v
-                small = small and abs(v) <= 127 and v == np.floor(v)
+            if indices[m] != rows[i]:
+                columns[k] = new_index[indices[m]]
+                coef[k] = -data[m]
                 k += 1
-        out_ptr[i + 1] = k
-    return out_ptr, columns[:k].copy(), values[:k].copy(), small
+
+
+def renumbered_rows(indptr, indices, data, rows, new_index):
+    """The rows ``rows`` of the CSR matrix without their diagonal, negated, columns renumbered by
+    ``new_index``: (indptr, int32 columns, coefficients: int8 when every one is a small integer, else
+    float64). Sized first, then written once: no scratch arrays to copy, no float64 pass to cast."""
+    out_ptr, small = off_diagonal_rows(indptr, indices, data, rows)
+    columns = np.empty(out_ptr[-1], dtype=np.int32)
+    coef = np.empty(out_ptr[-1], dtype=np.int8 if small else np.float64)
+    fill_renumbered_rows(indptr, indices, data, rows, new_index, columns, coef)
+    return out_ptr, columns, coef
 
 
 # --- the quality formulas, compiled ----------------------------------------------------------------
