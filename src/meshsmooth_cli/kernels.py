@@ -304,13 +304,18 @@ def assemble(elements, n_points, stencil_ptr, stencil_local, stencil_weight,
 
 def coupling_matrix(elements: np.ndarray, n_points: int, pairs: np.ndarray, weights: np.ndarray,
                     laplacian: bool) -> sp.csr_matrix:
-    """The matrix of ``assemble`` for local ``pairs`` (corner, coupled corner) with ``weights``."""
-    order = np.argsort(pairs[:, 0], kind="stable")
-    stencil_ptr = np.zeros(elements.shape[1] + 1, dtype=np.int64)
-    np.cumsum(np.bincount(pairs[:, 0], minlength=elements.shape[1]), out=stencil_ptr[1:])
+    """The matrix of ``assemble`` for local ``pairs`` (corner, coupled corner) with ``weights``;
+    repeated pairs are summed first (a hex corner's 12 face entries are 7 distinct ones)."""
+    per = elements.shape[1]
+    keys, where = np.unique(pairs[:, 0] * per + pairs[:, 1], return_inverse=True)
+    summed = np.bincount(where.ravel(), weights=weights.astype(np.float64), minlength=len(keys))
+    keep = summed != 0
+    keys, summed = keys[keep], summed[keep]
+    stencil_ptr = np.zeros(per + 1, dtype=np.int64)
+    np.cumsum(np.bincount(keys // per, minlength=per), out=stencil_ptr[1:])
     indptr, columns, values = assemble(
-        np.ascontiguousarray(elements), n_points, stencil_ptr, pairs[order, 1].astype(np.int64),
-        weights[order].astype(np.float64), laplacian)
+        np.ascontiguousarray(elements), n_points, stencil_ptr, (keys % per).astype(np.int64),
+        summed, laplacian)
     matrix = sp.csr_matrix((values, columns, indptr), shape=(n_points, n_points))
     matrix.has_sorted_indices = True
     return matrix
