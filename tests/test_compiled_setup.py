@@ -6,7 +6,7 @@ import pytest
 from meshsmooth_cli import driver, grids
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothers import METHODS
-from meshsmooth_cli.topology import boundary_nodes, laplacian_edges, unique_edges
+from meshsmooth_cli.topology import boundary_nodes, laplacian_edges, mean_edge_length, unique_edges
 
 pytest.importorskip("numba")
 
@@ -69,3 +69,13 @@ def test_sweep_order_keeps_a_local_file_order_and_reorders_a_scrambled_one():
     order = driver.sweep_order(matrix[scramble][:, scramble].tocsr())
     assert not np.array_equal(order, np.arange(len(points)))
     assert np.array_equal(np.sort(order), np.arange(len(points)))
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_compiled_length_scale_is_the_mean_of_the_distinct_edges(kind):
+    from meshsmooth_cli import kernels
+
+    elements, _ = _scrambled(kind, 1)
+    points = np.random.default_rng(2).normal(size=(elements.max() + 1, 3))
+    expected = mean_edge_length(points, unique_edges(elements, kind))
+    assert kernels.mean_edge_length(points, elements, kind.edges) == pytest.approx(expected, rel=1e-13)

@@ -367,3 +367,39 @@ def unshared_facet_nodes(elements, local, n_points):  # pragma: no cover - compi
                 for i in range(width):
                     mask[keys[ra, i]] = True
     return mask
+
+
+@numba.njit(cache=True, nogil=True)
+def edge_length_sum(elements, points, stencil_ptr, stencil_local):  # pragma: no cover - compiled
+    """(sum of the lengths, number) of the distinct edges ``p < q`` the stencil couples (no edge
+    list: each node visits its own neighbours above it once)."""
+    n_points = len(points)
+    ptr, owner, corner = node_corners(elements, n_points)
+    mark = np.full(n_points, -1, dtype=np.int64)
+    total = 0.0
+    count = 0
+    for p in range(n_points):
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            k = corner[c]
+            for s in range(stencil_ptr[k], stencil_ptr[k + 1]):
+                q = elements[e, stencil_local[s]]
+                if q > p and mark[q] != p:
+                    mark[q] = p
+                    length = 0.0
+                    for d in range(points.shape[1]):
+                        length += (points[q, d] - points[p, d]) ** 2
+                    total += np.sqrt(length)
+                    count += 1
+    return total, count
+
+
+def mean_edge_length(points: np.ndarray, elements: np.ndarray, edges: np.ndarray) -> float:
+    """Mean length of the distinct element edges (``edges``: the local pairs of one element)."""
+    pairs = np.concatenate([edges, edges[:, ::-1]])
+    order = np.argsort(pairs[:, 0], kind="stable")
+    stencil_ptr = np.zeros(elements.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(pairs[:, 0], minlength=elements.shape[1]), out=stencil_ptr[1:])
+    total, count = edge_length_sum(np.ascontiguousarray(elements), np.ascontiguousarray(points),
+                                   stencil_ptr, pairs[order, 1].astype(np.int64))
+    return total / count if count else 0.0

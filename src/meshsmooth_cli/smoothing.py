@@ -9,10 +9,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import auto, quality
 from .cells import QUAD, ElementKind
-from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
+from .driver import Operator, Progress, SmoothResult, compiled_wanted, prepare, run_sweeps, solve_exact
 from .guard import Guard, element_classes
 from .smoothers import METHODS
 from .topology import boundary_nodes, laplacian_edges, mean_edge_length, unique_edges
@@ -76,12 +77,22 @@ def setup(
     ``guard`` its colour classes share no element, as the move guard needs."""
     free, n_fixed = free_nodes(elements, kind, constrained)
     matrix = METHODS[method](elements, kind, len(points))
-    # the Laplacian holds the edges: no second pass over the elements for them
-    edges = laplacian_edges(matrix) if method == "laplace" else unique_edges(elements, kind)
-    scale = mean_edge_length(points, edges)
+    scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None)
     free_idx = np.flatnonzero(free)
     colours = tuple(element_classes(elements, len(points), free_idx)) if guard else None
     return Setup(free, n_fixed, scale, prepare(matrix, free_idx, points, colours=colours))
+
+
+def _length_scale(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
+                  laplacian: sp.csr_matrix | None) -> float:
+    """Mean length of the distinct edges: on large meshes with numba one compiled pass over the
+    elements (no edge list), else over the edges of ``laplacian`` (if given) or of the elements."""
+    if compiled_wanted(len(points)):
+        from .kernels import mean_edge_length as compiled_mean_edge_length
+
+        return compiled_mean_edge_length(points, elements, kind.edges)
+    edges = unique_edges(elements, kind) if laplacian is None else laplacian_edges(laplacian)
+    return mean_edge_length(points, edges)
 
 
 def smooth(
