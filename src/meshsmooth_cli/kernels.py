@@ -306,16 +306,9 @@ def coupling_matrix(elements: np.ndarray, n_points: int, pairs: np.ndarray, weig
                     laplacian: bool) -> sp.csr_matrix:
     """The matrix of ``assemble`` for local ``pairs`` (corner, coupled corner) with ``weights``;
     repeated pairs are summed first (a hex corner's 12 face entries are 7 distinct ones)."""
-    per = elements.shape[1]
-    keys, where = np.unique(pairs[:, 0] * per + pairs[:, 1], return_inverse=True)
-    summed = np.bincount(where.ravel(), weights=weights.astype(np.float64), minlength=len(keys))
-    keep = summed != 0
-    keys, summed = keys[keep], summed[keep]
-    stencil_ptr = np.zeros(per + 1, dtype=np.int64)
-    np.cumsum(np.bincount(keys // per, minlength=per), out=stencil_ptr[1:])
-    indptr, columns, values = assemble(
-        np.ascontiguousarray(elements), n_points, stencil_ptr, (keys % per).astype(np.int64),
-        summed, laplacian)
+    stencil_ptr, local, summed = _stencil(pairs, weights, elements.shape[1])
+    indptr, columns, values = assemble(np.ascontiguousarray(elements), n_points, stencil_ptr, local,
+                                       summed, laplacian)
     matrix = sp.csr_matrix((values, columns, indptr), shape=(n_points, n_points))
     matrix.has_sorted_indices = True
     return matrix
@@ -394,12 +387,21 @@ def edge_length_sum(elements, points, stencil_ptr, stencil_local):  # pragma: no
     return total, count
 
 
+def _stencil(pairs: np.ndarray, weights: np.ndarray, per: int) -> tuple[np.ndarray, ...]:
+    """Local couplings grouped by corner, repeated pairs summed, zero sums left out:
+    (pointer per corner, coupled corners, weights)."""
+    keys, where = np.unique(pairs[:, 0] * per + pairs[:, 1], return_inverse=True)
+    summed = np.bincount(where.ravel(), weights=weights.astype(np.float64), minlength=len(keys))
+    keys, summed = keys[summed != 0], summed[summed != 0]
+    stencil_ptr = np.zeros(per + 1, dtype=np.int64)
+    np.cumsum(np.bincount(keys // per, minlength=per), out=stencil_ptr[1:])
+    return stencil_ptr, (keys % per).astype(np.int64), summed
+
+
 def mean_edge_length(points: np.ndarray, elements: np.ndarray, edges: np.ndarray) -> float:
     """Mean length of the distinct element edges (``edges``: the local pairs of one element)."""
     pairs = np.concatenate([edges, edges[:, ::-1]])
-    order = np.argsort(pairs[:, 0], kind="stable")
-    stencil_ptr = np.zeros(elements.shape[1] + 1, dtype=np.int64)
-    np.cumsum(np.bincount(pairs[:, 0], minlength=elements.shape[1]), out=stencil_ptr[1:])
+    stencil_ptr, local, _ = _stencil(pairs, np.ones(len(pairs)), elements.shape[1])
     total, count = edge_length_sum(np.ascontiguousarray(elements), np.ascontiguousarray(points),
-                                   stencil_ptr, pairs[order, 1].astype(np.int64))
+                                   stencil_ptr, local)
     return total / count if count else 0.0
