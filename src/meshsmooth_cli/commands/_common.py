@@ -32,6 +32,12 @@ class Failure(Exception):
     """A problem the user can fix; printed as one line, exit code 2."""
 
 
+def bins_option(command):
+    """``--bins K``: the number of histogram bins of every metric, one option for every command."""
+    return click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
+                        help="Histogram bins of every metric in the report.")(command)
+
+
 def format_option(command: Callable) -> Callable:
     """``--format FMT``: the format of IN when its extension is wrong or missing (every command
     that reads a mesh takes it; pass the value on as ``load(..., file_format=...)``)."""

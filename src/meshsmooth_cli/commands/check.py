@@ -12,7 +12,7 @@ import click
 import numpy as np
 
 from .. import meshfile, report
-from ._common import dump_json, format_option, load, mesh_report, metrics, stderr
+from ._common import bins_option, dump_json, format_option, load, mesh_report, metrics, stderr
 
 EXIT_FAILED = 1
 
@@ -103,8 +103,7 @@ def _with_threshold_options(command):
 @click.option("--worst", type=click.IntRange(min=0), default=5, show_default=True,
               help="List at most K offending elements per failed threshold.")
 @click.option("--json", "as_json", is_flag=True, help="Print the verdict as JSON on stdout.")
-@click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
-              help="Histogram bins of the quality report in the JSON verdict.")
+@bins_option
 @click.option("-q", "--quiet", is_flag=True, help="Print nothing; the exit code tells.")
 @format_option
 def check_command(input_path, worst, as_json, bins, quiet, file_format, **limits) -> int:

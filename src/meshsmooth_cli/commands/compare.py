@@ -13,6 +13,7 @@ from ..smoothers import METHODS
 from ..smoothing import DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
+    bins_option,
     dump_json,
     element_counts,
     format_option,
@@ -41,8 +42,7 @@ DEFAULT_METHODS = tuple(dict.fromkeys(("laplace", "parallelogram", DEFAULT_METHO
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Draw the input and every result to this picture (.png, .svg or .pdf).")
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON on stdout.")
-@click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
-              help="Histogram bins of the JSON report.")
+@bins_option
 @click.option("-q", "--quiet", is_flag=True, help="No table, no progress, no warnings.")
 @format_option
 def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json, bins,

@@ -8,6 +8,7 @@ import click
 
 from .. import meshfile, plot, report
 from ._common import (
+    bins_option,
     check_writable,
     dump_json,
     format_option,
@@ -27,8 +28,7 @@ from ._common import (
 @click.command("quality")
 @click.argument("input_path", metavar="IN", type=click.Path(dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
-@click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
-              help="Histogram bins.")
+@bins_option
 @click.option("--fields", "fields_path", metavar="OUT", type=click.Path(dir_okay=False),
               default=None, help="Write the mesh with one cell array per metric to OUT.")
 @click.option("--worst", type=click.IntRange(min=0), default=0, show_default=True,

@@ -11,6 +11,7 @@ from ..driver import SingularSystemError
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
+    bins_option,
     check_writable,
     dump_json,
     element_counts,
@@ -44,8 +45,7 @@ from ._common import (
                    "nothing.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False), default=None,
               help="Write the JSON report to this file.")
-@click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
-              help="Histogram bins.")
+@bins_option
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the input file.")
 @click.option("--fields", is_flag=True,
               help="Also write one cell array per quality metric (after smoothing) into OUT.")
