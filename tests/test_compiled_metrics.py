@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth_cli import hex_metrics, hex_validity, quality
-from meshsmooth_cli.cells import HEXAHEDRON
+from meshsmooth_cli import hex_metrics, hex_validity, quad_metrics, quality
+from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 
 from .conftest import sample_elements, with_degenerate
 
@@ -46,3 +46,40 @@ def test_element_metrics_are_the_same_on_both_paths(monkeypatch):
     assert (compiled["invalid"] & ~compiled["inverted"]).any()
     for name, values in numpy_path.items():
         np.testing.assert_allclose(compiled[name], values, rtol=1e-13, atol=0, err_msg=name)
+
+
+def _quads() -> np.ndarray:
+    xyz = with_degenerate(sample_elements("plate_hole_quads.msh"), seed=3)
+    rng = np.random.default_rng(1)
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    twisted = square + rng.uniform(-0.7, 0.7, (2000, 4, 3))  # bow-ties, non-convex, warped
+    collapsed = twisted[:200].copy()
+    collapsed[:, 3] = collapsed[:, 2]
+    return np.concatenate([xyz, twisted, collapsed])
+
+
+def test_quad_formulas_equal_the_one_metric_functions():
+    xyz = _quads()
+    values = quad_metrics.all_metrics(xyz)
+    reference = {"Q": quality.parallelogram_measure(xyz, QUAD),
+                 "q": quality.parallelogram_ratio(xyz, QUAD)} | {
+        name: metric(xyz) for name, metric in quad_metrics.METRICS.items()}
+    for name in quad_metrics.VALUES:
+        np.testing.assert_array_equal(values[name], reference[name], err_msg=name)
+
+
+def test_compiled_quad_values_equal_the_numpy_formulas(monkeypatch):
+    xyz = _quads()
+    points, elements = xyz.reshape(-1, 3), np.arange(4 * len(xyz)).reshape(-1, 4)
+    compiled = kernels.quad_metrics_compiled(points, elements)
+    reference = quad_metrics.all_metrics(xyz)
+    for name in quad_metrics.VALUES:
+        np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0, err_msg=name)
+    monkeypatch.setattr(quality, "COMPILED_MIN_ELEMENTS", 0)
+    monkeypatch.setattr(quality, "COMPILED_MIN_LOADED", 0)
+    on_compiled = quality.element_metrics(points, elements, QUAD, None)
+    monkeypatch.setattr(quality, "compiled_available", lambda: False)
+    on_numpy = quality.element_metrics(points, elements, QUAD, None)
+    assert list(on_compiled) == list(on_numpy)
+    for name, values in on_numpy.items():
+        np.testing.assert_allclose(on_compiled[name], values, rtol=1e-13, atol=0, err_msg=name)

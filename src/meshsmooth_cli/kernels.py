@@ -18,7 +18,7 @@ import numba.extending
 import numpy as np
 import scipy.sparse as sp
 
-from . import formulas, hex_metrics, hex_validity
+from . import formulas, hex_metrics, hex_validity, quad_metrics
 
 
 @numba.njit(cache=True, nogil=True)
@@ -126,11 +126,13 @@ def _select_scalar(condition, if_true, if_false):  # pragma: no cover - compiled
     return lambda condition, if_true, if_false: if_true if condition else if_false
 
 
-for _formula in (*formulas.FORMULAS, *hex_metrics.FORMULAS, *hex_validity.FORMULAS):
+for _formula in (*formulas.FORMULAS, *hex_metrics.FORMULAS, *hex_validity.FORMULAS,
+                 *quad_metrics.FORMULAS):
     if _formula is not formulas.select:
         numba.extending.register_jitable(error_model="numpy")(_formula)
 
 _fill_hex = numba.njit(cache=True, nogil=True, error_model="numpy")(hex_metrics.fill)
+_fill_quad = numba.njit(cache=True, nogil=True, error_model="numpy")(quad_metrics.fill)
 
 
 def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
@@ -147,6 +149,22 @@ def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, 
     with ThreadPoolExecutor(len(bounds) - 1) as pool:
         list(pool.map(block, bounds[:-1], bounds[1:]))
     return dict(zip(hex_metrics.VALUES, out, strict=True))
+
+
+def quad_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
+    """``quad_metrics.all_metrics`` of ``points[elements]`` in one compiled pass, as
+    ``hex_metrics_compiled``."""
+    out = np.empty((len(quad_metrics.VALUES), len(elements)))
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    elements = np.ascontiguousarray(elements)
+    bounds = np.linspace(0, len(elements), _threads() + 1).astype(int)
+
+    def block(start: int, stop: int) -> None:
+        _fill_quad(points, elements[start:stop], out[:, start:stop], np.empty((4, 3)))
+
+    with ThreadPoolExecutor(len(bounds) - 1) as pool:
+        list(pool.map(block, bounds[:-1], bounds[1:]))
+    return dict(zip(quad_metrics.VALUES, out, strict=True))
 
 
 def _threads() -> int:

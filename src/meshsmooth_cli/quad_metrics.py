@@ -19,7 +19,9 @@ from __future__ import annotations
 import numpy as np
 
 from . import formulas
-from .formulas import DBL_MAX, DBL_MIN
+from .formulas import DBL_MAX, DBL_MIN, dot, edge, face_parallelogram, nodes_first, norm, select, sub
+from .formulas import clamp as vclamp
+from .formulas import cross as cross3
 
 # Verdict's thresholds: what counts as zero, what stands for "infinite" (DBL_MIN, DBL_MAX are in
 # formulas.py). As measured on VTK 9.7, its Verdict takes lengths up to LENGTH_MIN as zero, and
@@ -272,3 +274,162 @@ METRICS = {
     "aspect_ratio": aspect_ratio, "condition": condition, "min_angle": min_angle,
     "max_angle": max_angle, "warpage": warpage, "area": area,
 }
+
+
+# --- the same metrics in the shared form of formulas.py: numpy over all quads or numba per quad ---
+# Columns of all_metrics' output, in order.
+VALUES = ("Q", "q", "scaled_jacobian", "jacobian", "skew", "taper", "aspect_ratio", "condition",
+          "min_angle", "max_angle", "warpage", "area")
+
+
+def _neg(a):
+    return (-a[0], -a[1], -a[2])
+
+
+def _pick(condition, a, b):
+    """The 3-vector ``a`` where ``condition`` holds, else ``b``."""
+    return (select(condition, a[0], b[0]), select(condition, a[1], b[1]),
+            select(condition, a[2], b[2]))
+
+
+def _unit(a, length, ok):
+    """``a / length`` where ``ok``, else the zero vector (Verdict's ``normalize``)."""
+    safe = select(ok, length, 1.0)
+    return _pick(ok, (a[0] / safe, a[1] / safe, a[2] / safe), (0.0 * a[0], 0.0 * a[1], 0.0 * a[2]))
+
+
+def _principal(p):
+    """The principal axes ``x1 + x2 - x3 - x0`` and ``x2 + x3 - x0 - x1`` in Verdict's order."""
+    return ((p[1, 0] + p[2, 0] - p[3, 0] - p[0, 0], p[1, 1] + p[2, 1] - p[3, 1] - p[0, 1],
+             p[1, 2] + p[2, 2] - p[3, 2] - p[0, 2]),
+            (p[2, 0] + p[3, 0] - p[0, 0] - p[1, 0], p[2, 1] + p[3, 1] - p[0, 1] - p[1, 1],
+             p[2, 2] + p[3, 2] - p[0, 2] - p[1, 2]))
+
+
+def _triangle_scaled_jacobian(p):
+    a, b, c = edge(p, 0, 1), edge(p, 0, 2), edge(p, 1, 2)
+    la, lb, lc = norm(a), norm(b), norm(c)
+    largest = np.maximum(la * lb, np.maximum(lb * lc, la * lc))
+    twice_area = norm(cross3(sub(b, a), sub(c, a)))
+    degenerate = largest < DBL_MIN
+    return select(degenerate, 0.0, vclamp(twice_area * (2.0 / SQRT3) / select(degenerate, 1.0, largest)))
+
+
+def _triangle_condition(p):
+    a, b = edge(p, 0, 1), edge(p, 0, 2)
+    twice_area = norm(cross3(a, b))
+    degenerate = twice_area == 0.0
+    values = (dot(a, a) + dot(b, b) - dot(a, b)) / (select(degenerate, 1.0, twice_area) * SQRT3)
+    return select(degenerate, DBL_MAX, np.minimum(values, DBL_MAX))
+
+
+def _triangle_angle(p, smallest):
+    s0, s1, s2 = edge(p, 0, 1), edge(p, 1, 2), edge(p, 0, 2)
+    squares = (dot(s0, s0), dot(s1, s1), dot(s2, s2))
+    # Verdict scans sides 0, 1, 2 and switches only on a strict improvement
+    pick, best = 0 * squares[0], squares[0]
+    for k in range(1, 3):
+        better = select(smallest, squares[k] < best, squares[k] > best)
+        pick, best = select(better, k + 0 * pick, pick), select(better, squares[k], best)
+    # the angle opposite side 0 is between s2 and s1, opposite 1 between s0 and s2, 2: s0 and -s1
+    first = _pick(pick == 0, s2, s0)
+    second = _pick(pick == 0, s1, _pick(pick == 1, s2, _neg(s1)))
+    cosine = np.minimum(np.maximum(dot(first, second) / (norm(first) * norm(second)), -1.0), 1.0)
+    zero = (squares[0] == 0.0) | (squares[1] == 0.0) | (squares[2] == 0.0)
+    return select(zero, 0.0, vclamp(np.degrees(np.arccos(cosine))))
+
+
+def _all(p):
+    """Every value of ``VALUES`` for the quad(s) ``p``."""
+    e = (edge(p, 0, 1), edge(p, 1, 2), edge(p, 2, 3), edge(p, 3, 0))
+    lengths = (norm(e[0]), norm(e[1]), norm(e[2]), norm(e[3]))
+    normal = cross3(sub(e[0], e[2]), sub(e[1], e[3]))
+    normal_length = norm(normal)
+    unit = _unit(normal, normal_length, normal_length > NORMALIZE_MIN)
+    corner = (cross3(e[3], e[0]), cross3(e[0], e[1]), cross3(e[1], e[2]), cross3(e[2], e[3]))
+    areas = (dot(corner[0], unit), dot(corner[1], unit), dot(corner[2], unit), dot(corner[3], unit))
+    collapsed = (p[3, 0] == p[2, 0]) & (p[3, 1] == p[2, 1]) & (p[3, 2] == p[2, 2])
+    short = (lengths[0] < LENGTH_MIN) | (lengths[1] < LENGTH_MIN) | (lengths[2] < LENGTH_MIN) | \
+        (lengths[3] < LENGTH_MIN)
+    zero_edge = (lengths[0] <= LENGTH_MIN) | (lengths[1] <= LENGTH_MIN) | \
+        (lengths[2] <= LENGTH_MIN) | (lengths[3] <= LENGTH_MIN)
+    small_area = (areas[0] < DBL_MIN) | (areas[1] < DBL_MIN) | (areas[2] < DBL_MIN) | \
+        (areas[3] < DBL_MIN)
+    negative = (areas[0] < 0) | (areas[1] < 0) | (areas[2] < 0) | (areas[3] < 0)
+
+    smallest_area, ratio, worst = areas[0], np.inf, -np.inf
+    smallest_angle, largest_angle = np.inf, -np.inf
+    area_sum, length_sum, longest = 0.0, 0.0, -np.inf
+    for k in range(4):  # corner k: edges k - 1 and k; angle k: edges k and k + 1
+        before, after = (k + 3) % 4, (k + 1) % 4
+        smallest_area = np.minimum(smallest_area, areas[k])
+        ratio = np.fmin(ratio, areas[k] / select(short, 1.0, lengths[k] * lengths[before]))
+        tiny = areas[k] < DBL_MIN
+        worst = np.maximum(worst, (dot(e[k], e[k]) + dot(e[before], e[before]))
+                           / select(tiny, 1.0, areas[k]))
+        angle = np.degrees(np.arccos(-dot(e[k], e[after]) / (lengths[k] * lengths[after])))
+        smallest_angle, largest_angle = np.fmin(smallest_angle, angle), np.fmax(largest_angle, angle)
+        area_sum, length_sum = area_sum + areas[k], length_sum + lengths[k]
+        longest = np.maximum(longest, lengths[k])
+
+    jacobian_value = select(collapsed, vclamp(norm(cross3(edge(p, 0, 1), edge(p, 0, 2)))),
+                            vclamp(smallest_area))
+    scaled = select(collapsed, _triangle_scaled_jacobian(p), select(short, 0.0, vclamp(ratio)))
+    condition_value = select(collapsed, _triangle_condition(p),
+                             select(small_area | (worst >= DBL_MAX), DBL_MAX, worst / 2.0))
+    min_angle_value = select(collapsed, _triangle_angle(p, True),
+                             vclamp(select(zero_edge, 360.0, smallest_angle)))
+    largest_angle = select(negative, 360.0 - largest_angle, largest_angle)
+    max_angle_value = select(collapsed, _triangle_angle(p, False),
+                             vclamp(select(zero_edge, 0.0, largest_angle)))
+
+    axes = _principal(p)
+    axis_lengths = (norm(axes[0]), norm(axes[1]))
+    no_axis = (axis_lengths[0] < LENGTH_MIN) | (axis_lengths[1] < LENGTH_MIN)
+    u0 = _unit(axes[0], axis_lengths[0], axis_lengths[0] > 0)
+    u1 = _unit(axes[1], axis_lengths[1], axis_lengths[1] > 0)
+    skew_value = select(no_axis, 0.0, np.minimum(np.abs(dot(u0, u1)), DBL_MAX))
+    derivative = norm((p[0, 0] + p[2, 0] - p[1, 0] - p[3, 0], p[0, 1] + p[2, 1] - p[1, 1] - p[3, 1],
+                       p[0, 2] + p[2, 2] - p[1, 2] - p[3, 2]))
+    shortest = np.minimum(axis_lengths[0], axis_lengths[1])
+    thin = shortest < LENGTH_MIN
+    taper_value = select(thin, DBL_MAX, np.minimum(derivative / select(thin, 1.0, shortest), DBL_MAX))
+
+    corner_lengths = (norm(corner[0]), norm(corner[1]), norm(corner[2]), norm(corner[3]))
+    flat = (corner_lengths[0] < DBL_MIN) | (corner_lengths[1] < DBL_MIN) | \
+        (corner_lengths[2] < DBL_MIN) | (corner_lengths[3] < DBL_MIN)
+    n0 = _unit(corner[0], corner_lengths[0], corner_lengths[0] > 0)
+    n1 = _unit(corner[1], corner_lengths[1], corner_lengths[1] > 0)
+    n2 = _unit(corner[2], corner_lengths[2], corner_lengths[2] > 0)
+    n3 = _unit(corner[3], corner_lengths[3], corner_lengths[3] > 0)
+    cosine = np.fmin(dot(n0, n2), dot(n1, n3))
+    warpage_value = select(flat, WARPAGE_DEGENERATE, vclamp(cosine**3))
+
+    q_measure, q_ratio = face_parallelogram(p, 0, 1, 2, 3)
+    return (0.5 * q_measure, q_ratio, scaled, jacobian_value, skew_value, taper_value,
+            vclamp(longest * length_sum / area_sum), condition_value, min_angle_value,
+            max_angle_value, warpage_value, vclamp(0.25 * area_sum))
+
+
+def fill(points, elements, out, p):  # pragma: no cover - compiled by kernels.py
+    """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of quad ``e``;
+    ``p`` (4, 3) is a scratch array."""
+    for e in range(len(elements)):
+        for k in range(4):
+            for d in range(3):
+                p[k, d] = points[elements[e, k], d]
+        (out[0, e], out[1, e], out[2, e], out[3, e], out[4, e], out[5, e], out[6, e], out[7, e],
+         out[8, e], out[9, e], out[10, e], out[11, e]) = _all(p)
+
+
+FORMULAS = (_neg, _pick, _unit, _principal, _triangle_scaled_jacobian, _triangle_condition,
+            _triangle_angle, _all)
+
+
+def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:
+    """Every value of ``VALUES`` for ``(n, 4, 3)`` quads with numpy (the compiled path is
+    ``kernels.quad_metrics_compiled``)."""
+    with np.errstate(all="ignore"):
+        values = _all(nodes_first(xyz))
+    return {name: np.array(np.broadcast_to(v, len(xyz)), dtype=np.float64)
+            for name, v in zip(VALUES, values, strict=True)}

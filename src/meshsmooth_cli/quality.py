@@ -22,8 +22,8 @@ from .quad_metrics import DBL_MIN
 
 CHUNK = 8192  # quads per chunk of element_metrics: the temporaries stay in cache (1.4x faster than 65536)
 HEX_CHUNK = 8192  # hexes per numpy chunk: the formulas' rows of one chunk stay in the L2 cache
-# Hexes from which the compiled pass pays for numba's start-up (about 0.5 s: its import and first
-# call), and from which it runs once numba is loaded anyway (by the compiled sweep).
+# Elements (hexes or quads) from which the compiled pass pays for numba's start-up (about 0.5 s:
+# its import and first call), and from which it runs once numba is loaded anyway (by the sweep).
 COMPILED_MIN_ELEMENTS = 300_000
 COMPILED_MIN_LOADED = 2_000
 
@@ -172,28 +172,32 @@ def element_metrics(
     ``quad_corner_jacobians``); ``invalid``: the Jacobian determinant is <= 0 somewhere in the
     element, which the corners decide for a bilinear quad and ``hex_validity`` decides for a hex.
     Hexes run in one compiled pass when numba is installed and the mesh is large (``kernels``),
-    else in numpy chunks; quads in numpy chunks that stay in cache.
+    else in numpy chunks that stay in cache; quads the same way (``quad_metrics.all_metrics``).
     """
     if kind is HEXAHEDRON:
         return _hex_metrics(points, elements)
-    chunks = [
-        _quad_chunk(points[elements[s : s + CHUNK]], orientation)
-        for s in range(0, max(len(elements), 1), CHUNK)
-    ]
-    return {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
+    normal = orientation.normal if orientation else None
+    flags = np.concatenate([inverted(quad_corner_jacobians(points[elements[s : s + CHUNK]], normal))
+                            for s in range(0, max(len(elements), 1), CHUNK)])
+    if _use_compiled(len(elements)):
+        from .kernels import quad_metrics_compiled
+
+        values = quad_metrics_compiled(points, elements)
+    else:
+        chunks = [quad_metrics.all_metrics(points[elements[s : s + CHUNK]])
+                  for s in range(0, max(len(elements), 1), CHUNK)]
+        values = {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
+    return {"inverted": flags, "invalid": flags} | {name: values[name] for name in metric_names(QUAD)}
 
 
-def _quad_chunk(xyz: np.ndarray, orientation: Orientation | None) -> dict[str, np.ndarray]:
-    flags = inverted(quad_corner_jacobians(xyz, orientation.normal if orientation else None))
-    functions = {"Q": lambda x: parallelogram_measure(x, QUAD),
-                 "q": lambda x: parallelogram_ratio(x, QUAD)} | quad_metrics.METRICS
-    return {"inverted": flags, "invalid": flags} | {
-        name: functions[name](xyz) for name in metric_names(QUAD)}
+def _use_compiled(n_elements: int) -> bool:
+    """The compiled pass where numba is installed and either loaded already or paid for."""
+    loaded = "numba" in sys.modules
+    return compiled_available() and n_elements >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS)
 
 
 def _hex_metrics(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
-    loaded = "numba" in sys.modules
-    if compiled_available() and len(elements) >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS):
+    if _use_compiled(len(elements)):
         from .kernels import hex_metrics_compiled as compiled
 
         values = compiled(points, elements)
