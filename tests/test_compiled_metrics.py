@@ -36,16 +36,22 @@ def test_compiled_hex_values_equal_the_numpy_formulas():
 def test_element_metrics_are_the_same_on_both_paths(monkeypatch):
     xyz = _hexes()
     points, elements = xyz.reshape(-1, 3), np.arange(8 * len(xyz)).reshape(-1, 8)
-    monkeypatch.setattr(quality, "COMPILED_MIN_ELEMENTS", 0)
-    monkeypatch.setattr(quality, "COMPILED_MIN_LOADED", 0)
-    compiled = quality.element_metrics(points, elements, HEXAHEDRON, None)
-    monkeypatch.setattr(quality, "compiled_available", lambda: False)
-    numpy_path = quality.element_metrics(points, elements, HEXAHEDRON, None)
-    assert list(compiled) == list(numpy_path)
+    compiled = _assert_both_paths_agree(monkeypatch, points, elements, HEXAHEDRON)
     assert (compiled["invalid"] == hex_validity.invalid(xyz)).all()
     assert (compiled["invalid"] & ~compiled["inverted"]).any()
+
+
+def _assert_both_paths_agree(monkeypatch, points, elements, kind) -> dict[str, np.ndarray]:
+    """``element_metrics`` compiled and in numpy give the same; returns the compiled one."""
+    monkeypatch.setattr(quality, "COMPILED_MIN_ELEMENTS", 0)
+    monkeypatch.setattr(quality, "COMPILED_MIN_LOADED", 0)
+    compiled = quality.element_metrics(points, elements, kind, None)
+    monkeypatch.setattr(quality, "compiled_available", lambda: False)
+    numpy_path = quality.element_metrics(points, elements, kind, None)
+    assert list(compiled) == list(numpy_path)
     for name, values in numpy_path.items():
         np.testing.assert_allclose(compiled[name], values, rtol=1e-13, atol=0, err_msg=name)
+    return compiled
 
 
 def _quads() -> np.ndarray:
@@ -75,11 +81,4 @@ def test_compiled_quad_values_equal_the_numpy_formulas(monkeypatch):
     reference = quad_metrics.all_metrics(xyz)
     for name in quad_metrics.VALUES:
         np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0, err_msg=name)
-    monkeypatch.setattr(quality, "COMPILED_MIN_ELEMENTS", 0)
-    monkeypatch.setattr(quality, "COMPILED_MIN_LOADED", 0)
-    on_compiled = quality.element_metrics(points, elements, QUAD, None)
-    monkeypatch.setattr(quality, "compiled_available", lambda: False)
-    on_numpy = quality.element_metrics(points, elements, QUAD, None)
-    assert list(on_compiled) == list(on_numpy)
-    for name, values in on_numpy.items():
-        np.testing.assert_allclose(on_compiled[name], values, rtol=1e-13, atol=0, err_msg=name)
+    _assert_both_paths_agree(monkeypatch, points, elements, QUAD)

@@ -179,32 +179,27 @@ def element_metrics(
     normal = orientation.normal if orientation else None
     flags = np.concatenate([inverted(quad_corner_jacobians(points[elements[s : s + CHUNK]], normal))
                             for s in range(0, max(len(elements), 1), CHUNK)])
-    if _use_compiled(len(elements)):
-        from .kernels import quad_metrics_compiled
-
-        values = quad_metrics_compiled(points, elements)
-    else:
-        chunks = [quad_metrics.all_metrics(points[elements[s : s + CHUNK]])
-                  for s in range(0, max(len(elements), 1), CHUNK)]
-        values = {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
+    values = _all_values(points, elements, QUAD)
     return {"inverted": flags, "invalid": flags} | {name: values[name] for name in metric_names(QUAD)}
 
 
-def _use_compiled(n_elements: int) -> bool:
-    """The compiled pass where numba is installed and either loaded already or paid for."""
+def _all_values(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> dict[str, np.ndarray]:
+    """``all_metrics`` of ``kind``'s module: one compiled pass where numba is installed and either
+    loaded already or paid for by the mesh size, else numpy chunks."""
     loaded = "numba" in sys.modules
-    return compiled_available() and n_elements >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS)
+    if compiled_available() and len(elements) >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS):
+        from . import kernels
+
+        compiled = kernels.hex_metrics_compiled if kind is HEXAHEDRON else kernels.quad_metrics_compiled
+        return compiled(points, elements)
+    module, size = (hex_metrics, HEX_CHUNK) if kind is HEXAHEDRON else (quad_metrics, CHUNK)
+    chunks = [module.all_metrics(points[elements[s : s + size]])
+              for s in range(0, max(len(elements), 1), size)]
+    return {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
 
 
 def _hex_metrics(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
-    if _use_compiled(len(elements)):
-        from .kernels import hex_metrics_compiled as compiled
-
-        values = compiled(points, elements)
-    else:
-        chunks = [hex_metrics.all_metrics(points[elements[s : s + HEX_CHUNK]])
-                  for s in range(0, max(len(elements), 1), HEX_CHUNK)]
-        values = {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
+    values = _all_values(points, elements, HEXAHEDRON)
     validity = values.pop("validity")
     invalid = validity == hex_validity.INVALID
     undecided = np.flatnonzero(validity == hex_validity.UNDECIDED)
