@@ -115,10 +115,11 @@ def renumbered_rows(indptr, indices, data, rows, new_index):
 # --- the quality formulas, compiled ----------------------------------------------------------------
 # The formulas of formulas.py, hex_metrics.py and hex_validity.py are plain Python functions; numba
 # compiles a call to one from compiled code once it is registered. ``select`` gets a scalar body
-# (numba's np.where of scalars returns an array). The element loop lives in hex_metrics.py, so its
-# on-disk cache is keyed to the file that holds the formulas; numba does not see edits of
-# formulas.py or hex_validity.py alone: after one, delete __pycache__/hex_metrics.fill-*.nb*
-# (tests/test_compiled_metrics.py fails on a stale kernel). A fresh install has fresh files.
+# (numba's np.where of scalars returns an array). The element loops live in hex_metrics.py and
+# quad_metrics.py, so their on-disk caches are keyed to those files; numba does not see edits of
+# formulas.py or hex_validity.py alone: after one, delete __pycache__/hex_metrics.fill-*.nb* and
+# __pycache__/quad_metrics.fill-*.nb* (tests/test_compiled_metrics.py fails on a stale kernel).
+# A fresh install has fresh files.
 
 
 @numba.extending.overload(formulas.select)
