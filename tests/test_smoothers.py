@@ -63,8 +63,14 @@ def test_hex_stencil_is_faces_third_minus_edge_diagonals_twelfth(seed):
     assert (len(face_nb), len(edge_diag), len(corners)) == (6, 12, 8)
     expected = points[face_nb].sum(0) / 3 - points[edge_diag].sum(0) / 12
     np.testing.assert_allclose(result.points[centre], expected, atol=1e-12)
-    # the weights of the correct stencil sum to one; the paper's eq. (8) sums to 1.708
-    assert 6 / 3 - 12 / 12 == pytest.approx(1.0)
+    # the operator's own weights: 1/3 per face neighbour, -1/12 per edge diagonal, 0 per corner;
+    # they sum to one (the paper's eq. (8) weights sum to 1.708, so it is not even translation-invariant)
+    row = prepared.operator.matrix[centre].toarray().ravel()
+    weights = -row / row[centre]
+    np.testing.assert_allclose(weights[face_nb], 1 / 3, atol=1e-15)
+    np.testing.assert_allclose(weights[edge_diag], -1 / 12, atol=1e-15)
+    np.testing.assert_allclose(weights[corners], 0.0, atol=1e-15)
+    assert weights[np.arange(27) != centre].sum() == pytest.approx(1.0, abs=1e-14)
 
 
 def test_laplace_moves_to_neighbour_mean():

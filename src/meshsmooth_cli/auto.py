@@ -109,7 +109,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
     final = score(current, elements, kind, orientation)
-    details["auto"]["max-min"] = final.as_dict() | {"passes": ascent.passes}
+    details["auto"]["max-min"] = final.as_dict() | {"passes": ascent}
     improved = final.inverted <= start.inverted and final.min_sj >= start.min_sj and (
         final.inverted < start.inverted or final.min_sj > start.min_sj)
     if not improved:

@@ -63,5 +63,4 @@ HEXAHEDRON = ElementKind(
     ),
 )
 
-KINDS: dict[str, ElementKind] = {k.name: k for k in (QUAD, HEXAHEDRON)}
 

@@ -71,11 +71,6 @@ class Orientation:
     sense: str  # "counter-clockwise", "clockwise", "mixed" (planar quads) or "3d"
 
 
-def corners_of(points: np.ndarray, elements: np.ndarray) -> np.ndarray:
-    """The element node coordinates, shape (n_elements, n_nodes, 3)."""
-    return points[elements]
-
-
 def quad_orientation(xyz: np.ndarray) -> Orientation:
     """The normal of a planar quad mesh, pointing to the side most of its area faces.
 

@@ -18,7 +18,6 @@ from .quality import FLAGS, METRICS
 # Metrics with a bounded range get fixed histogram edges, so two reports compare bin by bin.
 FIXED_RANGES: dict[str, tuple[float, float]] = {
     m.name: m.histogram for m in METRICS.values() if m.histogram is not None}
-STATS_METRICS = ("Q", "q", "scaled_jacobian")  # the foundation's three, in every report
 BARS = " ▁▂▃▄▅▆▇█"
 
 

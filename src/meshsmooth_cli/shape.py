@@ -11,7 +11,6 @@ Gmsh's ``Relocate2D``/``Relocate3D`` and Mesquite's shape improvers do, on eleme
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,18 +23,10 @@ STEP = 0.2  # first trial step, in local edge lengths
 STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1% by less than this
 
 
-@dataclass(frozen=True)
-class AscentResult:
-    passes: int
-    start_min: float
-    end_min: float
-
-
 def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,
-                  passes: int = PASSES) -> AscentResult:
+                  passes: int = PASSES) -> int:
     """Move ``coords`` (in place) to raise the smallest element measure of ``guard``'s mesh;
-    ``h`` is a length per node (its mean edge length)."""
-    start = float(guard.measure.min())
+    ``h`` is a length per node (its mean edge length). Returns the number of passes run."""
     step = STEP * h.copy()
     done, last = 0, _low_end(guard.measure)
     neighbourhoods = [guard.around(nodes) for nodes in classes]
@@ -62,7 +53,7 @@ def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray
         if np.all(current - last < STALL):
             break
         last = current
-    return AscentResult(done, start, float(guard.measure.min()))
+    return done
 
 
 def _low_end(measure: np.ndarray) -> np.ndarray:
