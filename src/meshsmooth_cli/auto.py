@@ -24,7 +24,6 @@ from .cells import QUAD, ElementKind
 from .driver import run_sweeps
 from .guard import Guard
 from .shape import raise_minimum
-from .signed_jacobian import hex_report_measures
 from .untangle import ROUNDS, barrier, frame, minimise
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
@@ -50,16 +49,9 @@ class Score:
 
 def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
           orientation: quality.Orientation | None) -> Score:
-    """The report's ``inverted`` and ``scaled_jacobian`` (the functions ``element_metrics`` calls,
-    or for hexes the same values in one fast pass), without the report's other metrics."""
-    xyz = points[elements]
-    if kind is QUAD:
-        corners = quality.quad_corner_jacobians(xyz, orientation.normal if orientation else None)
-        sj = quality.quad_scaled_jacobian(xyz)
-    else:
-        sj, corners = hex_report_measures(xyz)
-    return Score(int(quality.inverted(corners).sum()), float(sj.min(initial=1.0)),
-                 float(sj.mean()) if len(sj) else 1.0)
+    """The report's ``inverted`` count and ``scaled_jacobian``, without the report's other metrics."""
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    return Score(int(flags.sum()), float(sj.min(initial=1.0)), float(sj.mean()) if len(sj) else 1.0)
 
 
 def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
@@ -82,8 +74,9 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     result = minimise(energy, local, ROUNDS)
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
+    scores = {"shape": score(shaped, elements, kind, orientation)}
     if start.inverted:
-        untangled = score(shaped, elements, kind, orientation)
+        untangled = scores["shape"]
         chain.append("untangle")
         details["untangled"] = start.inverted - untangled.inverted
         details["auto"]["untangle"] = untangled.as_dict() | {"rounds": result.rounds}
@@ -98,7 +91,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
                                      limit=guard.limit).points
         rejections[name] = guard.stats.as_dict()
         seconds[name], clock = _lap(clock)
-    scores = {name: score(p, elements, kind, orientation) for name, p in candidates.items()}
+    scores |= {name: score(candidates[name], elements, kind, orientation) for name in SWEEP_CANDIDATES}
     best = max(scores, key=lambda name: scores[name].key())
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections

@@ -125,7 +125,9 @@ def prepare(
                     and len(free) >= COMPILED_MIN_FREE)
     rows = _compiled_rows(matrix, free) if compiled and len(columns) in (2, 3) else None
     if colours is not None:  # drop what the diagonal test removed from ``free``
-        colours = tuple(c for c in (np.intersect1d(c, free) for c in colours) if len(c))
+        kept = np.zeros(matrix.shape[0], dtype=bool)
+        kept[free] = True
+        colours = tuple(c for c in (c[kept[c]] for c in colours) if len(c))
     return Operator(matrix, free, columns, rows, pattern, colours)
 
 

@@ -171,18 +171,50 @@ def element_metrics(
     """
     if kind is HEXAHEDRON:
         return _hex_metrics(points, elements)
-    normal = orientation.normal if orientation else None
-    flags = np.concatenate([inverted(quad_corner_jacobians(points[elements[s : s + CHUNK]], normal))
-                            for s in range(0, max(len(elements), 1), CHUNK)])
+    flags = _quad_inverted(points, elements, orientation)
     values = _all_values(points, elements, QUAD)
     return {"inverted": flags, "invalid": flags} | {name: values[name] for name in metric_names(QUAD)}
 
 
-def _all_values(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> dict[str, np.ndarray]:
-    """``all_metrics`` of ``kind``'s module: one compiled pass where numba is installed and either
-    loaded already or paid for by the mesh size, else numpy chunks."""
+def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
+                                 orientation: Orientation | None) -> tuple[np.ndarray, np.ndarray]:
+    """The report's ``inverted`` flags and ``scaled_jacobian`` values alone (what ``auto``
+    compares): the same values as ``element_metrics``'s, from the compiled pass where that runs,
+    else from the two metric functions (for hexes one fast pass, ``signed_jacobian``)."""
+    if _compiled(len(elements)):
+        values = _all_values(points, elements, kind)
+        flags = values["inverted"].astype(bool) if kind is HEXAHEDRON else None
+        sj = values["scaled_jacobian"].astype(np.float64)
+    elif kind is HEXAHEDRON:
+        from .signed_jacobian import hex_report_measures
+
+        sj, corners = hex_report_measures(points[elements])
+        flags = inverted(corners)
+    else:
+        sj = np.concatenate([quad_metrics.scaled_jacobian(points[elements[s : s + CHUNK]])
+                             for s in range(0, max(len(elements), 1), CHUNK)])
+    if kind is QUAD:
+        flags = _quad_inverted(points, elements, orientation)
+    return flags, sj
+
+
+def _quad_inverted(points: np.ndarray, elements: np.ndarray, orientation: Orientation | None) -> np.ndarray:
+    normal = orientation.normal if orientation else None
+    return np.concatenate([inverted(quad_corner_jacobians(points[elements[s : s + CHUNK]], normal))
+                           for s in range(0, max(len(elements), 1), CHUNK)])
+
+
+def _compiled(n_elements: int) -> bool:
+    """Whether the metrics run in the compiled pass: numba installed and either loaded already or
+    paid for by the mesh size."""
     loaded = "numba" in sys.modules
-    if compiled_available() and len(elements) >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS):
+    return compiled_available() and n_elements >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS)
+
+
+def _all_values(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> dict[str, np.ndarray]:
+    """``all_metrics`` of ``kind``'s module: one compiled pass where ``_compiled``, else numpy
+    chunks."""
+    if _compiled(len(elements)):
         from . import kernels
 
         compiled = kernels.hex_metrics_compiled if kind is HEXAHEDRON else kernels.quad_metrics_compiled
