@@ -93,3 +93,21 @@ def test_guard_takes_the_longest_allowed_halving(halvings):
         np.testing.assert_array_equal(allowed[i], expected)
     assert guard.stats.rejected + guard.stats.shortened > 0
     np.testing.assert_allclose(guard.measure, reference.measure_elements(coords, np.arange(len(quads))))
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON])
+def test_auto_scores_with_the_report_values(kind, compiled, monkeypatch):
+    """What ``auto`` compares is the report's ``inverted`` and ``scaled_jacobian``, on the numpy
+    route and on the compiled pass."""
+    monkeypatch.setattr(quality, "_compiled", lambda n: compiled)
+    if kind is QUAD:
+        points, elements = perturbed_grid(30, amount=0.6, seed=4)
+        orientation = quality.quad_orientation(points[elements])
+    else:
+        points, elements = perturbed_box(9, amount=0.45, seed=3)
+        orientation = None
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    report = quality.element_metrics(points, elements, kind, orientation)
+    assert flags.any() and np.array_equal(flags, report["inverted"])
+    np.testing.assert_allclose(sj, report["scaled_jacobian"], rtol=1e-13, atol=1e-15)
