@@ -193,9 +193,10 @@ def colour_sweep(op: Operator, coords: np.ndarray, limit: Limit | None = None) -
     largest = 0.0
     for nodes, w in op.classes:
         new = w @ coords
+        old = coords[nodes]  # a copy: ``limit`` moves ``coords`` itself
         if limit is not None:
             new = limit(coords, nodes, new)
-        move = np.sqrt(((new - coords[nodes]) ** 2).sum(axis=1)).max(initial=0.0)
+        move = np.sqrt(((new - old) ** 2).sum(axis=1)).max(initial=0.0)
         largest = max(largest, float(move))
         coords[nodes] = new
     return largest

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .cells import QUAD, ElementKind
+from .cells import HEXAHEDRON, QUAD, ElementKind
 from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
 
 # A rejected move is halved this many times before it is dropped.
@@ -150,6 +150,19 @@ class Guard:
         self.incidence_ptr, self.incidence_elements = inc.indptr, inc.indices
         self._plane_sign = _plane_sign(self.kind, self.normal, self.columns)
         self.measure = self.measure_elements(self.base[:, self.columns], np.arange(len(self.elements)))
+
+    @property
+    def plane_sign(self) -> float | None:
+        """For a planar quad mesh measured in two coordinates: the sign of the mesh normal along
+        their cross product; None otherwise."""
+        return self._plane_sign
+
+    @property
+    def compiled_measure(self) -> bool:
+        """Whether ``guard_kernels.py`` has this guard's measure: planar quads in two coordinates,
+        or hexes measured in all three (quads with a 3D or per-element normal stay in numpy)."""
+        return self._plane_sign is not None or (
+            self.kind is HEXAHEDRON and len(self.columns) == 3 == self.base.shape[1])
 
     def around(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The elements around ``nodes``: (owner, element) pairs, owner the position in ``nodes``

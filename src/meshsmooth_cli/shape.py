@@ -24,36 +24,57 @@ STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1%
 
 
 def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,
-                  passes: int = PASSES) -> int:
+                  passes: int = PASSES, order: np.ndarray | None = None) -> int:
     """Move ``coords`` (in place) to raise the smallest element measure of ``guard``'s mesh;
-    ``h`` is a length per node (its mean edge length). Returns the number of passes run."""
+    ``h`` is a length per node (its mean edge length). Returns the number of passes run. With
+    ``order`` (free nodes; ``guard.compiled_measure`` must hold) every pass runs compiled, node by
+    node in that order (``guard_kernels.py``), instead of class by class in numpy."""
     step = STEP * h.copy()
     done, last = 0, _low_end(guard.measure)
-    neighbourhoods = [guard.around(nodes) for nodes in classes]
+    if order is None:
+        neighbourhoods = [guard.around(nodes) for nodes in classes]
+
+        def one_pass(threshold: float) -> None:
+            _class_pass(guard, coords, classes, neighbourhoods, h, step, threshold)
+    else:
+        from .guard_kernels import ascent
+
+        coords_c = np.ascontiguousarray(coords, dtype=np.float64)
+
+        def one_pass(threshold: float) -> None:
+            ascent(guard, coords_c, order, h, step, threshold)
     while done < passes:
         done += 1
-        threshold = float(np.quantile(guard.measure, WORST_FRACTION))
-        for nodes, (owner, around) in zip(classes, neighbourhoods, strict=True):
-            local = group_min(guard.measure[around], owner, len(nodes))
-            active = nodes[local <= threshold]
-            if len(active) == 0:
-                continue
-            direction = _softmin_gradient(guard, coords, active, 1e-3 * h[active])
-            norm = np.linalg.norm(direction, axis=1)
-            ok = norm > 0
-            active, direction = active[ok], direction[ok] / norm[ok, None]
-            old = coords[active].copy()
-            proposed = old + step[active, None] * direction
-            new = guard.limit(coords, active, proposed)
-            moved = np.linalg.norm(new - old, axis=1) / step[active]
-            # grow steps that were taken whole, shrink the others (to what was taken, or a quarter)
-            step[active] = np.where(moved > 0.99, 1.5, np.where(moved > 0, moved, 0.25)) * step[active]
-            np.clip(step, 1e-4 * h, 0.5 * h, out=step)
+        one_pass(float(np.quantile(guard.measure, WORST_FRACTION)))
         current = _low_end(guard.measure)
         if np.all(current - last < STALL):
             break
         last = current
+    if order is not None and coords_c is not coords:
+        coords[:] = coords_c
     return done
+
+
+def _class_pass(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], neighbourhoods: list,
+                h: np.ndarray, step: np.ndarray, threshold: float) -> None:
+    """One ascent pass, class by class (numpy): each node whose local minimum is at most
+    ``threshold`` steps along its soft-minimum gradient, guarded; ``step`` adapts per node."""
+    for nodes, (owner, around) in zip(classes, neighbourhoods, strict=True):
+        local = group_min(guard.measure[around], owner, len(nodes))
+        active = nodes[local <= threshold]
+        if len(active) == 0:
+            continue
+        direction = _softmin_gradient(guard, coords, active, 1e-3 * h[active])
+        norm = np.linalg.norm(direction, axis=1)
+        ok = norm > 0
+        active, direction = active[ok], direction[ok] / norm[ok, None]
+        old = coords[active].copy()
+        proposed = old + step[active, None] * direction
+        new = guard.limit(coords, active, proposed)
+        moved = np.linalg.norm(new - old, axis=1) / step[active]
+        # grow steps that were taken whole, shrink the others (to what was taken, or a quarter)
+        step[active] = np.where(moved > 0.99, 1.5, np.where(moved > 0, moved, 0.25)) * step[active]
+        np.clip(step, 1e-4 * h, 0.5 * h, out=step)
 
 
 def _low_end(measure: np.ndarray) -> np.ndarray:

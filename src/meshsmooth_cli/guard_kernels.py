@@ -1,0 +1,324 @@
+"""The guarded sweep and the max-min ascent pass, compiled (numba, the optional ``fast`` extra).
+
+``guard.py`` and ``shape.py`` move one colour class at a time with element arrays; on large meshes
+that costs seconds (250k quads: 0.4 s a guarded sweep) in temporaries and per-class overhead. Here
+the same moves run node by node in a given ``order`` of free nodes: a node's proposal, its trial
+steps 1, 1/2, ..., 1/2^halvings and the measures of its elements are scalars in registers. Nodes
+of one colour class share no element, so a class moved at once equals its nodes moved one after
+another: with ``order`` the concatenated classes, the guarded sweep gives the numpy path's
+coordinates, stored measures and counts (``tests/test_guard_kernels.py``). Any other order (e.g. the
+file's, better for memory locality) is still Gauss-Seidel under the same guard, on a different
+path.
+
+The element measure is ``Guard``'s with the same arithmetic in the same order (bit for bit): the
+in-plane signed quad scaled Jacobian (``signed_jacobian._quad_measure`` with two coordinates) and
+Verdict's hex scaled Jacobian (``signed_jacobian.hex_parts``, 0 where degenerate).
+``Guard.compiled_measure`` says whether a guard is one of these; others stay in numpy.
+
+The ascent's soft minimum shifts its exponentials by the node's own smallest measure instead of the
+class's (``shape._softmin_gradient``): the same gradient mathematically, and numba's ``exp`` and
+``log`` (the C library's) differ from numpy's by an ulp on some arguments anyway, so the ascent
+agrees with the numpy path to rounding (1e-13 relative in the gradient here), not bit for bit.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .driver import Operator, SmoothResult, _with_columns
+from .guard import Guard
+from .quad_metrics import DBL_MIN
+from .shape import SOFTMIN_WIDTH
+from .signed_jacobian import _AXIS_NODES, _CORNERS
+
+_QUAD_ENDS, _QUAD_CORNERS = (np.ascontiguousarray(a, dtype=np.int64) for a in _CORNERS["quad"])
+_HEX_ENDS, _HEX_CORNERS = (np.ascontiguousarray(a, dtype=np.int64) for a in _CORNERS["hexahedron"])
+_AXIS_PLUS = np.array([plus for plus, _ in _AXIS_NODES], dtype=np.int64)
+_AXIS_MINUS = np.array([minus for _, minus in _AXIS_NODES], dtype=np.int64)
+QUAD_LENGTH_MIN = DBL_MIN**2  # the quad measure's degenerate squared length product
+PROPOSED, SHORTENED, REJECTED = range(3)  # the slots of the kernels' counts
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def quad_measure(x, nodes, sign):  # pragma: no cover - compiled
+    """``_quad_measure`` of one quad (its 4 nodes ``nodes``) at 2D ``x``; ``sign`` the plane's."""
+    best = np.inf
+    degenerate = False
+    for q in range(4):
+        c = nodes[_QUAD_CORNERS[2 * q]]
+        u = nodes[_QUAD_ENDS[2 * q]]
+        v = nodes[_QUAD_ENDS[2 * q + 1]]
+        a0 = x[u, 0] - x[c, 0]
+        a1 = x[u, 1] - x[c, 1]
+        b0 = x[v, 0] - x[c, 0]
+        b1 = x[v, 1] - x[c, 1]
+        area = sign * (a0 * b1 - a1 * b0)
+        lengths = (a0 * a0 + a1 * a1) * (b0 * b0 + b1 * b1)
+        if lengths < QUAD_LENGTH_MIN:
+            degenerate = True
+            continue
+        value = area / np.sqrt(lengths)
+        if value < best:
+            best = value
+    return 0.0 if degenerate else best
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def hex_measure(x, nodes, m):  # pragma: no cover - compiled
+    """``hex_parts(...)[0]`` of one hex at 3D ``x``; ``m`` a (9, 3, 3) scratch array for its 8 corner
+    matrices and the principal axes (edge, component)."""
+    for q in range(8):
+        for j in range(3):
+            u = nodes[_HEX_ENDS[3 * q + j]]
+            c = nodes[_HEX_CORNERS[3 * q + j]]
+            for k in range(3):
+                m[q, j, k] = x[u, k] - x[c, k]
+    for j in range(3):  # Verdict's summation order
+        for k in range(3):
+            axis = x[nodes[_AXIS_PLUS[j, 0]], k]
+            for t in range(1, 4):
+                axis += x[nodes[_AXIS_PLUS[j, t]], k]
+            for t in range(4):
+                axis -= x[nodes[_AXIS_MINUS[j, t]], k]
+            m[8, j, k] = axis
+    best = np.inf
+    degenerate = False
+    for q in range(9):
+        a0, a1, a2 = m[q, 0, 0], m[q, 0, 1], m[q, 0, 2]
+        b0, b1, b2 = m[q, 1, 0], m[q, 1, 1], m[q, 1, 2]
+        c0, c1, c2 = m[q, 2, 0], m[q, 2, 1], m[q, 2, 2]
+        det = a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0)
+        sa = a0 * a0 + a1 * a1 + a2 * a2
+        sb = b0 * b0 + b1 * b1 + b2 * b2
+        sc = c0 * c0 + c1 * c1 + c2 * c2
+        if sa <= DBL_MIN or sb <= DBL_MIN or sc <= DBL_MIN:
+            degenerate = True
+            continue
+        value = det / np.sqrt(sa * sb * sc)
+        if value < best:
+            best = value
+    return 0.0 if degenerate else best
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def element_measure(x, elements, e, is_hex, sign, m):  # pragma: no cover - compiled
+    if is_hex:
+        return hex_measure(x, elements[e], m)
+    return quad_measure(x, elements[e], sign)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def measure_all(x, elements, which, is_hex, sign):  # pragma: no cover - compiled
+    """The measures of elements ``which`` at ``x``."""
+    out = np.empty(len(which))
+    m = np.empty((9, 3, 3))
+    for k in range(len(which)):
+        out[k] = element_measure(x, elements, which[k], is_hex, sign, m)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_hex, sign, keep_min,
+                 halvings, counts, start, after, m):  # pragma: no cover - compiled
+    """``Guard.limit`` for node ``i`` alone: move it toward ``proposal`` by the longest of the
+    steps 1, 1/2, ..., 1/2^halvings that inverts no element around it (and with ``keep_min``
+    lowers none below their smallest measure before), updating ``measure`` and ``counts``.
+    ``start`` and ``after`` are scratch (d,) and (elements around a node,). Returns the squared
+    length of the move taken."""
+    d = x.shape[1]
+    moving = False
+    for k in range(d):
+        start[k] = x[i, k]
+        if proposal[k] - start[k] != 0:
+            moving = True
+    if not moving:
+        return 0.0
+    counts[PROPOSED] += 1
+    first, last = inc_ptr[i], inc_ptr[i + 1]
+    floor = np.inf
+    for s in range(first, last):
+        floor = min(floor, measure[inc_elements[s]])
+    fraction = 1.0
+    for trial in range(halvings + 1):
+        for k in range(d):  # the whole step is the proposal itself, as in the numpy path
+            x[i, k] = proposal[k] if trial == 0 else start[k] + fraction * (proposal[k] - start[k])
+        ok = True
+        for s in range(first, last):
+            e = inc_elements[s]
+            value = element_measure(x, elements, e, is_hex, sign, m)
+            if (measure[e] > 0 and value <= 0) or (keep_min and value < floor):
+                ok = False
+                break
+            after[s - first] = value
+        if ok:
+            for s in range(first, last):
+                measure[inc_elements[s]] = after[s - first]
+            if trial > 0:
+                counts[SHORTENED] += 1
+            moved = 0.0
+            for k in range(d):
+                moved += (x[i, k] - start[k]) ** 2
+            return moved
+        fraction *= 0.5
+    for k in range(d):
+        x[i, k] = start[k]
+    counts[REJECTED] += 1
+    return 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def guarded_sweep(indptr, indices, data, inv_diag, order, x, elements, inc_ptr, inc_elements, measure,
+                  is_hex, sign, keep_min, halvings, counts):  # pragma: no cover - compiled
+    """One guarded Gauss-Seidel sweep over the nodes ``order`` of ``x`` (in place): each proposes
+    ``(W x)_i``, ``W = I - D^-1 A`` (A in CSR, sorted rows; the coefficients of ``Operator.classes``,
+    summed in the same order), and ``guarded_move`` takes what passes. Returns the largest move."""
+    d = x.shape[1]
+    proposal = np.empty(d)
+    start = np.empty(d)
+    after = np.empty(_widest(inc_ptr))
+    m = np.empty((9, 3, 3))
+    largest = 0.0
+    for i in order:
+        for k in range(d):
+            proposal[k] = 0.0
+        for s in range(indptr[i], indptr[i + 1]):
+            j = indices[s]
+            c = 1.0 - inv_diag[i] * data[s] if j == i else -(inv_diag[i] * data[s])
+            if c != 0:  # W holds no zeros (and its diagonal only where 1 / a_ii * a_ii != 1)
+                for k in range(d):
+                    proposal[k] += c * x[j, k]
+        moved = guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_hex, sign,
+                             keep_min, halvings, counts, start, after, m)
+        largest = max(largest, moved)
+    return np.sqrt(largest)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def ascent_pass(order, x, h, step, threshold, elements, inc_ptr, inc_elements, measure, is_hex, sign,
+                keep_min, halvings, counts):  # pragma: no cover - compiled
+    """One pass of ``shape.raise_minimum`` over the nodes ``order``: each whose smallest measure
+    around is at most ``threshold`` steps ``step[i]`` along the central-difference gradient of the
+    soft minimum of its measures (displacement 1e-3 h[i]), guarded; ``step`` then grows by 1.5
+    after a whole step, else shrinks to what was taken (a quarter if nothing), within
+    [1e-4, 0.5] h."""
+    d = x.shape[1]
+    old = np.empty(d)
+    gradient = np.empty(d)
+    proposal = np.empty(d)
+    start = np.empty(d)
+    after = np.empty(_widest(inc_ptr))
+    m = np.empty((9, 3, 3))
+    for i in order:
+        first, last = inc_ptr[i], inc_ptr[i + 1]
+        local = np.inf
+        for s in range(first, last):
+            local = min(local, measure[inc_elements[s]])
+        if not local <= threshold:
+            continue
+        delta = 1e-3 * h[i]
+        for k in range(d):
+            old[k] = x[i, k]
+        for k in range(d):
+            soft_plus = 0.0
+            for side in range(2):
+                x[i, k] = old[k] + (delta if side == 0 else -delta)
+                total = 0.0
+                for s in range(first, last):
+                    value = element_measure(x, elements, inc_elements[s], is_hex, sign, m)
+                    total += np.exp(-(value - local) / SOFTMIN_WIDTH)
+                soft = -SOFTMIN_WIDTH * np.log(total)
+                if side == 0:
+                    soft_plus = soft
+                else:
+                    gradient[k] = (soft_plus - soft) / (2.0 * delta)
+            x[i, k] = old[k]
+        norm = 0.0
+        for k in range(d):
+            norm += gradient[k] * gradient[k]
+        norm = np.sqrt(norm)
+        if not norm > 0:
+            continue
+        for k in range(d):
+            proposal[k] = old[k] + step[i] * (gradient[k] / norm)
+        moved = np.sqrt(guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_hex,
+                                     sign, keep_min, halvings, counts, start, after, m)) / step[i]
+        factor = 1.5 if moved > 0.99 else (moved if moved > 0 else 0.25)
+        step[i] = min(max(factor * step[i], 1e-4 * h[i]), 0.5 * h[i])
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _widest(indptr):  # pragma: no cover - compiled
+    widest = 0
+    for i in range(len(indptr) - 1):
+        widest = max(widest, indptr[i + 1] - indptr[i])
+    return widest
+
+
+# --- the Python side ---------------------------------------------------------------------------------
+
+
+def _geometry(guard: Guard) -> tuple:
+    """The kernels' arguments describing ``guard``'s mesh and rules (its ``measure`` is updated in
+    place by the kernels)."""
+    if not guard.compiled_measure:
+        raise ValueError("this guard's measure has no compiled form (see Guard.compiled_measure)")
+    guard.measure = np.ascontiguousarray(guard.measure, dtype=np.float64)
+    is_hex = guard.plane_sign is None
+    return (np.ascontiguousarray(guard.elements), guard.incidence_ptr, guard.incidence_elements,
+            guard.measure, is_hex, 1.0 if is_hex else guard.plane_sign, guard.keep_min, guard.halvings)
+
+
+def _count(guard: Guard, counts: np.ndarray) -> None:
+    guard.stats.proposed += int(counts[PROPOSED])
+    guard.stats.shortened += int(counts[SHORTENED])
+    guard.stats.rejected += int(counts[REJECTED])
+
+
+def measure_elements(guard: Guard, coords: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """``guard.measure_elements(coords, which)``, compiled."""
+    elements, *_, is_hex, sign, _, _ = _geometry(guard)
+    return measure_all(np.ascontiguousarray(coords, dtype=np.float64), elements,
+                       np.ascontiguousarray(which, dtype=np.int64), is_hex, sign)
+
+
+def class_order(op: Operator) -> np.ndarray:
+    """The operator's colour classes one after another: the order in which the compiled sweep
+    reproduces the numpy path."""
+    return np.concatenate([nodes for nodes, _ in op.classes]) if len(op.free) else op.free
+
+
+def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int, order: np.ndarray,
+                   tolerance: float | None = None) -> SmoothResult:
+    """``driver.run_sweeps(op, points, max_sweeps, tolerance, limit=guard.limit)`` with the sweeps
+    in the compiled kernel, node by node in ``order`` (free nodes of ``op``). ``guard`` must be
+    built on ``op.columns``; its stats and measures are updated as the numpy path does."""
+    if not np.array_equal(guard.columns, op.columns):
+        raise ValueError("the guard must measure the operator's columns")
+    geometry = _geometry(guard)
+    matrix = op.matrix if op.matrix.has_sorted_indices else op.matrix.sorted_indices()
+    inv_diag = np.zeros(matrix.shape[0])
+    inv_diag[op.free] = 1.0 / matrix.diagonal()[op.free]
+    coords = np.ascontiguousarray(points[:, op.columns], dtype=np.float64)
+    order = np.ascontiguousarray(order, dtype=np.int64)
+    counts = np.zeros(3, dtype=np.int64)
+    move, done, converged = 0.0, 0, False
+    for done in range(1, max_sweeps + 1):
+        move = float(guarded_sweep(matrix.indptr, matrix.indices, matrix.data, inv_diag, order, coords,
+                                   *geometry, counts))
+        if tolerance is not None and move < tolerance:
+            converged = True
+            break
+    _count(guard, counts)
+    return SmoothResult(_with_columns(points, op.columns, coords), done, converged, move)
+
+
+def ascent(guard: Guard, coords: np.ndarray, order: np.ndarray, h: np.ndarray, step: np.ndarray,
+           threshold: float) -> None:
+    """One pass of the max-min ascent over the nodes ``order`` (``coords``, ``step`` and the guard's
+    measures and stats updated in place; ``coords`` float64 C-contiguous, all of the guard's
+    columns)."""
+    counts = np.zeros(3, dtype=np.int64)
+    ascent_pass(np.ascontiguousarray(order, dtype=np.int64), coords, h, step, threshold,
+                *_geometry(guard), counts)
+    _count(guard, counts)
