@@ -29,7 +29,7 @@ import numpy as np
 from .driver import Operator, SmoothResult, _with_columns
 from .guard import Guard
 from .quad_metrics import DBL_MIN
-from .shape import SOFTMIN_WIDTH
+from .shape import FLAT, SOFTMIN_WIDTH
 from .signed_jacobian import _AXIS_NODES, _CORNERS
 
 _QUAD_ENDS, _QUAD_CORNERS = (np.ascontiguousarray(a, dtype=np.int64) for a in _CORNERS["quad"])
@@ -231,10 +231,16 @@ def ascent_pass(order, x, h, step, threshold, elements, inc_ptr, inc_elements, m
                 if side == 0:
                     soft_plus = soft
                 else:
-                    gradient[k] = (soft_plus - soft) / (2.0 * delta)
+                    gradient[k] = soft_plus - soft
             x[i, k] = old[k]
+        flat = True
+        for k in range(d):
+            flat = flat and abs(gradient[k]) <= FLAT
+        if flat:  # rounding noise: the worst corners around do not depend on this node
+            continue
         norm = 0.0
         for k in range(d):
+            gradient[k] /= 2.0 * delta
             norm += gradient[k] * gradient[k]
         norm = np.sqrt(norm)
         if not norm > 0:

@@ -21,6 +21,10 @@ WORST_FRACTION = 0.05  # nodes whose local minimum is in this lowest fraction of
 SOFTMIN_WIDTH = 0.02  # temperature of the soft minimum (scaled Jacobian units)
 STEP = 0.2  # first trial step, in local edge lengths
 STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1% by less than this
+# Soft-minimum differences (scaled Jacobian units) at or below this are rounding, not a slope: when
+# the worst corners around a node do not depend on it, its central differences are noise (about
+# 1e-15), which normalised would send the node a whole step in a random direction.
+FLAT = 1e-12
 
 
 def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,
@@ -97,4 +101,6 @@ def _softmin_gradient(guard: Guard, coords: np.ndarray, nodes: np.ndarray,
     floor = float(guard.measure[around].min())  # a common shift keeps the exponentials in range
     weights = np.exp(-(values - floor) / SOFTMIN_WIDTH)  # (2 d, elements)
     soft = -SOFTMIN_WIDTH * np.log(np.stack([np.bincount(owner, w, len(nodes)) for w in weights]))
-    return ((soft[0::2] - soft[1::2]) / (2.0 * delta)).T
+    difference = soft[0::2] - soft[1::2]  # (d, nodes)
+    difference[:, np.abs(difference).max(axis=0) <= FLAT] = 0.0
+    return (difference / (2.0 * delta)).T
