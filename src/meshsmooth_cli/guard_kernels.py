@@ -16,9 +16,15 @@ Verdict's hex scaled Jacobian (``signed_jacobian.hex_parts``, 0 where degenerate
 ``Guard.compiled_measure`` says whether a guard is one of these; others stay in numpy.
 
 The ascent's soft minimum shifts its exponentials by the node's own smallest measure instead of the
-class's (``shape._softmin_gradient``): the same gradient mathematically, and numba's ``exp`` and
-``log`` (the C library's) differ from numpy's by an ulp on some arguments anyway, so the ascent
-agrees with the numpy path to rounding (1e-13 relative in the gradient here), not bit for bit.
+class's (``shape._softmin_gradient``): the same gradient mathematically. numba's ``exp`` and ``log``
+(the C library's) differ from numpy's by an ulp on some arguments, so the soft-minimum differences
+agree to about 1e-16, not bit for bit; slopes under ``shape.FLAT`` count as none in both paths, so
+directions agree to 1e-7 or better and, on the test meshes, coordinates to 1e-9 after 10 passes
+with identical guard counts.
+
+numba caches the kernels by this file: the module-level tables and ``DBL_MIN`` from other modules
+are compiled in as constants (a change there needs ``__pycache__/guard_kernels.*.nb*`` deleted);
+the ascent's tunable constants are passed as arguments.
 """
 
 from __future__ import annotations
@@ -195,11 +201,12 @@ def guarded_sweep(indptr, indices, data, inv_diag, order, x, elements, inc_ptr, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def ascent_pass(order, x, h, step, threshold, elements, inc_ptr, inc_elements, measure, is_hex, sign,
+def ascent_pass(order, x, h, step, threshold, width, flat, elements, inc_ptr, inc_elements, measure, is_hex, sign,
                 keep_min, halvings, counts):  # pragma: no cover - compiled
     """One pass of ``shape.raise_minimum`` over the nodes ``order``: each whose smallest measure
     around is at most ``threshold`` steps ``step[i]`` along the central-difference gradient of the
-    soft minimum of its measures (displacement 1e-3 h[i]), guarded; ``step`` then grows by 1.5
+    soft minimum (temperature ``width``) of its measures (displacement 1e-3 h[i]; differences
+    at most ``flat`` are no slope), guarded; ``step`` then grows by 1.5
     after a whole step, else shrinks to what was taken (a quarter if nothing), within
     [1e-4, 0.5] h."""
     d = x.shape[1]
@@ -226,17 +233,17 @@ def ascent_pass(order, x, h, step, threshold, elements, inc_ptr, inc_elements, m
                 total = 0.0
                 for s in range(first, last):
                     value = element_measure(x, elements, inc_elements[s], is_hex, sign, m)
-                    total += np.exp(-(value - local) / SOFTMIN_WIDTH)
-                soft = -SOFTMIN_WIDTH * np.log(total)
+                    total += np.exp(-(value - local) / width)
+                soft = -width * np.log(total)
                 if side == 0:
                     soft_plus = soft
                 else:
                     gradient[k] = soft_plus - soft
             x[i, k] = old[k]
-        flat = True
+        level = True
         for k in range(d):
-            flat = flat and abs(gradient[k]) <= FLAT
-        if flat:  # rounding noise: the worst corners around do not depend on this node
+            level = level and abs(gradient[k]) <= flat
+        if level:  # rounding noise: the worst corners around do not depend on this node
             continue
         norm = 0.0
         for k in range(d):
@@ -325,6 +332,6 @@ def ascent(guard: Guard, coords: np.ndarray, order: np.ndarray, h: np.ndarray, s
     measures and stats updated in place; ``coords`` float64 C-contiguous, all of the guard's
     columns)."""
     counts = np.zeros(3, dtype=np.int64)
-    ascent_pass(np.ascontiguousarray(order, dtype=np.int64), coords, h, step, threshold,
-                *_geometry(guard), counts)
+    ascent_pass(np.ascontiguousarray(order, dtype=np.int64), coords, h, step, threshold, SOFTMIN_WIDTH,
+                FLAT, *_geometry(guard), counts)
     _count(guard, counts)

@@ -21,10 +21,12 @@ WORST_FRACTION = 0.05  # nodes whose local minimum is in this lowest fraction of
 SOFTMIN_WIDTH = 0.02  # temperature of the soft minimum (scaled Jacobian units)
 STEP = 0.2  # first trial step, in local edge lengths
 STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1% by less than this
-# Soft-minimum differences (scaled Jacobian units) at or below this are rounding, not a slope: when
-# the worst corners around a node do not depend on it, its central differences are noise (about
-# 1e-15), which normalised would send the node a whole step in a random direction.
-FLAT = 1e-12
+# Central differences of the soft minimum (scaled Jacobian units, over 2e-3 edge lengths) at or
+# below this are no slope: under 5e-7 per edge length of motion, and about 1e-16 is rounding. When the
+# worst corners around a node do not depend on it, its differences are only rounding, which
+# normalised would send it a whole step in a random direction (and numpy's and numba's exp and log
+# round differently, so the two paths would part there).
+FLAT = 1e-9
 
 
 def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,

@@ -1,0 +1,168 @@
+"""The compiled guarded sweep and ascent pass (guard_kernels.py) against the numpy guard and ascent."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from meshsmooth_cli import meshfile, quality
+from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+from meshsmooth_cli.driver import prepare, run_sweeps
+from meshsmooth_cli.guard import Guard, element_classes
+from meshsmooth_cli.shape import raise_minimum
+from meshsmooth_cli.signed_jacobian import hex_parts, quad_plane_scaled_jacobian
+from meshsmooth_cli.smoothers import METHODS
+from meshsmooth_cli.smoothing import free_nodes
+
+from .conftest import perturbed_box, perturbed_grid
+
+pytest.importorskip("numba")
+from meshsmooth_cli import guard_kernels  # noqa: E402  (needs numba)
+
+TANGLED = Path(__file__).resolve().parent / "data" / "tangled"
+
+
+def _case(name: str):
+    """(points, elements, kind, free node indices) of a named test mesh."""
+    if name == "quad grid":
+        points, elements, kind = *perturbed_grid(14, 11, amount=0.45, seed=4), QUAD
+        constrained = np.zeros(len(points), bool)
+    elif name == "hex box":
+        points, elements, kind = *perturbed_box(6, amount=0.4, seed=2), HEXAHEDRON
+        constrained = np.zeros(len(points), bool)
+    else:
+        em = meshfile.load(TANGLED / name)
+        points, elements, kind, constrained = em.points, em.elements, em.kind, em.constrained
+    return points, elements, kind, np.flatnonzero(free_nodes(elements, kind, constrained)[0])
+
+
+def _guards(points, elements, kind, columns, **kw):
+    normal = quality.quad_orientation(points[elements]).normal if kind is QUAD else None
+    return [Guard(points, elements, kind, normal, columns, **kw) for _ in range(2)]
+
+
+def _mean_edge(points, elements, kind):
+    pairs = elements[:, kind.edges].reshape(-1, 2)
+    return float(np.linalg.norm(points[pairs[:, 1]] - points[pairs[:, 0]], axis=1).mean())
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_compiled_quad_measure_is_the_numpy_one_bit_for_bit(sign):
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-1, 1, (600, 2))
+    quads = np.array([rng.choice(600, 4, replace=False) for _ in range(2000)])
+    quads[:50, 2] = quads[:50, 1]  # zero-length edges: measure 0
+    xy[quads[50:60, 1]] = xy[quads[50:60, 0]] + 1e-17  # nearly collapsed corners
+    expected = quad_plane_scaled_jacobian(xy[quads], sign)
+    got = guard_kernels.measure_all(xy, quads, np.arange(len(quads)), False, sign)
+    np.testing.assert_array_equal(got, expected)
+    assert (got[:50] == 0).all() and (got > 0).any() and (got < 0).any()
+
+
+def test_compiled_hex_measure_is_the_numpy_one_bit_for_bit():
+    rng = np.random.default_rng(2)
+    points, hexes = perturbed_box(9, amount=0.45, seed=3)  # valid, inverted and tangled hexes
+    wild = rng.uniform(0, 3, (800, 3))
+    random_hexes = np.array([rng.choice(800, 8, replace=False) for _ in range(700)]) + len(points)
+    xyz = np.concatenate([points, wild])
+    elements = np.concatenate([hexes, random_hexes])
+    elements[:20, 5] = elements[:20, 4]  # a collapsed edge: measure 0
+    expected = hex_parts(xyz[elements])[0]
+    got = guard_kernels.measure_all(xyz, elements, np.arange(len(elements)), True, 1.0)
+    np.testing.assert_array_equal(got, expected)
+    assert (got[:20] == 0).all() and (got > 0).any() and (got < 0).any()
+
+
+SWEEP_CASES = ["quad grid", "hex box", "gear_quads.msh", "tfi_patch_quads.msh", "plate_hole_hexes.msh"]
+
+
+@pytest.mark.parametrize("keep_min", [True, False])
+@pytest.mark.parametrize("method", ["laplace", "parallelogram"])
+@pytest.mark.parametrize("name", SWEEP_CASES)
+def test_guarded_sweeps_in_class_order_equal_the_numpy_path(name, method, keep_min):
+    points, elements, kind, free = _case(name)
+    colours = tuple(element_classes(elements, len(points), free))
+    op = prepare(METHODS[method](elements, kind, len(points)), free, points, colours=colours)
+    numpy_guard, compiled_guard = _guards(points, elements, kind, op.columns, keep_min=keep_min)
+    assert compiled_guard.compiled_measure
+    expected = run_sweeps(op, points, 3, limit=numpy_guard.limit)
+    got = guard_kernels.guarded_sweeps(compiled_guard, op, points, 3, guard_kernels.class_order(op))
+    np.testing.assert_allclose(got.points, expected.points, rtol=0, atol=1e-12)
+    assert compiled_guard.stats == numpy_guard.stats
+    if keep_min:  # the guard had work
+        assert numpy_guard.stats.shortened + numpy_guard.stats.rejected > 0
+    np.testing.assert_allclose(compiled_guard.measure, numpy_guard.measure, rtol=0, atol=1e-12)
+    assert got.max_move == pytest.approx(expected.max_move, abs=1e-12) and got.max_move > 0
+    assert got.sweeps == expected.sweeps == 3
+
+
+@pytest.mark.parametrize("name", ["quad grid", "hex box", "gear_quads.msh", "plate_hole_hexes.msh"])
+def test_ascent_passes_in_class_order_equal_the_numpy_path(name):
+    points, elements, kind, free = _case(name)
+    classes = element_classes(elements, len(points), free)
+    d = kind.dim
+    coords = np.ascontiguousarray(points[:, :d])
+    base = np.zeros((len(points), 3))
+    base[:, :d] = coords
+    normal = np.array([0.0, 0.0, 1.0]) if kind is QUAD else None
+    numpy_guard, compiled_guard = (Guard(base, elements, kind, normal, np.arange(d), halvings=6)
+                                   for _ in range(2))
+    h = np.full(len(points), _mean_edge(points, elements, kind))
+    expected, got = coords.copy(), coords.copy()
+    passes = raise_minimum(numpy_guard, expected, classes, h, passes=6)
+    assert raise_minimum(compiled_guard, got, classes, h, passes=6,
+                         order=np.concatenate(classes)) == passes
+    assert compiled_guard.stats == numpy_guard.stats and numpy_guard.stats.proposed > 0
+    # equal to rounding: the soft minimum's exp and log round differently in numba and numpy,
+    # and a weak slope turns that into a larger difference in direction
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-7 * h[0])
+    np.testing.assert_allclose(compiled_guard.measure, numpy_guard.measure, rtol=0, atol=1e-7)
+    assert compiled_guard.measure.min() > guard_kernels.measure_all(
+        coords, elements, np.arange(len(elements)), kind is HEXAHEDRON, 1.0).min()
+
+
+def test_compiled_measure_only_for_planar_quads_and_full_hexes():
+    points, quads = perturbed_grid(5, 4)
+    tilted = points @ np.array([[1, 0, 0], [0, 0.6, 0.8], [0, -0.8, 0.6]])
+    normal = quality.quad_orientation(tilted[quads]).normal
+    assert not Guard(tilted, quads, QUAD, normal, np.arange(3)).compiled_measure
+    assert not Guard(tilted, quads, QUAD, None, np.arange(3)).compiled_measure  # curved surface
+    assert Guard(points, quads, QUAD, np.array([0, 0, -1.0]), np.arange(2)).plane_sign == -1.0
+    box, hexes = perturbed_box(3)
+    assert not Guard(box, hexes, HEXAHEDRON, None, np.arange(2)).compiled_measure
+    op = prepare(METHODS["laplace"](quads, QUAD, len(tilted)), np.arange(len(tilted)), tilted)
+    with pytest.raises(ValueError, match="compiled"):
+        guard_kernels.guarded_sweeps(Guard(tilted, quads, QUAD, normal, op.columns), op, tilted, 1,
+                                     op.free)
+
+
+@settings(max_examples=30, deadline=None)
+@given(kind_name=st.sampled_from(["quad", "hex"]), amount=st.floats(0.05, 0.25),
+       seed=st.integers(0, 2**16), method=st.sampled_from(["laplace", "parallelogram"]),
+       keep_min=st.booleans(), sweeps=st.integers(1, 5))
+def test_compiled_guarded_sweeps_in_file_order_keep_a_valid_mesh_valid(
+        kind_name, amount, seed, method, keep_min, sweeps):
+    if kind_name == "quad":
+        points, elements, kind = *perturbed_grid(7, 6, amount=amount, seed=seed), QUAD
+    else:
+        points, elements, kind = *perturbed_box(4, amount=amount, seed=seed), HEXAHEDRON
+    free = np.flatnonzero(free_nodes(elements, kind, np.zeros(len(points), bool))[0])
+    op = prepare(METHODS[method](elements, kind, len(points)), free, points, compiled=False)
+    guard, _ = _guards(points, elements, kind, op.columns, keep_min=keep_min)
+    before = guard.measure.copy()
+    assert before.min() > 0
+    result = guard_kernels.guarded_sweeps(guard, op, points, sweeps, free)
+    fixed = np.setdiff1d(np.arange(len(points)), free)
+    assert np.array_equal(result.points[fixed], points[fixed])
+    if kind is QUAD:
+        assert np.array_equal(result.points[:, 2], points[:, 2])
+    fresh = guard.measure_elements(result.points[:, op.columns], np.arange(len(elements)))
+    np.testing.assert_array_equal(guard.measure, fresh)  # the stored measures stay current
+    assert fresh.min() > 0
+    if keep_min:
+        assert fresh.min() >= before.min()
+    assert guard.stats.proposed > 0 and not np.array_equal(result.points, points)
