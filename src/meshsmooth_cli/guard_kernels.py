@@ -32,7 +32,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .driver import Operator, SmoothResult, _with_columns
+from .driver import Operator, Progress, SmoothResult, _with_columns
 from .guard import Guard
 from .quad_metrics import DBL_MIN
 from .shape import FLAT, SOFTMIN_WIDTH
@@ -201,8 +201,8 @@ def guarded_sweep(indptr, indices, data, inv_diag, order, x, elements, inc_ptr, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def ascent_pass(order, x, h, step, threshold, width, flat, elements, inc_ptr, inc_elements, measure, is_hex, sign,
-                keep_min, halvings, counts):  # pragma: no cover - compiled
+def ascent_pass(order, x, h, step, threshold, width, flat, elements, inc_ptr, inc_elements, measure,
+                is_hex, sign, keep_min, halvings, counts):  # pragma: no cover - compiled
     """One pass of ``shape.raise_minimum`` over the nodes ``order``: each whose smallest measure
     around is at most ``threshold`` steps ``step[i]`` along the central-difference gradient of the
     soft minimum (temperature ``width``) of its measures (displacement 1e-3 h[i]; differences
@@ -302,8 +302,8 @@ def class_order(op: Operator) -> np.ndarray:
 
 
 def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int, order: np.ndarray,
-                   tolerance: float | None = None) -> SmoothResult:
-    """``driver.run_sweeps(op, points, max_sweeps, tolerance, limit=guard.limit)`` with the sweeps
+                   tolerance: float | None = None, progress: Progress | None = None) -> SmoothResult:
+    """``driver.run_sweeps(op, points, max_sweeps, tolerance, progress, guard.limit)`` with the sweeps
     in the compiled kernel, node by node in ``order`` (free nodes of ``op``). ``guard`` must be
     built on ``op.columns``; its stats and measures are updated as the numpy path does."""
     if not np.array_equal(guard.columns, op.columns):
@@ -319,6 +319,8 @@ def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: i
     for done in range(1, max_sweeps + 1):
         move = float(guarded_sweep(matrix.indptr, matrix.indices, matrix.data, inv_diag, order, coords,
                                    *geometry, counts))
+        if progress is not None:
+            progress(done, move)
         if tolerance is not None and move < tolerance:
             converged = True
             break
