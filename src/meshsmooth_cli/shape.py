@@ -21,39 +21,66 @@ WORST_FRACTION = 0.05  # nodes whose local minimum is in this lowest fraction of
 SOFTMIN_WIDTH = 0.02  # temperature of the soft minimum (scaled Jacobian units)
 STEP = 0.2  # first trial step, in local edge lengths
 STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1% by less than this
+# Central differences of the soft minimum (scaled Jacobian units, over 2e-3 edge lengths) at or
+# below this are no slope: under 5e-7 per edge length of motion, and about 1e-16 is rounding. When the
+# worst corners around a node do not depend on it, its differences are only rounding, which
+# normalised would send it a whole step in a random direction (and numpy's and numba's exp and log
+# round differently, so the two paths would part there).
+FLAT = 1e-9
 
 
 def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,
-                  passes: int = PASSES) -> int:
+                  passes: int = PASSES, order: np.ndarray | None = None) -> int:
     """Move ``coords`` (in place) to raise the smallest element measure of ``guard``'s mesh;
-    ``h`` is a length per node (its mean edge length). Returns the number of passes run."""
+    ``h`` is a length per node (its mean edge length). Returns the number of passes run. With
+    ``order`` (free nodes; ``guard.compiled_measure`` must hold) every pass runs compiled, node by
+    node in that order (``guard_kernels.py``), instead of class by class in numpy."""
     step = STEP * h.copy()
     done, last = 0, _low_end(guard.measure)
-    neighbourhoods = [guard.around(nodes) for nodes in classes]
+    if order is None:
+        neighbourhoods = [guard.around(nodes) for nodes in classes]
+
+        def one_pass(threshold: float) -> None:
+            _class_pass(guard, coords, classes, neighbourhoods, h, step, threshold)
+    else:
+        from .guard_kernels import ascent
+
+        coords_c = np.ascontiguousarray(coords, dtype=np.float64)
+
+        def one_pass(threshold: float) -> None:
+            ascent(guard, coords_c, order, h, step, threshold)
     while done < passes:
         done += 1
-        threshold = float(np.quantile(guard.measure, WORST_FRACTION))
-        for nodes, (owner, around) in zip(classes, neighbourhoods, strict=True):
-            local = group_min(guard.measure[around], owner, len(nodes))
-            active = nodes[local <= threshold]
-            if len(active) == 0:
-                continue
-            direction = _softmin_gradient(guard, coords, active, 1e-3 * h[active])
-            norm = np.linalg.norm(direction, axis=1)
-            ok = norm > 0
-            active, direction = active[ok], direction[ok] / norm[ok, None]
-            old = coords[active].copy()
-            proposed = old + step[active, None] * direction
-            new = guard.limit(coords, active, proposed)
-            moved = np.linalg.norm(new - old, axis=1) / step[active]
-            # grow steps that were taken whole, shrink the others (to what was taken, or a quarter)
-            step[active] = np.where(moved > 0.99, 1.5, np.where(moved > 0, moved, 0.25)) * step[active]
-            np.clip(step, 1e-4 * h, 0.5 * h, out=step)
+        one_pass(float(np.quantile(guard.measure, WORST_FRACTION)))
         current = _low_end(guard.measure)
         if np.all(current - last < STALL):
             break
         last = current
+    if order is not None and coords_c is not coords:
+        coords[:] = coords_c
     return done
+
+
+def _class_pass(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], neighbourhoods: list,
+                h: np.ndarray, step: np.ndarray, threshold: float) -> None:
+    """One ascent pass, class by class (numpy): each node whose local minimum is at most
+    ``threshold`` steps along its soft-minimum gradient, guarded; ``step`` adapts per node."""
+    for nodes, (owner, around) in zip(classes, neighbourhoods, strict=True):
+        local = group_min(guard.measure[around], owner, len(nodes))
+        active = nodes[local <= threshold]
+        if len(active) == 0:
+            continue
+        direction = _softmin_gradient(guard, coords, active, 1e-3 * h[active])
+        norm = np.linalg.norm(direction, axis=1)
+        ok = norm > 0
+        active, direction = active[ok], direction[ok] / norm[ok, None]
+        old = coords[active].copy()
+        proposed = old + step[active, None] * direction
+        new = guard.limit(coords, active, proposed)
+        moved = np.linalg.norm(new - old, axis=1) / step[active]
+        # grow steps that were taken whole, shrink the others (to what was taken, or a quarter)
+        step[active] = np.where(moved > 0.99, 1.5, np.where(moved > 0, moved, 0.25)) * step[active]
+        np.clip(step, 1e-4 * h, 0.5 * h, out=step)
 
 
 def _low_end(measure: np.ndarray) -> np.ndarray:
@@ -76,4 +103,6 @@ def _softmin_gradient(guard: Guard, coords: np.ndarray, nodes: np.ndarray,
     floor = float(guard.measure[around].min())  # a common shift keeps the exponentials in range
     weights = np.exp(-(values - floor) / SOFTMIN_WIDTH)  # (2 d, elements)
     soft = -SOFTMIN_WIDTH * np.log(np.stack([np.bincount(owner, w, len(nodes)) for w in weights]))
-    return ((soft[0::2] - soft[1::2]) / (2.0 * delta)).T
+    difference = soft[0::2] - soft[1::2]  # (d, nodes)
+    difference[:, np.abs(difference).max(axis=0) <= FLAT] = 0.0
+    return (difference / (2.0 * delta)).T
