@@ -274,6 +274,12 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
             row["bytes/element"] = rss / n_el
         rows.append(row)
         print(format_row(row), flush=True)
+    if not opts.no_memory:  # the default method: the whole auto chain, as a user runs it
+        wall, rss = peak_rss_bytes(path, [])
+        rows.append({"mesh": f"{label} {kind}", "elements": n_el, "method": "auto",
+                     "smooth run": wall, "bytes/element": rss / n_el})
+        print(f"{label + ' ' + kind:<14} {n_el:>8} auto (default) | whole smooth run {wall:.2f} s, "
+              f"{rss / n_el:.0f} B/el", flush=True)
     return rows
 
 

@@ -99,3 +99,22 @@ def test_auto_never_worsens_an_untanglable_mesh():
     points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)  # a bow-tie
     result = smooth_mesh(points, np.array([[0, 1, 2, 3]]), QUAD, np.zeros(4, bool), "auto")
     assert np.array_equal(result.points, points) and result.details["chain"][-1] == "kept input"
+
+
+@pytest.mark.parametrize("name", ["gear_quads.msh", "plate_hole_hexes.msh"])
+def test_auto_gives_the_same_mesh_compiled_or_in_numpy(name, monkeypatch):
+    """Below ``UNCOLOURED_MIN_ELEMENTS`` the compiled moves go class after class: the mesh is the
+    numpy route's, whether numba happens to be loaded or not."""
+    from meshsmooth_cli import guard
+
+    em = meshfile.load(DATA / name)
+    results = {}
+    for compiled in (False, True):
+        monkeypatch.setattr(guard, "compiled_available", lambda c=compiled: c)
+        monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
+        result = smooth_mesh(em.points, em.elements, em.kind, em.constrained)
+        results[compiled] = result
+    numpy_route, compiled_route = results[False], results[True]
+    assert numpy_route.details["chain"] == compiled_route.details["chain"]
+    assert numpy_route.details["guard"] == compiled_route.details["guard"]
+    np.testing.assert_allclose(compiled_route.points, numpy_route.points, rtol=0, atol=1e-7)

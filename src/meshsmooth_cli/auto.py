@@ -14,15 +14,13 @@ The chain, each step measured:
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import quality
 from .cells import QUAD, ElementKind
-from .driver import run_sweeps
-from .guard import Guard
+from .guard import Guard, GuardedMoves
 from .shape import raise_minimum
 from .untangle import ROUNDS, barrier, frame, minimise
 
@@ -55,9 +53,9 @@ def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
 
 
 def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
-        operators: dict, sweeps: int, classes: Sequence[np.ndarray]) -> tuple[np.ndarray, dict]:
+        operators: dict, sweeps: int, moves: GuardedMoves) -> tuple[np.ndarray, dict]:
     """The auto chain on ``points``; ``operators`` maps the sweep candidates to prepared driver
-    operators coloured by ``classes`` (free nodes sharing no element, ``guard.element_classes``).
+    operators, ``moves`` says how the guarded moves run (compiled or class by class).
     Returns the new points and the report details."""
     orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
@@ -87,8 +85,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     for name in SWEEP_CANDIDATES:
         op = operators[name]
         guard = Guard(start_sweeps, elements, kind, normal, op.columns)
-        candidates[name] = run_sweeps(op, start_sweeps, min(sweeps, CANDIDATE_SWEEPS),
-                                     limit=guard.limit).points
+        candidates[name] = moves.sweeps(guard, op, start_sweeps, min(sweeps, CANDIDATE_SWEEPS)).points
         rejections[name] = guard.stats.as_dict()
         seconds[name], clock = _lap(clock)
     scores |= {name: score(candidates[name], elements, kind, orientation) for name in SWEEP_CANDIDATES}
@@ -97,7 +94,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     details["guard"] = rejections
     chain.append(best)
     current, ascent, guard = _ascend(candidates[best], elements, kind, normal, free_idx, where,
-                                    classes)
+                                    moves)
     chain.append("max-min")
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
@@ -114,7 +111,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     return current, details
 
 
-def _ascend(points, elements, kind, normal, free_idx, where, classes):
+def _ascend(points, elements, kind, normal, free_idx, where, moves):
     """The max-min ascent in the working frame (the mesh plane for quads, so nodes stay in it)."""
     local = where.local(points)
     d = local.shape[1]
@@ -127,7 +124,8 @@ def _ascend(points, elements, kind, normal, free_idx, where, classes):
     h = np.bincount(pairs.ravel(), np.repeat(length, 2), len(points)) / np.maximum(
         np.bincount(pairs.ravel(), minlength=len(points)), 1)
     coords = local.copy()
-    ascent = raise_minimum(guard, coords, classes, h)
+    order = moves.order(guard)
+    ascent = raise_minimum(guard, coords, moves.classes() if order is None else [], h, order=order)
     return where.place(points, coords, free_idx), ascent, guard
 
 

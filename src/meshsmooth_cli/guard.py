@@ -13,13 +13,15 @@ scaled Jacobian (already signed). An element is valid when its measure is positi
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
 
 from .cells import HEXAHEDRON, QUAD, ElementKind
+from .driver import Operator, Progress, SmoothResult, compiled_available, run_sweeps
 from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
 
 # A rejected move is halved this many times before it is dropped.
@@ -28,6 +30,13 @@ HALVINGS = 4
 FIRST_RETRY = 2
 # Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
 RECOLOUR = 2
+# Elements from which the guarded moves run compiled (numba installed), node by node: numba's import
+# (about 0.3 s) then costs less than the numpy moves save; with numba loaded already, any mesh.
+COMPILED_MIN_ELEMENTS = 3_000
+# Elements from which the compiled moves go in the file's node order and no colouring is made (it
+# costs 1.6 s on 250k quads, more than the whole compiled chain); below, they go class after class,
+# which gives the numpy path's mesh (to rounding) whether numba is loaded or not.
+UNCOLOURED_MIN_ELEMENTS = 20_000
 
 
 def incidence(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
@@ -295,6 +304,58 @@ class Guard:
             if largest < tolerance:
                 break
         return done, largest
+
+
+@dataclass
+class GuardedMoves:
+    """How the guarded moves of one run go: compiled node by node (``guard_kernels.py``) when numba
+    is installed and the mesh is large enough or numba is loaded, else one colour class at a time
+    in numpy. Classes (free nodes sharing no element) are made on first use."""
+
+    elements: np.ndarray
+    n_points: int
+    free: np.ndarray  # indices of the nodes that move
+    compiled: bool
+    _classes: list[np.ndarray] | None = None
+
+    @classmethod
+    def plan(cls, elements: np.ndarray, n_points: int, free: np.ndarray) -> GuardedMoves:
+        loaded = "numba" in sys.modules
+        wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS
+        return cls(elements, n_points, free, wanted and compiled_available())
+
+    def classes(self) -> list[np.ndarray]:
+        if self._classes is None:
+            self._classes = element_classes(self.elements, self.n_points, self.free)
+        return self._classes
+
+    def order(self, guard: Guard) -> np.ndarray | None:
+        """The compiled moves' node order for ``guard`` (None: the numpy route)."""
+        if not (self.compiled and guard.compiled_measure):
+            return None
+        if len(self.elements) >= UNCOLOURED_MIN_ELEMENTS or not len(self.free):
+            return self.free
+        return np.concatenate(self.classes())
+
+    def sweeps(self, guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int,
+               tolerance: float | None = None, progress: Progress | None = None) -> SmoothResult:
+        """``max_sweeps`` Gauss-Seidel sweeps of ``op`` under ``guard`` (built on ``op.columns``)."""
+        order = self.order(guard)
+        if order is not None:
+            from .guard_kernels import guarded_sweeps
+
+            moving = np.zeros(self.n_points, dtype=bool)
+            moving[op.free] = True
+            return guarded_sweeps(guard, op, points, max_sweeps, order[moving[order]], tolerance,
+                                  progress)
+        return run_sweeps(self.coloured(op), points, max_sweeps, tolerance, progress, guard.limit)
+
+    def coloured(self, op: Operator) -> Operator:
+        """``op`` sweeping these classes (the numpy guard's batches), without compiled rows."""
+        kept = np.zeros(self.n_points, dtype=bool)
+        kept[op.free] = True
+        colours = tuple(c for c in (c[kept[c]] for c in self.classes()) if len(c))
+        return replace(op, colours=colours, compiled=None)
 
 
 def _plane_sign(kind: ElementKind, normal: np.ndarray | None, columns: np.ndarray) -> float | None:

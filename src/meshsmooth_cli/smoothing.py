@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from . import auto, quality
 from .cells import QUAD, ElementKind
 from .driver import Operator, Progress, SmoothResult, compiled_wanted, prepare, run_sweeps, solve_exact
-from .guard import Guard, element_classes
+from .guard import Guard, GuardedMoves
 from .smoothers import METHODS
 from .topology import boundary_nodes, laplacian_edges, mean_edge_length, unique_edges
 from .untangle import untangle
@@ -52,6 +52,7 @@ class Setup:
     n_fixed: int  # nodes of the elements that stay (boundary or shared with other cell types)
     length_scale: float  # mean edge length of the input mesh
     operator: Operator
+    moves: GuardedMoves  # how guarded moves run on this mesh
 
 
 def free_nodes(
@@ -71,16 +72,16 @@ def setup(
     kind: ElementKind,
     constrained: np.ndarray,
     method: str,
-    guard: bool = False,
+    sweep_rows: bool = True,
 ) -> Setup:
-    """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); with
-    ``guard`` its colour classes share no element, as the move guard needs."""
+    """Topology, free nodes and the prepared operator of ``method`` (a linear smoother);
+    ``sweep_rows`` False skips the compiled sweep's rows (``auto`` only runs guarded moves)."""
     free, n_fixed = free_nodes(elements, kind, constrained)
     matrix = METHODS[method](elements, kind, len(points))
     scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None)
     free_idx = np.flatnonzero(free)
-    colours = tuple(element_classes(elements, len(points), free_idx)) if guard else None
-    return Setup(free, n_fixed, scale, prepare(matrix, free_idx, points, colours=colours))
+    operator = prepare(matrix, free_idx, points, compiled=None if sweep_rows else False)
+    return Setup(free, n_fixed, scale, operator, GuardedMoves.plan(elements, len(points), free_idx))
 
 
 def _length_scale(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
@@ -116,7 +117,9 @@ def smooth(
             return result
         return approach(prepared, guard, points, result.points)
     absolute = None if tolerance is None else tolerance * prepared.length_scale
-    return run_sweeps(op, points, sweeps, absolute, progress, None if guard is None else guard.limit)
+    if guard is None:
+        return run_sweeps(op, points, sweeps, absolute, progress)
+    return prepared.moves.sweeps(guard, op, points, sweeps, absolute, progress)
 
 
 def approach(prepared: Setup, guard: Guard, points: np.ndarray, target: np.ndarray) -> SmoothResult:
@@ -124,7 +127,8 @@ def approach(prepared: Setup, guard: Guard, points: np.ndarray, target: np.ndarr
     op = prepared.operator
     coords = points[:, op.columns].copy()
     goal = target[:, op.columns]
-    passes, _ = guard.approach([nodes for nodes, _ in op.classes], coords, goal, APPROACH_PASSES,
+    classes = [nodes for nodes, _ in prepared.moves.coloured(op).classes]
+    passes, _ = guard.approach(classes, coords, goal, APPROACH_PASSES,
                                APPROACH_TOL * prepared.length_scale)
     out = points.copy()
     out[:, op.columns] = coords
@@ -152,19 +156,19 @@ def smooth_mesh(
     approaches the untangled mesh by guarded moves."""
     start = time.perf_counter()
     linear = method if method in METHODS else "laplace"
-    prepared = setup(points, elements, kind, constrained, linear, guard or method == "auto")
+    prepared = setup(points, elements, kind, constrained, linear, sweep_rows=method != "auto")
     setup_seconds = time.perf_counter() - start
     normal = _mesh_normal(points, elements, kind)
     checker = Guard(points, elements, kind, normal, prepared.operator.columns,
                     keep_min=keep_min) if guard and method != "auto" else None
     details: dict = {}
     if method == "auto":
-        colours = prepared.operator.colours  # one colouring for every candidate and the ascent
         operators = {name: prepared.operator if name == linear else
                      prepare(METHODS[name](elements, kind, len(points)),
-                             np.flatnonzero(prepared.free), points, colours=colours)
+                             np.flatnonzero(prepared.free), points, compiled=False)
                      for name in auto.SWEEP_CANDIDATES}
-        new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps, colours)
+        new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps,
+                                prepared.moves)
         result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
     elif method == "untangle":
         new, run = untangle(points, elements, kind, prepared.free, normal)
