@@ -22,7 +22,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cells import QUAD, ElementKind
-from .guard import incidence
 
 THETA = 1.0 / 128.0  # weight of the size term (the paper's choice)
 ROUNDS = 40  # continuation rounds at most
@@ -124,15 +123,16 @@ class Barrier:
 
 
 def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
-            free: np.ndarray) -> Barrier:
-    """The corner energy of ``elements``, sizes from ``points_local`` (the input): each element's
-    mean edge length, averaged once over the elements around its nodes to damp perturbations."""
+            free: np.ndarray, compiled: bool = False):
+    """The corner energy of ``elements``, sizes from ``points_local`` (``reference_sizes``). With
+    ``compiled`` (needs numba) a ``barrier_kernels.CompiledBarrier``: the same energy, computed
+    per corner from the element table, several times faster and without the sparse matrices."""
     n_points, d = len(points_local), kind.dim
-    edges = points_local[elements[:, kind.edges[:, 1]]] - points_local[elements[:, kind.edges[:, 0]]]
-    h = np.linalg.norm(edges, axis=2).mean(axis=1)
-    inc = incidence(elements, n_points)
-    count = np.maximum(np.asarray(inc.sum(axis=1)).ravel(), 1.0)
-    h = np.maximum(((inc @ h) / count)[elements].mean(axis=1), 1e-300)
+    h = reference_sizes(points_local, elements, kind)
+    if compiled:
+        from .barrier_kernels import compiled_barrier
+
+        return compiled_barrier(points_local, elements, kind, free, h)
     corners = elements[:, kind.corners].reshape(-1, d + 1)
     rows = np.arange(len(corners) * d)  # edge major: row k * M + i
     inv_h = np.tile(np.repeat(1.0 / h, kind.n_nodes), d)
@@ -146,6 +146,22 @@ def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
     offset = np.ascontiguousarray((matrix[:, np.flatnonzero(fixed)] @ points_local[fixed][:, :d]).T)
     edges_free = matrix[:, free].tocsr()
     return Barrier(edges_free, edges_free.T.tocsr(), offset, free, d)
+
+
+def reference_sizes(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind) -> np.ndarray:
+    """Each element's mean edge length, averaged once over the elements around its nodes to damp
+    perturbations. One edge at a time, so no (elements, edges, d) arrays."""
+    length = np.empty((len(elements), len(kind.edges)))
+    for j, (a, b) in enumerate(kind.edges):
+        diff = points_local[elements[:, b]] - points_local[elements[:, a]]
+        diff *= diff
+        np.sqrt(diff.sum(axis=1), out=length[:, j])
+    h = length.mean(axis=1)
+    del length
+    nodes = elements.ravel()
+    count = np.maximum(np.bincount(nodes, minlength=len(points_local)), 1.0)
+    around = np.bincount(nodes, np.repeat(h, elements.shape[1]), len(points_local)) / count
+    return np.maximum(around[elements].mean(axis=1), 1e-300)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,126 @@
+"""The corner barrier (``untangle.py``): numpy ``Barrier`` against the compiled one
+(``barrier_kernels.py``), per energy + gradient evaluation and per whole ``minimise``, and the
+peak memory of ``minimise`` per element, each measured in a fresh process against a baseline of
+the mesh arrays alone.
+
+    python benchmarks/barrier_bench.py                     # every case
+    python benchmarks/barrier_bench.py --cases quad250k    # one of them
+
+Needs gmsh for the Gmsh cases (``benchmarks/cases.py``) and numba for the compiled barrier.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+CASES = ("tfi_large", "plate_hexes_large", "quad250k", "hex125k")
+
+
+def mesh(case: str):
+    """(local coordinates in the barrier's frame, elements, kind, free node indices)."""
+    from meshsmooth_cli import quality
+    from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+    from meshsmooth_cli.smoothing import free_nodes
+    from meshsmooth_cli.untangle import frame
+
+    if case in ("quad250k", "hex125k"):
+        from bench import structured
+
+        m = structured("quad", 250_000) if case == "quad250k" else structured("hex", 125_000)
+        kind = QUAD if case == "quad250k" else HEXAHEDRON
+        elements = m.cells[0].data.astype(np.int64)
+        points = np.zeros((len(m.points), 3))
+        points[:, : m.points.shape[1]] = m.points
+    else:
+        import cases
+
+        name = "tfi_patch_quads" if case == "tfi_large" else "plate_hole_hexes"
+        _, points, elements, kind = cases.make(name, "large")
+    normal = None
+    if kind is QUAD:
+        normal = quality.quad_orientation(points[elements]).normal
+    local = frame(points, kind, normal).local(points)
+    free = np.flatnonzero(free_nodes(elements, kind, np.zeros(len(points), bool))[0])
+    return local, elements, kind, free
+
+
+def best(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def timings(case: str) -> dict:
+    from meshsmooth_cli.untangle import barrier, minimise
+
+    local, elements, kind, free = mesh(case)
+    out = {"elements": len(elements)}
+    x = np.ascontiguousarray(local[free].T)
+    for compiled in (False, True):
+        tag = "compiled" if compiled else "numpy"
+        energy = barrier(local, elements, kind, free, compiled=compiled)
+        minimise(energy, local)  # warm-up (compilation, caches)
+        out[f"{tag}_setup_s"] = best(lambda c=compiled: barrier(local, elements, kind, free,
+                                                                compiled=c), 3)
+        out[f"{tag}_eval_ms"] = 1e3 * best(lambda e=energy: e.energy(x, 1e-3), 5)
+        result = minimise(energy, local)
+        out[f"{tag}_minimise_s"] = best(lambda e=energy: minimise(e, local), 2)
+        out[f"{tag}_rounds"] = result.rounds
+        out[f"{tag}_evaluations"] = result.evaluations
+        out[f"{tag}_min_det"] = result.min_det
+    return out
+
+
+def peak_memory(case: str, compiled: bool) -> dict:
+    """Peak RSS of barrier + minimise over the baseline of the mesh arrays (this process only)."""
+    local, elements, kind, free = mesh(case)
+    if compiled:
+        import meshsmooth_cli.barrier_kernels  # noqa: F401 - numba's import is not the barrier's
+    from meshsmooth_cli.untangle import barrier, minimise
+
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    minimise(barrier(local, elements, kind, free, compiled=compiled), local)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"bytes_per_element": (peak - base) * 1024 / len(elements)}
+
+
+def fresh(args: list[str]) -> dict:
+    done = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
+                          check=True)
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", default=",".join(CASES))
+    parser.add_argument("--one", nargs=2, help=argparse.SUPPRESS)  # (what, case): in this process
+    args = parser.parse_args()
+    if args.one:
+        what, case = args.one
+        print(json.dumps(timings(case) if what == "time" else
+                         peak_memory(case, what == "memory-compiled")))
+        return
+    for case in args.cases.split(","):
+        row = fresh(["--one", "time", case])
+        for tag in ("numpy", "compiled"):
+            row[f"{tag}_peak_B_per_element"] = round(
+                fresh(["--one", f"memory-{tag}", case])["bytes_per_element"])
+        print(case, json.dumps(row, indent=1))
+
+
+if __name__ == "__main__":
+    main()
