@@ -33,100 +33,123 @@ def _chi(det, root, eps):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _energy(local, elements, corners, inv_h, eps, theta, start, stop,
+def energy2(local, elements, corners, inv_h, eps, theta, start, stop,
             grad):  # pragma: no cover - compiled
-    """Energy of the corners of elements ``start:stop``; adds their gradient to ``grad`` (n, d)
-    when it has rows (pass an empty array for the energy alone). Per element its nodes are read
-    once (scaled by 1 / h: the products of the sparse edge matrix) and its gradient is summed in
-    a small buffer, then added to its nodes once."""
+    """Energy of the quad corners of elements ``start:stop``; adds their gradient to ``grad``
+    (n, 2) when it has rows (pass an empty array for the energy alone). Edge components are the
+    sparse product's, ``s * x_q - s * x_p``, so they round alike."""
     want = grad.shape[0] > 0
-    per, d = elements.shape[1], local.shape[1]
-    xe = np.empty((per, d))
-    ge = np.zeros((per, d))
-    out = np.empty(d * d)
     total_shape = 0.0
     total_size = 0.0
     for el in range(start, stop):
         s = inv_h[el]
-        for i in range(per):
-            for c in range(d):
-                xe[i, c] = s * local[elements[el, i], c]
-        for k in range(per):
-            if d == 2:
-                shape, size = _corner2(xe, corners[k], eps, theta, want, out)
-            else:
-                shape, size = _corner3(xe, corners[k], eps, theta, want, out)
+        for k in range(corners.shape[0]):
+            p = elements[el, corners[k, 0]]
+            q = elements[el, corners[k, 1]]
+            r = elements[el, corners[k, 2]]
+            p0, p1 = s * local[p, 0], s * local[p, 1]
+            a0, a1 = s * local[q, 0] - p0, s * local[q, 1] - p1  # component c of edge 0: a_c
+            b0, b1 = s * local[r, 0] - p0, s * local[r, 1] - p1  # ... of edge 1: b_c
+            det = a0 * b1 + a1 * -b0
+            root = np.sqrt(eps * eps + det * det)
+            inv_chi = 1.0 / _chi(det, root, eps)
+            shape = (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1) * inv_chi
+            size = (det * det + 1.0) * inv_chi
             total_shape += shape
             total_size += size
             if want:
-                p = corners[k, 0]
-                for c in range(d):
-                    back = 0.0
-                    for j in range(d):
-                        g = out[c * d + j]
-                        ge[corners[k, j + 1], c] += g
-                        back += g
-                    ge[p, c] -= back
-        if want:
-            for i in range(per):
-                for c in range(d):
-                    grad[elements[el, i], c] += ge[i, c] * s
-                    ge[i, c] = 0.0
+                dchi = 1.0 / (inv_chi * root)  # d chi / d det = chi / root
+                d_det = ((1.0 - theta) * -1.0 * shape * dchi
+                         + theta * (2.0 * det - size * dchi)) * inv_chi
+                w = 2.0 * (1.0 - theta) * inv_chi
+                ga0 = (d_det * b1 + w * a0) * s  # d energy / d x_q (cofactors of the edges)
+                ga1 = (d_det * -b0 + w * a1) * s
+                gb0 = (d_det * -a1 + w * b0) * s  # ... / d x_r
+                gb1 = (d_det * a0 + w * b1) * s
+                grad[q, 0] += ga0
+                grad[q, 1] += ga1
+                grad[r, 0] += gb0
+                grad[r, 1] += gb1
+                grad[p, 0] -= ga0 + gb0
+                grad[p, 1] -= ga1 + gb1
+    return (1.0 - theta) * total_shape + theta * total_size
+
+
+@numba.njit(cache=True, nogil=True)
+def energy3(local, elements, corners, inv_h, eps, theta, start, stop,
+            grad):  # pragma: no cover - compiled
+    """``energy2`` for hex corners: edges a, b, c (the columns of the corner matrix); d det /
+    d edge is the cross product of the other two."""
+    want = grad.shape[0] > 0
+    total_shape = 0.0
+    total_size = 0.0
+    for el in range(start, stop):
+        s = inv_h[el]
+        for k in range(corners.shape[0]):
+            p = elements[el, corners[k, 0]]
+            q = elements[el, corners[k, 1]]
+            r = elements[el, corners[k, 2]]
+            t = elements[el, corners[k, 3]]
+            p0, p1, p2 = s * local[p, 0], s * local[p, 1], s * local[p, 2]
+            a0, a1, a2 = s * local[q, 0] - p0, s * local[q, 1] - p1, s * local[q, 2] - p2
+            b0, b1, b2 = s * local[r, 0] - p0, s * local[r, 1] - p1, s * local[r, 2] - p2
+            c0, c1, c2 = s * local[t, 0] - p0, s * local[t, 1] - p1, s * local[t, 2] - p2
+            bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+            det = a0 * bc0 + a1 * bc1 + a2 * bc2
+            root = np.sqrt(eps * eps + det * det)
+            inv_chi = 1.0 / _chi(det, root, eps)
+            scale = np.cbrt(inv_chi) ** 2  # chi^(-2/3)
+            shape = (a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2
+                     + c0 * c0 + c1 * c1 + c2 * c2) * scale
+            size = (det * det + 1.0) * inv_chi
+            total_shape += shape
+            total_size += size
+            if want:
+                ca0, ca1, ca2 = c1 * a2 - c2 * a1, c2 * a0 - c0 * a2, c0 * a1 - c1 * a0
+                ab0, ab1, ab2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+                dchi = 1.0 / (inv_chi * root)
+                d_det = ((1.0 - theta) * (-2.0 / 3.0) * shape * dchi
+                         + theta * (2.0 * det - size * dchi)) * inv_chi
+                w = 2.0 * (1.0 - theta) * scale
+                _add3(grad, p, q, r, t, 0, s, d_det * bc0 + w * a0, d_det * ca0 + w * b0,
+                      d_det * ab0 + w * c0)
+                _add3(grad, p, q, r, t, 1, s, d_det * bc1 + w * a1, d_det * ca1 + w * b1,
+                      d_det * ab1 + w * c1)
+                _add3(grad, p, q, r, t, 2, s, d_det * bc2 + w * a2, d_det * ca2 + w * b2,
+                      d_det * ab2 + w * c2)
     return (1.0 - theta) * total_shape + theta * total_size
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _corner2(xe, corner, eps, theta, want, out):  # pragma: no cover - compiled
-    """(shape term, size term) of one quad corner of the scaled element nodes ``xe``; with
-    ``want`` the derivative with respect to component c of edge j in ``out[2 * c + j]``."""
-    p, q, r = corner[0], corner[1], corner[2]
-    a0 = xe[q, 0] - xe[p, 0]  # component c of edge 0 is a_c, of edge 1 b_c
-    a1 = xe[q, 1] - xe[p, 1]
-    b0 = xe[r, 0] - xe[p, 0]
-    b1 = xe[r, 1] - xe[p, 1]
-    det = a0 * b1 + a1 * -b0
-    root = np.sqrt(eps * eps + det * det)
-    inv_chi = 1.0 / _chi(det, root, eps)
-    shape = (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1) * inv_chi
-    size = (det * det + 1.0) * inv_chi
-    if want:
-        dchi = 1.0 / (inv_chi * root)  # d chi / d det = chi / root
-        d_det = ((1.0 - theta) * -1.0 * shape * dchi + theta * (2.0 * det - size * dchi)) * inv_chi
-        w = 2.0 * (1.0 - theta) * inv_chi
-        out[0] = d_det * b1 + w * a0
-        out[1] = d_det * -a1 + w * b0
-        out[2] = d_det * -b0 + w * a1
-        out[3] = d_det * a0 + w * b1
-    return shape, size
+def _add3(grad, p, q, r, t, c, s, ga, gb, gc):  # pragma: no cover - compiled
+    """Component ``c`` of a hex corner's gradient: edges a, b, c run from node p to q, r, t."""
+    ga *= s
+    gb *= s
+    gc *= s
+    grad[q, c] += ga
+    grad[r, c] += gb
+    grad[t, c] += gc
+    grad[p, c] -= ga + gb + gc
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _corner3(xe, corner, eps, theta, want, out):  # pragma: no cover - compiled
-    """``_corner2`` for a hex corner: edges a, b, c (the columns), derivative of component i of
-    edge j in ``out[3 * i + j]``; d det / d edge_j is the cross product of the other two."""
-    p = corner[0]
-    a0, a1, a2 = xe[corner[1], 0] - xe[p, 0], xe[corner[1], 1] - xe[p, 1], xe[corner[1], 2] - xe[p, 2]
-    b0, b1, b2 = xe[corner[2], 0] - xe[p, 0], xe[corner[2], 1] - xe[p, 1], xe[corner[2], 2] - xe[p, 2]
-    c0, c1, c2 = xe[corner[3], 0] - xe[p, 0], xe[corner[3], 1] - xe[p, 1], xe[corner[3], 2] - xe[p, 2]
-    bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
-    det = a0 * bc0 + a1 * bc1 + a2 * bc2
-    root = np.sqrt(eps * eps + det * det)
-    inv_chi = 1.0 / _chi(det, root, eps)
-    scale = np.cbrt(inv_chi) ** 2  # chi^(-2/3)
-    shape = (a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2
-             + c0 * c0 + c1 * c1 + c2 * c2) * scale
-    size = (det * det + 1.0) * inv_chi
-    if want:
-        ca0, ca1, ca2 = c1 * a2 - c2 * a1, c2 * a0 - c0 * a2, c0 * a1 - c1 * a0
-        ab0, ab1, ab2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-        dchi = 1.0 / (inv_chi * root)
-        d_det = ((1.0 - theta) * (-2.0 / 3.0) * shape * dchi
-                 + theta * (2.0 * det - size * dchi)) * inv_chi
-        w = 2.0 * (1.0 - theta) * scale
-        out[0], out[1], out[2] = d_det * bc0 + w * a0, d_det * ca0 + w * b0, d_det * ab0 + w * c0
-        out[3], out[4], out[5] = d_det * bc1 + w * a1, d_det * ca1 + w * b1, d_det * ab1 + w * c1
-        out[6], out[7], out[8] = d_det * bc2 + w * a2, d_det * ca2 + w * b2, d_det * ab2 + w * c2
-    return shape, size
+@numba.njit(cache=True, nogil=True)
+def place(local, free, x):  # pragma: no cover - compiled
+    """``local[free] = x.T`` for free coordinates ``x`` given component first (d, n_free)."""
+    for i in range(len(free)):
+        for c in range(x.shape[0]):
+            local[free[i], c] = x[c, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def gather(grads, free):  # pragma: no cover - compiled
+    """The sum of the per-thread gradients ``grads`` (threads, n, d) at the free nodes,
+    component first (d, n_free)."""
+    out = np.zeros((grads.shape[2], len(free)))
+    for t in range(grads.shape[0]):
+        for i in range(len(free)):
+            for c in range(grads.shape[2]):
+                out[c, i] += grads[t, free[i], c]
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -150,11 +173,64 @@ def determinants(local, elements, corners, inv_h, out):  # pragma: no cover - co
                               + e[2, 0] * (e[0, 1] * e[1, 2] - e[1, 1] * e[0, 2]))
 
 
+@numba.njit(cache=True, nogil=True)
+def directions(grad, s, y, rho, history):  # pragma: no cover - compiled
+    """``untangle.directions`` in one call: each update of the direction also takes the dot
+    product the next step needs, so the recursion reads every pair once per loop."""
+    g = grad.ravel()
+    n = g.size
+    s2 = s.reshape(s.shape[0], n)
+    y2 = y.reshape(y.shape[0], n)
+    m = len(history)
+    q = np.empty(n)
+    alphas = np.empty(m)
+    dot = 0.0  # s[newest] . q, for the next step
+    largest = 0.0
+    for k in range(n):
+        q[k] = -g[k]
+        largest = max(largest, abs(g[k]))
+        if m:
+            dot += s2[history[m - 1], k] * q[k]
+    for j in range(m - 1, -1, -1):
+        i = history[j]
+        a = rho[i] * dot
+        alphas[j] = a
+        dot = 0.0
+        for k in range(n):
+            q[k] -= a * y2[i, k]
+            if j:
+                dot += s2[history[j - 1], k] * q[k]
+    if m:
+        last = history[m - 1]
+        sy = 0.0
+        yy = 0.0
+        for k in range(n):
+            sy += s2[last, k] * y2[last, k]
+            yy += y2[last, k] * y2[last, k]
+        gamma = sy / yy
+    else:
+        gamma = 1e-2 / max(largest, 1e-300)
+    dot = 0.0
+    for k in range(n):
+        q[k] *= gamma
+        if m:
+            dot += y2[history[0], k] * q[k]
+    for j in range(m):
+        i = history[j]
+        step = alphas[j] - rho[i] * dot
+        dot = 0.0
+        for k in range(n):
+            q[k] += step * s2[i, k]
+            if j + 1 < m:
+                dot += y2[history[j + 1], k] * q[k]
+    return q.reshape(grad.shape)
+
+
 @dataclass
 class CompiledBarrier:
     """``untangle.Barrier``'s interface on the compiled kernels. Holds the full local coordinates
     (fixed nodes included; the free ones are overwritten by every call) and one gradient buffer
-    per thread; the elements are split over the threads when there are enough of them."""
+    per thread; the elements are split over ``threads`` threads (the kernels release the GIL)."""
 
     elements: np.ndarray
     corners: np.ndarray  # (n_nodes, d + 1) local corner table
@@ -162,54 +238,56 @@ class CompiledBarrier:
     local: np.ndarray  # (n, d) node coordinates
     free: np.ndarray
     dim: int
+    threads: int = 1
     bounds: np.ndarray = field(init=False)
-    grads: list = field(init=False)
+    grads: np.ndarray = field(init=False)  # (threads, n, d)
 
     def __post_init__(self) -> None:
-        threads = max(1, min(_threads(), len(self.elements) // THREAD_MIN_ELEMENTS))
-        self.bounds = np.linspace(0, len(self.elements), threads + 1).astype(np.int64)
-        self.grads = [np.empty_like(self.local) for _ in range(threads)]
+        self.bounds = np.linspace(0, len(self.elements), self.threads + 1).astype(np.int64)
+        self.grads = np.empty((self.threads, *self.local.shape))
 
-    def _place(self, x: np.ndarray) -> None:
-        self.local[self.free] = x.T
+    def two_loop(self, grad, s, y, rho, history) -> np.ndarray:
+        """The L-BFGS direction (``untangle.directions``), compiled."""
+        return directions(grad, s, y, rho, history)
 
     def determinants(self, x: np.ndarray) -> np.ndarray:
-        self._place(x)
-        out = np.empty(self.corners.shape[0] * len(self.elements))
-        determinants(self.local, self.elements, self.corners, self.inv_h,
-                     out.reshape(len(self.elements), -1))
-        return out
+        """Every corner's determinant (of its edges / h), element major as ``Barrier``'s."""
+        place(self.local, self.free, x)
+        out = np.empty((len(self.elements), self.corners.shape[0]))
+        determinants(self.local, self.elements, self.corners, self.inv_h, out)
+        return out.ravel()
 
     def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
         """Total energy and its gradient with respect to the free coordinates ``x`` (d, n_free)."""
-        self._place(x)
+        place(self.local, self.free, x)
+        kernel = energy2 if self.dim == 2 else energy3
         empty = np.empty((0, self.dim))
 
         def block(i: int) -> float:
             grad = self.grads[i] if want_gradient else empty
             grad[:] = 0.0
-            return _energy(self.local, self.elements, self.corners, self.inv_h, float(eps), THETA,
+            return kernel(self.local, self.elements, self.corners, self.inv_h, float(eps), THETA,
                           self.bounds[i], self.bounds[i + 1], grad)
 
-        if len(self.grads) == 1:
+        if self.threads == 1:
             total = block(0)
         else:
-            with ThreadPoolExecutor(len(self.grads)) as pool:
-                total = sum(pool.map(block, range(len(self.grads))))
-        if not want_gradient:
-            return float(total), None
-        grad = self.grads[0]
-        for other in self.grads[1:]:
-            grad += other
-        return float(total), np.ascontiguousarray(grad[self.free].T)
+            with ThreadPoolExecutor(self.threads) as pool:
+                total = sum(pool.map(block, range(self.threads)))
+        return float(total), gather(self.grads, self.free) if want_gradient else None
 
 
 def compiled_barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
-                     free: np.ndarray, h: np.ndarray) -> CompiledBarrier:
-    """The compiled barrier of ``elements`` with reference sizes ``h`` (``untangle.barrier``)."""
+                     free: np.ndarray, h: np.ndarray, threads: int | None = None
+                     ) -> CompiledBarrier:
+    """The compiled barrier of ``elements`` with reference sizes ``h`` (``untangle.barrier``), on
+    ``threads`` threads (by default one per ``THREAD_MIN_ELEMENTS`` elements, at most one a core)."""
+    if threads is None:
+        threads = max(1, min(_threads(), len(elements) // THREAD_MIN_ELEMENTS))
     d = kind.dim
     return CompiledBarrier(np.ascontiguousarray(elements), np.ascontiguousarray(kind.corners),
-                           1.0 / h, np.array(points_local[:, :d], dtype=np.float64), free, d)
+                           1.0 / h, np.array(points_local[:, :d], dtype=np.float64),
+                           np.ascontiguousarray(free, dtype=np.int64), d, threads)
 
 
 def _threads() -> int:

@@ -98,6 +98,10 @@ class Barrier:
     def determinants(self, x: np.ndarray) -> np.ndarray:
         return _det_and_cofactors(self.corner_edges(x))[0]
 
+    def two_loop(self, grad, s, y, rho, history) -> np.ndarray:
+        """The L-BFGS direction (``directions``) for ``minimise``."""
+        return directions(grad, s, y, rho, history)
+
     def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
         """Total energy and its gradient with respect to the free coordinates ``x`` (d, n_free)."""
         e = self.corner_edges(x)
@@ -172,9 +176,10 @@ class UntangleResult:
     min_det: float  # smallest normalised corner determinant at the end
 
 
-def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
+def minimise(energy, local: np.ndarray, rounds: int = ROUNDS,
              eps: float | None = None) -> UntangleResult:
     """Continuation on ``eps``: L-BFGS rounds until no corner is inverted and the energy stalls.
+    ``energy``: a ``Barrier`` or a ``barrier_kernels.CompiledBarrier``.
 
     Without ``eps`` it starts from the smallest determinant when tangled, and at the floor when
     valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds."""
@@ -190,7 +195,8 @@ def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
         done += 1
         # once valid after a round, the next mostly confirms the stall: a few iterations tell
         budget = CHECK_ITERATIONS if done > 1 and min_det > 0 else INNER_ITERATIONS
-        x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, budget)
+        x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, budget,
+                                       two_loop=energy.two_loop)
         evaluations += used
         sigma = max(1.0 - after / before, 0.1) if before > 0 else 0.1
         min_det = float(energy.determinants(x).min())
@@ -202,34 +208,28 @@ def minimise(energy: Barrier, local: np.ndarray, rounds: int = ROUNDS,
     return UntangleResult(out, done, evaluations, min_det)
 
 
-def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | None = None
-          ) -> tuple[np.ndarray, float, float, int]:
+def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | None = None,
+          two_loop=None) -> tuple[np.ndarray, float, float, int]:
     """Limited-memory BFGS (two-loop recursion) with an Armijo backtracking line search; stops
     when an iteration lowers ``fun`` by less than ``rtol`` of its value. Returns (x, the first and
-    the last value, evaluations).
+    the last value, evaluations). ``two_loop`` computes the search direction (``directions``, or
+    the compiled ``barrier_kernels.directions``: the same recursion in one call).
 
     Hand-written because it is short, and scipy's L-BFGS-B spends most of the time in its own
-    bookkeeping on these problems; backtracking also never accepts a non-finite energy."""
+    bookkeeping on these problems; backtracking also never accepts a non-finite energy. The pairs
+    (s, y) live in ``memory + 1`` preallocated slots: a new pair is written to a slot outside the
+    history, so a rejected one (s.y too small) overwrites nothing."""
     rtol = LBFGS_RTOL if rtol is None else rtol
+    two_loop = directions if two_loop is None else two_loop
     value, grad = fun(x)
     first = value
-    history: list[tuple[np.ndarray, np.ndarray, float]] = []
+    s = np.empty((memory + 1, *x.shape))
+    y = np.empty_like(s)
+    rho = np.zeros(memory + 1)
+    history: list[int] = []  # slots, oldest first
     evaluations = 1
     for _ in range(iterations):
-        direction = -grad
-        alphas = []
-        for s_k, y_k, rho in reversed(history):
-            a = rho * _dot(s_k, direction)
-            alphas.append(a)
-            direction -= a * y_k
-        if history:
-            s_k, y_k, _ = history[-1]
-            direction *= _dot(s_k, y_k) / _dot(y_k, y_k)
-        else:
-            direction *= 1e-2 / max(float(np.abs(grad).max()), 1e-300)
-        for (s_k, y_k, rho), a in zip(history, reversed(alphas), strict=True):
-            b = rho * _dot(y_k, direction)
-            direction += (a - b) * s_k
+        direction = two_loop(grad, s, y, rho, np.array(history, dtype=np.int64))
         slope = _dot(grad, direction)
         if slope >= 0:  # not a descent direction: restart from the gradient
             history.clear()
@@ -244,16 +244,40 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | No
             step *= 0.5
         else:
             break
-        s_k, y_k = trial - x, new_grad - grad
-        sy = _dot(s_k, y_k)
+        slot = min(set(range(memory + 1)) - set(history))
+        np.subtract(trial, x, out=s[slot])
+        np.subtract(new_grad, grad, out=y[slot])
+        sy = _dot(s[slot], y[slot])
         if sy > 1e-300:
-            history.append((s_k, y_k, 1.0 / sy))
+            rho[slot] = 1.0 / sy
+            history.append(slot)
             del history[:-memory]
         decrease = value - new_value
         x, value, grad = trial, new_value, new_grad
         if decrease <= rtol * abs(value):
             break
     return x, first, value, evaluations
+
+
+def directions(grad: np.ndarray, s: np.ndarray, y: np.ndarray, rho: np.ndarray,
+               history: np.ndarray) -> np.ndarray:
+    """The L-BFGS search direction ``-H grad`` from the pairs ``s[i], y[i]`` (``rho[i] = 1 / s.y``)
+    of the slots ``history`` (oldest first); without pairs a gradient step of 1e-2 at most."""
+    direction = -grad
+    alphas = []
+    for i in history[::-1]:
+        a = rho[i] * _dot(s[i], direction)
+        alphas.append(a)
+        direction -= a * y[i]
+    if len(history):
+        last = history[-1]
+        direction *= _dot(s[last], y[last]) / _dot(y[last], y[last])
+    else:
+        direction *= 1e-2 / max(float(np.abs(grad).max()), 1e-300)
+    for i, a in zip(history, reversed(alphas), strict=True):
+        b = rho[i] * _dot(y[i], direction)
+        direction += (a - b) * s[i]
+    return direction
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
