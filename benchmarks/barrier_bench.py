@@ -16,13 +16,13 @@ import json
 import resource
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+from bench import best, structured  # noqa: E402 - the benchmarks' own modules
 
 CASES = ("tfi_large", "plate_hexes_large", "quad250k", "hex125k")
 
@@ -35,8 +35,6 @@ def mesh(case: str):
     from meshsmooth_cli.untangle import frame
 
     if case in ("quad250k", "hex125k"):
-        from bench import structured
-
         m = structured("quad", 250_000) if case == "quad250k" else structured("hex", 125_000)
         kind = QUAD if case == "quad250k" else HEXAHEDRON
         elements = m.cells[0].data.astype(np.int64)
@@ -53,15 +51,6 @@ def mesh(case: str):
     local = frame(points, kind, normal).local(points)
     free = np.flatnonzero(free_nodes(elements, kind, np.zeros(len(points), bool))[0])
     return local, elements, kind, free
-
-
-def best(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def timings(case: str) -> dict:

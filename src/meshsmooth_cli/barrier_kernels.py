@@ -24,7 +24,7 @@ from .untangle import THETA
 THREAD_MIN_ELEMENTS = 20_000
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _chi(det, root, eps):  # pragma: no cover - compiled
     """``(D + sqrt(eps^2 + D^2)) / 2`` without the cancellation that makes it 0 for D << -eps."""
     if det >= 0.0:
@@ -32,7 +32,24 @@ def _chi(det, root, eps):  # pragma: no cover - compiled
     return eps * eps / (2.0 * (root - det))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _power_minus_two_thirds(chi, scratch, bits):  # pragma: no cover - compiled
+    """``chi ** (-2/3)`` to a few ulp, as ``np.cbrt(1 / chi) ** 2`` at a fraction of its cost
+    (cbrt was half a hex corner's time): ``z = chi ** (-1/3)`` guessed from the bits of ``chi``
+    (``scratch``, one float, viewed as the integer ``bits``: the exponent divided by -3, with a
+    constant fitted for a 3.4 % error at most), then four Newton steps, which need no division,
+    ``z += z (1 - chi z^3) / 3`` (errors 3e-2 -> 2e-3 -> 1e-5 -> 3e-10 -> 2e-15)."""
+    if not 1e-300 < chi < 1e300:
+        return np.cbrt(1.0 / chi) ** 2
+    scratch[0] = chi
+    bits[0] = 6142612654157950092 - bits[0] // 3
+    z = scratch[0]
+    for _ in range(4):
+        z += z * (1.0 - chi * z * z * z) * (1.0 / 3.0)
+    return z * z
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def energy2(local, elements, corners, inv_h, eps, theta, start, stop,
             grad):  # pragma: no cover - compiled
     """Energy of the quad corners of elements ``start:stop``; adds their gradient to ``grad``
@@ -75,12 +92,14 @@ def energy2(local, elements, corners, inv_h, eps, theta, start, stop,
     return (1.0 - theta) * total_shape + theta * total_size
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def energy3(local, elements, corners, inv_h, eps, theta, start, stop,
             grad):  # pragma: no cover - compiled
     """``energy2`` for hex corners: edges a, b, c (the columns of the corner matrix); d det /
     d edge is the cross product of the other two."""
     want = grad.shape[0] > 0
+    scratch = np.empty(1)
+    bits = scratch.view(np.int64)
     total_shape = 0.0
     total_size = 0.0
     for el in range(start, stop):
@@ -97,8 +116,9 @@ def energy3(local, elements, corners, inv_h, eps, theta, start, stop,
             bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
             det = a0 * bc0 + a1 * bc1 + a2 * bc2
             root = np.sqrt(eps * eps + det * det)
-            inv_chi = 1.0 / _chi(det, root, eps)
-            scale = np.cbrt(inv_chi) ** 2  # chi^(-2/3)
+            chi = _chi(det, root, eps)
+            inv_chi = 1.0 / chi
+            scale = _power_minus_two_thirds(chi, scratch, bits)
             shape = (a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2
                      + c0 * c0 + c1 * c1 + c2 * c2) * scale
             size = (det * det + 1.0) * inv_chi
