@@ -1,7 +1,7 @@
 """The corner barrier (``untangle.py``): numpy ``Barrier`` against the compiled one
 (``barrier_kernels.py``), per energy + gradient evaluation and per whole ``minimise``, and the
 peak memory of ``minimise`` per element, each measured in a fresh process against a baseline of
-the mesh arrays alone.
+the mesh arrays alone (Linux: it reads /proc/self/status).
 
     python benchmarks/barrier_bench.py                     # every case
     python benchmarks/barrier_bench.py --cases quad250k    # one of them
@@ -12,8 +12,8 @@ Needs gmsh for the Gmsh cases (``benchmarks/cases.py``) and numba for the compil
 from __future__ import annotations
 
 import argparse
+import gc
 import json
-import resource
 import subprocess
 import sys
 from pathlib import Path
@@ -75,16 +75,34 @@ def timings(case: str) -> dict:
 
 
 def peak_memory(case: str, compiled: bool) -> dict:
-    """Peak RSS of barrier + minimise over the baseline of the mesh arrays (this process only)."""
-    local, elements, kind, free = mesh(case)
-    if compiled:
-        import meshsmooth_cli.barrier_kernels  # noqa: F401 - numba's import is not the barrier's
+    """Peak RSS of barrier + minimise over the RSS of the mesh arrays alone: the peak is reset
+    (Linux ``clear_refs``) once the mesh is built, so its temporaries do not hide the barrier's.
+    With ``compiled`` numba's code is loaded first, on a tiny mesh: that costs some 50 MB once per
+    process, whatever the mesh (reported apart)."""
+    from meshsmooth_cli import grids
+    from meshsmooth_cli.cells import QUAD
     from meshsmooth_cli.untangle import barrier, minimise
 
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    local, elements, kind, free = mesh(case)
+    before = _status("VmRSS")
+    if compiled:
+        points, tiny = grids.rectangle(3, 3) if kind is QUAD else grids.box(2, 2, 2)
+        warm = points[:, : kind.dim] + 0.01
+        minimise(barrier(warm, tiny, kind, np.arange(len(points)), compiled=True), warm)
+    gc.collect()
+    Path("/proc/self/clear_refs").write_text("5")
+    base = _status("VmRSS")
     minimise(barrier(local, elements, kind, free, compiled=compiled), local)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"bytes_per_element": (peak - base) * 1024 / len(elements)}
+    return {"bytes_per_element": (_status("VmHWM") - base) / len(elements),
+            "numba_code_MB": (base - before) / 2**20}
+
+
+def _status(key: str) -> int:
+    """A size from /proc/self/status, in bytes."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+    raise KeyError(key)
 
 
 def fresh(args: list[str]) -> dict:
@@ -106,8 +124,9 @@ def main() -> None:
     for case in args.cases.split(","):
         row = fresh(["--one", "time", case])
         for tag in ("numpy", "compiled"):
-            row[f"{tag}_peak_B_per_element"] = round(
-                fresh(["--one", f"memory-{tag}", case])["bytes_per_element"])
+            memory = fresh(["--one", f"memory-{tag}", case])
+            row[f"{tag}_peak_B_per_element"] = round(memory["bytes_per_element"])
+        row["numba_code_MB"] = round(memory["numba_code_MB"])
         print(case, json.dumps(row, indent=1))
 
 
