@@ -1,0 +1,314 @@
+"""The corner barrier of ``untangle.py``, compiled (numba, the optional ``fast`` extra).
+
+One pass over the element table computes every corner's edge vectors straight from the node
+coordinates and the element's reference size, its energy and its share of the gradient, which is
+added to the corner's nodes at once: no sparse edge matrices, no (d, d, corners) temporaries. The
+formula is ``Barrier.energy``'s term by term (the same products, the same ``chi`` without
+cancellation), so both agree to rounding. ``untangle.barrier(..., compiled=True)`` builds a
+``CompiledBarrier``; ``untangle.minimise`` runs on either. This module is imported only then.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from .cells import ElementKind
+from .untangle import THETA
+
+# elements per thread at least: below that a thread costs more than the work it takes over
+THREAD_MIN_ELEMENTS = 20_000
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _chi(det, root, eps):  # pragma: no cover - compiled
+    """``(D + sqrt(eps^2 + D^2)) / 2`` without the cancellation that makes it 0 for D << -eps."""
+    if det >= 0.0:
+        return 0.5 * (det + root)
+    return eps * eps / (2.0 * (root - det))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _power_minus_two_thirds(chi, scratch, bits):  # pragma: no cover - compiled
+    """``chi ** (-2/3)`` to a few ulp, as ``np.cbrt(1 / chi) ** 2`` at a fraction of its cost
+    (cbrt was half a hex corner's time): ``z = chi ** (-1/3)`` guessed from the bits of ``chi``
+    (``scratch``, one float, viewed as the integer ``bits``: the exponent divided by -3, with a
+    constant fitted for a 3.4 % error at most), then four Newton steps, which need no division,
+    ``z += z (1 - chi z^3) / 3`` (errors 3e-2 -> 2e-3 -> 1e-5 -> 3e-10 -> 2e-15)."""
+    if not 1e-300 < chi < 1e300:
+        return np.cbrt(1.0 / chi) ** 2
+    scratch[0] = chi
+    bits[0] = 6142612654157950092 - bits[0] // 3
+    z = scratch[0]
+    for _ in range(4):
+        z += z * (1.0 - chi * z * z * z) * (1.0 / 3.0)
+    return z * z
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def energy2(local, elements, corners, inv_h, eps, theta, start, stop,
+            grad):  # pragma: no cover - compiled
+    """Energy of the quad corners of elements ``start:stop``; adds their gradient to ``grad``
+    (n, 2) when it has rows (pass an empty array for the energy alone). Edge components are the
+    sparse product's, ``s * x_q - s * x_p``, so they round alike."""
+    want = grad.shape[0] > 0
+    total_shape = 0.0
+    total_size = 0.0
+    for el in range(start, stop):
+        s = inv_h[el]
+        for k in range(corners.shape[0]):
+            p = elements[el, corners[k, 0]]
+            q = elements[el, corners[k, 1]]
+            r = elements[el, corners[k, 2]]
+            p0, p1 = s * local[p, 0], s * local[p, 1]
+            a0, a1 = s * local[q, 0] - p0, s * local[q, 1] - p1  # component c of edge 0: a_c
+            b0, b1 = s * local[r, 0] - p0, s * local[r, 1] - p1  # ... of edge 1: b_c
+            det = a0 * b1 + a1 * -b0
+            root = np.sqrt(eps * eps + det * det)
+            inv_chi = 1.0 / _chi(det, root, eps)
+            shape = (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1) * inv_chi
+            size = (det * det + 1.0) * inv_chi
+            total_shape += shape
+            total_size += size
+            if want:
+                dchi = 1.0 / (inv_chi * root)  # d chi / d det = chi / root
+                d_det = ((1.0 - theta) * -1.0 * shape * dchi
+                         + theta * (2.0 * det - size * dchi)) * inv_chi
+                w = 2.0 * (1.0 - theta) * inv_chi
+                ga0 = (d_det * b1 + w * a0) * s  # d energy / d x_q (cofactors of the edges)
+                ga1 = (d_det * -b0 + w * a1) * s
+                gb0 = (d_det * -a1 + w * b0) * s  # ... / d x_r
+                gb1 = (d_det * a0 + w * b1) * s
+                grad[q, 0] += ga0
+                grad[q, 1] += ga1
+                grad[r, 0] += gb0
+                grad[r, 1] += gb1
+                grad[p, 0] -= ga0 + gb0
+                grad[p, 1] -= ga1 + gb1
+    return (1.0 - theta) * total_shape + theta * total_size
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def energy3(local, elements, corners, inv_h, eps, theta, start, stop,
+            grad):  # pragma: no cover - compiled
+    """``energy2`` for hex corners: edges a, b, c (the columns of the corner matrix); d det /
+    d edge is the cross product of the other two."""
+    want = grad.shape[0] > 0
+    scratch = np.empty(1)
+    bits = scratch.view(np.int64)
+    total_shape = 0.0
+    total_size = 0.0
+    for el in range(start, stop):
+        s = inv_h[el]
+        for k in range(corners.shape[0]):
+            p = elements[el, corners[k, 0]]
+            q = elements[el, corners[k, 1]]
+            r = elements[el, corners[k, 2]]
+            t = elements[el, corners[k, 3]]
+            p0, p1, p2 = s * local[p, 0], s * local[p, 1], s * local[p, 2]
+            a0, a1, a2 = s * local[q, 0] - p0, s * local[q, 1] - p1, s * local[q, 2] - p2
+            b0, b1, b2 = s * local[r, 0] - p0, s * local[r, 1] - p1, s * local[r, 2] - p2
+            c0, c1, c2 = s * local[t, 0] - p0, s * local[t, 1] - p1, s * local[t, 2] - p2
+            bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+            det = a0 * bc0 + a1 * bc1 + a2 * bc2
+            root = np.sqrt(eps * eps + det * det)
+            chi = _chi(det, root, eps)
+            inv_chi = 1.0 / chi
+            scale = _power_minus_two_thirds(chi, scratch, bits)
+            shape = (a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2
+                     + c0 * c0 + c1 * c1 + c2 * c2) * scale
+            size = (det * det + 1.0) * inv_chi
+            total_shape += shape
+            total_size += size
+            if want:
+                ca0, ca1, ca2 = c1 * a2 - c2 * a1, c2 * a0 - c0 * a2, c0 * a1 - c1 * a0
+                ab0, ab1, ab2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+                dchi = 1.0 / (inv_chi * root)
+                d_det = ((1.0 - theta) * (-2.0 / 3.0) * shape * dchi
+                         + theta * (2.0 * det - size * dchi)) * inv_chi
+                w = 2.0 * (1.0 - theta) * scale
+                _add3(grad, p, q, r, t, 0, s, d_det * bc0 + w * a0, d_det * ca0 + w * b0,
+                      d_det * ab0 + w * c0)
+                _add3(grad, p, q, r, t, 1, s, d_det * bc1 + w * a1, d_det * ca1 + w * b1,
+                      d_det * ab1 + w * c1)
+                _add3(grad, p, q, r, t, 2, s, d_det * bc2 + w * a2, d_det * ca2 + w * b2,
+                      d_det * ab2 + w * c2)
+    return (1.0 - theta) * total_shape + theta * total_size
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _add3(grad, p, q, r, t, c, s, ga, gb, gc):  # pragma: no cover - compiled
+    """Component ``c`` of a hex corner's gradient: edges a, b, c run from node p to q, r, t."""
+    ga *= s
+    gb *= s
+    gc *= s
+    grad[q, c] += ga
+    grad[r, c] += gb
+    grad[t, c] += gc
+    grad[p, c] -= ga + gb + gc
+
+
+@numba.njit(cache=True, nogil=True)
+def place(local, free, x):  # pragma: no cover - compiled
+    """``local[free] = x.T`` for free coordinates ``x`` given component first (d, n_free)."""
+    for i in range(len(free)):
+        for c in range(x.shape[0]):
+            local[free[i], c] = x[c, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def gather(grads, free):  # pragma: no cover - compiled
+    """The sum of the per-thread gradients ``grads`` (threads, n, d) at the free nodes,
+    component first (d, n_free)."""
+    out = np.zeros((grads.shape[2], len(free)))
+    for t in range(grads.shape[0]):
+        for i in range(len(free)):
+            for c in range(grads.shape[2]):
+                out[c, i] += grads[t, free[i], c]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def determinants(local, elements, corners, inv_h, out):  # pragma: no cover - compiled
+    """Corner determinants of the corner matrices (edges / h) into ``out`` (elements, corners)."""
+    d = local.shape[1]
+    e = np.empty((d, d))
+    for el in range(elements.shape[0]):
+        s = inv_h[el]
+        for k in range(corners.shape[0]):
+            p = elements[el, corners[k, 0]]
+            for j in range(d):
+                q = elements[el, corners[k, j + 1]]
+                for c in range(d):
+                    e[c, j] = s * local[q, c] - s * local[p, c]
+            if d == 2:
+                out[el, k] = e[0, 0] * e[1, 1] + e[1, 0] * -e[0, 1]
+            else:
+                out[el, k] = (e[0, 0] * (e[1, 1] * e[2, 2] - e[2, 1] * e[1, 2])
+                              + e[1, 0] * (e[2, 1] * e[0, 2] - e[0, 1] * e[2, 2])
+                              + e[2, 0] * (e[0, 1] * e[1, 2] - e[1, 1] * e[0, 2]))
+
+
+@numba.njit(cache=True, nogil=True)
+def directions(grad, s, y, rho, history):  # pragma: no cover - compiled
+    """``untangle.directions`` in one call: each update of the direction also takes the dot
+    product the next step needs, so the recursion reads every pair once per loop."""
+    g = grad.ravel()
+    n = g.size
+    s2 = s.reshape(s.shape[0], n)
+    y2 = y.reshape(y.shape[0], n)
+    m = len(history)
+    q = np.empty(n)
+    alphas = np.empty(m)
+    dot = 0.0  # s[newest] . q, for the next step
+    largest = 0.0
+    for k in range(n):
+        q[k] = -g[k]
+        largest = max(largest, abs(g[k]))
+        if m:
+            dot += s2[history[m - 1], k] * q[k]
+    for j in range(m - 1, -1, -1):
+        i = history[j]
+        a = rho[i] * dot
+        alphas[j] = a
+        dot = 0.0
+        for k in range(n):
+            q[k] -= a * y2[i, k]
+            if j:
+                dot += s2[history[j - 1], k] * q[k]
+    if m:
+        last = history[m - 1]
+        sy = 0.0
+        yy = 0.0
+        for k in range(n):
+            sy += s2[last, k] * y2[last, k]
+            yy += y2[last, k] * y2[last, k]
+        gamma = sy / yy
+    else:
+        gamma = 1e-2 / max(largest, 1e-300)
+    dot = 0.0
+    for k in range(n):
+        q[k] *= gamma
+        if m:
+            dot += y2[history[0], k] * q[k]
+    for j in range(m):
+        i = history[j]
+        step = alphas[j] - rho[i] * dot
+        dot = 0.0
+        for k in range(n):
+            q[k] += step * s2[i, k]
+            if j + 1 < m:
+                dot += y2[history[j + 1], k] * q[k]
+    return q.reshape(grad.shape)
+
+
+@dataclass
+class CompiledBarrier:
+    """``untangle.Barrier``'s interface on the compiled kernels. Holds the full local coordinates
+    (fixed nodes included; the free ones are overwritten by every call) and one gradient buffer
+    per thread; the elements are split over ``threads`` threads (the kernels release the GIL)."""
+
+    elements: np.ndarray
+    corners: np.ndarray  # (n_nodes, d + 1) local corner table
+    inv_h: np.ndarray  # (n_elements,) 1 / reference size
+    local: np.ndarray  # (n, d) node coordinates
+    free: np.ndarray
+    dim: int
+    threads: int = 1
+    bounds: np.ndarray = field(init=False)
+    grads: np.ndarray = field(init=False)  # (threads, n, d)
+
+    def __post_init__(self) -> None:
+        self.bounds = np.linspace(0, len(self.elements), self.threads + 1).astype(np.int64)
+        self.grads = np.empty((self.threads, *self.local.shape))
+
+    def two_loop(self, grad, s, y, rho, history) -> np.ndarray:
+        """The L-BFGS direction (``untangle.directions``), compiled."""
+        return directions(grad, s, y, rho, history)
+
+    def determinants(self, x: np.ndarray) -> np.ndarray:
+        """Every corner's determinant (of its edges / h), element major as ``Barrier``'s."""
+        place(self.local, self.free, x)
+        out = np.empty((len(self.elements), self.corners.shape[0]))
+        determinants(self.local, self.elements, self.corners, self.inv_h, out)
+        return out.ravel()
+
+    def energy(self, x: np.ndarray, eps: float, want_gradient: bool = True):
+        """Total energy and its gradient with respect to the free coordinates ``x`` (d, n_free)."""
+        place(self.local, self.free, x)
+        kernel = energy2 if self.dim == 2 else energy3
+        empty = np.empty((0, self.dim))
+
+        def block(i: int) -> float:
+            grad = self.grads[i] if want_gradient else empty
+            grad[:] = 0.0
+            return kernel(self.local, self.elements, self.corners, self.inv_h, float(eps), THETA,
+                          self.bounds[i], self.bounds[i + 1], grad)
+
+        if self.threads == 1:
+            total = block(0)
+        else:
+            with ThreadPoolExecutor(self.threads) as pool:
+                total = sum(pool.map(block, range(self.threads)))
+        return float(total), gather(self.grads, self.free) if want_gradient else None
+
+
+def compiled_barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
+                     free: np.ndarray, h: np.ndarray, threads: int | None = None
+                     ) -> CompiledBarrier:
+    """The compiled barrier of ``elements`` with reference sizes ``h`` (``untangle.barrier``), on
+    ``threads`` threads (by default one per ``THREAD_MIN_ELEMENTS`` elements, at most one a core)."""
+    if threads is None:
+        threads = max(1, min(_threads(), len(elements) // THREAD_MIN_ELEMENTS))
+    d = kind.dim
+    return CompiledBarrier(np.ascontiguousarray(elements), np.ascontiguousarray(kind.corners),
+                           1.0 / h, np.array(points_local[:, :d], dtype=np.float64),
+                           np.ascontiguousarray(free, dtype=np.int64), d, threads)
+
+
+def _threads() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
