@@ -2,9 +2,10 @@
 
 For every case of ``cases.py`` (``--scale large``: about 2,000 quads, 5,000-6,000 hexes) the same
 perturbed mesh goes to Gmsh's ``UntangleMeshGeometry``, ``Relocate2D`` (quads) or ``Relocate3D``
-(hexes), and to meshsmooth's ``auto``; the table shows inverted elements and the minimum and mean
-scaled Jacobian (meshsmooth's metric, Verdict's definition) and the wall time of the optimiser
-alone. Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...]``.
+(hexes), and to meshsmooth's ``auto``, once with its guarded moves in numpy (the route of meshes
+under ``guard.COMPILED_MIN_ELEMENTS`` in a fresh process) and once compiled (numba loaded first);
+the table shows inverted elements and the minimum and mean scaled Jacobian (meshsmooth's metric,
+Verdict's definition) and the wall time of the optimiser alone. Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...]``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import time
 import numpy as np
 from cases import CASES, make, mesh_of
 
-from meshsmooth_cli import quality
+from meshsmooth_cli import driver, grids, guard, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import smooth_mesh
 
@@ -36,6 +37,18 @@ def gmsh_optimise(gmsh, points: np.ndarray, method: str) -> tuple[np.ndarray, fl
     return optimised, seconds
 
 
+def warm_up() -> None:
+    """Load numba and every kernel ``auto`` uses (on a small folded quad grid and hex box) before
+    timing, as a long-running process has: in a fresh one that costs about 0.5 s once."""
+    import meshsmooth_cli.guard_kernels  # noqa: F401  (loads numba: the compiled route from here on)
+    points, quads = grids.rectangle(9, 9, (8.0, 8.0))
+    points[40, :2] += 1.6  # folds the quads around the centre node
+    smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "auto")
+    points, hexes = grids.box(5, 5, 5, (4.0, 4.0, 4.0))
+    points[62] += 1.6
+    smooth_mesh(points, hexes, HEXAHEDRON, np.zeros(len(points), bool), "auto")
+
+
 def measure(points, elements, kind, orientation) -> dict:
     m = quality.element_metrics(points, elements, kind, orientation)
     sj = m["scaled_jacobian"]
@@ -49,6 +62,8 @@ def main() -> None:
     parser.add_argument("--untangle-hexes", action="store_true",
                         help="also run UntangleMeshGeometry on hexes (minutes, and it worsens them)")
     args = parser.parse_args()
+    if driver.compiled_available():
+        warm_up()
     print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>7}")
     for name in args.cases:
         gmsh, points, elements, kind = make(name, args.scale)
@@ -62,17 +77,20 @@ def main() -> None:
         for method in methods:
             optimised, seconds = gmsh_optimise(gmsh, points, method)
             rows.append((f"gmsh {method}", measure(optimised, elements, kind, orientation), seconds))
-        constrained = ~used
-        start = time.perf_counter()
-        outcome = smooth_mesh(points, elements, kind, constrained, "auto")
-        seconds = time.perf_counter() - start
-        chain = " > ".join(outcome.details.get("chain", []))
-        rows.append(("meshsmooth auto", measure(outcome.points, elements, kind, orientation),
-                     seconds))
+        chains = []
+        for label, compiled in (("meshsmooth auto numpy", False), ("meshsmooth auto numba", True)):
+            if compiled and not driver.compiled_available():
+                continue
+            guard.compiled_available = lambda c=compiled: c and driver.compiled_available()
+            start = time.perf_counter()
+            outcome = smooth_mesh(points, elements, kind, ~used, "auto")
+            seconds = time.perf_counter() - start
+            chains.append(" > ".join(outcome.details.get("chain", [])))
+            rows.append((label, measure(outcome.points, elements, kind, orientation), seconds))
         for label, r, seconds in rows:
             print(f"{name:18} {len(elements):8d}  {label:22} {r['inverted']:4d} {r['min']:7.3f} "
                   f"{r['mean']:7.3f} {seconds:6.2f}s")
-        print(f"{'':18} {'':8}  auto chain: {chain}")
+        print(f"{'':18} {'':8}  auto chains: {' | '.join(chains)}")
         gmsh.clear()
 
 

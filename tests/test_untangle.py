@@ -101,20 +101,21 @@ def test_auto_never_worsens_an_untanglable_mesh():
     assert np.array_equal(result.points, points) and result.details["chain"][-1] == "kept input"
 
 
-@pytest.mark.parametrize("name", ["gear_quads.msh", "plate_hole_hexes.msh"])
-def test_auto_gives_the_same_mesh_compiled_or_in_numpy(name, monkeypatch):
-    """Below ``UNCOLOURED_MIN_ELEMENTS`` the compiled moves go class after class: the mesh is the
-    numpy route's, whether numba happens to be loaded or not."""
+@pytest.mark.parametrize("name", CASES)
+def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
+    """The compiled route (node by node, file order) and the numpy route (class by class) make the
+    same kind of guarded moves in different orders: both repair every case, keep the boundary and
+    end within a few hundredths of each other's minimum scaled Jacobian."""
     from meshsmooth_cli import guard
 
     em = meshfile.load(DATA / name)
-    results = {}
+    free, _ = free_nodes(em.elements, em.kind, em.constrained)
+    minimum = {}
     for compiled in (False, True):
         monkeypatch.setattr(guard, "compiled_available", lambda c=compiled: c)
         monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
         result = smooth_mesh(em.points, em.elements, em.kind, em.constrained)
-        results[compiled] = result
-    numpy_route, compiled_route = results[False], results[True]
-    assert numpy_route.details["chain"] == compiled_route.details["chain"]
-    assert numpy_route.details["guard"] == compiled_route.details["guard"]
-    np.testing.assert_allclose(compiled_route.points, numpy_route.points, rtol=0, atol=1e-7)
+        inverted, minimum[compiled] = _quality(result.points, em.elements, em.kind)
+        assert inverted == 0 and result.details["chain"][-1] == "max-min"
+        assert np.array_equal(result.points[~free], em.points[~free])
+    assert abs(minimum[True] - minimum[False]) < 0.05

@@ -63,7 +63,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     free_idx = np.flatnonzero(free)
     where = frame(points, kind, normal)
     local = where.local(points)
-    energy = barrier(local, elements, kind, free_idx)
+    energy = barrier(local, elements, kind, free_idx, compiled=moves.compiled)
     chain: list[str] = []
     details: dict = {"auto": {"input": start.as_dict()}}
     seconds: dict[str, float] = {}

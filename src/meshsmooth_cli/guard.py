@@ -30,13 +30,12 @@ HALVINGS = 4
 FIRST_RETRY = 2
 # Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
 RECOLOUR = 2
-# Elements from which the guarded moves run compiled (numba installed), node by node: numba's import
-# (about 0.3 s) then costs less than the numpy moves save; with numba loaded already, any mesh.
-COMPILED_MIN_ELEMENTS = 3_000
-# Elements from which the compiled moves go in the file's node order and no colouring is made (it
-# costs 1.6 s on 250k quads, more than the whole compiled chain); below, they go class after class,
-# which gives the numpy path's mesh (to rounding) whether numba is loaded or not.
-UNCOLOURED_MIN_ELEMENTS = 20_000
+# Elements from which the guarded moves run compiled (numba installed), node by node in the file's
+# order: numba's import and kernel loading (0.4-0.5 s and 100 MB in a fresh process) then cost less
+# than the numpy moves save (a whole `smooth` took as long either way on 5,768 hexes); with numba
+# loaded already, any mesh. The two routes make the same kind of moves under the same guard, in a
+# different order (numpy: colour class by class), so their meshes differ slightly.
+COMPILED_MIN_ELEMENTS = 5_000
 
 
 def incidence(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
@@ -308,9 +307,10 @@ class Guard:
 
 @dataclass
 class GuardedMoves:
-    """How the guarded moves of one run go: compiled node by node (``guard_kernels.py``) when numba
-    is installed and the mesh is large enough or numba is loaded, else one colour class at a time
-    in numpy. Classes (free nodes sharing no element) are made on first use."""
+    """How the guarded moves of one run go: compiled node by node in the file's order
+    (``guard_kernels.py``) when numba is installed and the mesh is large enough or numba is
+    loaded, else one colour class at a time in numpy. Classes (free nodes sharing no element) are
+    made on first use (the compiled route needs none)."""
 
     elements: np.ndarray
     n_points: int
@@ -331,11 +331,7 @@ class GuardedMoves:
 
     def order(self, guard: Guard) -> np.ndarray | None:
         """The compiled moves' node order for ``guard`` (None: the numpy route)."""
-        if not (self.compiled and guard.compiled_measure):
-            return None
-        if len(self.elements) >= UNCOLOURED_MIN_ELEMENTS or not len(self.free):
-            return self.free
-        return np.concatenate(self.classes())
+        return self.free if self.compiled and guard.compiled_measure else None
 
     def sweeps(self, guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int,
                tolerance: float | None = None, progress: Progress | None = None) -> SmoothResult:

@@ -171,7 +171,8 @@ def smooth_mesh(
                                 prepared.moves)
         result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
     elif method == "untangle":
-        new, run = untangle(points, elements, kind, prepared.free, normal)
+        new, run = untangle(points, elements, kind, prepared.free, normal,
+                            compiled=prepared.moves.compiled)
         details = {"untangle": {"rounds": run.rounds, "evaluations": run.evaluations}}
         if checker is None:
             result = SmoothResult(new, run.rounds, run.min_det > 0, _largest_move(points, new))

@@ -316,10 +316,12 @@ def _det_and_cofactors(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
-             normal: np.ndarray | None, rounds: int = ROUNDS) -> tuple[np.ndarray, UntangleResult]:
-    """New points with the free nodes (bool mask ``free``) moved by the barrier minimisation."""
+             normal: np.ndarray | None, rounds: int = ROUNDS, compiled: bool = False
+             ) -> tuple[np.ndarray, UntangleResult]:
+    """New points with the free nodes (bool mask ``free``) moved by the barrier minimisation
+    (``compiled``: the compiled energy, which needs numba)."""
     where = frame(points, kind, normal)
     local = where.local(points)
     free_idx = np.flatnonzero(free)
-    result = minimise(barrier(local, elements, kind, free_idx), local, rounds)
+    result = minimise(barrier(local, elements, kind, free_idx, compiled), local, rounds)
     return where.place(points, result.local, free_idx), result
