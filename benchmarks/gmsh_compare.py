@@ -5,7 +5,8 @@ perturbed mesh goes to Gmsh's ``UntangleMeshGeometry``, ``Relocate2D`` (quads) o
 (hexes), and to meshsmooth's ``auto``, once with its guarded moves in numpy (the route of meshes
 under ``guard.COMPILED_MIN_ELEMENTS`` in a fresh process) and once compiled (numba loaded first);
 the table shows inverted elements and the minimum and mean scaled Jacobian (meshsmooth's metric,
-Verdict's definition) and the wall time of the optimiser alone. Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...]``.
+Verdict's definition) and the wall time of the optimiser alone.
+Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...]``.
 """
 
 from __future__ import annotations
