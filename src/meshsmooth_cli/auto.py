@@ -14,13 +14,15 @@ The chain, each step measured:
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import quality
 from .cells import QUAD, ElementKind
-from .guard import Guard, GuardedMoves
+from .driver import Operator
+from .guard import GuardedMoves
 from .shape import raise_minimum
 from .untangle import ROUNDS, barrier, frame, minimise
 
@@ -53,23 +55,23 @@ def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
 
 
 def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
-        operators: dict, sweeps: int, moves: GuardedMoves) -> tuple[np.ndarray, dict]:
-    """The auto chain on ``points``; ``operators`` maps the sweep candidates to prepared driver
-    operators, ``moves`` says how the guarded moves run (compiled or class by class).
+        operators: Mapping[str, Callable[[], Operator]], sweeps: int, moves: GuardedMoves
+        ) -> tuple[np.ndarray, dict]:
+    """The auto chain on ``points``; ``operators`` maps the sweep candidates to functions making
+    their prepared driver operators (made when needed: a hex parallelogram matrix is 300 bytes
+    per node, not to be held during the barrier stage), ``moves`` says how the guarded moves run.
     Returns the new points and the report details."""
     orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
     start = score(points, elements, kind, orientation)
     free_idx = np.flatnonzero(free)
     where = frame(points, kind, normal)
-    local = where.local(points)
-    energy = barrier(local, elements, kind, free_idx, compiled=moves.compiled)
     chain: list[str] = []
     details: dict = {"auto": {"input": start.as_dict()}}
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
     # the barrier untangles a tangled mesh and improves the shape of a valid one, never folding it
-    result = minimise(energy, local, ROUNDS)
+    result = _barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled)
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
     scores = {"shape": score(shaped, elements, kind, orientation)}
@@ -83,10 +85,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seconds["untangle" if start.inverted else "shape"], clock = _lap(clock)
     rejections = {}
     for name in SWEEP_CANDIDATES:
-        op = operators[name]
-        guard = Guard(start_sweeps, elements, kind, normal, op.columns)
-        candidates[name] = moves.sweeps(guard, op, start_sweeps, min(sweeps, CANDIDATE_SWEEPS)).points
-        rejections[name] = guard.stats.as_dict()
+        candidates[name], rejections[name] = _sweep_candidate(
+            operators[name](), moves, start_sweeps, kind, normal, min(sweeps, CANDIDATE_SWEEPS))
         seconds[name], clock = _lap(clock)
     scores |= {name: score(candidates[name], elements, kind, orientation) for name in SWEEP_CANDIDATES}
     best = max(scores, key=lambda name: scores[name].key())
@@ -111,22 +111,45 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     return current, details
 
 
+def _barrier_stage(local, elements, kind, free_idx, compiled):
+    """The barrier minimisation from ``local`` (its energy's arrays are freed on return)."""
+    return minimise(barrier(local, elements, kind, free_idx, compiled=compiled), local, ROUNDS)
+
+
+def _sweep_candidate(op, moves, points, kind, normal, sweeps):
+    """Guarded sweeps of one candidate: its points and guard counts (the operator is freed on
+    return)."""
+    guard = moves.guard(points, kind, normal, op.columns)
+    return moves.sweeps(guard, op, points, sweeps).points, guard.stats.as_dict()
+
+
 def _ascend(points, elements, kind, normal, free_idx, where, moves):
     """The max-min ascent in the working frame (the mesh plane for quads, so nodes stay in it)."""
     local = where.local(points)
     d = local.shape[1]
     base = np.zeros((len(points), 3))
     base[:, :d] = local
-    guard = Guard(base, elements, kind, np.array([0.0, 0.0, 1.0]) if kind is QUAD else None,
-                  np.arange(d), halvings=6)
-    pairs = elements[:, kind.edges].reshape(-1, 2)
-    length = np.linalg.norm(local[pairs[:, 1]] - local[pairs[:, 0]], axis=1)
-    h = np.bincount(pairs.ravel(), np.repeat(length, 2), len(points)) / np.maximum(
-        np.bincount(pairs.ravel(), minlength=len(points)), 1)
+    guard = moves.guard(base, kind, np.array([0.0, 0.0, 1.0]) if kind is QUAD else None,
+                        np.arange(d), halvings=6)
     coords = local.copy()
+    h = _node_edge_lengths(local, elements, kind)
     order = moves.order(guard)
     ascent = raise_minimum(guard, coords, moves.classes() if order is None else [], h, order=order)
     return where.place(points, coords, free_idx), ascent, guard
+
+
+def _node_edge_lengths(local: np.ndarray, elements: np.ndarray, kind: ElementKind) -> np.ndarray:
+    """Per node, the mean length of the element edges at it (an edge counts once per element),
+    one local edge at a time (no (elements, edges) arrays)."""
+    total = np.zeros(len(local))
+    count = np.zeros(len(local))
+    for a, b in kind.edges:
+        diff = local[elements[:, b]] - local[elements[:, a]]
+        length = np.sqrt((diff * diff).sum(axis=1))
+        for end in (elements[:, a], elements[:, b]):
+            total += np.bincount(end, length, len(local))
+            count += np.bincount(end, minlength=len(local))
+    return total / np.maximum(count, 1)
 
 
 def _lap(clock: float) -> tuple[float, float]:

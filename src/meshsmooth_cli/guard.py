@@ -152,12 +152,25 @@ class Guard:
     keep_min: bool = True  # also refuse moves that lower the smallest measure around the node
     halvings: int = HALVINGS
     stats: GuardStats = field(default_factory=GuardStats)
+    # the node-element incidence as CSR (pointer, elements), when the caller has it already
+    around_ptr: np.ndarray | None = field(default=None, repr=False)
+    around_elements: np.ndarray | None = field(default=None, repr=False)
+    compiled: bool = False  # measure the elements in the compiled kernel where it applies
 
     def __post_init__(self) -> None:
-        inc = incidence(self.elements, len(self.base))
-        self.incidence_ptr, self.incidence_elements = inc.indptr, inc.indices
+        if self.around_ptr is None:
+            inc = incidence(self.elements, len(self.base))
+            self.around_ptr, self.around_elements = inc.indptr, inc.indices
+        self.incidence_ptr, self.incidence_elements = self.around_ptr, self.around_elements
         self._plane_sign = _plane_sign(self.kind, self.normal, self.columns)
-        self.measure = self.measure_elements(self.base[:, self.columns], np.arange(len(self.elements)))
+        every = np.arange(len(self.elements))
+        self.measure = np.zeros(len(self.elements))
+        if self.compiled and self.compiled_measure:
+            from .guard_kernels import measure_elements
+
+            self.measure = measure_elements(self, self.base[:, self.columns], every)
+        else:
+            self.measure = self.measure_elements(self.base[:, self.columns], every)
 
     @property
     def plane_sign(self) -> float | None:
@@ -317,12 +330,30 @@ class GuardedMoves:
     free: np.ndarray  # indices of the nodes that move
     compiled: bool
     _classes: list[np.ndarray] | None = None
+    _incidence: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def plan(cls, elements: np.ndarray, n_points: int, free: np.ndarray) -> GuardedMoves:
         loaded = "numba" in sys.modules
         wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS
         return cls(elements, n_points, free, wanted and compiled_available())
+
+    def guard(self, base: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
+              columns: np.ndarray, **options) -> Guard:
+        """A ``Guard`` of this mesh, sharing one incidence with the run's other guards and, on the
+        compiled route, measuring its elements compiled (1M hexes: 0.2 s instead of 2 s)."""
+        if self._incidence is None:
+            if self.compiled:
+                from .kernels import node_corners
+
+                ptr, owner, _ = node_corners(np.ascontiguousarray(self.elements), self.n_points)
+                self._incidence = (ptr, owner)  # the same CSR as ``incidence``: element order
+            else:
+                inc = incidence(self.elements, self.n_points)
+                self._incidence = (inc.indptr, inc.indices)
+        ptr, around = self._incidence
+        return Guard(base, self.elements, kind, normal, columns, around_ptr=ptr, around_elements=around,
+                     compiled=self.compiled, **options)
 
     def classes(self) -> list[np.ndarray]:
         if self._classes is None:

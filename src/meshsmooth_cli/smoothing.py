@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import scipy.sparse as sp
@@ -159,14 +160,18 @@ def smooth_mesh(
     prepared = setup(points, elements, kind, constrained, linear, sweep_rows=method != "auto")
     setup_seconds = time.perf_counter() - start
     normal = _mesh_normal(points, elements, kind)
-    checker = Guard(points, elements, kind, normal, prepared.operator.columns,
-                    keep_min=keep_min) if guard and method != "auto" else None
+    checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
+                                   keep_min=keep_min) if guard and method != "auto" else None
     details: dict = {}
     if method == "auto":
-        operators = {name: prepared.operator if name == linear else
-                     prepare(METHODS[name](elements, kind, len(points)),
-                             np.flatnonzero(prepared.free), points, compiled=False)
-                     for name in auto.SWEEP_CANDIDATES}
+        free_idx = np.flatnonzero(prepared.free)
+
+        def operator(name: str) -> Operator:
+            if name == linear:
+                return prepared.operator
+            return prepare(METHODS[name](elements, kind, len(points)), free_idx, points, compiled=False)
+
+        operators = {name: partial(operator, name) for name in auto.SWEEP_CANDIDATES}
         new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps,
                                 prepared.moves)
         result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
