@@ -237,12 +237,46 @@ def test_3d_exact_solve_by_preconditioned_cg_equals_the_direct_solve(monkeypatch
     monkeypatch.setattr(driver, "pardiso_available", lambda: False)
     prepared = setup(points, hexes, HEXAHEDRON, constrained, "parallelogram")
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 10**18)
-    assert not driver._iterative(prepared.operator)
+    assert _chosen_solver(prepared.operator) == "splu"
     direct = smooth(prepared, points, 0, exact=True)
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
-    assert driver._iterative(prepared.operator)
+    assert _chosen_solver(prepared.operator) == "pcg"  # with or without pyamg: not an M-matrix
     iterative = smooth(prepared, points, 0, exact=True)
     np.testing.assert_allclose(iterative.points, direct.points, rtol=0, atol=1e-11)
     assert iterative.max_move < 1e-9  # one more sweep barely moves a node of this 8-wide box
     fixed = ~prepared.free
     assert (iterative.points[fixed] == points[fixed]).all()
+
+
+def _chosen_solver(op) -> str:
+    from meshsmooth_cli import driver
+
+    return driver.exact_solver(op, op.matrix[op.free][:, op.free].tocsr())
+
+
+@pytest.mark.parametrize("pardiso", [False, True])
+def test_3d_laplace_exact_solve_by_amg_equals_the_direct_solve(pardiso, monkeypatch):
+    pytest.importorskip("pyamg")
+    from meshsmooth_cli import driver
+
+    if pardiso and not driver.pardiso_available():
+        pytest.skip("pypardiso not installed")
+    points, hexes = perturbed_box(12, amount=0.3, seed=3)
+    constrained = np.zeros(len(points), bool)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "pardiso_available", lambda: pardiso)
+    laplace = setup(points, hexes, HEXAHEDRON, constrained, "laplace")
+    parallelogram = setup(points, hexes, HEXAHEDRON, constrained, "parallelogram")
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 10**18)
+    direct_solver = "pardiso" if pardiso else "splu"
+    assert _chosen_solver(laplace.operator) == direct_solver
+    direct = smooth(laplace, points, 0, exact=True)
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
+    # the Laplacian is an M-matrix: AMG; the parallelogram matrix is not: PARDISO or compiled PCG
+    assert _chosen_solver(laplace.operator) == "amg"
+    assert _chosen_solver(parallelogram.operator) == ("pardiso" if pardiso else "pcg")
+    amg = smooth(laplace, points, 0, exact=True)
+    np.testing.assert_allclose(amg.points, direct.points, rtol=0, atol=1e-11)
+    assert not np.allclose(amg.points, points)  # the solve moved the free nodes
+    fixed = ~laplace.free
+    assert (amg.points[fixed] == points[fixed]).all()

@@ -46,10 +46,12 @@ COMPILED_SETUP_MIN = 250_000
 # far apart (mean index distance, over this many sampled matrix entries) as in RCM order
 LOCAL_ENOUGH = 1.5
 LOCALITY_SAMPLE = 1 << 16
-# 3D systems from which the exact solve without PARDISO runs as compiled PCG instead of SuperLU
+# 3D systems from which the exact solve runs iteratively (AMG or compiled PCG; see exact_solver)
 ITERATIVE_MIN_FREE = 20_000
 ITERATIVE_TOLERANCE = 1e-13  # relative residual; the solution then agrees with PARDISO's to 1e-11
 ITERATIVE_MAX_STEPS = 50_000
+AMG_MAX_STEPS = 1_000  # the Laplacian takes 13-15 at 91-475k free nodes
+EXACT_SOLVERS = ("amg", "pcg", "pardiso", "splu")
 
 
 class SingularSystemError(RuntimeError):
@@ -237,23 +239,28 @@ def run_sweeps(
     return SmoothResult(_with_columns(points, op.columns, coords), done, converged, move)
 
 
-def solve_exact(op: Operator, points: np.ndarray, progress: Progress | None = None) -> SmoothResult:
+def solve_exact(
+    op: Operator, points: np.ndarray, progress: Progress | None = None, solver: str | None = None,
+) -> SmoothResult:
     """The converged result in one sparse solve: ``A_II x_I = -A_IB x_B``, the same factorisation
-    for every coordinate, with a tiny pull toward the current positions against singular A_II."""
+    for every coordinate, with a tiny pull toward the current positions against singular A_II.
+    ``solver`` forces one of ``EXACT_SOLVERS`` (None: ``exact_solver``'s choice)."""
     coords = points[:, op.columns].copy()
     free = op.free
     a_rows = op.matrix[free]
-    a_ii = a_rows[:, free].tocsc()
+    a_ii = a_rows[:, free].tocsr()
     fixed_part = coords.copy()
     fixed_part[free] = 0.0
     eps = TIKHONOV * float(a_ii.diagonal().mean()) if len(free) else 0.0
-    rhs = -(a_rows @ fixed_part) + eps * coords[free]
+    rhs = np.asarray(-(a_rows @ fixed_part) + eps * coords[free])
     if len(free):
-        if _iterative(op):
-            solution = _pcg_solve(op, eps, np.asarray(rhs))
+        solver = solver or exact_solver(op, a_ii)
+        if solver == "pcg":
+            solution = _pcg_solve(op, eps, rhs)
         else:
-            system = (a_ii + eps * sp.identity(len(free), format="csc")).tocsc()
-            solution = sparse_solve(system, np.asarray(rhs))
+            system = (a_ii + eps * sp.identity(len(free), format="csr")).tocsr()
+            solve = {"amg": _amg_solve, "pardiso": _pardiso_solve, "splu": _splu_solve}[solver]
+            solution = solve(system, rhs)
         if not np.all(np.isfinite(solution)):
             raise SingularSystemError("the exact solve produced non-finite coordinates")
         coords[free] = solution
@@ -263,12 +270,27 @@ def solve_exact(op: Operator, points: np.ndarray, progress: Progress | None = No
     return SmoothResult(_with_columns(points, op.columns, coords), 0, True, residual_move)
 
 
-def _iterative(op: Operator) -> bool:
-    """Whether the exact solve runs as preconditioned CG: a large 3D system without PARDISO. On
-    the 91k-node hex parallelogram system SuperLU took 212 s and 6.9 GB (its fill in 3D), the
-    compiled PCG 45-53 s and almost no memory, PARDISO 5 s and 0.7 GB."""
-    return (not pardiso_available() and op.compiled is not None and len(op.columns) == 3
-            and len(op.free) >= ITERATIVE_MIN_FREE)
+def exact_solver(op: Operator, a_ii: sp.csr_matrix) -> str:
+    """Which of ``EXACT_SOLVERS`` solves ``A_II``: for a 3D system of at least
+    ``ITERATIVE_MIN_FREE`` free nodes, smoothed-aggregation AMG (pyamg, the ``amg`` extra) when
+    ``A_II`` is an M-matrix (no positive off-diagonal entry: the Laplacian), else PARDISO when
+    installed, else the compiled PCG (with numba); 2D and small systems take PARDISO or SuperLU
+    (``sparse_solve``'s rule). Measured on 475k free nodes (493k hexes): the Laplacian in 22 s by
+    AMG-CG (15 steps, +0.23 GB) against 44 s and +1.9 GB by PARDISO; the parallelogram matrix has
+    positive couplings and a near-kernel of per-sheet functions that aggregation cannot represent
+    (AMG-CG took 150-320 steps at 91k, 40-50x PARDISO), so it stays with PARDISO (32 s, 3.4 GB of
+    factor). SuperLU's fill in 3D: 212 s and 6.9 GB at 91k (PARDISO 2 s, compiled PCG 36-53 s)."""
+    large_3d = len(op.columns) == 3 and len(op.free) >= ITERATIVE_MIN_FREE
+    if large_3d and amg_available() and _m_matrix(a_ii):
+        return "amg"
+    if large_3d and op.compiled is not None and not pardiso_available():
+        return "pcg"
+    return "pardiso" if pardiso_available() and len(op.free) >= COMPILED_MIN_FREE else "splu"
+
+
+def _m_matrix(a: sp.csr_matrix) -> bool:
+    """Whether only diagonal entries of ``a`` (positive diagonal) are positive."""
+    return int(np.count_nonzero(a.data > 0)) <= a.shape[0]
 
 
 def _pcg_solve(op: Operator, eps: float, rhs: np.ndarray) -> np.ndarray:
@@ -313,15 +335,19 @@ def sparse_solve(system: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
     degree ordering and no pivoting (default SuperLU options took over 100x longer)."""
     if pardiso_available() and system.shape[0] >= COMPILED_MIN_FREE:
         return _pardiso_solve(system, rhs)
+    return _splu_solve(system, rhs)
+
+
+def _splu_solve(system: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
     try:
-        lu = spla.splu(system, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+        lu = spla.splu(system.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
     except RuntimeError as exc:  # scipy reports an exactly singular factor this way
         raise SingularSystemError(str(exc)) from exc
     return lu.solve(rhs)
 
 
-def _pardiso_solve(system: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
+def _pardiso_solve(system: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
     import pypardiso
 
     solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
@@ -332,6 +358,27 @@ def _pardiso_solve(system: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
         raise SingularSystemError(str(exc)) from exc
     finally:
         solver.free_memory(everything=True)
+
+
+def amg_available() -> bool:
+    """Whether pyamg (the ``amg`` extra) is installed."""
+    return importlib.util.find_spec("pyamg") is not None
+
+
+def _amg_solve(system: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
+    """CG preconditioned by a smoothed-aggregation V-cycle (pyamg's defaults: symmetric strength,
+    symmetric Gauss-Seidel smoothing), one column at a time, to a relative residual of
+    ``ITERATIVE_TOLERANCE`` per column; the hierarchy is built once for all columns."""
+    import pyamg
+
+    hierarchy = pyamg.smoothed_aggregation_solver(system)
+    solution = np.empty_like(rhs)
+    for column in range(rhs.shape[1]):
+        solution[:, column], info = hierarchy.solve(rhs[:, column], tol=ITERATIVE_TOLERANCE, accel="cg",
+                                                    maxiter=AMG_MAX_STEPS, return_info=True)
+        if info != 0:
+            raise SingularSystemError(f"AMG-preconditioned CG did not converge in {AMG_MAX_STEPS} steps")
+    return solution
 
 
 def _with_columns(points: np.ndarray, columns: np.ndarray, coords: np.ndarray) -> np.ndarray:
