@@ -187,19 +187,13 @@ def vtk_scaled_jacobian_seconds(mesh: meshio.Mesh, kind: str) -> float | None:
 
 
 def exact_seconds(op: driver.Operator, points: np.ndarray, solver: str) -> float | None:
-    """One exact solve forced through ``solver``: "pardiso", "splu" or "pcg" (None: not
+    """One exact solve forced through ``solver``, one of ``driver.EXACT_SOLVERS`` (None: not
     available here)."""
-    if solver == "pardiso" and not driver.pardiso_available():
+    available = {"pardiso": driver.pardiso_available(), "amg": driver.amg_available(),
+                 "pcg": op.compiled is not None and len(op.columns) == 3}
+    if not available.get(solver, True):
         return None
-    if solver == "pcg" and (op.compiled is None or len(op.columns) != 3):
-        return None
-    saved = driver.pardiso_available, driver.ITERATIVE_MIN_FREE
-    driver.pardiso_available = lambda: solver == "pardiso"
-    driver.ITERATIVE_MIN_FREE = 0 if solver == "pcg" else 10**18
-    try:
-        return best(lambda: driver.solve_exact(op, points), 1)
-    finally:
-        driver.pardiso_available, driver.ITERATIVE_MIN_FREE = saved
+    return best(lambda: driver.solve_exact(op, points, solver=solver), 1)
 
 
 def peak_rss_bytes(path: Path, args: list[str]) -> tuple[float, int]:
@@ -261,13 +255,15 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
             row["gmsh Laplace2D"] = gmsh_s["Laplace2D"]
         for name, seconds in gmsh_s.items():
             row[f"gmsh {name}"] = seconds
-        if method == "parallelogram" and n_free <= opts.exact_max_free:
+        if n_free <= opts.exact_max_free:
             row["exact"] = best(lambda o=op: driver.solve_exact(o, em.points), 1)
             splu_limit = opts.splu_max_free if kind == "quad" else opts.splu_max_free_3d
             if n_free <= splu_limit:
                 row["exact splu"] = exact_seconds(op, em.points, "splu")
-            if kind == "hex" and n_free <= opts.pcg_max_free:
+            if kind == "hex" and n_free <= opts.pcg_max_free and method == "parallelogram":
                 row["exact pcg"] = exact_seconds(op, em.points, "pcg")
+            if kind == "hex" and (method == "laplace" or n_free <= opts.amg_max_free):
+                row["exact amg"] = exact_seconds(op, em.points, "amg")
             row["pardiso"] = exact_seconds(op, em.points, "pardiso")
         if not opts.no_memory:
             row["smooth run"], rss = peak_rss_bytes(path, ["-m", method, "-n", "10"])
@@ -294,7 +290,7 @@ def format_row(row: dict) -> str:
         ratios.append(f"quality/vtk {row['quality'] / row['vtk sJ']:.1f}")
     if row.get("exact") and row.get("pardiso"):
         ratios.append(f"exact/pardiso {row['exact'] / row['pardiso']:.2f}")
-    for key in ("exact splu", "exact pcg"):
+    for key in ("exact splu", "exact pcg", "exact amg"):
         if row.get(key) and row.get("pardiso"):
             ratios.append(f"{key.split()[1]}/pardiso {row[key] / row['pardiso']:.2f}")
     memory = f" {row['bytes/element']:.0f} B/el" if "bytes/element" in row else ""
@@ -303,7 +299,7 @@ def format_row(row: dict) -> str:
             f"({row['updates/s'] / 1e6:.0f} M upd/s) numpy {ms('numpy sweep')} "
             f"Cref {ms('C ref (laplacian)')}/{ms('C ref (same A)')} quality {ms('quality')} "
             f"vtk {ms('vtk sJ')} exact {ms('exact')} splu {ms('exact splu')} pcg {ms('exact pcg')} "
-            f"pardiso {ms('pardiso')}{memory} | " + ", ".join(ratios))
+            f"amg {ms('exact amg')} pardiso {ms('pardiso')}{memory} | " + ", ".join(ratios))
 
 
 def first_call_latency(workdir: Path) -> float:
@@ -325,6 +321,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--splu-max-free-3d", type=int, default=40_000,
                         help="SuperLU's fill in 3D: 212 s and 6.9 GB at 91k free nodes")
     parser.add_argument("--pcg-max-free", type=int, default=150_000)
+    parser.add_argument("--amg-max-free", type=int, default=150_000,
+                        help="AMG on the parallelogram system: 40-50x PARDISO at 91k free nodes")
     opts = parser.parse_args(argv)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numba sweep: {driver.compiled_available()}, "

@@ -50,7 +50,8 @@ LOCALITY_SAMPLE = 1 << 16
 ITERATIVE_MIN_FREE = 20_000
 ITERATIVE_TOLERANCE = 1e-13  # relative residual; the solution then agrees with PARDISO's to 1e-11
 ITERATIVE_MAX_STEPS = 50_000
-AMG_MAX_STEPS = 1_000  # the Laplacian takes 13-15 at 91-475k free nodes
+AMG_MAX_STEPS = 1_000  # the Laplacian took 52 at 475k free nodes
+AMG_OPTIONS: dict = {"smooth": None}
 EXACT_SOLVERS = ("amg", "pcg", "pardiso", "splu")
 
 
@@ -246,40 +247,51 @@ def solve_exact(
     for every coordinate, with a tiny pull toward the current positions against singular A_II.
     ``solver`` forces one of ``EXACT_SOLVERS`` (None: ``exact_solver``'s choice)."""
     coords = points[:, op.columns].copy()
-    free = op.free
-    a_rows = op.matrix[free]
-    a_ii = a_rows[:, free].tocsr()
-    fixed_part = coords.copy()
-    fixed_part[free] = 0.0
-    eps = TIKHONOV * float(a_ii.diagonal().mean()) if len(free) else 0.0
-    rhs = np.asarray(-(a_rows @ fixed_part) + eps * coords[free])
-    if len(free):
-        solver = solver or exact_solver(op, a_ii)
+    if len(op.free):
+        system, rhs, eps = _interior_system(op, coords)
+        solver = solver or exact_solver(op, system)
         if solver == "pcg":
+            del system  # the compiled PCG reads the operator's own rows
             solution = _pcg_solve(op, eps, rhs)
         else:
-            system = (a_ii + eps * sp.identity(len(free), format="csr")).tocsr()
             solve = {"amg": _amg_solve, "pardiso": _pardiso_solve, "splu": _splu_solve}[solver]
             solution = solve(system, rhs)
         if not np.all(np.isfinite(solution)):
             raise SingularSystemError("the exact solve produced non-finite coordinates")
-        coords[free] = solution
+        coords[op.free] = solution
     if progress is not None:
         progress(1, 0.0)
-    residual_move = sweep(op, coords.copy()) if len(free) else 0.0
+    residual_move = sweep(op, coords.copy()) if len(op.free) else 0.0
     return SmoothResult(_with_columns(points, op.columns, coords), 0, True, residual_move)
+
+
+def _interior_system(op: Operator, coords: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray, float]:
+    """``A_II + eps I``, its right-hand sides and ``eps``; the row and column slices of ``A`` die
+    here, so they do not add to the peak memory of the solve."""
+    free = op.free
+    a_rows = op.matrix[free]
+    fixed_part = coords.copy()
+    fixed_part[free] = 0.0
+    a_ii = a_rows[:, free].tocsr()
+    eps = TIKHONOV * float(a_ii.diagonal().mean())
+    rhs = np.asarray(-(a_rows @ fixed_part) + eps * coords[free])
+    del a_rows, fixed_part
+    a_ii.setdiag(a_ii.diagonal() + eps)  # in place: every free node has its diagonal entry
+    return a_ii, rhs, eps
 
 
 def exact_solver(op: Operator, a_ii: sp.csr_matrix) -> str:
     """Which of ``EXACT_SOLVERS`` solves ``A_II``: for a 3D system of at least
-    ``ITERATIVE_MIN_FREE`` free nodes, smoothed-aggregation AMG (pyamg, the ``amg`` extra) when
-    ``A_II`` is an M-matrix (no positive off-diagonal entry: the Laplacian), else PARDISO when
-    installed, else the compiled PCG (with numba); 2D and small systems take PARDISO or SuperLU
-    (``sparse_solve``'s rule). Measured on 475k free nodes (493k hexes): the Laplacian in 22 s by
-    AMG-CG (15 steps, +0.23 GB) against 44 s and +1.9 GB by PARDISO; the parallelogram matrix has
-    positive couplings and a near-kernel of per-sheet functions that aggregation cannot represent
-    (AMG-CG took 150-320 steps at 91k, 40-50x PARDISO), so it stays with PARDISO (32 s, 3.4 GB of
-    factor). SuperLU's fill in 3D: 212 s and 6.9 GB at 91k (PARDISO 2 s, compiled PCG 36-53 s)."""
+    ``ITERATIVE_MIN_FREE`` free nodes, CG preconditioned by aggregation AMG (pyamg, the ``amg``
+    extra) when ``A_II`` is an M-matrix (no positive off-diagonal entry: the Laplacian), else
+    PARDISO when installed, else the compiled PCG (with numba); 2D and small systems take PARDISO
+    or SuperLU (``sparse_solve``'s rule). Measured on 475k free nodes (493k hexes, 2 cores): the
+    Laplacian by AMG-CG in 20 s (52 steps a column) against PARDISO's 44 s, and a whole ``smooth
+    --exact`` run peaked at 1.3 KB per element against PARDISO's 5.9 KB. The parallelogram matrix
+    has positive couplings and a near-kernel of per-sheet functions (any f(x) + g(y) + h(z) on a
+    grid) that aggregation cannot represent: AMG-CG took 150-320 steps at 91k free nodes, 40-50x
+    PARDISO, so it stays with PARDISO (32 s, 9 KB per element: its factor); PARDISO out of core
+    took 300 s and still peaked at 0.9 GB. SuperLU's fill in 3D: 212 s and 6.9 GB at 91k."""
     large_3d = len(op.columns) == 3 and len(op.free) >= ITERATIVE_MIN_FREE
     if large_3d and amg_available() and _m_matrix(a_ii):
         return "amg"
@@ -366,12 +378,15 @@ def amg_available() -> bool:
 
 
 def _amg_solve(system: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
-    """CG preconditioned by a smoothed-aggregation V-cycle (pyamg's defaults: symmetric strength,
-    symmetric Gauss-Seidel smoothing), one column at a time, to a relative residual of
-    ``ITERATIVE_TOLERANCE`` per column; the hierarchy is built once for all columns."""
+    """CG preconditioned by an aggregation V-cycle (pyamg; symmetric strength, symmetric
+    Gauss-Seidel smoothing), one column at a time, to a relative residual of
+    ``ITERATIVE_TOLERANCE`` per column; the hierarchy is built once for all columns. Unsmoothed
+    aggregation (``AMG_OPTIONS``): smoothed aggregation took 15 steps instead of 52 and about
+    the same time (22 vs 20 s at 475k free nodes) but twice the memory (+0.23 GB against +0.11 GB),
+    which put a whole run at 1.6 KB per element instead of 1.3."""
     import pyamg
 
-    hierarchy = pyamg.smoothed_aggregation_solver(system)
+    hierarchy = pyamg.smoothed_aggregation_solver(system, **AMG_OPTIONS)
     solution = np.empty_like(rhs)
     for column in range(rhs.shape[1]):
         solution[:, column], info = hierarchy.solve(rhs[:, column], tol=ITERATIVE_TOLERANCE, accel="cg",
