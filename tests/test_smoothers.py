@@ -231,11 +231,7 @@ def test_3d_exact_solve_by_preconditioned_cg_equals_the_direct_solve(monkeypatch
     pytest.importorskip("numba")
     from meshsmooth_cli import driver
 
-    points, hexes = perturbed_box(9, amount=0.3, seed=2)
-    constrained = np.zeros(len(points), bool)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
-    monkeypatch.setattr(driver, "pardiso_available", lambda: False)
-    prepared = setup(points, hexes, HEXAHEDRON, constrained, "parallelogram")
+    points, (prepared,) = _compiled_box_setups(monkeypatch, 9, 2, False, "parallelogram")
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 10**18)
     assert _chosen_solver(prepared.operator) == "splu"
     direct = smooth(prepared, points, 0, exact=True)
@@ -246,6 +242,17 @@ def test_3d_exact_solve_by_preconditioned_cg_equals_the_direct_solve(monkeypatch
     assert iterative.max_move < 1e-9  # one more sweep barely moves a node of this 8-wide box
     fixed = ~prepared.free
     assert (iterative.points[fixed] == points[fixed]).all()
+
+
+def _compiled_box_setups(monkeypatch, n: int, seed: int, pardiso: bool, *methods: str):
+    """A perturbed n-wide box and its setups with compiled rows, PARDISO seen as installed or not."""
+    from meshsmooth_cli import driver
+
+    points, hexes = perturbed_box(n, amount=0.3, seed=seed)
+    constrained = np.zeros(len(points), bool)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "pardiso_available", lambda: pardiso)
+    return points, [setup(points, hexes, HEXAHEDRON, constrained, m) for m in methods]
 
 
 def _chosen_solver(op) -> str:
@@ -261,12 +268,8 @@ def test_3d_laplace_exact_solve_by_amg_equals_the_direct_solve(pardiso, monkeypa
 
     if pardiso and not driver.pardiso_available():
         pytest.skip("pypardiso not installed")
-    points, hexes = perturbed_box(12, amount=0.3, seed=3)
-    constrained = np.zeros(len(points), bool)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
-    monkeypatch.setattr(driver, "pardiso_available", lambda: pardiso)
-    laplace = setup(points, hexes, HEXAHEDRON, constrained, "laplace")
-    parallelogram = setup(points, hexes, HEXAHEDRON, constrained, "parallelogram")
+    points, (laplace, parallelogram) = _compiled_box_setups(monkeypatch, 12, 3, pardiso,
+                                                            "laplace", "parallelogram")
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 10**18)
     direct_solver = "pardiso" if pardiso else "splu"
     assert _chosen_solver(laplace.operator) == direct_solver
