@@ -231,18 +231,55 @@ def test_3d_exact_solve_by_preconditioned_cg_equals_the_direct_solve(monkeypatch
     pytest.importorskip("numba")
     from meshsmooth_cli import driver
 
-    points, hexes = perturbed_box(9, amount=0.3, seed=2)
-    constrained = np.zeros(len(points), bool)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
-    monkeypatch.setattr(driver, "pardiso_available", lambda: False)
-    prepared = setup(points, hexes, HEXAHEDRON, constrained, "parallelogram")
+    points, (prepared,) = _compiled_box_setups(monkeypatch, 9, 2, False, "parallelogram")
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 10**18)
-    assert not driver._iterative(prepared.operator)
+    assert _chosen_solver(prepared.operator) == "splu"
     direct = smooth(prepared, points, 0, exact=True)
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
-    assert driver._iterative(prepared.operator)
+    assert _chosen_solver(prepared.operator) == "pcg"  # with or without pyamg: not an M-matrix
     iterative = smooth(prepared, points, 0, exact=True)
     np.testing.assert_allclose(iterative.points, direct.points, rtol=0, atol=1e-11)
     assert iterative.max_move < 1e-9  # one more sweep barely moves a node of this 8-wide box
     fixed = ~prepared.free
     assert (iterative.points[fixed] == points[fixed]).all()
+
+
+def _compiled_box_setups(monkeypatch, n: int, seed: int, pardiso: bool, *methods: str):
+    """A perturbed n-wide box and its setups with compiled rows, PARDISO seen as installed or not."""
+    from meshsmooth_cli import driver
+
+    points, hexes = perturbed_box(n, amount=0.3, seed=seed)
+    constrained = np.zeros(len(points), bool)
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "pardiso_available", lambda: pardiso)
+    return points, [setup(points, hexes, HEXAHEDRON, constrained, m) for m in methods]
+
+
+def _chosen_solver(op) -> str:
+    from meshsmooth_cli import driver
+
+    return driver.exact_solver(op, op.matrix[op.free][:, op.free].tocsr())
+
+
+def test_3d_laplace_exact_solve_by_amg_equals_the_direct_solve(monkeypatch):
+    pytest.importorskip("pyamg")
+    from meshsmooth_cli import driver
+
+    points, (laplace, parallelogram) = _compiled_box_setups(monkeypatch, 12, 3, False,
+                                                            "laplace", "parallelogram")
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 10**18)
+    assert _chosen_solver(laplace.operator) == "splu"
+    direct = smooth(laplace, points, 0, exact=True)
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
+    # the Laplacian is an M-matrix: AMG, with or without PARDISO; the parallelogram matrix is
+    # not: PARDISO where installed, else the compiled PCG
+    assert _chosen_solver(laplace.operator) == "amg"
+    assert _chosen_solver(parallelogram.operator) == "pcg"
+    monkeypatch.setattr(driver, "pardiso_available", lambda: True)
+    assert _chosen_solver(laplace.operator) == "amg"
+    assert _chosen_solver(parallelogram.operator) == "pardiso"
+    amg = smooth(laplace, points, 0, exact=True)
+    np.testing.assert_allclose(amg.points, direct.points, rtol=0, atol=1e-11)
+    assert not np.allclose(amg.points, points)  # the solve moved the free nodes
+    fixed = ~laplace.free
+    assert (amg.points[fixed] == points[fixed]).all()
