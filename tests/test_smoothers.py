@@ -283,3 +283,31 @@ def test_3d_laplace_exact_solve_by_amg_equals_the_direct_solve(monkeypatch):
     assert not np.allclose(amg.points, points)  # the solve moved the free nodes
     fixed = ~laplace.free
     assert (amg.points[fixed] == points[fixed]).all()
+
+
+def test_3d_exact_solve_leaves_pardiso_for_the_pcg_when_its_factor_would_not_fit(monkeypatch):
+    """PARDISO's analysis estimates its peak memory; above the share of the available memory the
+    3D solve runs in the compiled PCG instead (same solution), and the report says which ran."""
+    pytest.importorskip("numba")
+    from meshsmooth_cli import driver
+
+    points, (prepared,) = _compiled_box_setups(monkeypatch, 9, 2, True, "parallelogram")
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
+    budgets = []
+
+    def pardiso(system, rhs, budget=None):
+        budgets.append(budget)
+        if budget is not None and budget < 1e6:
+            raise driver.PardisoTooLarge(1e6)
+        return driver._splu_solve(system, rhs)  # stands in for PARDISO, which may not be installed
+
+    monkeypatch.setattr(driver, "_pardiso_solve", pardiso)
+    monkeypatch.setattr(driver, "available_memory", lambda: 1e12)
+    fits = driver.solve_exact(prepared.operator, points)
+    monkeypatch.setattr(driver, "available_memory", lambda: 1e3)
+    too_large = driver.solve_exact(prepared.operator, points)
+    assert budgets == [driver.PARDISO_MEMORY_SHARE * 1e12, driver.PARDISO_MEMORY_SHARE * 1e3]
+    assert (fits.solver, too_large.solver) == ("pardiso", "pcg")
+    np.testing.assert_allclose(too_large.points, fits.points, rtol=0, atol=1e-11)
+    forced = driver.solve_exact(prepared.operator, points, solver="pardiso")
+    assert forced.solver == "pardiso" and budgets[-1] is None  # a forced solver is not second-guessed

@@ -17,6 +17,7 @@ milliseconds, and numba's import and first-call latency would cost more.
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -50,6 +51,9 @@ LOCALITY_SAMPLE = 1 << 16
 ITERATIVE_MIN_FREE = 20_000
 ITERATIVE_TOLERANCE = 1e-13  # relative residual; the solution then agrees with PARDISO's to 1e-11
 ITERATIVE_MAX_STEPS = 50_000
+# PARDISO solves a 3D system only if its analysis expects at most this share of the memory available
+# (else the compiled PCG: 15-22x slower, in little memory)
+PARDISO_MEMORY_SHARE = 0.8
 AMG_MAX_STEPS = 1_000  # the Laplacian took 52 at 475k free nodes
 AMG_OPTIONS: dict = {"smooth": None}
 EXACT_SOLVERS = ("amg", "pcg", "pardiso", "splu")
@@ -107,6 +111,7 @@ class SmoothResult:
     sweeps: int
     converged: bool
     max_move: float  # largest node move of the last sweep (for --exact: of one more sweep)
+    solver: str | None = None  # which of EXACT_SOLVERS made an exact solve
 
 
 def prepare(
@@ -252,12 +257,18 @@ def solve_exact(
     coords = points[:, op.columns].copy()
     if len(op.free):
         system, rhs, eps = _interior_system(op, coords)
-        solver = solver or exact_solver(op, system)
-        if solver == "pcg":
+        chosen = solver or exact_solver(op, system)
+        solution = None
+        if chosen == "pardiso" and solver is None and _pcg_possible(op):
+            try:  # PARDISO when its factor fits in memory, else the compiled PCG
+                solution = _pardiso_solve(system, rhs, PARDISO_MEMORY_SHARE * available_memory())
+            except PardisoTooLarge:
+                chosen = "pcg"
+        if chosen == "pcg":
             del system  # the compiled PCG reads the operator's own rows
             solution = _pcg_solve(op, eps, rhs)
-        else:
-            solve = {"amg": _amg_solve, "pardiso": _pardiso_solve, "splu": _splu_solve}[solver]
+        elif solution is None:
+            solve = {"amg": _amg_solve, "pardiso": _pardiso_solve, "splu": _splu_solve}[chosen]
             solution = solve(system, rhs)
         if not np.all(np.isfinite(solution)):
             raise SingularSystemError("the exact solve produced non-finite coordinates")
@@ -265,7 +276,8 @@ def solve_exact(
     if progress is not None:
         progress(1, 0.0)
     residual_move = sweep(op, coords.copy()) if len(op.free) else 0.0
-    return SmoothResult(_with_columns(points, op.columns, coords), 0, True, residual_move)
+    return SmoothResult(_with_columns(points, op.columns, coords), 0, True, residual_move,
+                        chosen if len(op.free) else None)
 
 
 def _interior_system(op: Operator, coords: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray, float]:
@@ -362,13 +374,49 @@ def _splu_solve(system: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
     return lu.solve(rhs)
 
 
-def _pardiso_solve(system: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+class PardisoTooLarge(RuntimeError):
+    """PARDISO's analysis expects a peak memory over the budget (bytes, in ``args[0]``)."""
+
+
+def _pcg_possible(op: Operator) -> bool:
+    """Whether the compiled PCG can take this system instead (a 3D system with compiled rows)."""
+    return op.compiled is not None and len(op.columns) == 3
+
+
+def available_memory() -> float:
+    """Bytes of memory available to this process now (Linux's MemAvailable; else free pages)."""
+    try:
+        with open("/proc/meminfo") as info:
+            for line in info:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return float("inf")
+
+
+def _pardiso_solve(system: sp.spmatrix, rhs: np.ndarray, budget: float | None = None) -> np.ndarray:
+    """PARDISO's analysis, then (if its estimate of the peak memory is within ``budget`` bytes)
+    the factorisation and solve. Above the budget it raises ``PardisoTooLarge``: a 3D factor's fill
+    grows faster than the mesh (4.6 GB for 493k hexes), and a factor that does not fit would
+    crash or swap the run."""
     import pypardiso
 
     solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
     upper = sp.triu(system, format="csr")  # PARDISO reads the upper triangle of a symmetric type
+    b = np.asfortranarray(rhs, dtype=np.float64)  # PARDISO takes the columns one after another
     try:
-        return solver.solve(upper, rhs)
+        solver.set_phase(11)  # analysis: the ordering and the memory estimates
+        solver._call_pardiso(upper, b)
+        # iparm 15-17 (1-based): analysis peak, permanent memory, factor and solve, in KB
+        peak = 1024.0 * max(solver.iparm[14], solver.iparm[15] + solver.iparm[16])
+        if budget is not None and peak > budget:
+            raise PardisoTooLarge(peak)
+        solver.set_phase(23)  # factorisation and solve
+        return solver._call_pardiso(upper, b)
     except pypardiso.pardiso_wrapper.PyPardisoError as exc:
         raise SingularSystemError(str(exc)) from exc
     finally:

@@ -6,7 +6,7 @@ Pure functions over arrays; the CLI reads and writes the files around them.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
@@ -116,7 +116,7 @@ def smooth(
         result = solve_exact(op, points, progress)
         if guard is None:
             return result
-        return approach(prepared, guard, points, result.points)
+        return replace(approach(prepared, guard, points, result.points), solver=result.solver)
     absolute = None if tolerance is None else tolerance * prepared.length_scale
     if guard is None:
         return run_sweeps(op, points, sweeps, absolute, progress)
@@ -187,6 +187,8 @@ def smooth_mesh(
         result = smooth(prepared, points, sweeps, tolerance, exact, progress, checker)
     if checker is not None:
         details["guard"] = checker.stats.as_dict()
+    if result.solver is not None:
+        details["exact_solver"] = result.solver
     return Outcome(result.points, method, result.sweeps, result.converged, result.max_move,
                    int(prepared.free.sum()), prepared.n_fixed, prepared.length_scale,
                    setup_seconds, details)
