@@ -69,6 +69,7 @@ def test_exact_report(run, tmp_path, quad_file):
                rep, "-q")[0] == 0
     data = json.loads(rep.read_text())
     assert data["converged"] is True and data["sweeps"] == 0 and data["max_move"] < 1e-9
+    assert data["exact_solver"] == "splu"  # a small 2D system
 
 
 def test_quality_json_on_stdout(run, quad_file):
