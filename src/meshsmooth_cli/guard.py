@@ -152,22 +152,21 @@ class Guard:
     keep_min: bool = True  # also refuse moves that lower the smallest measure around the node
     halvings: int = HALVINGS
     stats: GuardStats = field(default_factory=GuardStats)
-    # the node-element incidence as CSR (pointer, elements), when the caller has it already
-    around_ptr: np.ndarray | None = field(default=None, repr=False)
-    around_elements: np.ndarray | None = field(default=None, repr=False)
+    # the node-element incidence as CSR (pointer, elements); made here unless the caller has it
+    incidence_ptr: np.ndarray | None = field(default=None, repr=False)
+    incidence_elements: np.ndarray | None = field(default=None, repr=False)
     compiled: bool = False  # measure the elements in the compiled kernel where it applies
 
     def __post_init__(self) -> None:
-        if self.around_ptr is None:
+        if self.incidence_ptr is None:
             inc = incidence(self.elements, len(self.base))
-            self.around_ptr, self.around_elements = inc.indptr, inc.indices
-        self.incidence_ptr, self.incidence_elements = self.around_ptr, self.around_elements
+            self.incidence_ptr, self.incidence_elements = inc.indptr, inc.indices
         self._plane_sign = _plane_sign(self.kind, self.normal, self.columns)
         every = np.arange(len(self.elements))
-        self.measure = np.zeros(len(self.elements))
         if self.compiled and self.compiled_measure:
             from .guard_kernels import measure_elements
 
+            self.measure = np.empty(0)  # the kernels' arguments include it
             self.measure = measure_elements(self, self.base[:, self.columns], every)
         else:
             self.measure = self.measure_elements(self.base[:, self.columns], every)
@@ -352,8 +351,8 @@ class GuardedMoves:
                 inc = incidence(self.elements, self.n_points)
                 self._incidence = (inc.indptr, inc.indices)
         ptr, around = self._incidence
-        return Guard(base, self.elements, kind, normal, columns, around_ptr=ptr, around_elements=around,
-                     compiled=self.compiled, **options)
+        return Guard(base, self.elements, kind, normal, columns, incidence_ptr=ptr,
+                     incidence_elements=around, compiled=self.compiled, **options)
 
     def classes(self) -> list[np.ndarray]:
         if self._classes is None:
