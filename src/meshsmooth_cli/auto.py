@@ -9,6 +9,9 @@ The chain, each step measured:
 4. the result is returned only if it has no more inverted elements and no lower minimum scaled
    Jacobian than the input (as the report measures them) and is better in one of the two;
    otherwise the input's coordinates are kept, and the details say so.
+
+``guard.GuardedMoves`` decides where the guarded moves and the barrier run: compiled (numba) on
+large meshes or once numba is loaded, else in numpy.
 """
 
 from __future__ import annotations
