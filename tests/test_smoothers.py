@@ -295,11 +295,12 @@ def test_3d_exact_solve_leaves_pardiso_for_the_pcg_when_its_factor_would_not_fit
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
     budgets = []
 
-    def pardiso(system, rhs, budget=None):
+    def pardiso(upper, rhs, budget=None):
         budgets.append(budget)
         if budget is not None and budget < 1e6:
             raise driver.PardisoTooLarge(1e6)
-        return driver._splu_solve(system, rhs)  # stands in for PARDISO, which may not be installed
+        full = upper + sp.triu(upper, 1).T  # PARDISO is given the upper triangle
+        return driver._splu_solve(full, rhs)  # stands in for PARDISO, which may not be installed
 
     monkeypatch.setattr(driver, "_pardiso_solve", pardiso)
     monkeypatch.setattr(driver, "available_memory", lambda: 1e12)

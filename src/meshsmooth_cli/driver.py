@@ -258,17 +258,22 @@ def solve_exact(
     if len(op.free):
         system, rhs, eps = _interior_system(op, coords)
         chosen = solver or exact_solver(op, system)
-        solution = None
-        if chosen == "pardiso" and solver is None and _pcg_possible(op):
-            try:  # PARDISO when its factor fits in memory, else the compiled PCG
-                solution = _pardiso_solve(system, rhs, PARDISO_MEMORY_SHARE * available_memory())
+        if chosen == "pardiso":
+            # PARDISO reads the upper triangle only: the full matrix would add to its peak
+            upper, system = sp.triu(system, format="csr"), None
+            # unless forced, PARDISO when its factor fits in memory, else the compiled PCG
+            can_fall_back = solver is None and _pcg_possible(op)
+            budget = PARDISO_MEMORY_SHARE * available_memory() if can_fall_back else None
+            try:
+                solution = _pardiso_solve(upper, rhs, budget)
             except PardisoTooLarge:
                 chosen = "pcg"
+            upper = None
         if chosen == "pcg":
-            del system  # the compiled PCG reads the operator's own rows
+            system = None  # the compiled PCG reads the operator's own rows
             solution = _pcg_solve(op, eps, rhs)
-        elif solution is None:
-            solve = {"amg": _amg_solve, "pardiso": _pardiso_solve, "splu": _splu_solve}[chosen]
+        elif chosen != "pardiso":
+            solve = {"amg": _amg_solve, "splu": _splu_solve}[chosen]
             solution = solve(system, rhs)
         if not np.all(np.isfinite(solution)):
             raise SingularSystemError("the exact solve produced non-finite coordinates")
@@ -300,8 +305,10 @@ def exact_solver(op: Operator, a_ii: sp.csr_matrix) -> str:
     ``ITERATIVE_MIN_FREE`` free nodes, CG preconditioned by aggregation AMG (pyamg, the ``amg``
     extra) when ``A_II`` is an M-matrix (no positive off-diagonal entry: the Laplacian), else
     PARDISO when installed, else the compiled PCG (with numba); 2D and small systems take PARDISO
-    or SuperLU (``sparse_solve``'s rule). Measured on 475k free nodes (493k hexes, 2 cores): the
-    Laplacian by AMG-CG in 20 s (52 steps a column) against PARDISO's 44 s, and a whole ``smooth
+    or SuperLU (PARDISO from ``COMPILED_MIN_FREE`` free nodes: 3x faster than SuperLU on a
+    200k-node 2D system; SuperLU with a symmetric minimum degree ordering and no pivoting, as
+    default SuperLU options took over 100x longer). Measured on 475k free nodes (493k hexes, 2
+    cores): the Laplacian by AMG-CG in 20 s (52 steps a column) against PARDISO's 44 s, and a whole ``smooth
     --exact`` run peaked at 1.3 KB per element against PARDISO's 5.9 KB. The parallelogram matrix
     has positive couplings and a near-kernel of per-sheet functions (any f(x) + g(y) + h(z) on a
     grid) that aggregation cannot represent: AMG-CG took 150-320 steps at 91k free nodes, 40-50x
@@ -355,16 +362,6 @@ def pardiso_available() -> bool:
     return importlib.util.find_spec("pypardiso") is not None
 
 
-def sparse_solve(system: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
-    """Solve the symmetric positive definite ``system`` for every column of ``rhs`` with one
-    factorisation: MKL PARDISO when installed and the system is large (3x faster than SuperLU on a
-    200k-node 2D system, and it keeps fill low on 3D ones), else SuperLU with a symmetric minimum
-    degree ordering and no pivoting (default SuperLU options took over 100x longer)."""
-    if pardiso_available() and system.shape[0] >= COMPILED_MIN_FREE:
-        return _pardiso_solve(system, rhs)
-    return _splu_solve(system, rhs)
-
-
 def _splu_solve(system: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
     try:
         lu = spla.splu(system.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
@@ -398,15 +395,15 @@ def available_memory() -> float:
         return float("inf")
 
 
-def _pardiso_solve(system: sp.spmatrix, rhs: np.ndarray, budget: float | None = None) -> np.ndarray:
-    """PARDISO's analysis, then (if its estimate of the peak memory is within ``budget`` bytes)
-    the factorisation and solve. Above the budget it raises ``PardisoTooLarge``: a 3D factor's fill
+def _pardiso_solve(upper: sp.csr_matrix, rhs: np.ndarray, budget: float | None = None) -> np.ndarray:
+    """PARDISO on the SPD system given by its upper triangle (what PARDISO reads of a symmetric
+    type): its analysis, then (if its estimate of the peak memory is within ``budget`` bytes) the
+    factorisation and solve. Above the budget it raises ``PardisoTooLarge``: a 3D factor's fill
     grows faster than the mesh (4.6 GB for 493k hexes), and a factor that does not fit would
     crash or swap the run."""
     import pypardiso
 
     solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
-    upper = sp.triu(system, format="csr")  # PARDISO reads the upper triangle of a symmetric type
     b = np.asfortranarray(rhs, dtype=np.float64)  # PARDISO takes the columns one after another
     try:
         solver.set_phase(11)  # analysis: the ordering and the memory estimates
