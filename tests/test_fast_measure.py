@@ -9,7 +9,7 @@ from meshsmooth_cli import quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.guard import Guard, element_classes, incidence
 from meshsmooth_cli.signed_jacobian import (
-    hex_report_measures,
+    hex_parts,
     quad_plane_scaled_jacobian,
     signed_scaled_jacobian,
 )
@@ -29,9 +29,10 @@ def _hexes():
 
 def test_hex_kernel_gives_the_report_values_bit_for_bit():
     xyz = _hexes()
-    sj, corners = hex_report_measures(xyz)
+    values, corners, degenerate = hex_parts(xyz)
+    sj = np.where(degenerate, quality.quad_metrics.DBL_MAX, quality.quad_metrics.clamp(values))
     assert np.array_equal(sj, quality.hex_scaled_jacobian(xyz))
-    assert np.array_equal(corners, quality.hex_corner_jacobians(xyz))
+    assert np.array_equal(corners.T, quality.hex_corner_jacobians(xyz))
     assert (sj < 0).any() and sj[7] == quality.quad_metrics.DBL_MAX  # folded ones, Verdict's guard
     signed = signed_scaled_jacobian(xyz, HEXAHEDRON, None)
     assert signed[7] == 0.0  # the guard does not take a collapsed hex for a perfect one

@@ -220,6 +220,23 @@ def _all(p, coefficients):
             _taper(p, lengths), _condition(corners), _shape(corners), _volume(p))
 
 
+def _score(p):
+    """What ``auto`` compares: inverted and the scaled Jacobian, as ``_all`` computes them."""
+    corners = _corners(p)
+    axes = _principal_axes(p)
+    return _inverted(corners), _scaled_jacobian(_matrix_terms(axes[0], axes[1], axes[2]), corners)
+
+
+def fill_score(points, elements, out):  # pragma: no cover - compiled by kernels.py
+    """``_score`` of every hex: ``out[0, e]`` inverted (0 or 1), ``out[1, e]`` scaled Jacobian."""
+    p = np.empty((8, 3))
+    for e in range(len(elements)):
+        for k in range(8):
+            for d in range(3):
+                p[k, d] = points[elements[e, k], d]
+        out[0, e], out[1, e] = _score(p)
+
+
 def fill(points, elements, out, p, coefficients):  # pragma: no cover - compiled by kernels.py
     """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of element
     ``e``; ``p`` (8, 3) and ``coefficients`` (27,) are scratch arrays."""
@@ -233,7 +250,7 @@ def fill(points, elements, out, p, coefficients):  # pragma: no cover - compiled
 
 FORMULAS = (_signed_sum, _axis, _matrix_terms, _corner, _corner_det, _corners, _principal_axes, _inverted,
             _jacobian, _scaled_jacobian, _skew, _scaled, _taper, _condition, _shape, _volume,
-            _mean8, _mean4, _parallelogram, _all)
+            _mean8, _mean4, _parallelogram, _score, _all)
 
 
 def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:

@@ -134,6 +134,22 @@ for _formula in (*formulas.FORMULAS, *hex_metrics.FORMULAS, *hex_validity.FORMUL
 
 _fill_hex = numba.njit(cache=True, nogil=True, error_model="numpy")(hex_metrics.fill)
 _fill_quad = numba.njit(cache=True, nogil=True, error_model="numpy")(quad_metrics.fill)
+_score_hex = numba.njit(cache=True, nogil=True, error_model="numpy")(hex_metrics.fill_score)
+_score_quad = numba.njit(cache=True, nogil=True, error_model="numpy")(quad_metrics.fill_score)
+
+
+def score_compiled(points: np.ndarray, elements: np.ndarray, normal: np.ndarray | None) -> np.ndarray:
+    """(2, n): every element's inverted flag (0 or 1) and scaled Jacobian, the report's values
+    (``quality.inverted_and_scaled_jacobian``); quads are inverted against ``normal``. One thread:
+    the pass is a few milliseconds a million elements faster than starting a second."""
+    out = np.empty((2, len(elements)))
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    elements = np.ascontiguousarray(elements)
+    if normal is None:
+        _score_hex(points, elements, out)
+    else:
+        _score_quad(points, elements, np.ascontiguousarray(normal, dtype=np.float64), out)
+    return out
 
 
 def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:

@@ -339,8 +339,9 @@ def _triangle_angle(p, smallest):
     return select(zero, 0.0, vclamp(np.degrees(np.arccos(cosine))))
 
 
-def _all(p):
-    """Every value of ``VALUES`` for the quad(s) ``p``."""
+def _corner_terms(p):
+    """Edges, their lengths, the corner cross products ``e_{k-1} x e_k`` and the corner areas
+    along the unit centre normal, whether node 3 equals node 2 and whether an edge is short."""
     e = (edge(p, 0, 1), edge(p, 1, 2), edge(p, 2, 3), edge(p, 3, 0))
     lengths = (norm(e[0]), norm(e[1]), norm(e[2]), norm(e[3]))
     normal = cross3(sub(e[0], e[2]), sub(e[1], e[3]))
@@ -351,19 +352,42 @@ def _all(p):
     collapsed = (p[3, 0] == p[2, 0]) & (p[3, 1] == p[2, 1]) & (p[3, 2] == p[2, 2])
     short = (lengths[0] < LENGTH_MIN) | (lengths[1] < LENGTH_MIN) | (lengths[2] < LENGTH_MIN) | \
         (lengths[3] < LENGTH_MIN)
+    return e, lengths, corner, areas, collapsed, short
+
+
+def _scaled(p, lengths, areas, collapsed, short):
+    """Verdict's quad scaled Jacobian from ``_corner_terms``."""
+    ratio = np.inf
+    for k in range(4):  # corner k: edges k - 1 and k
+        ratio = np.fmin(ratio, areas[k] / select(short, 1.0, lengths[k] * lengths[(k + 3) % 4]))
+    return select(collapsed, _triangle_scaled_jacobian(p), select(short, 0.0, vclamp(ratio)))
+
+
+def _score(p, n0, n1, n2):
+    """What ``auto`` compares: inverted against the mesh normal ``(n0, n1, n2)`` (a corner cross
+    product along it <= 0, as ``quality.quad_corner_jacobians``) and the scaled Jacobian."""
+    e, lengths, corner, areas, collapsed, short = _corner_terms(p)
+    inverted = False
+    for k in range(4):
+        inverted = inverted | (dot(corner[k], (n0, n1, n2)) <= 0)
+    return inverted, _scaled(p, lengths, areas, collapsed, short)
+
+
+def _all(p):
+    """Every value of ``VALUES`` for the quad(s) ``p``."""
+    e, lengths, corner, areas, collapsed, short = _corner_terms(p)
     zero_edge = (lengths[0] <= LENGTH_MIN) | (lengths[1] <= LENGTH_MIN) | \
         (lengths[2] <= LENGTH_MIN) | (lengths[3] <= LENGTH_MIN)
     small_area = (areas[0] < DBL_MIN) | (areas[1] < DBL_MIN) | (areas[2] < DBL_MIN) | \
         (areas[3] < DBL_MIN)
     negative = (areas[0] < 0) | (areas[1] < 0) | (areas[2] < 0) | (areas[3] < 0)
 
-    smallest_area, ratio, worst = areas[0], np.inf, -np.inf
+    smallest_area, worst = areas[0], -np.inf
     smallest_angle, largest_angle = np.inf, -np.inf
     area_sum, length_sum, longest = 0.0, 0.0, -np.inf
     for k in range(4):  # corner k: edges k - 1 and k; angle k: edges k and k + 1
         before, after = (k + 3) % 4, (k + 1) % 4
         smallest_area = np.minimum(smallest_area, areas[k])
-        ratio = np.fmin(ratio, areas[k] / select(short, 1.0, lengths[k] * lengths[before]))
         tiny = areas[k] < DBL_MIN
         worst = np.maximum(worst, (dot(e[k], e[k]) + dot(e[before], e[before]))
                            / select(tiny, 1.0, areas[k]))
@@ -374,7 +398,7 @@ def _all(p):
 
     jacobian_value = select(collapsed, vclamp(norm(cross3(edge(p, 0, 1), edge(p, 0, 2)))),
                             vclamp(smallest_area))
-    scaled = select(collapsed, _triangle_scaled_jacobian(p), select(short, 0.0, vclamp(ratio)))
+    scaled = _scaled(p, lengths, areas, collapsed, short)
     condition_value = select(collapsed, _triangle_condition(p),
                              select(small_area | (worst >= DBL_MAX), DBL_MAX, worst / 2.0))
     min_angle_value = select(collapsed, _triangle_angle(p, True),
@@ -422,8 +446,18 @@ def fill(points, elements, out, p):  # pragma: no cover - compiled by kernels.py
          out[8, e], out[9, e], out[10, e], out[11, e]) = _all(p)
 
 
+def fill_score(points, elements, normal, out):  # pragma: no cover - compiled by kernels.py
+    """``_score`` of every quad: ``out[0, e]`` inverted (0 or 1), ``out[1, e]`` scaled Jacobian."""
+    p = np.empty((4, 3))
+    for e in range(len(elements)):
+        for k in range(4):
+            for d in range(3):
+                p[k, d] = points[elements[e, k], d]
+        out[0, e], out[1, e] = _score(p, normal[0], normal[1], normal[2])
+
+
 FORMULAS = (_neg, _pick, _unit, _principal, _triangle_scaled_jacobian, _triangle_condition,
-            _triangle_angle, _all)
+            _triangle_angle, _corner_terms, _scaled, _score, _all)
 
 
 def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:

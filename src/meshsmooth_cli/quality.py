@@ -179,23 +179,32 @@ def element_metrics(
 def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
                                  orientation: Orientation | None) -> tuple[np.ndarray, np.ndarray]:
     """The report's ``inverted`` flags and ``scaled_jacobian`` values alone (what ``auto``
-    compares): the same values as ``element_metrics``'s, from the compiled pass where that runs,
-    else from the two metric functions (for hexes one fast pass, ``signed_jacobian``)."""
-    if _compiled(len(elements)):
-        values = _all_values(points, elements, kind)
-        flags = values["inverted"].astype(bool) if kind is HEXAHEDRON else None
-        sj = values["scaled_jacobian"].astype(np.float64)
-    elif kind is HEXAHEDRON:
-        from .signed_jacobian import hex_report_measures
-
-        sj, corners = hex_report_measures(points[elements])
-        flags = inverted(corners)
-    else:
+    compares): the same values as ``element_metrics``'s, from the same formulas (``_score`` of
+    ``hex_metrics`` and ``quad_metrics``), compiled where the report's pass would be, else in
+    numpy chunks."""
+    normal = orientation.normal if orientation else None
+    if kind is QUAD and normal is None:  # a curved surface: each element's own normal
         sj = np.concatenate([quad_metrics.scaled_jacobian(points[elements[s : s + CHUNK]])
                              for s in range(0, max(len(elements), 1), CHUNK)])
-    if kind is QUAD:
-        flags = _quad_inverted(points, elements, orientation)
-    return flags, sj
+        return _quad_inverted(points, elements, orientation), sj
+    if _compiled(len(elements)):
+        from . import kernels
+
+        values = kernels.score_compiled(points, elements, normal if kind is QUAD else None)
+    else:
+        with np.errstate(all="ignore"):
+            values = np.concatenate([_score_chunk(points[elements[s : s + CHUNK]], kind, normal)
+                                     for s in range(0, max(len(elements), 1), CHUNK)], axis=1)
+    return values[0].astype(bool), values[1]
+
+
+def _score_chunk(xyz: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> np.ndarray:
+    p = nodes_first(xyz)
+    if kind is HEXAHEDRON:
+        flags, sj = hex_metrics._score(p)
+    else:
+        flags, sj = quad_metrics._score(p, *normal)
+    return np.stack([np.broadcast_to(flags, len(xyz)), np.broadcast_to(sj, len(xyz))])
 
 
 def _quad_inverted(points: np.ndarray, elements: np.ndarray, orientation: Orientation | None) -> np.ndarray:

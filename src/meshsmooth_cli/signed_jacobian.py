@@ -20,7 +20,7 @@ import numpy as np
 
 from . import hex_metrics, quality
 from .cells import HEXAHEDRON, QUAD, ElementKind
-from .quad_metrics import DBL_MAX, DBL_MIN, clamp
+from .quad_metrics import DBL_MIN
 
 CHUNK = 512
 
@@ -73,13 +73,6 @@ def quad_plane_scaled_jacobian(xy: np.ndarray, sign: float) -> np.ndarray:
     """The same for quads given by two in-plane coordinates (m, 4, 2); ``sign`` is +1 when the mesh
     normal is the cross product of the two coordinate axes, -1 if opposite."""
     return _chunked(_quad_measure, xy, sign)
-
-
-def hex_report_measures(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The report's hex ``scaled_jacobian`` (Verdict's, DBL_MAX for a zero-length edge or axis)
-    and corner Jacobians (m, 8), identical to ``quality``'s, in one fast pass."""
-    values, corners, degenerate = _chunked(hex_parts, xyz)
-    return np.where(degenerate, DBL_MAX, clamp(values)), corners.T
 
 
 def hex_parts(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
