@@ -166,3 +166,47 @@ def test_compiled_guarded_sweeps_in_file_order_keep_a_valid_mesh_valid(
     if keep_min:
         assert fresh.min() >= before.min()
     assert guard.stats.proposed > 0 and not np.array_equal(result.points, points)
+
+
+@pytest.mark.parametrize("name", ["quad grid", "hex box", "gear_quads.msh", "plate_hole_hexes.msh"])
+def test_greedy_colour_classes_share_no_element_and_cover_the_free_nodes(name):
+    points, elements, kind, free = _case(name)
+    guard = _guards(points, elements, kind, np.arange(kind.dim))[0]
+    batches = guard_kernels.Batches.colour(guard, free, len(points))
+    assert sorted(batches.nodes.tolist()) == free.tolist()
+    assert batches.bounds[0] == 0 and batches.bounds[-1] == len(free)
+    class_of = np.full(len(points), -1)
+    for k in range(len(batches.bounds) - 1):
+        members = batches.nodes[batches.bounds[k] : batches.bounds[k + 1]]
+        assert len(members) and (np.diff(members) > 0).all()  # each class in the file's order
+        class_of[members] = k
+    for element in elements:  # no two free nodes of one element in one class
+        classes = class_of[element][class_of[element] >= 0]
+        assert len(classes) == len(set(classes.tolist()))
+
+
+@pytest.mark.parametrize("method", ["laplace", "parallelogram"])
+@pytest.mark.parametrize("name", ["quad grid", "hex box", "gear_quads.msh", "plate_hole_hexes.msh"])
+def test_classes_split_over_threads_move_as_one_thread_does(name, method, monkeypatch):
+    """The members of a class share no element, so two threads give the mesh, the measures and the
+    counts of one thread going through the classes in turn, bit for bit."""
+    points, elements, kind, free = _case(name)
+    op = prepare(METHODS[method](elements, kind, len(points)), free, points, compiled=False)
+    threaded_guard, serial_guard = _guards(points, elements, kind, op.columns)
+    batches = guard_kernels.Batches.colour(threaded_guard, op.free, len(points))
+    monkeypatch.setattr(guard_kernels, "THREAD_MIN_NODES", 1)
+    monkeypatch.setattr(guard_kernels, "_threads", lambda: 2)
+    threaded = guard_kernels.guarded_sweeps(threaded_guard, op, points, 3, batches)
+    serial = guard_kernels.guarded_sweeps(serial_guard, op, points, 3, batches.nodes)
+    np.testing.assert_array_equal(threaded.points, serial.points)
+    np.testing.assert_array_equal(threaded_guard.measure, serial_guard.measure)
+    assert threaded_guard.stats == serial_guard.stats and threaded.max_move == serial.max_move
+    assert not np.array_equal(threaded.points, points)
+    h = np.full(len(points), _mean_edge(points, elements, kind))
+    coords = {}
+    for label, guard, order in (("threaded", threaded_guard, batches), ("serial", serial_guard, batches.nodes)):
+        coords[label] = np.ascontiguousarray(threaded.points[:, op.columns])
+        guard.reset(coords[label])
+        raise_minimum(guard, coords[label], [], h, passes=3, order=order)
+    np.testing.assert_array_equal(coords["threaded"], coords["serial"])
+    assert threaded_guard.stats == serial_guard.stats

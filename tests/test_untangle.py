@@ -103,19 +103,23 @@ def test_auto_never_worsens_an_untanglable_mesh():
 
 @pytest.mark.parametrize("name", CASES)
 def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
-    """The compiled route (node by node, file order) and the numpy route (class by class) make the
-    same kind of guarded moves in different orders: both repair every case, keep the boundary and
-    end within a few hundredths of each other's minimum scaled Jacobian."""
-    from meshsmooth_cli import guard
+    """The compiled route (node by node in the file's order, or on large meshes colour class by
+    class over the cores) and the numpy route (class by class) make the same kind of guarded moves
+    in different orders: all repair every case, keep the boundary and end within a few hundredths
+    of each other's minimum scaled Jacobian."""
+    from meshsmooth_cli import guard, guard_kernels
 
     em = meshfile.load(DATA / name)
     free, _ = free_nodes(em.elements, em.kind, em.constrained)
     minimum = {}
-    for compiled in (False, True):
+    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
+    monkeypatch.setattr(guard_kernels, "THREAD_MIN_NODES", 1)
+    for route, compiled, threaded_from in (("numpy", False, 0), ("file order", True, 10**9),
+                                           ("classes", True, 0)):
         monkeypatch.setattr(guard, "compiled_available", lambda c=compiled: c)
-        monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
+        monkeypatch.setattr(guard, "THREADED_MIN_ELEMENTS", threaded_from)
         result = smooth_mesh(em.points, em.elements, em.kind, em.constrained)
-        inverted, minimum[compiled] = _quality(result.points, em.elements, em.kind)
+        inverted, minimum[route] = _quality(result.points, em.elements, em.kind)
         assert inverted == 0 and result.details["chain"][-1] == "max-min"
         assert np.array_equal(result.points[~free], em.points[~free])
-    assert abs(minimum[True] - minimum[False]) < 0.05
+    assert max(minimum.values()) - min(minimum.values()) < 0.05

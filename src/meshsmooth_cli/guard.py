@@ -36,6 +36,9 @@ RECOLOUR = 2
 # loaded already, any mesh. The two routes make the same kind of moves under the same guard, in a
 # different order (numpy: colour class by class), so their meshes differ slightly.
 COMPILED_MIN_ELEMENTS = 5_000
+# Elements from which the compiled moves go colour class by class (greedy colouring in the file's
+# order), each class split over the cores: the order then does not depend on the number of threads.
+THREADED_MIN_ELEMENTS = 100_000
 
 
 def incidence(elements: np.ndarray, n_points: int) -> sp.csr_matrix:
@@ -330,6 +333,7 @@ class GuardedMoves:
     compiled: bool
     _classes: list[np.ndarray] | None = None
     _incidence: tuple[np.ndarray, np.ndarray] | None = None
+    _batches: object | None = None  # guard_kernels.Batches, made on first use
 
     @classmethod
     def plan(cls, elements: np.ndarray, n_points: int, free: np.ndarray) -> GuardedMoves:
@@ -359,9 +363,18 @@ class GuardedMoves:
             self._classes = element_classes(self.elements, self.n_points, self.free)
         return self._classes
 
-    def order(self, guard: Guard) -> np.ndarray | None:
-        """The compiled moves' node order for ``guard`` (None: the numpy route)."""
-        return self.free if self.compiled and guard.compiled_measure else None
+    def order(self, guard: Guard):
+        """The compiled moves' node order for ``guard``: the free nodes in the file's order, or
+        on large meshes their colour classes (``guard_kernels.Batches``); None: the numpy route."""
+        if not (self.compiled and guard.compiled_measure):
+            return None
+        if len(self.elements) < THREADED_MIN_ELEMENTS:
+            return self.free
+        if self._batches is None:
+            from .guard_kernels import Batches
+
+            self._batches = Batches.colour(guard, self.free, self.n_points)
+        return self._batches
 
     def sweeps(self, guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int,
                tolerance: float | None = None, progress: Progress | None = None) -> SmoothResult:
@@ -372,8 +385,8 @@ class GuardedMoves:
 
             moving = np.zeros(self.n_points, dtype=bool)
             moving[op.free] = True
-            return guarded_sweeps(guard, op, points, max_sweeps, order[moving[order]], tolerance,
-                                  progress)
+            order = order[moving[order]] if isinstance(order, np.ndarray) else order.within(moving)
+            return guarded_sweeps(guard, op, points, max_sweeps, order, tolerance, progress)
         return run_sweeps(self.coloured(op), points, max_sweeps, tolerance, progress, guard.limit)
 
     def coloured(self, op: Operator) -> Operator:

@@ -29,6 +29,10 @@ the ascent's tunable constants are passed as arguments.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 
@@ -44,6 +48,7 @@ _AXIS_PLUS = np.array([plus for plus, _ in _AXIS_NODES], dtype=np.int64)
 _AXIS_MINUS = np.array([minus for _, minus in _AXIS_NODES], dtype=np.int64)
 QUAD_LENGTH_MIN = DBL_MIN**2  # the quad measure's degenerate squared length product
 PROPOSED, SHORTENED, REJECTED = range(3)  # the slots of the kernels' counts
+THREAD_MIN_NODES = 5_000  # nodes of a class per thread at least: below, one thread takes the class
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -268,7 +273,77 @@ def _widest(indptr):  # pragma: no cover - compiled
     return widest
 
 
+@numba.njit(cache=True, nogil=True)
+def greedy_colours(order, elements, inc_ptr, inc_elements, n_points):  # pragma: no cover - compiled
+    """Greedy colouring of the nodes ``order`` (in that order) so that no two nodes sharing an
+    element have one colour: each takes the smallest colour no node of its elements has."""
+    colour = np.full(n_points, -1, dtype=np.int64)
+    stamp = np.full(_widest(inc_ptr) * elements.shape[1] + 1, -1, dtype=np.int64)
+    for position in range(len(order)):
+        i = order[position]
+        for s in range(inc_ptr[i], inc_ptr[i + 1]):
+            e = inc_elements[s]
+            for k in range(elements.shape[1]):
+                c = colour[elements[e, k]]
+                if c >= 0:
+                    stamp[c] = position
+        c = 0
+        while stamp[c] == position:
+            c += 1
+        colour[i] = c
+    return colour
+
+
 # --- the Python side ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Batches:
+    """Free nodes in colour classes, one class after another (no two nodes of a class share an
+    element): the nodes of a class move independently, so each class is split over threads, and
+    the result does not depend on the number of threads."""
+
+    nodes: np.ndarray
+    bounds: np.ndarray  # class k is nodes[bounds[k]:bounds[k + 1]]
+
+    @classmethod
+    def colour(cls, guard: Guard, order: np.ndarray, n_points: int) -> Batches:
+        """The greedy colour classes of the nodes ``order``, each in that order."""
+        order = np.ascontiguousarray(order, dtype=np.int64)
+        colours = greedy_colours(order, np.ascontiguousarray(guard.elements), guard.incidence_ptr,
+                                 guard.incidence_elements, n_points)[order]
+        by_class = np.argsort(colours, kind="stable")
+        bounds = np.searchsorted(colours[by_class], np.arange(colours.max(initial=-1) + 2))
+        return cls(order[by_class], bounds.astype(np.int64))
+
+    def within(self, mask: np.ndarray) -> Batches:
+        """The classes restricted to the nodes where ``mask`` holds."""
+        keep = mask[self.nodes]
+        sizes = np.diff(np.concatenate([[0], np.cumsum(keep)])[self.bounds])
+        return Batches(self.nodes[keep], np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
+
+
+def _each(order, run) -> float:
+    """``run(nodes)`` over ``order``: at once for an array (sequential), or class by class for
+    ``Batches``, each large class split over the cores (the kernels release the GIL). Returns
+    the largest of the runs' results."""
+    if not isinstance(order, Batches):
+        return run(np.ascontiguousarray(order, dtype=np.int64))
+    threads = _threads()
+    largest = 0.0
+    with ThreadPoolExecutor(threads) as pool:
+        for k in range(len(order.bounds) - 1):
+            members = order.nodes[order.bounds[k] : order.bounds[k + 1]]
+            if len(members) < 2 * THREAD_MIN_NODES:
+                largest = max(largest, run(members))
+                continue
+            parts = np.array_split(members, threads)
+            largest = max(largest, *pool.map(run, parts))
+    return largest
+
+
+def _threads() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 def _geometry(guard: Guard) -> tuple:
@@ -313,18 +388,23 @@ def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: i
     inv_diag = np.zeros(matrix.shape[0])
     inv_diag[op.free] = 1.0 / matrix.diagonal()[op.free]
     coords = np.ascontiguousarray(points[:, op.columns], dtype=np.float64)
-    order = np.ascontiguousarray(order, dtype=np.int64)
-    counts = np.zeros(3, dtype=np.int64)
+    tallies: list[np.ndarray] = []
+
+    def run(nodes: np.ndarray) -> float:
+        counts = np.zeros(3, dtype=np.int64)
+        tallies.append(counts)
+        return float(guarded_sweep(matrix.indptr, matrix.indices, matrix.data, inv_diag, nodes, coords,
+                                   *geometry, counts))
+
     move, done, converged = 0.0, 0, False
     for done in range(1, max_sweeps + 1):
-        move = float(guarded_sweep(matrix.indptr, matrix.indices, matrix.data, inv_diag, order, coords,
-                                   *geometry, counts))
+        move = _each(order, run)
         if progress is not None:
             progress(done, move)
         if tolerance is not None and move < tolerance:
             converged = True
             break
-    _count(guard, counts)
+    _count(guard, sum(tallies, np.zeros(3, dtype=np.int64)))
     return SmoothResult(_with_columns(points, op.columns, coords), done, converged, move)
 
 
@@ -333,7 +413,14 @@ def ascent(guard: Guard, coords: np.ndarray, order: np.ndarray, h: np.ndarray, s
     """One pass of the max-min ascent over the nodes ``order`` (``coords``, ``step`` and the guard's
     measures and stats updated in place; ``coords`` float64 C-contiguous, all of the guard's
     columns)."""
-    counts = np.zeros(3, dtype=np.int64)
-    ascent_pass(np.ascontiguousarray(order, dtype=np.int64), coords, h, step, threshold, SOFTMIN_WIDTH,
-                FLAT, *_geometry(guard), counts)
-    _count(guard, counts)
+    geometry = _geometry(guard)
+    tallies: list[np.ndarray] = []
+
+    def run(nodes: np.ndarray) -> float:
+        counts = np.zeros(3, dtype=np.int64)
+        tallies.append(counts)
+        ascent_pass(nodes, coords, h, step, threshold, SOFTMIN_WIDTH, FLAT, *geometry, counts)
+        return 0.0
+
+    _each(order, run)
+    _count(guard, sum(tallies, np.zeros(3, dtype=np.int64)))
