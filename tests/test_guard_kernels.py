@@ -204,7 +204,8 @@ def test_classes_split_over_threads_move_as_one_thread_does(name, method, monkey
     assert not np.array_equal(threaded.points, points)
     h = np.full(len(points), _mean_edge(points, elements, kind))
     coords = {}
-    for label, guard, order in (("threaded", threaded_guard, batches), ("serial", serial_guard, batches.nodes)):
+    runs = (("threaded", threaded_guard, batches), ("serial", serial_guard, batches.nodes))
+    for label, guard, order in runs:
         coords[label] = np.ascontiguousarray(threaded.points[:, op.columns])
         guard.reset(coords[label])
         raise_minimum(guard, coords[label], [], h, passes=3, order=order)
