@@ -27,11 +27,15 @@ from .cells import QUAD, ElementKind
 from .driver import Operator
 from .guard import GuardedMoves
 from .shape import raise_minimum
-from .untangle import ROUNDS, barrier, frame, minimise
+from .untangle import INNER_ITERATIONS, ROUNDS, barrier, frame, minimise
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
 CANDIDATE_SWEEPS = 3
+# L-BFGS iterations of the barrier's first round from a valid mesh (shape improvement only, which
+# the ascent finishes): on a 200k-quad Gmsh mesh 200 took 9.7 s, 30 took 1.8 s, and the final mesh
+# was the same (min scaled Jacobian 0.8452), as on 250k-quad and 125k-hex perturbed grids
+SHAPE_ITERATIONS = 30
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
     # the barrier untangles a tangled mesh and improves the shape of a valid one, never folding it
-    result = _barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled)
+    result = _barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,
+                            INNER_ITERATIONS if start.inverted else SHAPE_ITERATIONS)
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
     scores = {"shape": score(shaped, elements, kind, orientation)}
@@ -114,9 +119,10 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     return current, details
 
 
-def _barrier_stage(local, elements, kind, free_idx, compiled):
+def _barrier_stage(local, elements, kind, free_idx, compiled, iterations):
     """The barrier minimisation from ``local`` (its energy's arrays are freed on return)."""
-    return minimise(barrier(local, elements, kind, free_idx, compiled=compiled), local, ROUNDS)
+    energy = barrier(local, elements, kind, free_idx, compiled=compiled)
+    return minimise(energy, local, ROUNDS, iterations=iterations)
 
 
 def _sweep_candidate(op, moves, points, kind, normal, sweeps):

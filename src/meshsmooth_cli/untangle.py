@@ -176,13 +176,14 @@ class UntangleResult:
     min_det: float  # smallest normalised corner determinant at the end
 
 
-def minimise(energy, local: np.ndarray, rounds: int = ROUNDS,
-             eps: float | None = None) -> UntangleResult:
+def minimise(energy, local: np.ndarray, rounds: int = ROUNDS, eps: float | None = None,
+             iterations: int = INNER_ITERATIONS) -> UntangleResult:
     """Continuation on ``eps``: L-BFGS rounds until no corner is inverted and the energy stalls.
     ``energy``: a ``Barrier`` or a ``barrier_kernels.CompiledBarrier``.
 
     Without ``eps`` it starts from the smallest determinant when tangled, and at the floor when
-    valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds."""
+    valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds.
+    ``iterations`` bounds the L-BFGS iterations of a round that starts tangled or is the first."""
     d = energy.dim
     x = np.ascontiguousarray(local[energy.free, :d].T)  # component first, as the barrier wants
     if x.shape[1] == 0:  # nothing may move
@@ -194,7 +195,7 @@ def minimise(energy, local: np.ndarray, rounds: int = ROUNDS,
     while done < rounds:
         done += 1
         # once valid after a round, the next mostly confirms the stall: a few iterations tell
-        budget = CHECK_ITERATIONS if done > 1 and min_det > 0 else INNER_ITERATIONS
+        budget = CHECK_ITERATIONS if done > 1 and min_det > 0 else iterations
         x, before, after, used = lbfgs(lambda y, eps=eps: energy.energy(y, eps), x, budget,
                                        two_loop=energy.two_loop)
         evaluations += used
