@@ -52,7 +52,7 @@ class Setup:
     free: np.ndarray  # bool mask of the nodes that may move
     n_fixed: int  # nodes of the elements that stay (boundary or shared with other cell types)
     length_scale: float  # mean edge length of the input mesh
-    operator: Operator
+    operator: Operator | None  # None for ``auto``
     moves: GuardedMoves  # how guarded moves run on this mesh
 
 
@@ -72,16 +72,16 @@ def setup(
     elements: np.ndarray,
     kind: ElementKind,
     constrained: np.ndarray,
-    method: str,
-    sweep_rows: bool = True,
+    method: str | None,
 ) -> Setup:
-    """Topology, free nodes and the prepared operator of ``method`` (a linear smoother);
-    ``sweep_rows`` False skips the compiled sweep's rows (``auto`` only runs guarded moves)."""
+    """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); None
+    prepares no operator (``auto`` makes its candidates' when their sweeps run, so no matrix is
+    held during its barrier stage, the peak of its memory)."""
     free, n_fixed = free_nodes(elements, kind, constrained)
-    matrix = METHODS[method](elements, kind, len(points))
+    matrix = METHODS[method](elements, kind, len(points)) if method else None
     scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None)
     free_idx = np.flatnonzero(free)
-    operator = prepare(matrix, free_idx, points, compiled=None if sweep_rows else False)
+    operator = None if matrix is None else prepare(matrix, free_idx, points)
     return Setup(free, n_fixed, scale, operator, GuardedMoves.plan(elements, len(points), free_idx))
 
 
@@ -157,7 +157,7 @@ def smooth_mesh(
     approaches the untangled mesh by guarded moves."""
     start = time.perf_counter()
     linear = method if method in METHODS else "laplace"
-    prepared = setup(points, elements, kind, constrained, linear, sweep_rows=method != "auto")
+    prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear)
     setup_seconds = time.perf_counter() - start
     normal = _mesh_normal(points, elements, kind)
     checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
@@ -166,9 +166,7 @@ def smooth_mesh(
     if method == "auto":
         free_idx = np.flatnonzero(prepared.free)
 
-        def operator(name: str) -> Operator:
-            if name == linear:
-                return prepared.operator
+        def operator(name: str) -> Operator:  # its moves are guarded: no compiled sweep rows
             return prepare(METHODS[name](elements, kind, len(points)), free_idx, points, compiled=False)
 
         operators = {name: partial(operator, name) for name in auto.SWEEP_CANDIDATES}
