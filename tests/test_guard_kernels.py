@@ -91,7 +91,7 @@ def test_guarded_sweeps_in_class_order_equal_the_numpy_path(name, method, keep_m
     assert compiled_guard.compiled_measure
     expected = run_sweeps(op, points, 3, limit=numpy_guard.limit)
     got = guard_kernels.guarded_sweeps(compiled_guard, op, points, 3, guard_kernels.class_order(op))
-    np.testing.assert_allclose(got.points, expected.points, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got.points, expected.points)  # the same arithmetic, bit for bit
     assert compiled_guard.stats == numpy_guard.stats
     if keep_min:  # the guard had work
         assert numpy_guard.stats.shortened + numpy_guard.stats.rejected > 0

@@ -114,11 +114,18 @@ def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
     minimum = {}
     monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
     monkeypatch.setattr(guard_kernels, "THREAD_MIN_NODES", 1)
+    orders = []
+    compiled_sweeps = guard_kernels.guarded_sweeps
+    monkeypatch.setattr(guard_kernels, "guarded_sweeps",
+                        lambda *a, **k: orders.append(type(a[4])) or compiled_sweeps(*a, **k))
     for route, compiled, threaded_from in (("numpy", False, 0), ("file order", True, 10**9),
                                            ("classes", True, 0)):
         monkeypatch.setattr(guard, "compiled_available", lambda c=compiled: c)
         monkeypatch.setattr(guard, "THREADED_MIN_ELEMENTS", threaded_from)
+        orders.clear()
         result = smooth_mesh(em.points, em.elements, em.kind, em.constrained)
+        expected = {"numpy": [], "file order": [np.ndarray] * 2, "classes": [guard_kernels.Batches] * 2}
+        assert orders == expected[route]  # the route ran: both candidates' sweeps
         inverted, minimum[route] = _quality(result.points, em.elements, em.kind)
         assert inverted == 0 and result.details["chain"][-1] == "max-min"
         assert np.array_equal(result.points[~free], em.points[~free])

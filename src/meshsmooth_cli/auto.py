@@ -2,7 +2,8 @@
 
 The chain, each step measured:
 1. if any element is inverted, the barrier untangler (``untangle.py``);
-2. candidates from there: the barrier's shape optimum (also from a valid mesh: it cannot fold it),
+2. candidates from there: the barrier's shape-improved mesh (also from a valid mesh, which it
+   cannot fold; from a valid mesh its first round is ``SHAPE_ITERATIONS`` L-BFGS iterations),
    guarded parallelogram sweeps and guarded Laplacian sweeps; the one with the highest minimum
    (then mean) scaled Jacobian wins;
 3. the guarded max-min ascent (``shape.py``) on the winner;

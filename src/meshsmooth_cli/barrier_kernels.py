@@ -10,7 +10,6 @@ cancellation), so both agree to rounding. ``untangle.barrier(..., compiled=True)
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -22,6 +21,7 @@ from .untangle import THETA
 
 # elements per thread at least: below that a thread costs more than the work it takes over
 THREAD_MIN_ELEMENTS = 20_000
+MAX_BLOCKS = 2
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -300,15 +300,14 @@ class CompiledBarrier:
 def compiled_barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
                      free: np.ndarray, h: np.ndarray, threads: int | None = None
                      ) -> CompiledBarrier:
-    """The compiled barrier of ``elements`` with reference sizes ``h`` (``untangle.barrier``), on
-    ``threads`` threads (by default one per ``THREAD_MIN_ELEMENTS`` elements, at most one a core)."""
+    """The compiled barrier of ``elements`` with reference sizes ``h`` (``untangle.barrier``), in
+    ``threads`` blocks on as many threads (by default one per ``THREAD_MIN_ELEMENTS`` elements, at
+    most ``MAX_BLOCKS`` whatever the cores: the blocks' sums, and so the mesh, are then the same on
+    every machine, and each block's gradient buffer costs memory)."""
     if threads is None:
-        threads = max(1, min(_threads(), len(elements) // THREAD_MIN_ELEMENTS))
+        threads = max(1, min(MAX_BLOCKS, len(elements) // THREAD_MIN_ELEMENTS))
     d = kind.dim
     return CompiledBarrier(np.ascontiguousarray(elements), np.ascontiguousarray(kind.corners),
                            1.0 / h, np.array(points_local[:, :d], dtype=np.float64),
                            np.ascontiguousarray(free, dtype=np.int64), d, threads)
 
-
-def _threads() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)

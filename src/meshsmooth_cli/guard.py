@@ -1,9 +1,10 @@
 """Guarded node moves: a move is kept only if it inverts no element around the node and (by default)
 does not lower the smallest scaled Jacobian around it; otherwise it is halved, and dropped at last.
 
-The guard works on one colour class at a time. Its classes come from ``element_pattern``: no two
-nodes of a class share an element, so every element around a class moves with exactly one node, and
-all the class's trial positions are checked at once with element arrays (no per-node loops).
+In numpy the guard works on one colour class at a time. Its classes come from ``element_classes``:
+no two nodes of a class share an element, so every element around a class moves with exactly one
+node, and all the class's trial positions are checked at once with element arrays (no per-node
+loops). ``GuardedMoves`` chooses between that and the compiled route (``guard_kernels.py``).
 
 The element measure is the scaled Jacobian *signed against the mesh* (``signed_jacobian.py``): for
 planar quads the corner cross products along the mesh's own normal (``quality.quad_orientation``),
@@ -322,10 +323,11 @@ class Guard:
 
 @dataclass
 class GuardedMoves:
-    """How the guarded moves of one run go: compiled node by node in the file's order
-    (``guard_kernels.py``) when numba is installed and the mesh is large enough or numba is
-    loaded, else one colour class at a time in numpy. Classes (free nodes sharing no element) are
-    made on first use (the compiled route needs none)."""
+    """How the guarded moves of one run go: compiled (``guard_kernels.py``) when numba is
+    installed, the mesh is large enough or numba is loaded, and the guard's measure has a compiled
+    form (``Guard.compiled_measure``: not for tilted or curved quad meshes), node by node in the
+    file's order or, from ``THREADED_MIN_ELEMENTS``, colour class by class over the cores; else one
+    colour class at a time in numpy. Classes are made on first use."""
 
     elements: np.ndarray
     n_points: int

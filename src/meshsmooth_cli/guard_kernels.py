@@ -29,7 +29,6 @@ the ascent's tunable constants are passed as arguments.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -38,6 +37,7 @@ import numpy as np
 
 from .driver import Operator, Progress, SmoothResult, _with_columns
 from .guard import Guard
+from .kernels import _threads
 from .quad_metrics import DBL_MIN
 from .shape import FLAT, SOFTMIN_WIDTH
 from .signed_jacobian import _AXIS_NODES, _CORNERS
@@ -337,13 +337,10 @@ def _each(order, run) -> float:
             if len(members) < 2 * THREAD_MIN_NODES:
                 largest = max(largest, run(members))
                 continue
-            parts = np.array_split(members, threads)
+            parts = np.array_split(members, max(1, min(threads, len(members) // THREAD_MIN_NODES)))
             largest = max(largest, *pool.map(run, parts))
     return largest
 
-
-def _threads() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 def _geometry(guard: Guard) -> tuple:
@@ -376,11 +373,14 @@ def class_order(op: Operator) -> np.ndarray:
     return np.concatenate([nodes for nodes, _ in op.classes]) if len(op.free) else op.free
 
 
-def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int, order: np.ndarray,
-                   tolerance: float | None = None, progress: Progress | None = None) -> SmoothResult:
+def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int,
+                   order: np.ndarray | Batches, tolerance: float | None = None,
+                   progress: Progress | None = None) -> SmoothResult:
     """``driver.run_sweeps(op, points, max_sweeps, tolerance, progress, guard.limit)`` with the sweeps
-    in the compiled kernel, node by node in ``order`` (free nodes of ``op``). ``guard`` must be
-    built on ``op.columns``; its stats and measures are updated as the numpy path does."""
+    in the compiled kernel, node by node in ``order`` (free nodes of ``op``), or for ``Batches``
+    class by class over the cores: safe because the smoothers' matrices couple only nodes that
+    share an element, which never share a class. ``guard`` must be built on ``op.columns``; its
+    stats and measures are updated as the numpy path does."""
     if not np.array_equal(guard.columns, op.columns):
         raise ValueError("the guard must measure the operator's columns")
     geometry = _geometry(guard)

@@ -117,8 +117,9 @@ def renumbered_rows(indptr, indices, data, rows, new_index):
 # compiles a call to one from compiled code once it is registered. ``select`` gets a scalar body
 # (numba's np.where of scalars returns an array). The element loops live in hex_metrics.py and
 # quad_metrics.py, so their on-disk caches are keyed to those files; numba does not see edits of
-# formulas.py or hex_validity.py alone: after one, delete __pycache__/hex_metrics.fill-*.nb* and
-# __pycache__/quad_metrics.fill-*.nb* (tests/test_compiled_metrics.py fails on a stale kernel).
+# formulas.py or hex_validity.py alone: after one, delete __pycache__/hex_metrics.fill*.nb* and
+# __pycache__/quad_metrics.fill*.nb* (``fill`` and ``fill_score``; tests/test_compiled_metrics.py
+# fails on a stale report kernel).
 # A fresh install has fresh files.
 
 
