@@ -87,7 +87,6 @@ class Operator:
     free: np.ndarray  # indices of the nodes that move
     columns: np.ndarray  # coordinate columns that vary (a planar mesh keeps z exactly)
     compiled: CompiledRows | None = None  # set when sweeps run in the compiled kernel
-    pattern: sp.csr_matrix | None = None  # the coupling classes avoid, if wider than A's
     colours: tuple[np.ndarray, ...] | None = None  # classes made by the caller (e.g. the guard's)
 
     @cached_property
@@ -100,8 +99,7 @@ class Operator:
         w_rows.eliminate_zeros()
         position = np.full(matrix.shape[0], -1)
         position[free] = np.arange(len(free))
-        coupling = matrix if self.pattern is None else self.pattern
-        colours = colour_classes(coupling, free) if self.colours is None else self.colours
+        colours = colour_classes(matrix, free) if self.colours is None else self.colours
         return tuple((nodes, w_rows[position[nodes]]) for nodes in colours)
 
 
@@ -115,28 +113,26 @@ class SmoothResult:
 
 
 def prepare(
-    matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, pattern: sp.csr_matrix | None = None,
-    compiled: bool | None = None, colours: tuple[np.ndarray, ...] | None = None,
+    matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, compiled: bool | None = None,
+    colours: tuple[np.ndarray, ...] | None = None,
 ) -> Operator:
-    """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``pattern`` widens the coupling the
-    colour classes avoid (nodes sharing an element, which the move guard needs), or ``colours``
-    gives the classes (each a subset of ``free`` independent in ``A``); ``compiled`` chooses the
-    sweep (None: the compiled kernel when numba is installed, the mesh is large enough and no
-    pattern or colours ask for classes)."""
+    """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``colours`` gives the classes
+    (each a subset of ``free`` independent in ``A``, e.g. sharing no element, as the numpy move
+    guard needs); ``compiled`` chooses the sweep (None: the compiled kernel when numba is
+    installed, the mesh is large enough and no colours ask for classes)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
     used = np.flatnonzero(np.diff(matrix.indptr))  # nodes with a row (A is symmetric)
     varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
     columns = np.flatnonzero(varying)
     if compiled is None:
-        compiled = (pattern is None and colours is None and compiled_available()
-                    and len(free) >= COMPILED_MIN_FREE)
+        compiled = colours is None and compiled_available() and len(free) >= COMPILED_MIN_FREE
     rows = _compiled_rows(matrix, free) if compiled and len(columns) in (2, 3) else None
     if colours is not None:  # drop what the diagonal test removed from ``free``
         kept = np.zeros(matrix.shape[0], dtype=bool)
         kept[free] = True
         colours = tuple(c for c in (c[kept[c]] for c in colours) if len(c))
-    return Operator(matrix, free, columns, rows, pattern, colours)
+    return Operator(matrix, free, columns, rows, colours)
 
 
 def compiled_available() -> bool:
@@ -381,7 +377,22 @@ def _pcg_possible(op: Operator) -> bool:
 
 
 def available_memory() -> float:
-    """Bytes of memory available to this process now (Linux's MemAvailable; else free pages)."""
+    """Bytes of memory available to this process now: Linux's MemAvailable (else the free pages),
+    capped by the room left under a container's memory limit (cgroup v2 or v1) if there is one."""
+    available = _meminfo_available()
+    for limit, usage in (("memory.max", "memory.current"),
+                         ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes")):
+        try:
+            with open(f"/sys/fs/cgroup/{limit}") as a, open(f"/sys/fs/cgroup/{usage}") as b:
+                cap, used = a.read().strip(), b.read().strip()
+        except OSError:
+            continue
+        if cap.isdigit() and used.isdigit():
+            available = min(available, max(float(cap) - float(used), 0.0))
+    return available
+
+
+def _meminfo_available() -> float:
     try:
         with open("/proc/meminfo") as info:
             for line in info:

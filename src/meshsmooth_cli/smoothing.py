@@ -73,15 +73,18 @@ def setup(
     kind: ElementKind,
     constrained: np.ndarray,
     method: str | None,
+    sweep_rows: bool = True,
 ) -> Setup:
     """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); None
     prepares no operator (``auto`` makes its candidates' when their sweeps run, so no matrix is
-    held during its barrier stage, the peak of its memory)."""
+    held during its barrier stage, the peak of its memory). ``sweep_rows`` False skips the
+    compiled sweep's rows (guarded sweeps run their own kernel)."""
     free, n_fixed = free_nodes(elements, kind, constrained)
     matrix = METHODS[method](elements, kind, len(points)) if method else None
     scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None)
     free_idx = np.flatnonzero(free)
-    operator = None if matrix is None else prepare(matrix, free_idx, points)
+    operator = None if matrix is None else prepare(matrix, free_idx, points,
+                                                   compiled=None if sweep_rows else False)
     return Setup(free, n_fixed, scale, operator, GuardedMoves.plan(elements, len(points), free_idx))
 
 
@@ -159,7 +162,9 @@ def smooth_mesh(
     approaches the untangled mesh by guarded moves."""
     start = time.perf_counter()
     linear = method if method in METHODS else "laplace"
-    prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear)
+    # guarded sweeps and untangling never run the compiled unguarded sweep; exact solves may
+    rows = exact or not (guard or method == "untangle")
+    prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows)
     setup_seconds = time.perf_counter() - start
     normal = _mesh_normal(points, elements, kind)
     checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
