@@ -247,8 +247,9 @@ def run_sweeps(
 def solve_exact(
     op: Operator, points: np.ndarray, progress: Progress | None = None, solver: str | None = None,
 ) -> SmoothResult:
-    """The converged result in one sparse solve: ``A_II x_I = -A_IB x_B``, the same factorisation
-    for every coordinate, with a tiny pull toward the current positions against singular A_II.
+    """The converged result in one solve of ``A_II x_I = -A_IB x_B`` for every coordinate (one
+    factorisation or one AMG hierarchy for all), with a tiny pull toward the current positions
+    against singular A_II.
     ``solver`` forces one of ``EXACT_SOLVERS`` (None: ``exact_solver``'s choice)."""
     coords = points[:, op.columns].copy()
     if len(op.free):

@@ -391,12 +391,15 @@ class GuardedMoves:
             return guarded_sweeps(guard, op, points, max_sweeps, order, tolerance, progress)
         return run_sweeps(self.coloured(op), points, max_sweeps, tolerance, progress, guard.limit)
 
-    def coloured(self, op: Operator) -> Operator:
-        """``op`` sweeping these classes (the numpy guard's batches), without compiled rows."""
+    def classes_of(self, op: Operator) -> tuple[np.ndarray, ...]:
+        """The classes restricted to the nodes ``op`` moves (empty ones dropped)."""
         kept = np.zeros(self.n_points, dtype=bool)
         kept[op.free] = True
-        colours = tuple(c for c in (c[kept[c]] for c in self.classes()) if len(c))
-        return replace(op, colours=colours, compiled=None)
+        return tuple(c for c in (c[kept[c]] for c in self.classes()) if len(c))
+
+    def coloured(self, op: Operator) -> Operator:
+        """``op`` sweeping these classes (the numpy guard's batches), without compiled rows."""
+        return replace(op, colours=self.classes_of(op), compiled=None)
 
 
 def _plane_sign(kind: ElementKind, normal: np.ndarray | None, columns: np.ndarray) -> float | None:

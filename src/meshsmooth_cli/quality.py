@@ -184,8 +184,7 @@ def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind:
     numpy chunks."""
     normal = orientation.normal if orientation else None
     if kind is QUAD and normal is None:  # a curved surface: each element's own normal
-        sj = np.concatenate([quad_metrics.scaled_jacobian(points[elements[s : s + CHUNK]])
-                             for s in range(0, max(len(elements), 1), CHUNK)])
+        sj = np.concatenate(_chunks(quad_metrics.scaled_jacobian, points, elements))
         return _quad_inverted(points, elements, orientation), sj
     if _compiled(len(elements)):
         from . import kernels
@@ -193,8 +192,8 @@ def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind:
         values = kernels.score_compiled(points, elements, normal if kind is QUAD else None)
     else:
         with np.errstate(all="ignore"):
-            values = np.concatenate([_score_chunk(points[elements[s : s + CHUNK]], kind, normal)
-                                     for s in range(0, max(len(elements), 1), CHUNK)], axis=1)
+            values = np.concatenate(_chunks(lambda xyz: _score_chunk(xyz, kind, normal), points,
+                                            elements), axis=1)
     return values[0].astype(bool), values[1]
 
 
@@ -209,8 +208,14 @@ def _score_chunk(xyz: np.ndarray, kind: ElementKind, normal: np.ndarray | None) 
 
 def _quad_inverted(points: np.ndarray, elements: np.ndarray, orientation: Orientation | None) -> np.ndarray:
     normal = orientation.normal if orientation else None
-    return np.concatenate([inverted(quad_corner_jacobians(points[elements[s : s + CHUNK]], normal))
-                           for s in range(0, max(len(elements), 1), CHUNK)])
+    return np.concatenate(_chunks(lambda xyz: inverted(quad_corner_jacobians(xyz, normal)), points,
+                                  elements))
+
+
+def _chunks(function, points: np.ndarray, elements: np.ndarray, size: int = CHUNK) -> list:
+    """``function`` of the node coordinates of every block of ``size`` elements (one empty block
+    for no elements): the temporaries of a block stay in cache."""
+    return [function(points[elements[s : s + size]]) for s in range(0, max(len(elements), 1), size)]
 
 
 def _compiled(n_elements: int) -> bool:
@@ -229,8 +234,7 @@ def _all_values(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> 
         compiled = kernels.hex_metrics_compiled if kind is HEXAHEDRON else kernels.quad_metrics_compiled
         return compiled(points, elements)
     module, size = (hex_metrics, HEX_CHUNK) if kind is HEXAHEDRON else (quad_metrics, CHUNK)
-    chunks = [module.all_metrics(points[elements[s : s + size]])
-              for s in range(0, max(len(elements), 1), size)]
+    chunks = _chunks(module.all_metrics, points, elements, size)
     return {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]}
 
 

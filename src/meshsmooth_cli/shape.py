@@ -30,11 +30,12 @@ FLAT = 1e-9
 
 
 def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,
-                  passes: int = PASSES, order: np.ndarray | None = None) -> int:
+                  passes: int = PASSES, order=None) -> int:
     """Move ``coords`` (in place) to raise the smallest element measure of ``guard``'s mesh;
     ``h`` is a length per node (its mean edge length). Returns the number of passes run. With
-    ``order`` (free nodes; ``guard.compiled_measure`` must hold) every pass runs compiled, node by
-    node in that order (``guard_kernels.py``), instead of class by class in numpy."""
+    ``order`` (free nodes, or ``guard_kernels.Batches``; ``guard.compiled_measure`` must hold)
+    every pass runs compiled in that order (``guard_kernels.py``), instead of class by class in
+    numpy."""
     step = STEP * h.copy()
     done, last = 0, _low_end(guard.measure)
     if order is None:

@@ -131,10 +131,7 @@ def approach(prepared: Setup, guard: Guard, points: np.ndarray, target: np.ndarr
     op = prepared.operator
     coords = points[:, op.columns].copy()
     goal = target[:, op.columns]
-    kept = np.zeros(len(points), dtype=bool)
-    kept[op.free] = True
-    classes = [c[kept[c]] for c in prepared.moves.classes()]
-    passes, _ = guard.approach(classes, coords, goal, APPROACH_PASSES,
+    passes, _ = guard.approach(prepared.moves.classes_of(op), coords, goal, APPROACH_PASSES,
                                APPROACH_TOL * prepared.length_scale)
     out = points.copy()
     out[:, op.columns] = coords
