@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from meshsmooth_cli import driver, grids
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
@@ -73,9 +74,67 @@ def test_sweep_order_keeps_a_local_file_order_and_reorders_a_scrambled_one():
 
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
 def test_compiled_length_scale_is_the_mean_of_the_distinct_edges(kind):
-    from meshsmooth_cli import kernels
+    from meshsmooth_cli import setup_kernels
 
     elements, _ = _scrambled(kind, 1)
     points = np.random.default_rng(2).normal(size=(elements.max() + 1, 3))
     expected = mean_edge_length(points, unique_edges(elements, kind))
-    assert kernels.mean_edge_length(points, elements, kind.edges) == pytest.approx(expected, rel=1e-13)
+    corners = setup_kernels.Corners.of(elements, len(points))
+    got = setup_kernels.mean_edge_length(points, corners, kind.edges)
+    assert got == pytest.approx(expected, rel=1e-13)
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_compiled_reverse_cuthill_mckee_is_as_local_as_scipys(kind):
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    from meshsmooth_cli import setup_kernels
+
+    elements, n_points = _scrambled(kind, 2)
+    for method in sorted(METHODS):
+        # two components, and the unused nodes' empty rows
+        matrix = sp.block_diag([METHODS[method](elements, kind, n_points)] * 2, format="csr")
+        order = setup_kernels.reverse_cuthill_mckee(matrix)
+        assert np.array_equal(np.sort(order), np.arange(matrix.shape[0]))
+        scipys = _spread(matrix, reverse_cuthill_mckee(matrix, symmetric_mode=True))
+        assert _spread(matrix, order) <= 1.1 * scipys < 0.5 * _spread(matrix, np.arange(matrix.shape[0]))
+
+
+def _spread(matrix, order):
+    """Mean index distance of the coupled nodes in ``order``."""
+    position = np.empty(len(order), dtype=np.int64)
+    position[order] = np.arange(len(order))
+    coo = matrix.tocoo()
+    return np.abs(position[coo.row] - position[coo.col]).mean()
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_compiled_setup_is_the_same_on_any_number_of_threads(kind, monkeypatch):
+    from meshsmooth_cli import setup_kernels
+
+    elements, n_points = _scrambled(kind, 0)
+    points = np.random.default_rng(3).normal(size=(n_points, 3))
+    monkeypatch.setattr(setup_kernels, "SUM_BLOCK_NODES", 7)  # the length sum in many blocks
+    local = kind.edges if kind.dim == 2 else kind.faces
+
+    def everything():
+        corners = setup_kernels.Corners.of(elements, n_points)
+        matrices = [METHODS[m](elements, kind, n_points, corners) for m in sorted(METHODS)]
+        rows = np.flatnonzero(np.diff(matrices[1].indptr))[::-1].copy()
+        renumbered = setup_kernels.renumbered_rows(matrices[1].indptr, matrices[1].indices,
+                                                   matrices[1].data, rows,
+                                                   np.arange(n_points, dtype=np.int32)[::-1].copy())
+        return ([a for m in matrices for a in (m.indptr, m.indices, m.data)], renumbered,
+                setup_kernels.unshared_facet_nodes(corners, local),
+                setup_kernels.mean_edge_length(points, corners, kind.edges))
+
+    results = {}
+    for count in (1, 2, 3):
+        monkeypatch.setattr(setup_kernels, "threads", lambda c=count: c)
+        results[count] = everything()
+    for count in (2, 3):
+        (arrays, renumbered, mask, length), expected = results[count], results[1]
+        for got, want in zip([*arrays, *renumbered, mask], [*expected[0], *expected[1], expected[2]],
+                             strict=True):
+            np.testing.assert_array_equal(got, want)
+        assert length == expected[3]

@@ -195,7 +195,7 @@ def test_classes_split_over_threads_move_as_one_thread_does(name, method, monkey
     threaded_guard, serial_guard = _guards(points, elements, kind, op.columns)
     batches = guard_kernels.Batches.colour(threaded_guard, op.free, len(points))
     monkeypatch.setattr(guard_kernels, "THREAD_MIN_NODES", 1)
-    monkeypatch.setattr(guard_kernels, "_threads", lambda: 2)
+    monkeypatch.setattr(guard_kernels, "available_threads", lambda: 2)
     threaded = guard_kernels.guarded_sweeps(threaded_guard, op, points, 3, batches)
     serial = guard_kernels.guarded_sweeps(serial_guard, op, points, 3, batches.nodes)
     np.testing.assert_array_equal(threaded.points, serial.points)

@@ -26,7 +26,6 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from .topology import colour_classes
 
@@ -123,11 +122,12 @@ def prepare(
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
     used = np.flatnonzero(np.diff(matrix.indptr))  # nodes with a row (A is symmetric)
-    varying = np.ptp(points[used], axis=0) > 0 if len(used) else np.zeros(3, dtype=bool)
+    # column by column: a strided 1-D range is 3x faster than ``np.ptp(axis=0)`` of (n, 3)
+    varying = np.array([np.ptp(c) > 0 for c in points[used].T]) if len(used) else np.zeros(3, dtype=bool)
     columns = np.flatnonzero(varying)
     if compiled is None:
         compiled = colours is None and compiled_available() and len(free) >= COMPILED_MIN_FREE
-    rows = _compiled_rows(matrix, free) if compiled and len(columns) in (2, 3) else None
+    rows = _compiled_rows(matrix, free, diag) if compiled and len(columns) in (2, 3) else None
     if colours is not None:  # drop what the diagonal test removed from ``free``
         kept = np.zeros(matrix.shape[0], dtype=bool)
         kept[free] = True
@@ -154,7 +154,9 @@ def sweep_order(matrix: sp.csr_matrix) -> np.ndarray:
     Cuthill-McKee's (mean index distance of coupled nodes at most ``LOCAL_ENOUGH`` times RCM's),
     else RCM's. Reading the matrix rows in file order costs a third to a fifth of reading them in
     RCM order, and on grids the sweep then runs at the same speed."""
-    rcm = reverse_cuthill_mckee(matrix, symmetric_mode=True)
+    from .setup_kernels import reverse_cuthill_mckee  # scipy's order, compiled
+
+    rcm = reverse_cuthill_mckee(matrix)
     if matrix.nnz == 0:
         return rcm
     entries = np.linspace(0, matrix.nnz - 1, min(matrix.nnz, LOCALITY_SAMPLE)).astype(np.int64)
@@ -167,8 +169,8 @@ def sweep_order(matrix: sp.csr_matrix) -> np.ndarray:
     return np.arange(len(rcm)) if file_distance <= LOCAL_ENOUGH * rcm_distance else rcm
 
 
-def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
-    from .kernels import renumbered_rows
+def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray, diag: np.ndarray) -> CompiledRows:
+    from .setup_kernels import renumbered_rows
 
     n = matrix.shape[0]
     base = sweep_order(matrix)
@@ -179,7 +181,7 @@ def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray) -> CompiledRows:
     new_index[order] = np.arange(n, dtype=np.int32)
     rows = order[: len(free)]
     indptr, columns, coef = renumbered_rows(matrix.indptr, matrix.indices, matrix.data, rows, new_index)
-    scale = 1.0 / matrix.diagonal()[rows]
+    scale = 1.0 / diag[rows]
     return CompiledRows(order, indptr, columns, coef, scale)
 
 

@@ -334,14 +334,17 @@ class GuardedMoves:
     free: np.ndarray  # indices of the nodes that move
     compiled: bool
     _classes: list[np.ndarray] | None = None
+    corners: object | None = None  # setup_kernels.Corners of the compiled setup: the incidence
     _incidence: tuple[np.ndarray, np.ndarray] | None = None
     _batches: object | None = None  # guard_kernels.Batches, made on first use
 
     @classmethod
-    def plan(cls, elements: np.ndarray, n_points: int, free: np.ndarray) -> GuardedMoves:
+    def plan(cls, elements: np.ndarray, n_points: int, free: np.ndarray,
+             corners: object | None = None) -> GuardedMoves:
+        """``corners``: the compiled setup's ``setup_kernels.Corners``, if it made them."""
         loaded = "numba" in sys.modules
         wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS
-        return cls(elements, n_points, free, wanted and compiled_available())
+        return cls(elements, n_points, free, wanted and compiled_available(), corners)
 
     def guard(self, base: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
               columns: np.ndarray, **options) -> Guard:
@@ -349,10 +352,12 @@ class GuardedMoves:
         compiled route, measuring its elements compiled (1M hexes: 0.2 s instead of 2 s)."""
         if self._incidence is None:
             if self.compiled:
-                from .kernels import node_corners
+                from .setup_kernels import Corners
 
-                ptr, owner, _ = node_corners(np.ascontiguousarray(self.elements), self.n_points)
-                self._incidence = (ptr, owner)  # the same CSR as ``incidence``: element order
+                if self.corners is None:
+                    self.corners = Corners.of(self.elements, self.n_points)
+                # the same CSR as ``incidence``: element order
+                self._incidence = (self.corners.ptr, self.corners.owner)
             else:
                 inc = incidence(self.elements, self.n_points)
                 self._incidence = (inc.indptr, inc.indices)

@@ -37,7 +37,7 @@ import numpy as np
 
 from .driver import Operator, Progress, SmoothResult, _with_columns
 from .guard import Guard
-from .kernels import _threads
+from .parallel import threads as available_threads
 from .quad_metrics import DBL_MIN
 from .shape import FLAT, SOFTMIN_WIDTH
 from .signed_jacobian import _AXIS_NODES, _CORNERS
@@ -329,7 +329,7 @@ def _each(order, run) -> float:
     the largest of the runs' results."""
     if not isinstance(order, Batches):
         return run(np.ascontiguousarray(order, dtype=np.int64))
-    threads = _threads()
+    threads = available_threads()
     largest = 0.0
     with ThreadPoolExecutor(threads) as pool:
         for k in range(len(order.bounds) - 1):

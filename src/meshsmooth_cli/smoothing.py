@@ -14,10 +14,10 @@ import scipy.sparse as sp
 
 from . import auto, quality
 from .cells import QUAD, ElementKind
-from .driver import Operator, Progress, SmoothResult, compiled_wanted, prepare, run_sweeps, solve_exact
+from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
 from .guard import Guard, GuardedMoves
 from .smoothers import METHODS
-from .topology import boundary_nodes, laplacian_edges, mean_edge_length, unique_edges
+from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
 from .untangle import untangle
 
 DEFAULT_METHOD = "auto"
@@ -57,13 +57,14 @@ class Setup:
 
 
 def free_nodes(
-    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray
+    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray, corners: object | None = None
 ) -> tuple[np.ndarray, int]:
-    """Nodes of the elements that are neither on the boundary nor used by other cell types."""
+    """Nodes of the elements that are neither on the boundary nor used by other cell types
+    (``corners``: the compiled setup's, if made)."""
     n_points = len(constrained)
     in_elements = np.zeros(n_points, dtype=bool)
     in_elements[elements.ravel()] = True
-    fixed = in_elements & (boundary_nodes(elements, kind, n_points) | constrained)
+    fixed = in_elements & (boundary_nodes(elements, kind, n_points, corners) | constrained)
     return in_elements & ~fixed, int(fixed.sum())
 
 
@@ -78,24 +79,27 @@ def setup(
     """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); None
     prepares no operator (``auto`` makes its candidates' when their sweeps run, so no matrix is
     held during its barrier stage, the peak of its memory). ``sweep_rows`` False skips the
-    compiled sweep's rows (guarded sweeps run their own kernel)."""
-    free, n_fixed = free_nodes(elements, kind, constrained)
-    matrix = METHODS[method](elements, kind, len(points)) if method else None
-    scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None)
+    compiled sweep's rows (guarded sweeps run their own kernel). On large meshes with numba every
+    step starts from one table of the nodes' element corners (``setup_kernels.Corners``)."""
+    corners = compiled_corners(elements, len(points))
+    free, n_fixed = free_nodes(elements, kind, constrained, corners)
+    matrix = METHODS[method](elements, kind, len(points), corners) if method else None
+    scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None, corners)
     free_idx = np.flatnonzero(free)
     operator = None if matrix is None else prepare(matrix, free_idx, points,
                                                    compiled=None if sweep_rows else False)
-    return Setup(free, n_fixed, scale, operator, GuardedMoves.plan(elements, len(points), free_idx))
+    return Setup(free, n_fixed, scale, operator,
+                 GuardedMoves.plan(elements, len(points), free_idx, corners))
 
 
 def _length_scale(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-                  laplacian: sp.csr_matrix | None) -> float:
-    """Mean length of the distinct edges: on large meshes with numba one compiled pass over the
-    elements (no edge list), else over the edges of ``laplacian`` (if given) or of the elements."""
-    if compiled_wanted(len(points)):
-        from .kernels import mean_edge_length as compiled_mean_edge_length
+                  laplacian: sp.csr_matrix | None, corners: object | None) -> float:
+    """Mean length of the distinct edges: from the nodes' ``corners`` (the compiled setup's; no
+    edge list), else over the edges of ``laplacian`` (if given) or of the elements."""
+    if corners is not None:
+        from .setup_kernels import mean_edge_length as compiled_mean_edge_length
 
-        return compiled_mean_edge_length(points, elements, kind.edges)
+        return compiled_mean_edge_length(points, corners, kind.edges)
     edges = unique_edges(elements, kind) if laplacian is None else laplacian_edges(laplacian)
     return mean_edge_length(points, edges)
 
@@ -171,7 +175,8 @@ def smooth_mesh(
         free_idx = np.flatnonzero(prepared.free)
 
         def operator(name: str) -> Operator:  # its moves are guarded: no compiled sweep rows
-            return prepare(METHODS[name](elements, kind, len(points)), free_idx, points, compiled=False)
+            matrix = METHODS[name](elements, kind, len(points), prepared.moves.corners)
+            return prepare(matrix, free_idx, points, compiled=False)
 
         operators = {name: partial(operator, name) for name in auto.SWEEP_CANDIDATES}
         new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps,

@@ -64,12 +64,12 @@ def unique_edges(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
     """The distinct edges of the mesh as node pairs ``(a < b)``, shape (n_edges, 2), ordered by
     ``(a, b)``; a collapsed edge joins no two nodes and is left out. On large meshes with numba
     they are read off the compiled Laplacian (no key sort)."""
-    from .driver import compiled_wanted  # both import this module
-    from .smoothers import laplace
+    from .smoothers import laplace  # it imports this module
 
     n = max(int(elements.max(initial=-1)) + 1, 1)
-    if compiled_wanted(n):
-        return laplacian_edges(laplace.system_matrix(elements, kind, n))
+    corners = compiled_corners(elements, n)
+    if corners is not None:
+        return laplacian_edges(laplace.system_matrix(elements, kind, n, corners))
     low, high = _sorted_columns(elements[:, kind.edges].reshape(-1, 2))
     joins = low != high  # a collapsed edge joins no two nodes
     keys = sorted_unique(low[joins] * np.int64(n) + high[joins])
@@ -115,21 +115,33 @@ def boundary_facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
     return all_facets[np.sort(rows[counts == 1])]
 
 
-def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
+def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int,
+                   corners: object | None = None) -> np.ndarray:
     """Boolean mask of the nodes on facets not shared by exactly two elements (on large meshes
-    with numba counted by a compiled bucket pass instead of a sort)."""
-    from .driver import compiled_wanted  # the driver imports this module
+    with numba found from each node's corners, ``setup_kernels.Corners``, instead of a sort)."""
+    if corners is None:
+        corners = compiled_corners(elements, n_points)
+    if corners is not None:
+        from .setup_kernels import unshared_facet_nodes
 
-    if compiled_wanted(n_points):
-        from .kernels import unshared_facet_nodes
-
-        local = kind.edges if kind.dim == 2 else kind.faces
-        return unshared_facet_nodes(np.ascontiguousarray(elements), local, n_points)
+        return unshared_facet_nodes(corners, kind.edges if kind.dim == 2 else kind.faces)
     all_facets = facets(elements, kind)
     mask = np.zeros(n_points, dtype=bool)
     rows, counts = _facet_uses(all_facets, n_points)
     mask[all_facets[rows[counts != 2]].ravel()] = True
     return mask
+
+
+def compiled_corners(elements: np.ndarray, n_points: int):
+    """The compiled setup's ``setup_kernels.Corners`` of the mesh, or None where the setup runs
+    in numpy (small meshes, or no numba)."""
+    from .driver import compiled_wanted  # the driver imports this module
+
+    if not compiled_wanted(n_points):
+        return None
+    from .setup_kernels import Corners
+
+    return Corners.of(elements, n_points)
 
 
 def mean_edge_length(points: np.ndarray, edges: np.ndarray) -> float:

@@ -10,18 +10,21 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..cells import ElementKind
-from ..driver import compiled_wanted
-from ..topology import unique_edges
+from ..topology import compiled_corners, unique_edges
 
 
-def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
+def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
+                  corners: object | None = None) -> sp.csr_matrix:
     """Graph Laplacian of the unique element edges (diagonals of faces are not edges); on large
-    meshes with numba assembled per node by a compiled pass (the same matrix, no edge sort)."""
-    if compiled_wanted(n_points):
-        from ..kernels import coupling_matrix
+    meshes with numba assembled per node from its corners (``corners``, made here if not given)
+    by a compiled pass (the same matrix, no edge sort)."""
+    if corners is None:
+        corners = compiled_corners(elements, n_points)
+    if corners is not None:
+        from ..setup_kernels import coupling_matrix
 
         pairs = np.concatenate([kind.edges, kind.edges[:, ::-1]])
-        return coupling_matrix(elements, n_points, pairs, -np.ones(len(pairs)), laplacian=True)
+        return coupling_matrix(corners, pairs, -np.ones(len(pairs)), laplacian=True)
     edges = unique_edges(elements, kind)
     # edges come sorted by (a, b) with a < b: they already are the upper triangle in CSR order
     indptr = np.zeros(n_points + 1, dtype=np.int64)

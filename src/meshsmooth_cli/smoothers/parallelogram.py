@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..cells import ElementKind
-from ..driver import compiled_wanted
+from ..topology import compiled_corners
 
 _SIGNS = np.array([1, -1, 1, -1])
 
@@ -30,15 +30,19 @@ def face_matrix(
     return sp.csr_matrix((data, face_nodes.ravel(), indptr), shape=(len(face_nodes), n_points))
 
 
-def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int) -> sp.csr_matrix:
+def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
+                  corners: object | None = None) -> sp.csr_matrix:
     """``A = B^T B``: its diagonal counts the faces at a node; off-diagonal -1 per face for the two
     face neighbours, +1 per face for the opposite node. The product runs in integers (exact, and
     a third of the memory traffic of floats). On large meshes with numba the same matrix is
-    assembled per node by a compiled pass instead (no sparse product)."""
-    if compiled_wanted(n_points):
-        from ..kernels import coupling_matrix
+    assembled per node from its corners (``corners``, made here if not given) by a compiled pass
+    instead (no sparse product)."""
+    if corners is None:
+        corners = compiled_corners(elements, n_points)
+    if corners is not None:
+        from ..setup_kernels import coupling_matrix
 
-        return coupling_matrix(elements, n_points, *_face_couplings(kind), laplacian=False)
+        return coupling_matrix(corners, *_face_couplings(kind), laplacian=False)
     b = face_matrix(elements, kind, n_points, np.int32)
     a = (b.T.tocsr() @ b).tocsr()
     a.eliminate_zeros()

@@ -1,0 +1,427 @@
+"""The compiled setup (numba, the optional ``fast`` extra): boundary, energy matrices, length scale
+and the compiled sweep's rows, straight from the element table, split over the cores.
+
+Everything starts from one counting sort of the element table, ``Corners``: per node, the element
+corners it occupies. Each node's matrix row, boundary facets and edges are then found from its own
+corners, in a scratch array indexed by node: no COO triplets, no sort of millions of keys, and
+ranges of nodes are independent, so every kernel runs on blocks of nodes in threads (the kernels
+release the GIL). Results do not depend on the number of threads: rows and masks are exact, and
+sums run over fixed blocks added in order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from .parallel import threads
+
+# Nodes per block of the edge-length sum: fixed, so the sum's rounding is the same on any machine.
+SUM_BLOCK_NODES = 1 << 16
+
+
+@numba.njit(cache=True, nogil=True)
+def _node_corners(elements, n_points):  # pragma: no cover - compiled
+    """CSR of the element corners every node occupies, in element order: (indptr, element, corner)."""
+    n_elements, per = elements.shape
+    ptr = np.zeros(n_points + 1, dtype=np.int64)
+    for e in range(n_elements):
+        for k in range(per):
+            ptr[elements[e, k] + 1] += 1
+    for p in range(n_points):
+        ptr[p + 1] += ptr[p]
+    fill = ptr[:-1].copy()
+    owner = np.empty(ptr[-1], dtype=np.int64)
+    corner = np.empty(ptr[-1], dtype=np.int8)
+    for e in range(n_elements):
+        for k in range(per):
+            p = elements[e, k]
+            owner[fill[p]] = e
+            corner[fill[p]] = k
+            fill[p] += 1
+    return ptr, owner, corner
+
+
+@dataclass(frozen=True)
+class Corners:
+    """Per node, the element corners it occupies: ``owner[ptr[p]:ptr[p+1]]`` are its elements (in
+    element order, the incidence the guards use) and ``corner`` the node's place in each."""
+
+    elements: np.ndarray  # the element table, C-contiguous
+    ptr: np.ndarray
+    owner: np.ndarray
+    corner: np.ndarray
+
+    @classmethod
+    def of(cls, elements: np.ndarray, n_points: int) -> Corners:
+        elements = np.ascontiguousarray(elements)
+        return cls(elements, *_node_corners(elements, n_points))
+
+    @property
+    def n_points(self) -> int:
+        return len(self.ptr) - 1
+
+
+def _over_blocks(run: Callable[[int, int], object], n: int, blocks: int) -> list:
+    """``run(start, stop)`` over ``blocks`` even ranges of ``range(n)``, in threads; results in
+    range order."""
+    bounds = np.linspace(0, n, max(1, blocks) + 1).astype(np.int64)
+    if len(bounds) == 2:
+        return [run(0, n)]
+    with ThreadPoolExecutor(min(threads(), len(bounds) - 1)) as pool:
+        return list(pool.map(run, bounds[:-1], bounds[1:]))
+
+
+# --- the energy matrices ---------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_sizes(elements, ptr, owner, corner, stencil_ptr, stencil_local, laplacian, start, stop,
+               sizes):  # pragma: no cover - compiled
+    """``sizes[p]``: the distinct columns row ``p`` couples (an upper bound: zero sums drop later)."""
+    mark = np.full(len(ptr) - 1, -1, dtype=np.int64)  # the row that last met a column
+    for p in range(start, stop):
+        size = 1 if laplacian and ptr[p + 1] > ptr[p] else 0
+        mark[p] = p if laplacian else -1
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            k = corner[c]
+            for s in range(stencil_ptr[k], stencil_ptr[k + 1]):
+                q = elements[e, stencil_local[s]]
+                if mark[q] != p:
+                    mark[q] = p
+                    size += 1
+        sizes[p] = size
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_rows(elements, ptr, owner, corner, stencil_ptr, stencil_local, stencil_weight, laplacian,
+               start, stop, indptr, columns, values, kept):  # pragma: no cover - compiled
+    """Row ``p`` into ``indptr[p]:`` sorted by column, zero sums dropped; ``kept[p]``: its length.
+    The sums gather in a scratch array indexed by column, so the sort moves only the columns."""
+    n_points = len(ptr) - 1
+    mark = np.full(n_points, -1, dtype=np.int64)  # the row that last met a column
+    total = np.zeros(n_points, dtype=np.float64)  # a column's sum in the current row
+    for p in range(start, stop):
+        first = indptr[p]
+        count = first
+        if laplacian and ptr[p + 1] > ptr[p]:
+            columns[count] = p
+            total[p] = 0.0
+            mark[p] = p
+            count += 1
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            k = corner[c]
+            for s in range(stencil_ptr[k], stencil_ptr[k + 1]):
+                q = elements[e, stencil_local[s]]
+                if laplacian and q == p:
+                    continue
+                if mark[q] != p:
+                    mark[q] = p
+                    columns[count] = q
+                    count += 1
+                    if laplacian:
+                        total[q] = -1.0
+                        total[p] += 1.0
+                    else:
+                        total[q] = 0.0
+                if not laplacian:
+                    total[q] += stencil_weight[s]
+        # sort the row's columns (insertion sort: rows hold at most a few dozen), drop zero sums
+        for a in range(first + 1, count):
+            col = columns[a]
+            b = a - 1
+            while b >= first and columns[b] > col:
+                columns[b + 1] = columns[b]
+                b -= 1
+            columns[b + 1] = col
+        n_kept = first
+        for a in range(first, count):
+            value = total[columns[a]]
+            if value != 0.0:
+                columns[n_kept] = columns[a]
+                values[n_kept] = value
+                n_kept += 1
+        kept[p] = n_kept - first
+
+
+@numba.njit(cache=True, nogil=True)
+def _compact_rows(indptr, columns, values, new_indptr, new_columns, new_values, start,
+                  stop):  # pragma: no cover - compiled
+    """Rows ``start:stop`` moved from their bounds' places to their kept lengths' places."""
+    for p in range(start, stop):
+        shift = indptr[p] - new_indptr[p]
+        for a in range(new_indptr[p], new_indptr[p + 1]):
+            new_columns[a] = columns[a + shift]
+            new_values[a] = values[a + shift]
+
+
+def coupling_matrix(corners: Corners, pairs: np.ndarray, weights: np.ndarray,
+                    laplacian: bool) -> sp.csr_matrix:
+    """CSR (sorted int32 columns, float64 values) of a node-coupling matrix: corner ``k`` of an
+    element couples its node to the node at corner ``pairs[i, 1]`` for the ``pairs[i, 0] == k``,
+    with ``weights[i]``. Weights add up and zero sums drop; with ``laplacian`` each distinct
+    neighbour gets -1 once and the diagonal their number (the graph Laplacian of the coupling).
+    Row sizes first, then rows, so the arrays are allocated once; each pass over node blocks."""
+    stencil_ptr, local, summed = stencil(pairs, weights, corners.elements.shape[1])
+    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
+    n = corners.n_points
+    sizes = np.empty(n, dtype=np.int64)
+    _over_blocks(lambda a, b: _row_sizes(el, ptr, owner, corner, stencil_ptr, local, laplacian,
+                                         a, b, sizes), n, threads())
+    bound = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(sizes, out=bound[1:])
+    columns = np.empty(bound[-1], dtype=np.int32)
+    values = np.empty(bound[-1], dtype=np.float64)
+    kept = sizes  # overwritten row by row with the kept lengths
+    _over_blocks(lambda a, b: _fill_rows(el, ptr, owner, corner, stencil_ptr, local, summed,
+                                         laplacian, a, b, bound, columns, values, kept), n, threads())
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(kept, out=indptr[1:])
+    if indptr[-1] != bound[-1]:  # some sums were zero: close the gaps
+        packed_columns = np.empty(indptr[-1], dtype=np.int32)
+        packed_values = np.empty(indptr[-1], dtype=np.float64)
+        _over_blocks(lambda a, b: _compact_rows(bound, columns, values, indptr, packed_columns,
+                                                packed_values, a, b), n, threads())
+        columns, values = packed_columns, packed_values
+    matrix = sp.csr_matrix((values, columns, indptr), shape=(n, n))
+    matrix.has_sorted_indices = True
+    return matrix
+
+
+def stencil(pairs: np.ndarray, weights: np.ndarray, per: int) -> tuple[np.ndarray, ...]:
+    """Local couplings grouped by corner, repeated pairs summed (a hex corner's 12 face entries
+    are 7 distinct ones), zero sums left out: (pointer per corner, coupled corners, weights)."""
+    keys, where = np.unique(pairs[:, 0] * per + pairs[:, 1], return_inverse=True)
+    summed = np.bincount(where.ravel(), weights=weights.astype(np.float64), minlength=len(keys))
+    keys, summed = keys[summed != 0], summed[summed != 0]
+    stencil_ptr = np.zeros(per + 1, dtype=np.int64)
+    np.cumsum(np.bincount(keys // per, minlength=per), out=stencil_ptr[1:])
+    return stencil_ptr, (keys % per).astype(np.int64), summed
+
+
+# --- the boundary ----------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _unshared_facet_nodes(elements, ptr, owner, corner, local, corner_ptr, corner_facet, start,
+                          stop, mask):  # pragma: no cover - compiled
+    """Marks in ``mask`` the nodes of the facets not shared by exactly two elements, for the facets
+    whose smallest node is in ``start:stop``. A facet is met once, from the first of its corners
+    that holds that node; the facets of one smallest node are compared among themselves."""
+    width = local.shape[1]
+    most_facets = 0
+    for k in range(len(corner_ptr) - 1):
+        most_facets = max(most_facets, corner_ptr[k + 1] - corner_ptr[k])
+    most_corners = 0
+    for p in range(start, stop):
+        most_corners = max(most_corners, ptr[p + 1] - ptr[p])
+    keys = np.empty((most_corners * most_facets, width), dtype=elements.dtype)
+    for p in range(start, stop):
+        n = 0
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            k = corner[c]
+            for s in range(corner_ptr[k], corner_ptr[k + 1]):
+                f = corner_facet[s]
+                first = -1  # the facet's first corner holding p
+                for i in range(width):
+                    v = elements[e, local[f, i]]
+                    if v < p:
+                        first = -2
+                        break
+                    if v == p and first == -1:
+                        first = i
+                if first < 0 or local[f, first] != k:
+                    continue
+                for i in range(width):  # insertion sort of the facet's nodes into keys[n]
+                    v = elements[e, local[f, i]]
+                    j = i - 1
+                    while j >= 0 and keys[n, j] > v:
+                        keys[n, j + 1] = keys[n, j]
+                        j -= 1
+                    keys[n, j + 1] = v
+                n += 1
+        for a in range(n):
+            count = 0
+            for b in range(n):
+                same = True
+                for i in range(1, width):
+                    if keys[a, i] != keys[b, i]:
+                        same = False
+                        break
+                if same:
+                    count += 1
+            if count != 2:
+                for i in range(width):
+                    mask[keys[a, i]] = True
+
+
+def unshared_facet_nodes(corners: Corners, local: np.ndarray) -> np.ndarray:
+    """Mask of the nodes on facets (``local``: the facets' corners, one row each) not shared by
+    exactly two elements: linear time, over node blocks in threads."""
+    per = corners.elements.shape[1]
+    local = np.ascontiguousarray(local, dtype=np.int64)
+    facet_of = [np.flatnonzero((local == k).any(axis=1)) for k in range(per)]
+    corner_ptr = np.zeros(per + 1, dtype=np.int64)
+    np.cumsum([len(f) for f in facet_of], out=corner_ptr[1:])
+    corner_facet = np.concatenate(facet_of).astype(np.int64)
+    mask = np.zeros(corners.n_points, dtype=np.bool_)
+    _over_blocks(lambda a, b: _unshared_facet_nodes(corners.elements, corners.ptr, corners.owner,
+                                                    corners.corner, local, corner_ptr,
+                                                    corner_facet, a, b, mask),
+                 corners.n_points, threads())
+    return mask
+
+
+# --- the length scale ------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_length_sum(elements, ptr, owner, corner, points, stencil_ptr, stencil_local, start,
+                     stop):  # pragma: no cover - compiled
+    """(sum of the lengths, number) of the distinct edges ``p < q`` with ``p`` in ``start:stop``
+    (each node visits its own neighbours above it once)."""
+    mark = np.full(len(ptr) - 1, -1, dtype=np.int64)
+    total = 0.0
+    count = 0
+    for p in range(start, stop):
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            k = corner[c]
+            for s in range(stencil_ptr[k], stencil_ptr[k + 1]):
+                q = elements[e, stencil_local[s]]
+                if q > p and mark[q] != p:
+                    mark[q] = p
+                    length = 0.0
+                    for d in range(points.shape[1]):
+                        length += (points[q, d] - points[p, d]) ** 2
+                    total += np.sqrt(length)
+                    count += 1
+    return total, count
+
+
+def mean_edge_length(points: np.ndarray, corners: Corners, edges: np.ndarray) -> float:
+    """Mean length of the distinct element edges (``edges``: the local pairs of one element)."""
+    pairs = np.concatenate([edges, edges[:, ::-1]])
+    stencil_ptr, local, _ = stencil(pairs, np.ones(len(pairs)), corners.elements.shape[1])
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    n = corners.n_points
+    parts = _over_blocks(lambda a, b: _edge_length_sum(corners.elements, corners.ptr, corners.owner,
+                                                       corners.corner, points, stencil_ptr, local,
+                                                       a, b), n, -(-n // SUM_BLOCK_NODES))
+    total = sum(part[0] for part in parts)  # in block order: the same rounding on any machine
+    count = sum(part[1] for part in parts)
+    return total / count if count else 0.0
+
+
+# --- the compiled sweep's rows ---------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _off_diagonal_sizes(indptr, indices, data, rows, start, stop, sizes):  # pragma: no cover
+    """``sizes[i]``: the off-diagonal entries of row ``rows[i]``; returns whether every value is an
+    integer in [-127, 127] (so int8 holds it exactly)."""
+    small = True
+    for i in range(start, stop):
+        size = 0
+        for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
+            if indices[m] != rows[i]:
+                v = data[m]
+                small = small and abs(v) <= 127 and v == np.floor(v)
+                size += 1
+        sizes[i] = size
+    return small
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_renumbered_rows(indptr, indices, data, rows, new_index, out_ptr, columns, coef, start,
+                          stop):  # pragma: no cover - compiled
+    """Rows ``rows[start:stop]``, negated, columns renumbered by ``new_index``, into their places."""
+    for i in range(start, stop):
+        k = out_ptr[i]
+        for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
+            if indices[m] != rows[i]:
+                columns[k] = new_index[indices[m]]
+                coef[k] = -data[m]
+                k += 1
+
+
+def renumbered_rows(indptr, indices, data, rows, new_index):
+    """The rows ``rows`` of the CSR matrix without their diagonal, negated, columns renumbered by
+    ``new_index``: (indptr, int32 columns, coefficients: int8 when every one is a small integer, else
+    float64). Sized first, then written once, both over row blocks in threads."""
+    n = len(rows)
+    sizes = np.empty(n, dtype=np.int64)
+    small = all(_over_blocks(lambda a, b: _off_diagonal_sizes(indptr, indices, data, rows, a, b,
+                                                              sizes), n, threads()))
+    out_ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(sizes, out=out_ptr[1:])
+    columns = np.empty(out_ptr[-1], dtype=np.int32)
+    coef = np.empty(out_ptr[-1], dtype=np.int8 if small else np.float64)
+    _over_blocks(lambda a, b: _fill_renumbered_rows(indptr, indices, data, rows, new_index, out_ptr,
+                                                    columns, coef, a, b), n, threads())
+    return out_ptr, columns, coef
+
+
+# --- the sweep's node order ------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _cuthill_mckee(indptr, indices):  # pragma: no cover - compiled
+    """Cuthill-McKee order of a symmetric pattern: from each unvisited node of least degree, a
+    breadth-first search that queues every node's new neighbours by ascending degree (ties in
+    row order). Degrees are small integers, so both sorts are counting or insertion sorts."""
+    n = len(indptr) - 1
+    degree = np.empty(n, dtype=np.int64)
+    top = 0
+    for i in range(n):
+        degree[i] = indptr[i + 1] - indptr[i]
+        top = max(top, degree[i])
+    count = np.zeros(top + 2, dtype=np.int64)
+    for i in range(n):
+        count[degree[i] + 1] += 1
+    for d in range(len(count) - 1):
+        count[d + 1] += count[d]
+    by_degree = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        by_degree[count[degree[i]]] = i
+        count[degree[i]] += 1
+    visited = np.zeros(n, dtype=np.bool_)
+    order = np.empty(n, dtype=np.int64)
+    head = 0
+    tail = 0
+    for start in by_degree:
+        if visited[start]:
+            continue
+        visited[start] = True
+        order[tail] = start
+        tail += 1
+        while head < tail:
+            v = order[head]
+            head += 1
+            first = tail
+            for m in range(indptr[v], indptr[v + 1]):
+                w = indices[m]
+                if not visited[w]:
+                    visited[w] = True
+                    j = tail
+                    while j > first and degree[order[j - 1]] > degree[w]:
+                        order[j] = order[j - 1]
+                        j -= 1
+                    order[j] = w
+                    tail += 1
+    return order
+
+
+def reverse_cuthill_mckee(matrix: sp.csr_matrix) -> np.ndarray:
+    """Reverse Cuthill-McKee order of a structurally symmetric ``matrix``, as scipy's
+    ``reverse_cuthill_mckee`` makes it up to ties, compiled and without the GIL: 2.7-3.5x faster
+    on 0.2-0.5M-node Gmsh meshes here (where both gave the same order)."""
+    return _cuthill_mckee(matrix.indptr, matrix.indices)[::-1].copy()
