@@ -39,8 +39,8 @@ Limit = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 # Free nodes from which the compiled sweep pays for numba's import (about 0.3 s when cached).
 COMPILED_MIN_FREE = 20_000
-# Nodes from which the compiled setup pays for importing numba by itself (``auto`` and guarded runs
-# sweep in numpy): it saves about 0.5 us a node per matrix, the import costs about 0.3 s.
+# Nodes from which the compiled setup pays for importing numba by itself, where nothing loaded it
+# (``smooth`` loads it beside the read of a large file, ``preload.py``): the import costs about 0.3 s.
 COMPILED_SETUP_MIN = 250_000
 # the file's node order is kept for the sweep when its coupled nodes lie at most this many times as
 # far apart (mean index distance, over this many sampled matrix entries) as in RCM order
@@ -142,8 +142,9 @@ def compiled_available() -> bool:
 
 def compiled_wanted(n_nodes: int) -> bool:
     """Whether the setup of a mesh of ``n_nodes`` nodes runs in compiled kernels: when numba is
-    loaded already (a compiled sweep or report ran) or the mesh is large enough to pay for loading
-    it, at least ``COMPILED_MIN_FREE`` nodes either way. Both paths build the same matrices."""
+    loaded already (by ``preload``, a compiled sweep or a report) or the mesh is large enough to
+    pay for loading it, at least ``COMPILED_MIN_FREE`` nodes either way. Both paths build the same
+    matrices."""
     loaded = "numba" in sys.modules
     return (n_nodes >= COMPILED_MIN_FREE and (loaded or n_nodes >= COMPILED_SETUP_MIN)
             and compiled_available())

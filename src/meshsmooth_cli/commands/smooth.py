@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from .. import meshfile, report
+from .. import meshfile, preload, report
 from ..driver import SingularSystemError
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
@@ -69,11 +69,15 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
         meshfile.check_cell_data_format(output_path, out_format)
     timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
 
+    loading = preload.start(input_path)  # numba on the other core while the file is read
     with timed(timings, "read"):
         em, orientation = load(input_path, quiet, file_format)
         if orientation is not None and orientation.sense == "3d":
             raise Failure(f"{input_path}: the quads do not lie in one plane; "
                           "meshsmooth smooths planar quad meshes and hex meshes")
+    with timed(timings, "setup"):  # whatever of numba's loading the read did not cover
+        if loading is not None:
+            loading.join()
     with timed(timings, "smooth"):
         show = stderr.is_terminal and not quiet
         stepwise = not exact and method not in ("auto", "untangle")  # these report no sweep count
@@ -86,7 +90,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
                                      keep_min=not guard_validity_only)
             except SingularSystemError as exc:
                 raise Failure(f"{input_path}: the exact solve failed: {exc}") from None
-    timings["setup"] = result.setup_seconds
+    timings["setup"] += result.setup_seconds
     timings["smooth"] -= result.setup_seconds
     with timed(timings, "quality"):
         after_arrays = metrics(em, result.points, orientation)

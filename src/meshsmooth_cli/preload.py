@@ -1,0 +1,71 @@
+"""numba, loaded on a second thread while the main thread reads the input file.
+
+In a fresh process the compiled route first pays for numba's import (about 0.25 s) and for loading
+each kernel's machine code from numba's disk cache on its first call (about 0.15 s for the setup
+kernels). A file large enough to take that route is read for about as long, on one core, so the
+other core does the loading meanwhile: on a 200k-quad Gmsh file a whole run then takes about 0.3 s
+less and its setup runs compiled. Only the files that are likely to hold at least
+``driver.COMPILED_MIN_FREE`` nodes start it (by their size); a smaller mesh would not gain, and
+numba adds about 100 MB to the process.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+
+import numpy as np
+
+from .driver import compiled_available
+
+# Bytes of input from which the mesh is likely to take the compiled route: a binary Gmsh file holds
+# about 72 bytes an element (nodes included), so 20,000 nodes are about 1.4 MB; text formats more.
+PRELOAD_MIN_BYTES = 1 << 20
+
+
+def start(path: str) -> threading.Thread | None:
+    """Start loading numba and the compiled setup kernels for the mesh in ``path``; None when numba
+    is not installed, already loaded, or the file is small (or unreadable: the reader will say)."""
+    try:
+        large = os.path.getsize(path) >= PRELOAD_MIN_BYTES
+    except OSError:
+        return None
+    if not large or _numba_loaded() or not compiled_available():
+        return None
+    thread = threading.Thread(target=_load_quietly, name="meshsmooth-preload", daemon=True)
+    thread.start()
+    return thread
+
+
+def _numba_loaded() -> bool:
+    return "numba" in sys.modules
+
+
+def _load_quietly() -> None:
+    try:
+        load()
+    except Exception:  # noqa: BLE001 - a broken numba fails again, and is reported, where it is used
+        pass
+
+
+def load() -> None:
+    """Every compiled setup kernel and sweep called once on a tiny grid, with the argument types
+    of a real run, so that each one's machine code is loaded (or compiled, on a first run)."""
+    from . import grids, kernels, setup_kernels
+    from .cells import QUAD
+    from .smoothers import METHODS
+
+    points, quads = grids.rectangle(4, 4, (1.0, 1.0))
+    corners = setup_kernels.Corners.of(quads, len(points))
+    setup_kernels.unshared_facet_nodes(corners, QUAD.edges)
+    setup_kernels.mean_edge_length(points, corners, QUAD.edges)
+    for method in METHODS.values():
+        matrix = method(quads, QUAD, len(points), corners)
+        order = setup_kernels.reverse_cuthill_mckee(matrix)
+        index = np.empty(len(order), dtype=np.int32)
+        index[order] = np.arange(len(order), dtype=np.int32)
+        indptr, columns, coef = setup_kernels.renumbered_rows(matrix.indptr, matrix.indices,
+                                                              matrix.data, order, index)
+        for dim, sweep in kernels.SWEEPS.items():
+            sweep(indptr, columns, coef, 1.0 / matrix.diagonal(), np.zeros((len(order), dim)))
