@@ -75,12 +75,14 @@ def setup(
     constrained: np.ndarray,
     method: str | None,
     sweep_rows: bool = True,
+    guarded: bool = True,
 ) -> Setup:
     """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); None
     prepares no operator (``auto`` makes its candidates' when their sweeps run, so no matrix is
     held during its barrier stage, the peak of its memory). ``sweep_rows`` False skips the
     compiled sweep's rows (guarded sweeps run their own kernel). On large meshes with numba every
-    step starts from one table of the nodes' element corners (``setup_kernels.Corners``)."""
+    step starts from one table of the nodes' element corners (``setup_kernels.Corners``), kept
+    for the guards if ``guarded`` (else freed: 80 bytes per hex)."""
     corners = compiled_corners(elements, len(points))
     free, n_fixed = free_nodes(elements, kind, constrained, corners)
     matrix = METHODS[method](elements, kind, len(points), corners) if method else None
@@ -89,7 +91,7 @@ def setup(
     operator = None if matrix is None else prepare(matrix, free_idx, points,
                                                    compiled=None if sweep_rows else False)
     return Setup(free, n_fixed, scale, operator,
-                 GuardedMoves.plan(elements, len(points), free_idx, corners))
+                 GuardedMoves.plan(elements, len(points), free_idx, corners if guarded else None))
 
 
 def _length_scale(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
@@ -165,7 +167,9 @@ def smooth_mesh(
     linear = method if method in METHODS else "laplace"
     # guarded sweeps and untangling never run the compiled unguarded sweep; exact solves may
     rows = exact or not (guard or method == "untangle")
-    prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows)
+    guarded = guard or method in ("auto", "untangle")
+    prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows,
+                     guarded)
     setup_seconds = time.perf_counter() - start
     normal = _mesh_normal(points, elements, kind)
     checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
