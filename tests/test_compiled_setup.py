@@ -138,3 +138,18 @@ def test_compiled_setup_is_the_same_on_any_number_of_threads(kind, monkeypatch):
                              strict=True):
             np.testing.assert_array_equal(got, want)
         assert length == expected[3]
+
+
+@pytest.mark.parametrize("guarded", [True, False])
+def test_setup_keeps_the_corner_table_for_guards_only(guarded, monkeypatch):
+    from meshsmooth_cli import smoothing
+    from meshsmooth_cli.setup_kernels import Corners
+
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "COMPILED_SETUP_MIN", 0)
+    points, quads = grids.rectangle(9, 7, (1.0, 1.0))
+    prepared = smoothing.setup(points, quads, QUAD, np.zeros(len(points), bool), "laplace",
+                               guarded=guarded)
+    assert isinstance(prepared.moves.corners, Corners) if guarded else prepared.moves.corners is None
+    guard = prepared.moves.guard(points, QUAD, np.array([0.0, 0.0, 1.0]), prepared.operator.columns)
+    assert guard.incidence_ptr[-1] == quads.size  # made either way, from the same table

@@ -48,7 +48,7 @@ def test_guarded_laplace_does_not_fold_the_paper_spike_grid(exact):
     assert not np.array_equal(guarded.points, points)  # it still smooths
 
 
-def test_guarded_exact_parallelogram_on_an_unstructured_mesh_adds_no_inversion():
+def test_guarded_exact_parallelogram_on_an_unstructured_mesh_adds_no_inversion(sweep_kernel):
     em = meshfile.load(SAMPLES / "plate_hole_quads.msh")
     before = _inverted(em.points, em.elements, em.kind)
     plain = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "parallelogram", exact=True)

@@ -333,8 +333,8 @@ class GuardedMoves:
     n_points: int
     free: np.ndarray  # indices of the nodes that move
     compiled: bool
-    _classes: list[np.ndarray] | None = None
     corners: object | None = None  # setup_kernels.Corners of the compiled setup: the incidence
+    _classes: list[np.ndarray] | None = None
     _incidence: tuple[np.ndarray, np.ndarray] | None = None
     _batches: object | None = None  # guard_kernels.Batches, made on first use
 
@@ -344,7 +344,7 @@ class GuardedMoves:
         """``corners``: the compiled setup's ``setup_kernels.Corners``, if it made them."""
         loaded = "numba" in sys.modules
         wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS
-        return cls(elements, n_points, free, wanted and compiled_available(), corners)
+        return cls(elements, n_points, free, wanted and compiled_available(), corners=corners)
 
     def guard(self, base: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
               columns: np.ndarray, **options) -> Guard:
