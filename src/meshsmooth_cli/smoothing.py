@@ -82,7 +82,7 @@ def setup(
     held during its barrier stage, the peak of its memory). ``sweep_rows`` False skips the
     compiled sweep's rows (guarded sweeps run their own kernel). On large meshes with numba every
     step starts from one table of the nodes' element corners (``setup_kernels.Corners``), kept
-    for the guards if ``guarded`` (else freed: 80 bytes per hex)."""
+    for the guards if ``guarded`` (else freed: 80 bytes per hex, made again when a guard needs it)."""
     corners = compiled_corners(elements, len(points))
     free, n_fixed = free_nodes(elements, kind, constrained, corners)
     matrix = METHODS[method](elements, kind, len(points), corners) if method else None
@@ -167,7 +167,9 @@ def smooth_mesh(
     linear = method if method in METHODS else "laplace"
     # guarded sweeps and untangling never run the compiled unguarded sweep; exact solves may
     rows = exact or not (guard or method == "untangle")
-    guarded = guard or method in ("auto", "untangle")
+    # guards right after the setup keep its corner table; ``auto`` and ``untangle`` guard after
+    # the barrier stage, their peak of memory, so they make it again there (30 ms at 500k hexes)
+    guarded = guard and method in METHODS
     prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows,
                      guarded)
     setup_seconds = time.perf_counter() - start
