@@ -155,7 +155,7 @@ def sweep_order(matrix: sp.csr_matrix) -> np.ndarray:
     Cuthill-McKee's (mean index distance of coupled nodes at most ``LOCAL_ENOUGH`` times RCM's),
     else RCM's. Reading the matrix rows in file order costs a third to a fifth of reading them in
     RCM order, and on grids the sweep then runs at the same speed."""
-    from .setup_kernels import reverse_cuthill_mckee  # scipy's order, compiled
+    from .setup_kernels import reverse_cuthill_mckee  # scipy's algorithm, compiled
 
     rcm = reverse_cuthill_mckee(matrix)
     if matrix.nnz == 0:

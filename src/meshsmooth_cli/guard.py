@@ -17,6 +17,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -24,6 +25,9 @@ import scipy.sparse as sp
 from .cells import HEXAHEDRON, QUAD, ElementKind
 from .driver import Operator, Progress, SmoothResult, compiled_available, run_sweeps
 from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
+
+if TYPE_CHECKING:
+    from .setup_kernels import Corners
 
 # A rejected move is halved this many times before it is dropped.
 HALVINGS = 4
@@ -333,14 +337,14 @@ class GuardedMoves:
     n_points: int
     free: np.ndarray  # indices of the nodes that move
     compiled: bool
-    corners: object | None = None  # setup_kernels.Corners of the compiled setup: the incidence
+    corners: Corners | None = None  # the compiled setup's table: the guards' incidence
     _classes: list[np.ndarray] | None = None
     _incidence: tuple[np.ndarray, np.ndarray] | None = None
     _batches: object | None = None  # guard_kernels.Batches, made on first use
 
     @classmethod
     def plan(cls, elements: np.ndarray, n_points: int, free: np.ndarray,
-             corners: object | None = None) -> GuardedMoves:
+             corners: Corners | None = None) -> GuardedMoves:
         """``corners``: the compiled setup's ``setup_kernels.Corners``, if it made them."""
         loaded = "numba" in sys.modules
         wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS

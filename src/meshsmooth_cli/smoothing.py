@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -19,6 +20,9 @@ from .guard import Guard, GuardedMoves
 from .smoothers import METHODS
 from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
 from .untangle import untangle
+
+if TYPE_CHECKING:
+    from .setup_kernels import Corners
 
 DEFAULT_METHOD = "auto"
 # every -m choice: the linear smoothers, the barrier untangler, and the measured chain of auto
@@ -57,7 +61,7 @@ class Setup:
 
 
 def free_nodes(
-    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray, corners: object | None = None
+    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray, corners: Corners | None = None
 ) -> tuple[np.ndarray, int]:
     """Nodes of the elements that are neither on the boundary nor used by other cell types
     (``corners``: the compiled setup's, if made)."""
@@ -95,7 +99,7 @@ def setup(
 
 
 def _length_scale(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-                  laplacian: sp.csr_matrix | None, corners: object | None) -> float:
+                  laplacian: sp.csr_matrix | None, corners: Corners | None) -> float:
     """Mean length of the distinct edges: from the nodes' ``corners`` (the compiled setup's; no
     edge list), else over the edges of ``laplacian`` (if given) or of the elements."""
     if corners is not None:

@@ -8,10 +8,15 @@ nodes of either kind never move.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 
 from .cells import ElementKind
+
+if TYPE_CHECKING:
+    from .setup_kernels import Corners
 
 # An odd 64-bit constant that mixes two sorted-node keys of a quad face into one sort key.
 _MIX = np.uint64(0x9E3779B97F4A7C15)
@@ -116,7 +121,7 @@ def boundary_facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
 
 
 def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int,
-                   corners: object | None = None) -> np.ndarray:
+                   corners: Corners | None = None) -> np.ndarray:
     """Boolean mask of the nodes on facets not shared by exactly two elements (on large meshes
     with numba found from each node's corners, ``setup_kernels.Corners``, instead of a sort)."""
     if corners is None:
@@ -132,7 +137,7 @@ def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int,
     return mask
 
 
-def compiled_corners(elements: np.ndarray, n_points: int):
+def compiled_corners(elements: np.ndarray, n_points: int) -> Corners | None:
     """The compiled setup's ``setup_kernels.Corners`` of the mesh, or None where the setup runs
     in numpy (small meshes, or no numba)."""
     from .driver import compiled_wanted  # the driver imports this module

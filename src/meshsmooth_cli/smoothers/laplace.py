@@ -6,15 +6,20 @@ Laplacian ``L = Deg - Adj``, and the local minimiser is the neighbour mean.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 
 from ..cells import ElementKind
 from ..topology import compiled_corners, unique_edges
 
+if TYPE_CHECKING:
+    from ..setup_kernels import Corners
+
 
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
-                  corners: object | None = None) -> sp.csr_matrix:
+                  corners: Corners | None = None) -> sp.csr_matrix:
     """Graph Laplacian of the unique element edges (diagonals of faces are not edges); on large
     meshes with numba assembled per node from its corners (``corners``, made here if not given)
     by a compiled pass (the same matrix, no edge sort)."""

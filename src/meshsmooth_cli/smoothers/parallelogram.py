@@ -10,11 +10,16 @@ paper's equations (5) and (8) print other weights; they are wrong.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 
 from ..cells import ElementKind
 from ..topology import compiled_corners
+
+if TYPE_CHECKING:
+    from ..setup_kernels import Corners
 
 _SIGNS = np.array([1, -1, 1, -1])
 
@@ -31,7 +36,7 @@ def face_matrix(
 
 
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
-                  corners: object | None = None) -> sp.csr_matrix:
+                  corners: Corners | None = None) -> sp.csr_matrix:
     """``A = B^T B``: its diagonal counts the faces at a node; off-diagonal -1 per face for the two
     face neighbours, +1 per face for the opposite node. The product runs in integers (exact, and
     a third of the memory traffic of floats). On large meshes with numba the same matrix is
