@@ -153,3 +153,22 @@ def test_setup_keeps_the_corner_table_for_guards_only(guarded, monkeypatch):
     assert isinstance(prepared.moves.corners, Corners) if guarded else prepared.moves.corners is None
     guard = prepared.moves.guard(points, QUAD, np.array([0.0, 0.0, 1.0]), prepared.operator.columns)
     assert guard.incidence_ptr[-1] == quads.size  # made either way, from the same table
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5, 200.0])
+def test_renumbered_rows_are_the_negated_off_diagonal_rows_in_int8_only_when_exact(scale):
+    from meshsmooth_cli import setup_kernels
+
+    elements, n_points = _scrambled(HEXAHEDRON, 1)
+    matrix = METHODS["parallelogram"](elements, HEXAHEDRON, n_points) * scale
+    rows = np.flatnonzero(matrix.diagonal() > 0)[::-1].copy()
+    new_index = np.random.default_rng(4).permutation(n_points).astype(np.int32)
+    indptr, columns, coef = setup_kernels.renumbered_rows(matrix.indptr, matrix.indices, matrix.data,
+                                                          rows, new_index)
+    assert coef.dtype == (np.int8 if scale == 1.0 else np.float64)  # 0.5 and 200 do not fit int8
+    off = (matrix - sp.diags(matrix.diagonal())).tocsr()
+    off.eliminate_zeros()
+    for i, row in enumerate(rows):
+        got = dict(zip(columns[indptr[i]:indptr[i + 1]], coef[indptr[i]:indptr[i + 1]], strict=True))
+        start, stop = off.indptr[row], off.indptr[row + 1]
+        assert got == dict(zip(new_index[off.indices[start:stop]], -off.data[start:stop], strict=True))

@@ -12,14 +12,13 @@ sums run over fixed blocks added in order.
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 
-from .parallel import threads
+from .parallel import pool, threads
 
 # Nodes per block of the edge-length sum: fixed, so the sum's rounding is the same on any machine.
 SUM_BLOCK_NODES = 1 << 16
@@ -71,10 +70,9 @@ def _over_blocks(run: Callable[[int, int], object], n: int, blocks: int) -> list
     """``run(start, stop)`` over ``blocks`` even ranges of ``range(n)``, in threads; results in
     range order."""
     bounds = np.linspace(0, n, max(1, blocks) + 1).astype(np.int64)
-    if len(bounds) == 2:
-        return [run(0, n)]
-    with ThreadPoolExecutor(min(threads(), len(bounds) - 1)) as pool:
-        return list(pool.map(run, bounds[:-1], bounds[1:]))
+    if len(bounds) == 2 or threads() == 1:
+        return [run(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    return list(pool(threads()).map(run, bounds[:-1], bounds[1:]))
 
 
 # --- the energy matrices ---------------------------------------------------------------------------
@@ -325,48 +323,39 @@ def mean_edge_length(points: np.ndarray, corners: Corners, edges: np.ndarray) ->
 
 
 @numba.njit(cache=True, nogil=True)
-def _off_diagonal_sizes(indptr, indices, data, rows, start, stop, sizes):  # pragma: no cover
-    """``sizes[i]``: the off-diagonal entries of row ``rows[i]``; returns whether every value is an
-    integer in [-127, 127] (so int8 holds it exactly)."""
-    small = True
-    for i in range(start, stop):
-        size = 0
-        for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
-            if indices[m] != rows[i]:
-                v = data[m]
-                small = small and abs(v) <= 127 and v == np.floor(v)
-                size += 1
-        sizes[i] = size
-    return small
-
-
-@numba.njit(cache=True, nogil=True)
 def _fill_renumbered_rows(indptr, indices, data, rows, new_index, out_ptr, columns, coef, start,
                           stop):  # pragma: no cover - compiled
-    """Rows ``rows[start:stop]``, negated, columns renumbered by ``new_index``, into their places."""
+    """Rows ``rows[start:stop]``, negated, columns renumbered by ``new_index``, into their places;
+    returns whether every value was an integer in [-127, 127] (else an int8 ``coef`` is wrong)."""
+    small = True
     for i in range(start, stop):
         k = out_ptr[i]
         for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
             if indices[m] != rows[i]:
+                v = data[m]
+                small = small and abs(v) <= 127 and v == np.floor(v)
                 columns[k] = new_index[indices[m]]
-                coef[k] = -data[m]
+                coef[k] = -v
                 k += 1
+    return small
 
 
 def renumbered_rows(indptr, indices, data, rows, new_index):
     """The rows ``rows`` of the CSR matrix without their diagonal, negated, columns renumbered by
     ``new_index``: (indptr, int32 columns, coefficients: int8 when every one is a small integer, else
-    float64). Sized first, then written once, both over row blocks in threads."""
-    n = len(rows)
-    sizes = np.empty(n, dtype=np.int64)
-    small = all(_over_blocks(lambda a, b: _off_diagonal_sizes(indptr, indices, data, rows, a, b,
-                                                              sizes), n, threads()))
-    out_ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(sizes, out=out_ptr[1:])
+    float64). Every row in ``rows`` holds its diagonal entry (the free rows do: ``driver.prepare``
+    keeps those with a positive diagonal), so the sizes come from ``indptr`` alone; the rows are
+    written once, as int8 (the shipped smoothers' entries), over row blocks in threads, and again
+    as float64 if a value does not fit."""
+    out_ptr = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum(indptr[rows + 1] - indptr[rows] - 1, out=out_ptr[1:])
     columns = np.empty(out_ptr[-1], dtype=np.int32)
-    coef = np.empty(out_ptr[-1], dtype=np.int8 if small else np.float64)
-    _over_blocks(lambda a, b: _fill_renumbered_rows(indptr, indices, data, rows, new_index, out_ptr,
-                                                    columns, coef, a, b), n, threads())
+    for dtype in (np.int8, np.float64):
+        coef = np.empty(out_ptr[-1], dtype=dtype)
+        fits = _over_blocks(lambda a, b, c=coef: _fill_renumbered_rows(
+            indptr, indices, data, rows, new_index, out_ptr, columns, c, a, b), len(rows), threads())
+        if all(fits):
+            break
     return out_ptr, columns, coef
 
 
