@@ -151,8 +151,40 @@ def test_setup_keeps_the_corner_table_for_guards_only(guarded, monkeypatch):
     prepared = smoothing.setup(points, quads, QUAD, np.zeros(len(points), bool), "laplace",
                                guarded=guarded)
     assert isinstance(prepared.moves.corners, Corners) if guarded else prepared.moves.corners is None
+    kept = prepared.moves.corners
     guard = prepared.moves.guard(points, QUAD, np.array([0.0, 0.0, 1.0]), prepared.operator.columns)
-    assert guard.incidence_ptr[-1] == quads.size  # made either way, from the same table
+    assert guard.incidence_ptr[-1] == quads.size  # made either way
+    if guarded:
+        assert guard.incidence_ptr is kept.ptr and guard.incidence_elements is kept.owner
+
+
+@pytest.mark.parametrize("method", ["auto", "laplace"])
+def test_a_run_makes_the_corner_table_once_per_stage(method, monkeypatch):
+    """``auto`` makes it for the setup and once more after its barrier stage (for both candidates'
+    matrices and every guard); a guarded linear run once."""
+    from meshsmooth_cli import setup_kernels
+    from meshsmooth_cli.smoothing import smooth_mesh
+
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "COMPILED_SETUP_MIN", 0)
+    made = []
+    real = setup_kernels.Corners.of.__func__
+    monkeypatch.setattr(setup_kernels.Corners, "of",
+                        classmethod(lambda cls, *args: made.append(1) or real(cls, *args)))
+    points, quads = grids.rectangle(12, 9, (1.0, 1.0))
+    points[40, :2] += 0.02
+    smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), method, sweeps=2, guard=True)
+    assert len(made) == (2 if method == "auto" else 1)
+
+
+def test_renumbered_rows_refuse_a_row_without_its_diagonal():
+    from meshsmooth_cli import setup_kernels
+
+    matrix = sp.csr_matrix(np.array([[2.0, -1.0, 0.0], [-1.0, 0.0, -1.0], [0.0, -1.0, 2.0]]))
+    matrix.eliminate_zeros()  # row 1 has no diagonal entry
+    with pytest.raises(ValueError, match="diagonal"):
+        setup_kernels.renumbered_rows(matrix.indptr, matrix.indices, matrix.data,
+                                      np.arange(3, dtype=np.int64), np.arange(3, dtype=np.int32))
 
 
 @pytest.mark.parametrize("scale", [1.0, 0.5, 200.0])

@@ -1,6 +1,8 @@
 """numba's background loading: only for files large enough, and the loading itself works."""
 
-import numpy as np
+import subprocess
+import sys
+
 import pytest
 
 from meshsmooth_cli import preload
@@ -8,11 +10,18 @@ from meshsmooth_cli import preload
 pytest.importorskip("numba")
 
 
-def test_small_or_missing_files_start_nothing(tmp_path):
+def test_small_or_missing_files_start_nothing(tmp_path, monkeypatch):
+    monkeypatch.setattr(preload, "_numba_loaded", lambda: False)  # as in a fresh process
+    monkeypatch.setattr(preload, "load", lambda: None)
     small = tmp_path / "small.msh"
-    small.write_bytes(b"x" * 100)
+    small.write_bytes(b"x" * 1023)
+    monkeypatch.setattr(preload, "PRELOAD_MIN_BYTES", 1024)
     assert preload.start(str(small)) is None
     assert preload.start(str(tmp_path / "missing.msh")) is None
+    small.write_bytes(b"x" * 1024)
+    thread = preload.start(str(small))  # the same file at the threshold does start it
+    assert thread is not None
+    thread.join(timeout=30)
 
 
 def test_a_large_file_starts_the_loading_once_numba_is_not_loaded(tmp_path, monkeypatch):
@@ -27,9 +36,16 @@ def test_a_large_file_starts_the_loading_once_numba_is_not_loaded(tmp_path, monk
     assert not thread.is_alive()
 
 
-def test_loading_calls_every_setup_kernel_without_error():
-    preload.load()  # raises if a kernel's argument types do not fit
-    from meshsmooth_cli import setup_kernels
-
-    assert setup_kernels._cuthill_mckee.signatures and setup_kernels._fill_rows.signatures
-    assert np.all([len(k.signatures) for k in (setup_kernels._row_sizes, setup_kernels._node_corners)])
+def test_loading_calls_the_setup_kernels_and_sweeps_in_a_fresh_process():
+    """In a process of its own (the test process has called every kernel already): after
+    ``load``, each kernel a setup and a sweep call has its machine code for a run's argument types."""
+    code = """
+from meshsmooth_cli import kernels, preload, setup_kernels as s
+preload.load()
+kernels_ = [s._node_corners, s._row_sizes, s._fill_rows, s._unshared_facet_nodes, s._edge_length_sum,
+            s._fill_renumbered_rows, s._cuthill_mckee, kernels.sweep2, kernels.sweep3]
+missing = [k.__name__ for k in kernels_ if not k.signatures]
+assert not missing, missing
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -356,18 +356,23 @@ class GuardedMoves:
         compiled route, measuring its elements compiled (1M hexes: 0.2 s instead of 2 s)."""
         if self._incidence is None:
             if self.compiled:
-                from .setup_kernels import Corners
-
-                if self.corners is None:
-                    self.corners = Corners.of(self.elements, self.n_points)
-                # the same CSR as ``incidence``: element order
-                self._incidence = (self.corners.ptr, self.corners.owner)
+                corners = self.corner_table()  # the same CSR as ``incidence``: element order
+                self._incidence = (corners.ptr, corners.owner)
             else:
                 inc = incidence(self.elements, self.n_points)
                 self._incidence = (inc.indptr, inc.indices)
         ptr, around = self._incidence
         return Guard(base, self.elements, kind, normal, columns, incidence_ptr=ptr,
                      incidence_elements=around, compiled=self.compiled, **options)
+
+    def corner_table(self) -> Corners:
+        """The compiled setup's corner table (needs numba), made here on first use if the setup
+        did not keep one: the guards and ``auto``'s candidate matrices share it."""
+        if self.corners is None:
+            from .setup_kernels import Corners
+
+            self.corners = Corners.of(self.elements, self.n_points)
+        return self.corners
 
     def classes(self) -> list[np.ndarray]:
         if self._classes is None:

@@ -4,9 +4,10 @@ In a fresh process the compiled route first pays for numba's import (about 0.25 
 each kernel's machine code from numba's disk cache on its first call (about 0.15 s for the setup
 kernels). A file large enough to take that route is read for about as long, on one core, so the
 other core does the loading meanwhile: on a 200k-quad Gmsh file a whole run then takes about 0.3 s
-less and its setup runs compiled. Only the files that are likely to hold at least
-``driver.COMPILED_MIN_FREE`` nodes start it (by their size); a smaller mesh would not gain, and
-numba adds about 100 MB to the process.
+less and its setup runs compiled. Only files large enough to hold well over
+``driver.COMPILED_MIN_FREE`` nodes start it (by their size, as the node count is not known before
+the read): the main thread waits for the loading before the setup, which a smaller mesh would not
+gain from, and numba adds about 100 MB to the process.
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ import numpy as np
 
 from .driver import compiled_available
 
-# Bytes of input from which the mesh is likely to take the compiled route: a binary Gmsh file holds
-# about 72 bytes an element (nodes included), so 20,000 nodes are about 1.4 MB; text formats more.
-PRELOAD_MIN_BYTES = 1 << 20
+# Bytes of input from which the mesh takes the compiled route: a binary Gmsh file holds about 72
+# bytes an element (nodes included), so 3 MiB are about 44,000 elements; text formats hold about
+# 100 bytes a node, so about 30,000 nodes (a 15,600-node file of 1.1 MB waited 0.3 s for nothing).
+PRELOAD_MIN_BYTES = 3 << 20
 
 
 def start(path: str) -> threading.Thread | None:

@@ -1,12 +1,13 @@
-"""The compiled setup (numba, the optional ``fast`` extra): boundary, energy matrices, length scale
-and the compiled sweep's rows, straight from the element table, split over the cores.
+"""The compiled setup (numba, the optional ``fast`` extra): boundary, energy matrices and length
+scale straight from the element table, then the sweep's node order and rows from the matrix.
 
-Everything starts from one counting sort of the element table, ``Corners``: per node, the element
-corners it occupies. Each node's matrix row, boundary facets and edges are then found from its own
-corners, in a scratch array indexed by node: no COO triplets, no sort of millions of keys, and
-ranges of nodes are independent, so every kernel runs on blocks of nodes in threads (the kernels
-release the GIL). Results do not depend on the number of threads: rows and masks are exact, and
-sums run over fixed blocks added in order.
+The first three start from one counting sort of the element table, ``Corners``: per node, the
+element corners it occupies. Each node's matrix row, boundary facets and edges are then found from
+its own corners, in scratch arrays indexed by node: no COO triplets, no sort of millions of keys,
+and ranges of nodes are independent, so those kernels (and the rows') run on blocks of nodes in
+threads (the kernels release the GIL); the counting sort and the Cuthill-McKee order run on one.
+Results do not depend on the number of threads: rows and masks are exact, and sums run over fixed
+blocks added in order.
 """
 
 from __future__ import annotations
@@ -325,36 +326,45 @@ def mean_edge_length(points: np.ndarray, corners: Corners, edges: np.ndarray) ->
 @numba.njit(cache=True, nogil=True)
 def _fill_renumbered_rows(indptr, indices, data, rows, new_index, out_ptr, columns, coef, start,
                           stop):  # pragma: no cover - compiled
-    """Rows ``rows[start:stop]``, negated, columns renumbered by ``new_index``, into their places;
-    returns whether every value was an integer in [-127, 127] (else an int8 ``coef`` is wrong)."""
-    small = True
+    """Rows ``rows[start:stop]``, negated, columns renumbered by ``new_index``, into their places.
+    Returns 0 if every value was an integer in [-127, 127], 1 if one was not (an int8 ``coef``
+    is then wrong), 2 if a row's off-diagonal entries did not fill its place (no diagonal, or more
+    than one: nothing is written past the place)."""
+    status = 0
     for i in range(start, stop):
         k = out_ptr[i]
         for m in range(indptr[rows[i]], indptr[rows[i] + 1]):
             if indices[m] != rows[i]:
+                if k == out_ptr[i + 1]:
+                    return 2
                 v = data[m]
-                small = small and abs(v) <= 127 and v == np.floor(v)
+                if status == 0 and not (abs(v) <= 127 and v == np.floor(v)):
+                    status = 1
                 columns[k] = new_index[indices[m]]
                 coef[k] = -v
                 k += 1
-    return small
+        if k != out_ptr[i + 1]:
+            return 2
+    return status
 
 
 def renumbered_rows(indptr, indices, data, rows, new_index):
     """The rows ``rows`` of the CSR matrix without their diagonal, negated, columns renumbered by
     ``new_index``: (indptr, int32 columns, coefficients: int8 when every one is a small integer, else
-    float64). Every row in ``rows`` holds its diagonal entry (the free rows do: ``driver.prepare``
-    keeps those with a positive diagonal), so the sizes come from ``indptr`` alone; the rows are
-    written once, as int8 (the shipped smoothers' entries), over row blocks in threads, and again
-    as float64 if a value does not fit."""
+    float64). Every row in ``rows`` must hold its diagonal entry once (the free rows do:
+    ``driver.prepare`` keeps those with a positive diagonal; else ValueError), so the sizes come
+    from ``indptr`` alone; the rows are written once, as int8 (the shipped smoothers' entries),
+    over row blocks in threads, and again as float64 if a value does not fit."""
     out_ptr = np.zeros(len(rows) + 1, dtype=np.int64)
     np.cumsum(indptr[rows + 1] - indptr[rows] - 1, out=out_ptr[1:])
     columns = np.empty(out_ptr[-1], dtype=np.int32)
     for dtype in (np.int8, np.float64):
         coef = np.empty(out_ptr[-1], dtype=dtype)
-        fits = _over_blocks(lambda a, b, c=coef: _fill_renumbered_rows(
-            indptr, indices, data, rows, new_index, out_ptr, columns, c, a, b), len(rows), threads())
-        if all(fits):
+        status = max(_over_blocks(lambda a, b, c=coef: _fill_renumbered_rows(
+            indptr, indices, data, rows, new_index, out_ptr, columns, c, a, b), len(rows), threads()))
+        if status == 2:
+            raise ValueError("renumbered_rows: a row does not hold its diagonal entry exactly once")
+        if status == 0:
             break
     return out_ptr, columns, coef
 

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 
 from . import auto, quality
 from .cells import QUAD, ElementKind
-from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
+from .driver import Operator, Progress, SmoothResult, compiled_wanted, prepare, run_sweeps, solve_exact
 from .guard import Guard, GuardedMoves
 from .smoothers import METHODS
 from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
@@ -171,9 +171,9 @@ def smooth_mesh(
     linear = method if method in METHODS else "laplace"
     # guarded sweeps and untangling never run the compiled unguarded sweep; exact solves may
     rows = exact or not (guard or method == "untangle")
-    # guards right after the setup keep its corner table; ``auto`` and ``untangle`` guard after
-    # the barrier stage, their peak of memory, so they make it again there (30 ms at 500k hexes)
-    guarded = guard and method in METHODS
+    # guards right after the setup keep its corner table; ``auto`` guards after its barrier stage,
+    # its peak of memory, so it makes the table there (``GuardedMoves.corner_table``)
+    guarded = guard and method != "auto"
     prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows,
                      guarded)
     setup_seconds = time.perf_counter() - start
@@ -185,7 +185,8 @@ def smooth_mesh(
         free_idx = np.flatnonzero(prepared.free)
 
         def operator(name: str) -> Operator:  # its moves are guarded: no compiled sweep rows
-            matrix = METHODS[name](elements, kind, len(points), prepared.moves.corners)
+            corners = prepared.moves.corner_table() if compiled_wanted(len(points)) else None
+            matrix = METHODS[name](elements, kind, len(points), corners)
             return prepare(matrix, free_idx, points, compiled=False)
 
         operators = {name: partial(operator, name) for name in auto.SWEEP_CANDIDATES}
