@@ -22,7 +22,8 @@ from .driver import compiled_available
 
 # Bytes of input from which the mesh takes the compiled route: a binary Gmsh file holds about 72
 # bytes an element (nodes included), so 3 MiB are about 44,000 elements; text formats hold about
-# 100 bytes a node, so about 30,000 nodes (a 15,600-node file of 1.1 MB waited 0.3 s for nothing).
+# 100 bytes a node, so about 30,000 nodes (with 1 MiB, a 15,600-node file of 1.1 MB waited
+# 0.25-0.43 s for a numba its run did not use).
 PRELOAD_MIN_BYTES = 3 << 20
 
 
