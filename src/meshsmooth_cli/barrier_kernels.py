@@ -10,13 +10,13 @@ cancellation), so both agree to rounding. ``untangle.barrier(..., compiled=True)
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
 from .cells import ElementKind
+from .parallel import pool
 from .untangle import THETA
 
 # elements per thread at least: below that a thread costs more than the work it takes over
@@ -292,8 +292,7 @@ class CompiledBarrier:
         if self.threads == 1:
             total = block(0)
         else:
-            with ThreadPoolExecutor(self.threads) as pool:
-                total = sum(pool.map(block, range(self.threads)))
+            total = sum(pool(self.threads).map(block, range(self.threads)))  # in block order
         return float(total), gather(self.grads, self.free) if want_gradient else None
 
 

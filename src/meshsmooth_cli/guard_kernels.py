@@ -29,7 +29,6 @@ the ascent's tunable constants are passed as arguments.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -37,6 +36,7 @@ import numpy as np
 
 from .driver import Operator, Progress, SmoothResult, _with_columns
 from .guard import Guard
+from .parallel import pool
 from .parallel import threads as available_threads
 from .quad_metrics import DBL_MIN
 from .shape import FLAT, SOFTMIN_WIDTH
@@ -331,14 +331,13 @@ def _each(order, run) -> float:
         return run(np.ascontiguousarray(order, dtype=np.int64))
     threads = available_threads()
     largest = 0.0
-    with ThreadPoolExecutor(threads) as pool:
-        for k in range(len(order.bounds) - 1):
-            members = order.nodes[order.bounds[k] : order.bounds[k + 1]]
-            if len(members) < 2 * THREAD_MIN_NODES:
-                largest = max(largest, run(members))
-                continue
-            parts = np.array_split(members, max(1, min(threads, len(members) // THREAD_MIN_NODES)))
-            largest = max(largest, *pool.map(run, parts))
+    for k in range(len(order.bounds) - 1):
+        members = order.nodes[order.bounds[k] : order.bounds[k + 1]]
+        if len(members) < 2 * THREAD_MIN_NODES:
+            largest = max(largest, run(members))
+            continue
+        parts = np.array_split(members, max(1, min(threads, len(members) // THREAD_MIN_NODES)))
+        largest = max(largest, *pool(threads).map(run, parts))
     return largest
 
 

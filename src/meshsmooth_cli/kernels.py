@@ -10,14 +10,12 @@ the compilation. ``driver.py`` imports this module only for meshes large enough 
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numba
 import numba.extending
 import numpy as np
 
 from . import formulas, hex_metrics, hex_validity, quad_metrics
-from .parallel import threads
+from .parallel import pool, threads
 
 
 @numba.njit(cache=True, nogil=True)
@@ -121,8 +119,7 @@ def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, 
     def block(start: int, stop: int) -> None:
         _fill_hex(points, elements[start:stop], out[:, start:stop], np.empty((8, 3)), np.empty(27))
 
-    with ThreadPoolExecutor(len(bounds) - 1) as pool:
-        list(pool.map(block, bounds[:-1], bounds[1:]))
+    list(pool(len(bounds) - 1).map(block, bounds[:-1], bounds[1:]))
     return dict(zip(hex_metrics.VALUES, out, strict=True))
 
 
@@ -137,8 +134,7 @@ def quad_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str,
     def block(start: int, stop: int) -> None:
         _fill_quad(points, elements[start:stop], out[:, start:stop], np.empty((4, 3)))
 
-    with ThreadPoolExecutor(len(bounds) - 1) as pool:
-        list(pool.map(block, bounds[:-1], bounds[1:]))
+    list(pool(len(bounds) - 1).map(block, bounds[:-1], bounds[1:]))
     return dict(zip(quad_metrics.VALUES, out, strict=True))
 
 
