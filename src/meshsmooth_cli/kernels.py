@@ -15,7 +15,7 @@ import numba.extending
 import numpy as np
 
 from . import formulas, hex_metrics, hex_validity, quad_metrics
-from .parallel import pool, threads
+from .parallel import over_blocks, threads
 
 
 @numba.njit(cache=True, nogil=True)
@@ -114,12 +114,11 @@ def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, 
     out = np.empty((len(hex_metrics.VALUES), len(elements)))
     points = np.ascontiguousarray(points, dtype=np.float64)
     elements = np.ascontiguousarray(elements)
-    bounds = np.linspace(0, len(elements), threads() + 1).astype(int)
 
     def block(start: int, stop: int) -> None:
         _fill_hex(points, elements[start:stop], out[:, start:stop], np.empty((8, 3)), np.empty(27))
 
-    list(pool(len(bounds) - 1).map(block, bounds[:-1], bounds[1:]))
+    over_blocks(block, len(elements), threads())
     return dict(zip(hex_metrics.VALUES, out, strict=True))
 
 
@@ -129,12 +128,11 @@ def quad_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str,
     out = np.empty((len(quad_metrics.VALUES), len(elements)))
     points = np.ascontiguousarray(points, dtype=np.float64)
     elements = np.ascontiguousarray(elements)
-    bounds = np.linspace(0, len(elements), threads() + 1).astype(int)
 
     def block(start: int, stop: int) -> None:
         _fill_quad(points, elements[start:stop], out[:, start:stop], np.empty((4, 3)))
 
-    list(pool(len(bounds) - 1).map(block, bounds[:-1], bounds[1:]))
+    over_blocks(block, len(elements), threads())
     return dict(zip(quad_metrics.VALUES, out, strict=True))
 
 

@@ -12,14 +12,13 @@ blocks added in order.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 
-from .parallel import pool, threads
+from .parallel import over_blocks, threads
 
 # Nodes per block of the edge-length sum: fixed, so the sum's rounding is the same on any machine.
 SUM_BLOCK_NODES = 1 << 16
@@ -65,15 +64,6 @@ class Corners:
     @property
     def n_points(self) -> int:
         return len(self.ptr) - 1
-
-
-def _over_blocks(run: Callable[[int, int], object], n: int, blocks: int) -> list:
-    """``run(start, stop)`` over ``blocks`` even ranges of ``range(n)``, in threads; results in
-    range order."""
-    bounds = np.linspace(0, n, max(1, blocks) + 1).astype(np.int64)
-    if len(bounds) == 2 or threads() == 1:
-        return [run(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-    return list(pool(threads()).map(run, bounds[:-1], bounds[1:]))
 
 
 # --- the energy matrices ---------------------------------------------------------------------------
@@ -172,21 +162,21 @@ def coupling_matrix(corners: Corners, pairs: np.ndarray, weights: np.ndarray,
     el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
     n = corners.n_points
     sizes = np.empty(n, dtype=np.int64)
-    _over_blocks(lambda a, b: _row_sizes(el, ptr, owner, corner, stencil_ptr, local, laplacian,
+    over_blocks(lambda a, b: _row_sizes(el, ptr, owner, corner, stencil_ptr, local, laplacian,
                                          a, b, sizes), n, threads())
     bound = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(sizes, out=bound[1:])
     columns = np.empty(bound[-1], dtype=np.int32)
     values = np.empty(bound[-1], dtype=np.float64)
     kept = sizes  # overwritten row by row with the kept lengths
-    _over_blocks(lambda a, b: _fill_rows(el, ptr, owner, corner, stencil_ptr, local, summed,
+    over_blocks(lambda a, b: _fill_rows(el, ptr, owner, corner, stencil_ptr, local, summed,
                                          laplacian, a, b, bound, columns, values, kept), n, threads())
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(kept, out=indptr[1:])
     if indptr[-1] != bound[-1]:  # some sums were zero: close the gaps
         packed_columns = np.empty(indptr[-1], dtype=np.int32)
         packed_values = np.empty(indptr[-1], dtype=np.float64)
-        _over_blocks(lambda a, b: _compact_rows(bound, columns, values, indptr, packed_columns,
+        over_blocks(lambda a, b: _compact_rows(bound, columns, values, indptr, packed_columns,
                                                 packed_values, a, b), n, threads())
         columns, values = packed_columns, packed_values
     matrix = sp.csr_matrix((values, columns, indptr), shape=(n, n))
@@ -272,7 +262,7 @@ def unshared_facet_nodes(corners: Corners, local: np.ndarray) -> np.ndarray:
     np.cumsum([len(f) for f in facet_of], out=corner_ptr[1:])
     corner_facet = np.concatenate(facet_of).astype(np.int64)
     mask = np.zeros(corners.n_points, dtype=np.bool_)
-    _over_blocks(lambda a, b: _unshared_facet_nodes(corners.elements, corners.ptr, corners.owner,
+    over_blocks(lambda a, b: _unshared_facet_nodes(corners.elements, corners.ptr, corners.owner,
                                                     corners.corner, local, corner_ptr,
                                                     corner_facet, a, b, mask),
                  corners.n_points, threads())
@@ -312,7 +302,7 @@ def mean_edge_length(points: np.ndarray, corners: Corners, edges: np.ndarray) ->
     stencil_ptr, local, _ = stencil(pairs, np.ones(len(pairs)), corners.elements.shape[1])
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = corners.n_points
-    parts = _over_blocks(lambda a, b: _edge_length_sum(corners.elements, corners.ptr, corners.owner,
+    parts = over_blocks(lambda a, b: _edge_length_sum(corners.elements, corners.ptr, corners.owner,
                                                        corners.corner, points, stencil_ptr, local,
                                                        a, b), n, -(-n // SUM_BLOCK_NODES))
     total = sum(part[0] for part in parts)  # in block order: the same rounding on any machine
@@ -360,7 +350,7 @@ def renumbered_rows(indptr, indices, data, rows, new_index):
     columns = np.empty(out_ptr[-1], dtype=np.int32)
     for dtype in (np.int8, np.float64):
         coef = np.empty(out_ptr[-1], dtype=dtype)
-        status = max(_over_blocks(lambda a, b, c=coef: _fill_renumbered_rows(
+        status = max(over_blocks(lambda a, b, c=coef: _fill_renumbered_rows(
             indptr, indices, data, rows, new_index, out_ptr, columns, c, a, b), len(rows), threads()))
         if status == 2:
             raise ValueError("renumbered_rows: a row does not hold its diagonal entry exactly once")
