@@ -130,3 +130,61 @@ def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
         assert inverted == 0 and result.details["chain"][-1] == "max-min"
         assert np.array_equal(result.points[~free], em.points[~free])
     assert max(minimum.values()) - min(minimum.values()) < 0.05
+
+
+def _untangle_inputs(name):
+    """A tangled case's working-frame coordinates, free nodes and inverted elements, as auto's."""
+    from meshsmooth_cli.untangle import frame
+
+    em = meshfile.load(DATA / name)
+    orientation = quality.quad_orientation(em.points[em.elements]) if em.kind is QUAD else None
+    flags, sj = quality.inverted_and_scaled_jacobian(em.points, em.elements, em.kind, orientation)
+    where = frame(em.points, em.kind, orientation.normal if orientation else None)
+    free = np.flatnonzero(free_nodes(em.elements, em.kind, em.constrained)[0])
+    return em, where, free, flags | (sj <= 0)
+
+
+# the small L-shape arrives untangled (test_tangled_cases_are_tangled)
+@pytest.mark.parametrize("name", [n for n in CASES if "quads" in n and not n.startswith("lshape")])
+def test_auto_untangles_by_moving_only_the_inverted_elements_nodes(name):
+    """The inverted quads' free nodes alone untangle each quad case; no other node moves."""
+    from meshsmooth_cli.auto import _untangle_stage
+
+    em, where, free, seeds = _untangle_inputs(name)
+    local = where.local(em.points)
+    result = _untangle_stage(local, em.elements, em.kind, free, False, seeds)
+    region = np.intersect1d(np.unique(em.elements[seeds]), free)
+    assert result.moved == len(region) < len(free) and result.min_det > 0
+    still = np.setdiff1d(np.arange(len(local)), region)
+    assert np.array_equal(result.local[still], local[still])
+    untangled = where.place(em.points, result.local, free)
+    assert _quality(untangled, em.elements, em.kind)[0] == 0
+
+
+def test_auto_untangle_grows_its_part_ring_by_ring_then_takes_the_whole_mesh(monkeypatch):
+    """Where a part stays tangled (here: no continuation round is allowed on parts), the
+    untangler moves the nodes around the still tangled elements with one ring of elements more,
+    then two, and then every free node; a part over ``REGION_MAX_SHARE`` of the elements goes
+    straight to the whole mesh."""
+    from meshsmooth_cli import auto
+
+    em, where, free, seeds = _untangle_inputs("gear_quads.msh")
+    local = where.local(em.points)
+    sizes = []
+    minimise = auto.minimise
+    monkeypatch.setattr(auto, "minimise",
+                        lambda energy, *a, **k: sizes.append(len(energy.free)) or minimise(energy, *a, **k))
+    monkeypatch.setattr(auto, "REGION_ROUNDS", 0)
+    monkeypatch.setattr(auto, "REGION_MAX_SHARE", 1.0)
+    result = auto._untangle_stage(local, em.elements, em.kind, free, False, seeds)
+    expected, nodes = [], np.zeros(len(local), bool)
+    nodes[em.elements[seeds].ravel()] = True  # nothing moved, so the same elements stay tangled
+    for _ in range(auto.UNTANGLE_RINGS + 1):
+        expected.append(np.count_nonzero(nodes[free]))
+        nodes[em.elements[nodes[em.elements].any(axis=1)].ravel()] = True
+    assert sizes == [*expected, len(free)] and expected == sorted(set(expected))
+    assert result.moved == len(free) and result.min_det > 0
+    sizes.clear()
+    monkeypatch.setattr(auto, "REGION_MAX_SHARE", 0.0)
+    assert auto._untangle_stage(local, em.elements, em.kind, free, False, seeds).moved == len(free)
+    assert sizes == [len(free)]

@@ -1,7 +1,9 @@
 """``-m auto``: untangle when needed, smooth, raise the minimum scaled Jacobian, keep the best.
 
 The chain, each step measured:
-1. if any element is inverted, the barrier untangler (``untangle.py``);
+1. if any element is inverted, the barrier untangler (``untangle.py``) on the tangled part: the
+   free nodes of the inverted elements, one more ring of elements while a corner stays inverted,
+   and at last the whole mesh;
 2. candidates from there: the barrier's shape-improved mesh (also from a valid mesh, which it
    cannot fold; from a valid mesh its first round is ``SHAPE_ITERATIONS`` L-BFGS iterations),
    guarded parallelogram sweeps and guarded Laplacian sweeps; the one with the highest minimum
@@ -28,7 +30,7 @@ from .cells import QUAD, ElementKind
 from .driver import Operator
 from .guard import GuardedMoves
 from .shape import raise_minimum
-from .untangle import INNER_ITERATIONS, ROUNDS, barrier, frame, minimise
+from .untangle import ROUNDS, UntangleResult, barrier, frame, minimise, reference_sizes
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
@@ -37,6 +39,18 @@ CANDIDATE_SWEEPS = 3
 # the ascent finishes): on a 200k-quad Gmsh mesh 200 took 9.7 s, 30 took 1.8 s, and the final mesh
 # was the same (min scaled Jacobian 0.8452), as on 250k-quad and 125k-hex perturbed grids
 SHAPE_ITERATIONS = 30
+# The untangler moves only the free nodes of the inverted elements first; where
+# ``REGION_ROUNDS`` continuation rounds leave corners inverted, it moves the nodes of their
+# elements and of one ring more around them, then two (``UNTANGLE_RINGS``), while a part has at
+# most ``REGION_MAX_SHARE`` of the elements; then it moves every free node. Measured on the quad
+# target cases (15% of the nodes perturbed): their inverted quads hold under a tenth of the nodes,
+# which untangle in 2 ms instead of 20-30 ms for the whole mesh; a 203k-quad Gmsh mesh perturbed
+# so took 3.8 s for a whole run instead of 13.9 s, and ended at min scaled Jacobian 0.851 instead
+# of 0.752. The perturbed hex cases' inverted hexes touch 60% of the hexes, and parts that large
+# took more continuation rounds than the whole mesh.
+UNTANGLE_RINGS = 2
+REGION_MAX_SHARE = 0.5
+REGION_ROUNDS = 4  # continuation rounds on a part before it grows
 
 
 @dataclass(frozen=True)
@@ -58,7 +72,10 @@ class Score:
 def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
           orientation: quality.Orientation | None) -> Score:
     """The report's ``inverted`` count and ``scaled_jacobian``, without the report's other metrics."""
-    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    return _score_of(*quality.inverted_and_scaled_jacobian(points, elements, kind, orientation))
+
+
+def _score_of(flags: np.ndarray, sj: np.ndarray) -> Score:
     return Score(int(flags.sum()), float(sj.min(initial=1.0)), float(sj.mean()) if len(sj) else 1.0)
 
 
@@ -71,7 +88,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     Returns the new points and the report details."""
     orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
-    start = score(points, elements, kind, orientation)
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    start = _score_of(flags, sj)
     free_idx = np.flatnonzero(free)
     where = frame(points, kind, normal)
     chain: list[str] = []
@@ -79,8 +97,13 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
     # the barrier untangles a tangled mesh and improves the shape of a valid one, never folding it
-    result = _barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,
-                            INNER_ITERATIONS if start.inverted else SHAPE_ITERATIONS)
+    if start.inverted:
+        result = _untangle_stage(where.local(points), elements, kind, free_idx, moves.compiled,
+                                 flags | (sj <= 0))
+    else:
+        result = _barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,
+                                SHAPE_ITERATIONS)
+    del flags, sj
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
     scores = {"shape": score(shaped, elements, kind, orientation)}
@@ -88,7 +111,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
         untangled = scores["shape"]
         chain.append("untangle")
         details["untangled"] = start.inverted - untangled.inverted
-        details["auto"]["untangle"] = untangled.as_dict() | {"rounds": result.rounds}
+        details["auto"]["untangle"] = untangled.as_dict() | {"rounds": result.rounds,
+                                                             "moved_nodes": result.moved}
         start_sweeps = shaped
     candidates = {"shape": shaped}
     seconds["untangle" if start.inverted else "shape"], clock = _lap(clock)
@@ -124,6 +148,47 @@ def _barrier_stage(local, elements, kind, free_idx, compiled, iterations):
     """The barrier minimisation from ``local`` (its energy's arrays are freed on return)."""
     energy = barrier(local, elements, kind, free_idx, compiled=compiled)
     return minimise(energy, local, ROUNDS, iterations=iterations)
+
+
+@dataclass(frozen=True)
+class Untangled(UntangleResult):
+    moved: int = 0  # free nodes the barrier could move
+
+
+def _untangle_stage(local, elements, kind, free_idx, compiled, seeds) -> Untangled:
+    """The barrier on the elements around the free nodes of the elements ``seeds`` (bool per
+    element); while some corners stay inverted, again around their elements with one ring of
+    elements more each time; then on the whole mesh (see ``UNTANGLE_RINGS``). Elements beyond
+    the moved nodes keep their corners, and each part's reference sizes are the whole mesh's."""
+    sizes = reference_sizes(local, elements, kind)
+    free = np.zeros(len(local), dtype=bool)
+    free[free_idx] = True
+    tangled, rounds = seeds, 0
+    moved = np.zeros(len(local), dtype=bool)
+    for rings in range(UNTANGLE_RINGS + 1):
+        part = np.zeros(len(local), dtype=bool)
+        part[elements[tangled].ravel()] = True
+        for _ in range(rings):
+            part[elements[part[elements].any(axis=1)].ravel()] = True
+        part &= free
+        touching = np.flatnonzero(part[elements].any(axis=1))  # the elements the part moves
+        if len(touching) > REGION_MAX_SHARE * len(elements):
+            break
+        movable = np.flatnonzero(part)
+        moved[movable] = True
+        energy = barrier(local, elements[touching], kind, movable, compiled, sizes[touching])
+        result = minimise(energy, local, REGION_ROUNDS)
+        local, rounds = result.local, rounds + result.rounds
+        if result.min_det > 0:
+            return Untangled(**vars(result) | {"rounds": rounds}, moved=int(moved.sum()))
+        corners = energy.determinants(np.ascontiguousarray(local[movable, :kind.dim].T))
+        tangled = np.zeros(len(elements), dtype=bool)
+        tangled[touching[corners.reshape(len(touching), -1).min(axis=1) <= 0]] = True
+        del energy
+    energy = barrier(local, elements, kind, free_idx, compiled, sizes)
+    del sizes, free, tangled, moved  # the whole mesh's barrier is auto's memory peak
+    result = minimise(energy, local, ROUNDS)
+    return Untangled(**vars(result) | {"rounds": rounds + result.rounds}, moved=len(free_idx))
 
 
 def _sweep_candidate(op, moves, points, kind, normal, sweeps):

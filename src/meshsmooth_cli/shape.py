@@ -20,7 +20,11 @@ PASSES = 40
 WORST_FRACTION = 0.05  # nodes whose local minimum is in this lowest fraction of elements move
 SOFTMIN_WIDTH = 0.02  # temperature of the soft minimum (scaled Jacobian units)
 STEP = 0.2  # first trial step, in local edge lengths
-STALL = 1e-4  # stop when a pass raises the minimum and the mean of the worst 1% by less than this
+STALL = 1e-4  # a pass stalls when it raises the minimum and the mean of the worst 1% by less than this
+# stop after this many stalled passes in a row: after a single one, the class-by-class (numpy)
+# route stopped at min scaled Jacobian 0.670 on a 384-quad gear that node by node reached 0.740;
+# after two it reached 0.711 (and 0.770 -> 0.791 on a plate with a hole)
+PATIENCE = 2
 # Central differences of the soft minimum (scaled Jacobian units, over 2e-3 edge lengths) at or
 # below this are no slope: under 5e-7 per edge length of motion, and about 1e-16 is rounding. When the
 # worst corners around a node do not depend on it, its differences are only rounding, which
@@ -37,7 +41,7 @@ def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray
     every pass runs compiled in that order (``guard_kernels.py``), instead of class by class in
     numpy."""
     step = STEP * h.copy()
-    done, last = 0, _low_end(guard.measure)
+    done, (threshold, last) = 0, _worst(guard.measure)
     if order is None:
         neighbourhoods = [guard.around(nodes) for nodes in classes]
 
@@ -50,13 +54,15 @@ def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray
 
         def one_pass(threshold: float) -> None:
             ascent(guard, coords_c, order, h, step, threshold)
+    stalled = 0
     while done < passes:
         done += 1
-        one_pass(float(np.quantile(guard.measure, WORST_FRACTION)))
-        current = _low_end(guard.measure)
-        if np.all(current - last < STALL):
+        one_pass(threshold)
+        threshold, current = _worst(guard.measure)
+        stalled = stalled + 1 if np.all(current - last < STALL) else 0
+        if stalled == PATIENCE:
             break
-        last = current
+        last = np.maximum(last, current)  # the best low end so far
     if order is not None and coords_c is not coords:
         coords[:] = coords_c
     return done
@@ -84,10 +90,13 @@ def _class_pass(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray],
         np.clip(step, 1e-4 * h, 0.5 * h, out=step)
 
 
-def _low_end(measure: np.ndarray) -> np.ndarray:
-    """The minimum and the mean of the worst 1% of the measures."""
-    worst = np.partition(measure, max(len(measure) // 100, 1) - 1)[: max(len(measure) // 100, 1)]
-    return np.array([measure.min(), worst.mean()])
+def _worst(measure: np.ndarray) -> tuple[float, np.ndarray]:
+    """The ``WORST_FRACTION`` quantile of the measures (the lower of the two values around it),
+    and their low end: the minimum and the mean of the worst 1%. One partition for both."""
+    n = len(measure)
+    low, rank = max(n // 100, 1), int(WORST_FRACTION * (n - 1))
+    part = np.partition(measure, sorted({low - 1, rank}))
+    return float(part[rank]), np.array([part[:low].min(), part[:low].mean()])
 
 
 def _softmin_gradient(guard: Guard, coords: np.ndarray, nodes: np.ndarray,

@@ -127,12 +127,13 @@ class Barrier:
 
 
 def barrier(points_local: np.ndarray, elements: np.ndarray, kind: ElementKind,
-            free: np.ndarray, compiled: bool = False):
-    """The corner energy of ``elements``, sizes from ``points_local`` (``reference_sizes``). With
-    ``compiled`` (needs numba) a ``barrier_kernels.CompiledBarrier``: the same energy, computed
+            free: np.ndarray, compiled: bool = False, sizes: np.ndarray | None = None):
+    """The corner energy of ``elements``, their reference sizes ``sizes`` (by default from
+    ``points_local``: ``reference_sizes``; a part of a mesh passes its share of the whole mesh's).
+    With ``compiled`` (needs numba) a ``barrier_kernels.CompiledBarrier``: the same energy, computed
     per corner from the element table, several times faster and without the sparse matrices."""
     n_points, d = len(points_local), kind.dim
-    h = reference_sizes(points_local, elements, kind)
+    h = reference_sizes(points_local, elements, kind) if sizes is None else sizes
     if compiled:
         from .barrier_kernels import compiled_barrier
 

@@ -131,7 +131,9 @@ def guard_summary(data: dict) -> dict[str, str]:
     if "chain" in data:
         lines["chain"] = " > ".join(data["chain"])
     if "untangled" in data:
-        lines["untangled"] = f"{data['untangled']} elements"
+        moved = data.get("auto", {}).get("untangle", {}).get("moved_nodes")
+        lines["untangled"] = f"{data['untangled']} elements" + (
+            f" (the untangler moved {moved} nodes)" if moved is not None else "")
     if "guard" in data:
         stats = data["guard"]
         groups = stats.values() if "proposed" not in stats else [stats]
