@@ -255,7 +255,8 @@ def test_big_endian_binary_is_patched_in_its_byte_order():
     coords = records["x"].astype(np.float64)
     new = coords.copy()
     new[16:] += 0.01
-    out, warnings = rewrite(Source("gmsh22", True, swapped, coords), new)
+    pieces, warnings = rewrite(Source("gmsh22", True, swapped, coords), new)
+    out = b"".join(pieces)
     assert warnings == [] and len(out) == len(swapped)
     got = np.frombuffer(out, big, 25, first)
     assert np.array_equal(got["x"], new) and np.array_equal(got["tag"], records["tag"])
@@ -286,3 +287,31 @@ def test_periodic_nodes_are_held_fixed_whatever_the_node_tags(gmsh_session):
     assert expected
     for name in PERIODIC:
         assert _pinned_points(name) == expected
+
+
+@pytest.mark.parametrize("name", [n for n in FILES if "ascii" in n])
+def test_text_rewrite_in_small_pieces_writes_the_same_file(name, tmp_path, monkeypatch):
+    """Numbers found and spans replaced a few at a time (pieces cut inside the $Nodes section)
+    give the file the whole-section pass gives."""
+    from meshsmooth_cli.meshfile import gmsh_rewrite
+
+    em, new, _ = _moved(name)
+    whole, pieces = tmp_path / "whole.msh", tmp_path / "pieces.msh"
+    _write(em, new, whole)
+    monkeypatch.setattr(gmsh_rewrite, "TOKEN_CHUNK", 7)
+    monkeypatch.setattr(gmsh_rewrite, "SPLICE_CHUNK", 3)
+    _write(em, new, pieces)
+    assert pieces.read_bytes() == whole.read_bytes()
+
+
+def test_a_write_that_fails_while_its_pieces_are_made_leaves_nothing(tmp_path):
+    from meshsmooth_cli.meshfile import writing
+
+    def pieces():
+        yield b"$MeshFormat\n"
+        raise RuntimeError("a bug while writing")
+
+    target = tmp_path / "out.msh"
+    with pytest.raises(RuntimeError):
+        writing._atomic(target, pieces())
+    assert list(tmp_path.iterdir()) == []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth_cli import quality
+from meshsmooth_cli import grids, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 
 SQUARE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
@@ -89,3 +89,25 @@ def test_q_lies_in_unit_interval(seed):
     xyz = np.random.default_rng(seed).normal(size=(500, 4, 3))
     q = quality.parallelogram_ratio(xyz, QUAD)
     assert q.min() >= 0 and q.max() <= 1
+
+
+@pytest.mark.parametrize("tilt", [False, True])
+def test_orientation_from_points_and_elements_is_that_of_the_corner_array(tilt):
+    """``quad_orientation(points, elements)`` (gathered in chunks) and ``quad_orientation(xyz)``
+    agree: normal and sense, for counter-clockwise, clockwise, mixed and curved meshes."""
+    points, quads = grids.rectangle(30, 20, (3.0, 2.0))
+    if tilt:
+        points = points @ np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))[0].T
+    curved = points.copy()
+    curved[:, 2] += 0.1 * np.sin(points[:, 0])
+    mixed = quads.copy()
+    mixed[::7] = mixed[::7, ::-1]
+    cases = [(points, quads), (points, quads[:, ::-1]), (points, mixed), (curved, quads)]
+    senses = []
+    for p, q in cases:
+        a, b = quality.quad_orientation(p, q), quality.quad_orientation(p[q])
+        assert a.sense == b.sense and (a.normal is None) == (b.normal is None)
+        if a.normal is not None:
+            np.testing.assert_allclose(a.normal, b.normal, rtol=0, atol=1e-12)
+        senses.append(a.sense)
+    assert senses[2:] == ["mixed", "3d"] and senses[0] != senses[1]

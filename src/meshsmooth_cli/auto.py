@@ -86,7 +86,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     their prepared driver operators (made when needed: a hex parallelogram matrix is 300 bytes
     per node, not to be held during the barrier stage), ``moves`` says how the guarded moves run.
     Returns the new points and the report details."""
-    orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+    orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
     flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
     start = _score_of(flags, sj)
@@ -97,13 +97,15 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
     # the barrier untangles a tangled mesh and improves the shape of a valid one, never folding it
+    seeds = flags | (sj <= 0) if start.inverted else None
+    del flags, sj
     if start.inverted:
         result = _untangle_stage(where.local(points), elements, kind, free_idx, moves.compiled,
-                                 flags | (sj <= 0))
+                                 seeds)
     else:
         result = _barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,
                                 SHAPE_ITERATIONS)
-    del flags, sj
+    del seeds
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
     scores = {"shape": score(shaped, elements, kind, orientation)}
@@ -114,20 +116,24 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
         details["auto"]["untangle"] = untangled.as_dict() | {"rounds": result.rounds,
                                                              "moved_nodes": result.moved}
         start_sweeps = shaped
-    candidates = {"shape": shaped}
+    del result
     seconds["untangle" if start.inverted else "shape"], clock = _lap(clock)
     rejections = {}
+    best, best_points = "shape", shaped  # only the best candidate so far is kept
     for name in SWEEP_CANDIDATES:
-        candidates[name], rejections[name] = _sweep_candidate(
+        candidate, rejections[name] = _sweep_candidate(
             operators[name](), moves, start_sweeps, kind, normal, min(sweeps, CANDIDATE_SWEEPS))
+        scores[name] = score(candidate, elements, kind, orientation)
+        if scores[name].key() > scores[best].key():
+            best, best_points = name, candidate
+        del candidate
         seconds[name], clock = _lap(clock)
-    scores |= {name: score(candidates[name], elements, kind, orientation) for name in SWEEP_CANDIDATES}
-    best = max(scores, key=lambda name: scores[name].key())
+    del shaped, start_sweeps
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections
     chain.append(best)
-    current, ascent, guard = _ascend(candidates[best], elements, kind, normal, free_idx, where,
-                                    moves)
+    current, ascent, guard = _ascend(best_points, elements, kind, normal, free_idx, where, moves)
+    del best_points
     chain.append("max-min")
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()

@@ -71,33 +71,46 @@ class Orientation:
     sense: str  # "counter-clockwise", "clockwise", "mixed" (planar quads) or "3d"
 
 
-def quad_orientation(xyz: np.ndarray) -> Orientation:
+def quad_orientation(points: np.ndarray, elements: np.ndarray | None = None) -> Orientation:
     """The normal of a planar quad mesh, pointing to the side most of its area faces.
 
     For a mesh in a plane z = const the normal is +z or -z and the sense is counter-clockwise or
-    clockwise seen from +z; a curved quad surface has no single normal.
+    clockwise seen from +z; a curved quad surface has no single normal. The quads are
+    ``points[elements]``, gathered ``CHUNK`` at a time (no (n, 4, 3) copy), or without ``elements``
+    ``points`` itself is the (n, 4, 3) array of their corners.
     """
-    d1 = xyz[:, 2] - xyz[:, 0]
-    d2 = xyz[:, 3] - xyz[:, 1]
-    vector_area = 0.5 * np.cross(d1, d2)
-    total = vector_area.sum(axis=0)
+    if elements is None:
+        points, elements = points.reshape(-1, 3), np.arange(points.shape[0] * 4).reshape(-1, 4)
+    areas = np.concatenate(_chunks(_vector_areas, points, elements), axis=1)  # (3, n)
+    total = areas.sum(axis=1)
     if np.linalg.norm(total) <= DBL_MIN:
         return Orientation(None, "mixed")
     normal = total / np.linalg.norm(total)
-    flat = xyz.reshape(-1, 3)
-    extent = np.linalg.norm(np.ptp(flat, axis=0))
-    if np.abs((flat - flat[0]) @ normal).max() > 1e-9 * max(extent, DBL_MIN):
+    corner = np.zeros(len(points), dtype=bool)
+    corner[elements.ravel()] = True
+    used = points[corner]
+    extent = np.linalg.norm([np.ptp(column) for column in used.T])
+    height = used @ normal
+    if np.abs(height - height[0]).max() > 1e-9 * max(extent, DBL_MIN):
         return Orientation(None, "3d")
     # the axis closest to the normal decides the sense: +z for a mesh in the xy plane
     axis = int(np.argmax(np.abs(normal)))
     reference = np.zeros(3)
     reference[axis] = np.sign(normal[axis])
-    signed = vector_area @ normal
+    signed = normal @ areas
     if (signed > 0).all() or (signed < 0).all():
         sense = "counter-clockwise" if reference[axis] > 0 else "clockwise"
     else:
         sense = "mixed"
     return Orientation(reference if np.allclose(normal, reference) else normal, sense)
+
+
+def _vector_areas(xyz: np.ndarray) -> np.ndarray:
+    """Each quad's vector area, component first (3, n): half the cross product of its diagonals
+    (by components: ``np.cross`` on short rows costs several times more)."""
+    a, b = (xyz[:, 2] - xyz[:, 0]).T, (xyz[:, 3] - xyz[:, 1]).T
+    return 0.5 * np.stack([a[(k + 1) % 3] * b[(k + 2) % 3] - a[(k + 2) % 3] * b[(k + 1) % 3]
+                           for k in range(3)])
 
 
 def quad_corner_jacobians(xyz: np.ndarray, normal: np.ndarray | None) -> np.ndarray:
@@ -215,7 +228,9 @@ def _quad_inverted(points: np.ndarray, elements: np.ndarray, orientation: Orient
 def _chunks(function, points: np.ndarray, elements: np.ndarray, size: int = CHUNK) -> list:
     """``function`` of the node coordinates of every block of ``size`` elements (one empty block
     for no elements): the temporaries of a block stay in cache."""
-    return [function(points[elements[s : s + size]]) for s in range(0, max(len(elements), 1), size)]
+    # np.take gathers rows 3x faster than ``points[elements[...]]`` here (numpy 2.4)
+    return [function(np.take(points, elements[s : s + size], axis=0))
+            for s in range(0, max(len(elements), 1), size)]
 
 
 def _compiled(n_elements: int) -> bool:

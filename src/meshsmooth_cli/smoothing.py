@@ -214,7 +214,7 @@ def smooth_mesh(
 
 def _mesh_normal(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> np.ndarray | None:
     """The orientation the guard measures inversion against (None for hexes)."""
-    return quality.quad_orientation(points[elements]).normal if kind is QUAD else None
+    return quality.quad_orientation(points, elements).normal if kind is QUAD else None
 
 
 def _largest_move(before: np.ndarray, after: np.ndarray) -> float:

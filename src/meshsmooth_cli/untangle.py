@@ -225,7 +225,9 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | No
     two_loop = directions if two_loop is None else two_loop
     value, grad = fun(x)
     first = value
-    s = np.empty((memory + 1, *x.shape))
+    # the pairs in single precision: half the memory (on a 200k-quad mesh 58 -> 29 MB, auto's
+    # peak), and a search direction only needs to be close; dot products still sum in double
+    s = np.empty((memory + 1, *x.shape), dtype=np.float32)
     y = np.empty_like(s)
     rho = np.zeros(memory + 1)
     history: list[int] = []  # slots, oldest first
@@ -237,12 +239,17 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | No
             history.clear()
             direction, slope = -grad, -_dot(grad, grad)
         step = 1.0
+        # one trial buffer per line search, and a rejected gradient dropped before the next
+        # evaluation: these arrays are auto's peak of memory on large meshes
+        trial = np.empty_like(x)
         for _ in range(40):
-            trial = x + step * direction
+            np.multiply(direction, step, out=trial)
+            trial += x
             new_value, new_grad = fun(trial)
             evaluations += 1
             if np.isfinite(new_value) and new_value <= value + 1e-4 * step * slope:
                 break
+            new_grad = None
             step *= 0.5
         else:
             break
@@ -283,8 +290,9 @@ def directions(grad: np.ndarray, s: np.ndarray, y: np.ndarray, rho: np.ndarray,
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
-    """Sum of the products, without BLAS (whose threads stall on a busy machine)."""
-    return float(np.einsum("ij,ij->", a, b))
+    """Sum of the products in double precision, without BLAS (whose threads stall on a busy
+    machine)."""
+    return float(np.einsum("ij,ij->", a, b, dtype=np.float64))
 
 
 def _chi(det: np.ndarray, root: np.ndarray, eps: float) -> np.ndarray:

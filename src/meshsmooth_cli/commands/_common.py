@@ -53,7 +53,7 @@ def load(path: str, quiet: bool, file_format: str | None = None
     warn(element_mesh.warnings, quiet)
     orientation = None
     if element_mesh.kind is QUAD:
-        orientation = quality.quad_orientation(element_mesh.points[element_mesh.elements])
+        orientation = quality.quad_orientation(element_mesh.points, element_mesh.elements)
     return element_mesh, orientation
 
 

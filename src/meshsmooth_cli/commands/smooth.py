@@ -8,6 +8,7 @@ import click
 
 from .. import meshfile, preload, report
 from ..driver import SingularSystemError
+from ..memory import release
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
@@ -78,6 +79,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     with timed(timings, "setup"):  # whatever of numba's loading the read did not cover
         if loading is not None:
             loading.join()
+        release()  # what the read's temporaries left on the heap
     with timed(timings, "smooth"):
         show = stderr.is_terminal and not quiet
         stepwise = not exact and method not in ("auto", "untangle")  # these report no sweep count
@@ -90,12 +92,16 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
                                      keep_min=not guard_validity_only)
             except SingularSystemError as exc:
                 raise Failure(f"{input_path}: the exact solve failed: {exc}") from None
+    release()
     timings["setup"] += result.setup_seconds
     timings["smooth"] -= result.setup_seconds
     with timed(timings, "quality"):
         after_arrays = metrics(em, result.points, orientation)
         before, after = report.quality_blocks(
             [metrics(em, em.points, orientation), after_arrays], bins)
+        if not fields:
+            after_arrays = None  # 100 bytes an element, not to be held while the file is written
+        release()
     with timed(timings, "write"):
         out_mesh = meshfile.with_points(em.source, result.points)
         target, binary = output_format(em, output_path, out_format)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 import warnings
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,8 +64,10 @@ class _Block:
     extra: np.ndarray  # (count, 2) per row: first and last token of u, v, w / their byte span
 
 
-def rewrite(source: Source, points: np.ndarray) -> tuple[bytes, list[str]]:
-    """The source file with the coordinates of the moved nodes replaced, and warnings."""
+def rewrite(source: Source, points: np.ndarray) -> tuple[Iterable[bytes], list[str]]:
+    """The source file with the coordinates of the moved nodes replaced, as pieces to write one
+    after another (a binary file's patched copy; a text file's pieces made as they are asked for,
+    every check done before), and warnings."""
     data = source.data
     version, binary, order, nodes, span = _parse_nodes(data)
     if binary != source.binary:
@@ -161,8 +164,25 @@ def _end_of(data: bytes, name: bytes, pos: int) -> int:
         pos = after
 
 
+TOKEN_CHUNK = 1 << 20  # bytes of text per piece of ``_tokens``: its temporaries are ~5x that
+
+
 def _tokens(data: bytes, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(starts, ends, values) of the whitespace-separated numbers in data[start:stop]."""
+    """(starts, ends, values) of the whitespace-separated numbers in data[start:stop], found
+    ``TOKEN_CHUNK`` bytes at a time (cut at whitespace)."""
+    pieces, a = [], start
+    while a < stop:
+        b = min(a + TOKEN_CHUNK, stop)
+        while b < stop and not _WHITESPACE[data[b]]:
+            b += 1
+        pieces.append(_chunk_tokens(data, a, b))
+        a = b
+    if not pieces:
+        return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0)
+    return tuple(np.concatenate(part) for part in zip(*pieces, strict=True))
+
+
+def _chunk_tokens(data: bytes, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     chars = np.frombuffer(data, dtype=np.uint8, count=stop - start, offset=start)
     space = np.concatenate([[True], _WHITESPACE[chars], [True]])
     starts = np.flatnonzero(space[:-1] & ~space[1:])
@@ -287,55 +307,75 @@ def _check_end(data: bytes, pos: int) -> None:
 
 
 def _patch_binary(data: bytes, nodes: _Nodes, new: np.ndarray, moved: np.ndarray,
-                  stale: list[_Block], order: str) -> bytes:
+                  stale: list[_Block], order: str) -> list[memoryview]:
     """Overwrite the moved doubles in place; cut the parametric values of stale blocks."""
     buffer = np.frombuffer(data, dtype=np.uint8).copy()
-    values = new[moved].astype(f"{order}f8").view(np.uint8).reshape(-1, 8)
-    buffer[nodes.at[moved][:, None] + np.arange(8)] = values
+    offsets, values = nodes.at[moved], new[moved]
+    # the doubles sit at any byte offset: each offset modulo 8 is one float64 view of the buffer,
+    # so no (moved, 8) byte index is made (39 MB for 200k moved nodes)
+    for shift in range(8):
+        here = offsets % 8 == shift
+        if here.any():
+            count = (len(buffer) - shift) // 8
+            view = buffer[shift:shift + 8 * count].view(f"{order}f8")
+            view[(offsets[here] - shift) // 8] = values[here]
     if not stale:
-        return buffer.tobytes()
+        return [memoryview(buffer)]  # written as it is: a bytes copy would add the file's size
     keep = np.ones(len(buffer), dtype=bool)
     for block in stale:  # flag 0, and the rows' u, v, w bytes go
         buffer[block.flag:block.flag + 4] = 0
         first, stop = block.extra[:, 0], block.extra[:, 1]
         keep[(first[:, None] + np.arange(stop[0] - first[0])).ravel()] = False
-    return buffer[keep].tobytes()
+    return [memoryview(buffer[keep])]
 
 
 def _patch_ascii(data: bytes, span, nodes: _Nodes, new: np.ndarray, moved: np.ndarray,
-                 stale: list[_Block], to_plain: bool) -> bytes:
+                 stale: list[_Block], to_plain: bool) -> Iterator[bytes]:
     """Replace the moved coordinate tokens; drop stale parametric tokens (with the whitespace
     before each run), set their flag to 0, or turn $ParametricNodes into $Nodes."""
     starts, ends = span
     tokens = nodes.at[moved]
     first, stop = [starts[tokens]], [ends[tokens]]
-    texts = list(map(float.__repr__, new[moved].tolist()))
+    texts: list[bytes] = []  # what replaces the spans after the coordinates
     if to_plain:  # every record loses dim and entity too (msh 2.x has no per-node choice)
         last = np.concatenate([nodes.at[1:, 0] - 2, [len(starts) - 1]])
         first.append(ends[nodes.at[:, 2]])
         stop.append(ends[last])
-        texts += [""] * len(last)
+        texts += [b""] * len(last)
         head = data.rfind(b"$ParametricNodes", 0, starts[0])
         tail = data.find(b"$EndParametricNodes", ends[-1])
         first.append(np.array([head, tail]))
         stop.append(np.array([head + len(b"$ParametricNodes"), tail + len(b"$EndParametricNodes")]))
-        texts += ["$Nodes", "$EndNodes"]
+        texts += [b"$Nodes", b"$EndNodes"]
     for block in stale:
         first += [starts[[block.flag]], ends[block.extra[:, 0] - 1]]
         stop += [ends[[block.flag]], ends[block.extra[:, 1]]]
-        texts += ["0"] + [""] * len(block.extra)
-    return _splice(data, np.concatenate(first), np.concatenate(stop), texts)
+        texts += [b"0"] + [b""] * len(block.extra)
+    return _splice(data, np.concatenate(first), np.concatenate(stop), new[moved], texts)
 
 
-def _splice(data: bytes, first: np.ndarray, stop: np.ndarray, texts: list[str]) -> bytes:
-    """``data`` with each span [first, stop) replaced by its text; spans do not overlap."""
+SPLICE_CHUNK = 16_384  # spans per piece of the output: no per-span object outlives its piece
+
+
+def _splice(data: bytes, first: np.ndarray, stop: np.ndarray, values: np.ndarray,
+            texts: list[bytes]) -> Iterator[bytes]:
+    """``data`` with each span [first, stop) replaced (spans do not overlap): span k < len(values)
+    by ``values[k]`` written as Python writes a float (the shortest text that reads back the
+    same), the others by ``texts[k - len(values)]``. Yields the result ``SPLICE_CHUNK`` spans at a
+    time: a text and a slice per span for the whole file took 180 MB on a 200k-quad file."""
     order = np.argsort(first, kind="stable")
-    text = data.decode("latin-1")  # one byte per character: offsets stay byte offsets
-    keep_from = np.concatenate([[0], stop[order]]).tolist()
-    keep_to = np.concatenate([first[order], [len(text)]]).tolist()
-    kept = [text[a:b] for a, b in zip(keep_from, keep_to, strict=True)]
-    replaced = [texts[k] for k in order.tolist()] + [""]
-    return "".join(part for pair in zip(kept, replaced, strict=True) for part in pair).encode("latin-1")
+    n = len(values)
+    position = 0
+    for start in range(0, len(order), SPLICE_CHUNK):
+        spans = order[start:start + SPLICE_CHUNK]
+        numbers = values[np.minimum(spans, n - 1)].tolist() if n else [0.0] * len(spans)
+        pieces = []
+        for k, a, b, number in zip(spans.tolist(), first[spans].tolist(), stop[spans].tolist(),
+                                   numbers, strict=True):
+            pieces += (data[position:a], float.__repr__(number).encode() if k < n else texts[k - n])
+            position = b
+        yield b"".join(pieces)
+    yield data[position:]
 
 
 def _stale_warning(entities: list[tuple[int, int]], version: bytes) -> list[str]:

@@ -37,7 +37,10 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
     source = Source(fmt, _is_binary(data, fmt))
     if fmt == "gmsh":  # kept so that Gmsh to Gmsh changes only the coordinates (gmsh_rewrite)
         source.file_format = gmsh.header(data)[0]
-        source.data, source.nodes = data, np.array(mesh.points, dtype=np.float64)
+        # the points themselves, not a copy: nothing writes to a mesh's points (smoothers return
+        # new arrays), and read-only arrays would make numba compile its kernels once more
+        mesh.points = np.asarray(mesh.points, dtype=np.float64)
+        source.data, source.nodes = data, mesh.points
     mesh.info = {SOURCE_KEY: source}
     if fmt == "gmsh" and getattr(mesh, "gmsh_periodic", None):
         # held fixed: moving one side of a periodic pair would break the copy

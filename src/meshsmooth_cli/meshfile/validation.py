@@ -70,11 +70,13 @@ def _points(mesh: meshio.Mesh, name: str) -> np.ndarray:
         raise MeshFileError(f"{name}: the file holds no nodes (empty or truncated?)")
     if points.ndim != 2 or points.shape[1] not in (2, 3):
         raise MeshFileError(f"{name}: points must have 2 or 3 coordinates")
-    points = points.astype(np.float64)
+    points = np.asarray(points, dtype=np.float64)
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         raise MeshFileError(f"{name}: {int(bad.sum())} node(s) have NaN or infinite coordinates "
                             f"(the first is node {int(np.flatnonzero(bad)[0])}, counting from 0)")
+    if points.shape[1] == 3:  # the file's own array, not a copy (smoothers return new arrays)
+        return points
     points3 = np.zeros((len(points), 3))
     points3[:, : points.shape[1]] = points
     return points3

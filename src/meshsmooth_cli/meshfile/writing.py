@@ -14,6 +14,7 @@ import contextlib
 import io
 import os
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 
 import meshio
@@ -36,17 +37,18 @@ def write(path: str | os.PathLike, mesh: meshio.Mesh, file_format: str | None = 
     """Write ``mesh`` to ``path`` atomically; returns warnings about data the format cannot hold."""
     path = Path(path)
     fmt = formats.for_output(path, file_format)
-    payload, warnings = _encode(mesh, fmt, binary)
-    _atomic(path, payload)
+    pieces, warnings = _encode(mesh, fmt, binary)
+    _atomic(path, pieces)
     return warnings
 
 
-def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[bytes, list[str]]:
+def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[bytes], list[str]]:
+    """The file's bytes, in pieces (a Gmsh rewrite makes them as they are written), and warnings."""
     source = source_of(mesh)
     if fmt == "abaqus":
         if source is not None and source.file_format == "abaqus":
-            return abaqus.rewrite(source, np.asarray(mesh.points, dtype=np.float64)), []
-        return abaqus.write_text(mesh).encode(), _lost(mesh, fmt)
+            return [abaqus.rewrite(source, np.asarray(mesh.points, dtype=np.float64))], []
+        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt)
     warnings = []
     if _same_gmsh(mesh, source, fmt, binary):
         try:
@@ -72,7 +74,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[bytes, li
             raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
         except Exception as exc:
             raise MeshFileError(f"cannot write {fmt}: {exc}") from None
-        return target.read_bytes(), warnings
+        return [target.read_bytes()], warnings
 
 
 def _same_gmsh(mesh: meshio.Mesh, source: Source | None, fmt: str, binary: bool | None) -> bool:
@@ -126,7 +128,7 @@ def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
     )
 
 
-def _atomic(path: Path, payload: bytes) -> None:
+def _atomic(path: Path, pieces: Iterable[bytes]) -> None:
     directory = path.parent if str(path.parent) else Path(".")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
@@ -134,13 +136,18 @@ def _atomic(path: Path, payload: bytes) -> None:
         raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(payload)
+            for piece in pieces:
+                f.write(piece)
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except OSError as exc:
         with contextlib.suppress(OSError):
             os.remove(tmp)
         raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    except BaseException:  # the pieces are made while they are written: never leave a part
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
 
 
 def _umask() -> int:
