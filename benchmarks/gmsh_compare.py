@@ -5,8 +5,8 @@ perturbed mesh goes to Gmsh's ``UntangleMeshGeometry``, ``Relocate2D`` (quads) o
 (hexes), and to meshsmooth's ``auto``, once with its guarded moves in numpy (the route of meshes
 under ``guard.COMPILED_MIN_ELEMENTS`` in a fresh process) and once compiled (numba loaded first);
 the table shows inverted elements and the minimum and mean scaled Jacobian (meshsmooth's metric,
-Verdict's definition) and the wall time of the optimiser alone.
-Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...]``.
+Verdict's definition) and the wall time of the optimiser alone (best of ``--repeat``).
+Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...] [--repeat N]``.
 """
 
 from __future__ import annotations
@@ -60,12 +60,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", default="large")
     parser.add_argument("--cases", nargs="*", default=list(CASES))
+    parser.add_argument("--repeat", type=int, default=3, help="times shown: the best of this many")
     parser.add_argument("--untangle-hexes", action="store_true",
                         help="also run UntangleMeshGeometry on hexes (minutes, and it worsens them)")
     args = parser.parse_args()
     if driver.compiled_available():
         warm_up()
-    print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>7}")
+    print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>10}")
     for name in args.cases:
         gmsh, points, elements, kind = make(name, args.scale)
         orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
@@ -76,21 +77,24 @@ def main() -> None:
         if kind is not QUAD and args.untangle_hexes:
             methods.insert(0, "UntangleMeshGeometry")
         for method in methods:
-            optimised, seconds = gmsh_optimise(gmsh, points, method)
+            runs = [gmsh_optimise(gmsh, points, method) for _ in range(args.repeat)]
+            optimised, seconds = runs[0][0], min(t for _, t in runs)
             rows.append((f"gmsh {method}", measure(optimised, elements, kind, orientation), seconds))
         chains = []
         for label, compiled in (("meshsmooth auto numpy", False), ("meshsmooth auto numba", True)):
             if compiled and not driver.compiled_available():
                 continue
             guard.compiled_available = lambda c=compiled: c and driver.compiled_available()
-            start = time.perf_counter()
-            outcome = smooth_mesh(points, elements, kind, ~used, "auto")
-            seconds = time.perf_counter() - start
+            seconds = np.inf
+            for _ in range(args.repeat):  # the same mesh every time: auto is deterministic
+                start = time.perf_counter()
+                outcome = smooth_mesh(points, elements, kind, ~used, "auto")
+                seconds = min(seconds, time.perf_counter() - start)
             chains.append(" > ".join(outcome.details.get("chain", [])))
             rows.append((label, measure(outcome.points, elements, kind, orientation), seconds))
         for label, r, seconds in rows:
             print(f"{name:18} {len(elements):8d}  {label:22} {r['inverted']:4d} {r['min']:7.3f} "
-                  f"{r['mean']:7.3f} {seconds:6.2f}s")
+                  f"{r['mean']:7.3f} {seconds * 1e3:7.1f} ms")
         print(f"{'':18} {'':8}  auto chains: {' | '.join(chains)}")
         gmsh.clear()
 

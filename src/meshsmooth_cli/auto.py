@@ -2,8 +2,8 @@
 
 The chain, each step measured:
 1. if any element is inverted, the barrier untangler (``untangle.py``) on the tangled part: the
-   free nodes of the inverted elements, one more ring of elements while a corner stays inverted,
-   and at last the whole mesh;
+   free nodes of the inverted elements, then around the elements still inverted with one ring of
+   elements more each time, and at last the whole mesh;
 2. candidates from there: the barrier's shape-improved mesh (also from a valid mesh, which it
    cannot fold; from a valid mesh its first round is ``SHAPE_ITERATIONS`` L-BFGS iterations),
    guarded parallelogram sweeps and guarded Laplacian sweeps; the one with the highest minimum
