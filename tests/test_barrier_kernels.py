@@ -90,8 +90,6 @@ def test_minimise_compiled_untangles_like_numpy(name):
     assert result.min_det > 0 and (result.rounds, result.evaluations) == (
         reference.rounds, reference.evaluations)
     size = np.ptp(local, axis=0).max()
-    # the two energies round differently, and L-BFGS keeps its pairs in single precision
-    # (untangle.lbfgs), so the paths part at about 1e-8 of the mesh size (1e-12 in double)
-    np.testing.assert_allclose(result.local, reference.local, rtol=0, atol=1e-7 * size)
+    np.testing.assert_allclose(result.local, reference.local, rtol=0, atol=1e-9 * size)
     assert np.array_equal(result.local[np.setdiff1d(np.arange(len(local)), free)],
                           local[np.setdiff1d(np.arange(len(local)), free)])

@@ -198,3 +198,27 @@ def test_binary_legacy_vtk_without_final_newline_reads(run, tmp_path):
     code, out, err = run("quality", path, "--json")
     assert code == 0, err
     assert json.loads(out)["elements"] == {"quad": 12}
+
+
+@pytest.mark.parametrize("name", ["gmsh41_bin_groups.msh", "gmsh22_ascii_groups.msh",
+                                  "tangled/plate_hole_hexes.msh"])
+def test_smoothing_leaves_the_read_points_as_they_were(name):
+    """The reader hands one points array to the mesh, its source and the smoothers (no copies):
+    no method may write into it."""
+    from pathlib import Path
+
+    from meshsmooth_cli.smoothing import smooth_mesh
+
+    em = meshfile.load(Path(__file__).resolve().parent / "data" / name)
+    source = meshfile.source_of(em.source)
+    before = em.points.copy()
+    for method, exact in [("laplace", False), ("parallelogram", True), ("untangle", False),
+                          ("auto", False)]:
+        result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, method, 3, None, exact)
+        assert result.points is not em.points
+        assert np.array_equal(em.points, before), method
+        read = np.asarray(em.source.points)
+        assert np.array_equal(read, before[:, :read.shape[1]]), method
+        if source.file_format.startswith("gmsh"):  # the array the rewrite checks the file against
+            assert np.array_equal(source.nodes, before), method
+    assert em.points.flags.c_contiguous  # msh 2.2 text: meshio's strided view is made compact

@@ -91,23 +91,37 @@ def test_q_lies_in_unit_interval(seed):
     assert q.min() >= 0 and q.max() <= 1
 
 
+def _orientation_reference(xyz):
+    """The normal and sense from ``np.cross`` on the corner array, for comparison."""
+    areas = 0.5 * np.cross(xyz[:, 2] - xyz[:, 0], xyz[:, 3] - xyz[:, 1])
+    normal = areas.sum(axis=0) / np.linalg.norm(areas.sum(axis=0))
+    signed = areas @ normal
+    return normal, bool((signed > 0).all() or (signed < 0).all())
+
+
 @pytest.mark.parametrize("tilt", [False, True])
-def test_orientation_from_points_and_elements_is_that_of_the_corner_array(tilt):
-    """``quad_orientation(points, elements)`` (gathered in chunks) and ``quad_orientation(xyz)``
-    agree: normal and sense, for counter-clockwise, clockwise, mixed and curved meshes."""
-    points, quads = grids.rectangle(30, 20, (3.0, 2.0))
+def test_orientation_from_points_and_elements_matches_a_cross_product_reference(tilt):
+    """``quad_orientation(points, elements)`` (10,000 quads: two chunks) gives the normal of
+    ``np.cross`` on the gathered corners and its sense, ignores nodes no quad uses (one lies off
+    the plane), and says "mixed" or "3d" where it should."""
+    points, quads = grids.rectangle(101, 101, (3.0, 2.0))
+    assert len(quads) > quality.CHUNK
     if tilt:
         points = points @ np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))[0].T
+    normal = np.cross(points[1] - points[0], points[101] - points[0])
+    points = np.vstack([points, points[0] + normal / np.linalg.norm(normal)])  # unused, off-plane
     curved = points.copy()
     curved[:, 2] += 0.1 * np.sin(points[:, 0])
     mixed = quads.copy()
     mixed[::7] = mixed[::7, ::-1]
-    cases = [(points, quads), (points, quads[:, ::-1]), (points, mixed), (curved, quads)]
-    senses = []
-    for p, q in cases:
-        a, b = quality.quad_orientation(p, q), quality.quad_orientation(p[q])
-        assert a.sense == b.sense and (a.normal is None) == (b.normal is None)
-        if a.normal is not None:
-            np.testing.assert_allclose(a.normal, b.normal, rtol=0, atol=1e-12)
-        senses.append(a.sense)
-    assert senses[2:] == ["mixed", "3d"] and senses[0] != senses[1]
+    for p, q, sense in [(points, quads, None), (points, quads[:, ::-1], None),
+                        (points, mixed, "mixed"), (curved, quads, "3d")]:
+        got = quality.quad_orientation(p, q)
+        if sense is not None:
+            assert got.sense == sense
+            continue
+        reference, one_sense = _orientation_reference(p[q])
+        assert one_sense and got.sense in ("counter-clockwise", "clockwise")
+        np.testing.assert_allclose(got.normal, reference, rtol=0, atol=1e-12)
+    ccw, cw = quality.quad_orientation(points, quads), quality.quad_orientation(points, quads[:, ::-1])
+    assert {ccw.sense, cw.sense} == {"counter-clockwise", "clockwise"}

@@ -188,3 +188,38 @@ def test_auto_untangle_grows_its_part_ring_by_ring_then_takes_the_whole_mesh(mon
     monkeypatch.setattr(auto, "REGION_MAX_SHARE", 0.0)
     assert auto._untangle_stage(local, em.elements, em.kind, free, False, seeds).moved == len(free)
     assert sizes == [len(free)]
+
+
+def test_auto_untangle_leaves_inverted_elements_that_no_move_can_mend():
+    """Inverted quads whose nodes are all fixed: nothing moves, and the stage says they stay
+    inverted (it used to report an empty part as valid)."""
+    from meshsmooth_cli.auto import _untangle_stage
+
+    points, quads = grids.rectangle(6, 6, (5.0, 5.0))
+    points[14, :2] += [1.9, 1.9]  # folds the quads around node 14, which the test holds fixed
+    local = points[:, :2].copy()
+    flags, sj = quality.inverted_and_scaled_jacobian(points, quads, QUAD,
+                                                     quality.Orientation(np.array([0.0, 0.0, 1.0]), "3d"))
+    seeds = flags | (sj <= 0)
+    assert seeds.any()
+    held = np.unique(quads[seeds])
+    free = np.setdiff1d(np.flatnonzero(free_nodes(quads, QUAD, np.zeros(len(points), bool))[0]), held)
+    result = _untangle_stage(local, quads, QUAD, free, False, seeds)
+    assert (result.moved, result.rounds) == (0, 0) and result.min_det <= 0
+    assert np.array_equal(result.local, local)
+
+
+@pytest.mark.parametrize("name", ["gear_quads.msh", "plate_hole_hexes.msh"])
+def test_auto_untangle_compiled_moves_the_same_part_as_numpy(name):
+    """The compiled barrier on the same sub-meshes: the same nodes moved, every corner valid, and
+    the coordinates within the two energies' rounding."""
+    pytest.importorskip("numba")
+    from meshsmooth_cli.auto import _untangle_stage
+
+    em, where, free, seeds = _untangle_inputs(name)
+    local = where.local(em.points)
+    numpy_result = _untangle_stage(local, em.elements, em.kind, free, False, seeds)
+    compiled = _untangle_stage(local, em.elements, em.kind, free, True, seeds)
+    assert compiled.moved == numpy_result.moved and compiled.min_det > 0 and numpy_result.min_det > 0
+    size = np.ptp(local, axis=0).max()
+    np.testing.assert_allclose(compiled.local, numpy_result.local, rtol=0, atol=1e-9 * size)

@@ -143,16 +143,20 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
         final.inverted < start.inverted or final.min_sj > start.min_sj)
     if not improved:
         chain.append("kept input")
-        current = points
+        current = points.copy()  # a new array, as every smoother returns
     details["chain"] = chain
     details["auto"]["seconds"] = seconds
     details["auto"]["improved"] = improved
     return current, details
 
 
-def _barrier_stage(local, elements, kind, free_idx, compiled, iterations):
-    """The barrier minimisation from ``local`` (its energy's arrays are freed on return)."""
-    energy = barrier(local, elements, kind, free_idx, compiled=compiled)
+def _barrier_stage(local, elements, kind, free_idx, compiled, iterations=None, sizes=None):
+    """The barrier minimisation of the whole mesh from ``local`` (its energy's arrays are freed on
+    return); ``iterations`` bounds the first round's L-BFGS iterations (None: ``minimise``'s)."""
+    energy = barrier(local, elements, kind, free_idx, compiled, sizes)
+    del sizes  # the whole mesh's barrier is auto's memory peak
+    if iterations is None:
+        return minimise(energy, local, ROUNDS)
     return minimise(energy, local, ROUNDS, iterations=iterations)
 
 
@@ -165,11 +169,16 @@ def _untangle_stage(local, elements, kind, free_idx, compiled, seeds) -> Untangl
     """The barrier on the elements around the free nodes of the elements ``seeds`` (bool per
     element); while some corners stay inverted, again around their elements with one ring of
     elements more each time; then on the whole mesh (see ``UNTANGLE_RINGS``). Elements beyond
-    the moved nodes keep their corners, and each part's reference sizes are the whole mesh's."""
+    the moved nodes keep their corners, and each part's reference sizes are the whole mesh's.
+    Inverted elements without a free node are left as they are: no move can mend them."""
     sizes = reference_sizes(local, elements, kind)
     free = np.zeros(len(local), dtype=bool)
     free[free_idx] = True
-    tangled, rounds = seeds, 0
+    tangled = seeds & free[elements].any(axis=1)
+    if not tangled.any():
+        return Untangled(local.copy(), 0, 0, _smallest_corner(local, elements[seeds], kind, sizes[seeds],
+                                                             compiled))
+    rounds = 0
     moved = np.zeros(len(local), dtype=bool)
     for rings in range(UNTANGLE_RINGS + 1):
         part = np.zeros(len(local), dtype=bool)
@@ -180,21 +189,40 @@ def _untangle_stage(local, elements, kind, free_idx, compiled, seeds) -> Untangl
         touching = np.flatnonzero(part[elements].any(axis=1))  # the elements the part moves
         if len(touching) > REGION_MAX_SHARE * len(elements):
             break
-        movable = np.flatnonzero(part)
-        moved[movable] = True
-        energy = barrier(local, elements[touching], kind, movable, compiled, sizes[touching])
-        result = minimise(energy, local, REGION_ROUNDS)
+        moved |= part
+        result, corners = _untangle_part(local, elements[touching], kind, part, sizes[touching],
+                                         compiled)
         local, rounds = result.local, rounds + result.rounds
         if result.min_det > 0:
             return Untangled(**vars(result) | {"rounds": rounds}, moved=int(moved.sum()))
-        corners = energy.determinants(np.ascontiguousarray(local[movable, :kind.dim].T))
         tangled = np.zeros(len(elements), dtype=bool)
         tangled[touching[corners.reshape(len(touching), -1).min(axis=1) <= 0]] = True
-        del energy
-    energy = barrier(local, elements, kind, free_idx, compiled, sizes)
-    del sizes, free, tangled, moved  # the whole mesh's barrier is auto's memory peak
-    result = minimise(energy, local, ROUNDS)
+    del free, tangled, moved
+    result = _barrier_stage(local, elements, kind, free_idx, compiled, sizes=sizes)
     return Untangled(**vars(result) | {"rounds": rounds + result.rounds}, moved=len(free_idx))
+
+
+def _untangle_part(local, part_elements, kind, movable, sizes, compiled):
+    """The barrier minimisation of the elements ``part_elements`` moving the nodes ``movable``
+    (bool per node), on the sub-mesh of their nodes alone (no arrays of the whole mesh's size per
+    evaluation). Returns the result on the whole ``local`` and the part's corner determinants."""
+    nodes = np.unique(part_elements)
+    sub = np.searchsorted(nodes, part_elements)
+    sub_free = np.flatnonzero(movable[nodes])
+    energy = barrier(local[nodes], sub, kind, sub_free, compiled, sizes)
+    result = minimise(energy, local[nodes], REGION_ROUNDS)
+    corners = energy.determinants(np.ascontiguousarray(result.local[sub_free, :kind.dim].T))
+    out = local.copy()
+    out[nodes] = result.local
+    return UntangleResult(out, result.rounds, result.evaluations, result.min_det), corners
+
+
+def _smallest_corner(local, part_elements, kind, sizes, compiled) -> float:
+    """The smallest corner determinant of ``part_elements`` (nothing of them moves)."""
+    nodes = np.unique(part_elements)
+    energy = barrier(local[nodes], np.searchsorted(nodes, part_elements), kind,
+                     np.empty(0, dtype=np.int64), compiled, sizes)
+    return float(energy.determinants(np.empty((kind.dim, 0))).min(initial=np.inf))
 
 
 def _sweep_candidate(op, moves, points, kind, normal, sweeps):

@@ -196,7 +196,8 @@ def determinants(local, elements, corners, inv_h, out):  # pragma: no cover - co
 @numba.njit(cache=True, nogil=True)
 def directions(grad, s, y, rho, history):  # pragma: no cover - compiled
     """``untangle.directions`` in one call: each update of the direction also takes the dot
-    product the next step needs, so the recursion reads every pair once per loop."""
+    product the next step needs, so the recursion reads every pair once per loop. The pairs may
+    be single precision (``untangle.lbfgs`` keeps them so); every product is taken in double."""
     g = grad.ravel()
     n = g.size
     s2 = s.reshape(s.shape[0], n)
@@ -210,23 +211,24 @@ def directions(grad, s, y, rho, history):  # pragma: no cover - compiled
         q[k] = -g[k]
         largest = max(largest, abs(g[k]))
         if m:
-            dot += s2[history[m - 1], k] * q[k]
+            dot += np.float64(s2[history[m - 1], k]) * q[k]
     for j in range(m - 1, -1, -1):
         i = history[j]
         a = rho[i] * dot
         alphas[j] = a
         dot = 0.0
         for k in range(n):
-            q[k] -= a * y2[i, k]
+            q[k] -= a * np.float64(y2[i, k])
             if j:
-                dot += s2[history[j - 1], k] * q[k]
+                dot += np.float64(s2[history[j - 1], k]) * q[k]
     if m:
         last = history[m - 1]
         sy = 0.0
         yy = 0.0
         for k in range(n):
-            sy += s2[last, k] * y2[last, k]
-            yy += y2[last, k] * y2[last, k]
+            sk, yk = np.float64(s2[last, k]), np.float64(y2[last, k])
+            sy += sk * yk
+            yy += yk * yk
         gamma = sy / yy
     else:
         gamma = 1e-2 / max(largest, 1e-300)
@@ -234,15 +236,15 @@ def directions(grad, s, y, rho, history):  # pragma: no cover - compiled
     for k in range(n):
         q[k] *= gamma
         if m:
-            dot += y2[history[0], k] * q[k]
+            dot += np.float64(y2[history[0], k]) * q[k]
     for j in range(m):
         i = history[j]
         step = alphas[j] - rho[i] * dot
         dot = 0.0
         for k in range(n):
-            q[k] += step * s2[i, k]
+            q[k] += step * np.float64(s2[i, k])
             if j + 1 < m:
-                dot += y2[history[j + 1], k] * q[k]
+                dot += np.float64(y2[history[j + 1], k]) * q[k]
     return q.reshape(grad.shape)
 
 

@@ -80,6 +80,8 @@ def quad_orientation(points: np.ndarray, elements: np.ndarray | None = None) -> 
     ``points`` itself is the (n, 4, 3) array of their corners.
     """
     if elements is None:
+        if points.shape[1:] != (4, 3):
+            raise ValueError(f"quad corners must be an (n, 4, 3) array, not {points.shape}")
         points, elements = points.reshape(-1, 3), np.arange(points.shape[0] * 4).reshape(-1, 4)
     areas = np.concatenate(_chunks(_vector_areas, points, elements), axis=1)  # (3, n)
     total = areas.sum(axis=1)

@@ -313,8 +313,9 @@ def _patch_binary(data: bytes, nodes: _Nodes, new: np.ndarray, moved: np.ndarray
     offsets, values = nodes.at[moved], new[moved]
     # the doubles sit at any byte offset: each offset modulo 8 is one float64 view of the buffer,
     # so no (moved, 8) byte index is made (39 MB for 200k moved nodes)
+    shifts = offsets % 8
     for shift in range(8):
-        here = offsets % 8 == shift
+        here = shifts == shift
         if here.any():
             count = (len(buffer) - shift) // 8
             view = buffer[shift:shift + 8 * count].view(f"{order}f8")

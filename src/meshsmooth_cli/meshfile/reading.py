@@ -39,7 +39,7 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
         source.file_format = gmsh.header(data)[0]
         # the points themselves, not a copy: nothing writes to a mesh's points (smoothers return
         # new arrays), and read-only arrays would make numba compile its kernels once more
-        mesh.points = np.asarray(mesh.points, dtype=np.float64)
+        mesh.points = np.ascontiguousarray(mesh.points, dtype=np.float64)  # msh 2.2 text: a view
         source.data, source.nodes = data, mesh.points
     mesh.info = {SOURCE_KEY: source}
     if fmt == "gmsh" and getattr(mesh, "gmsh_periodic", None):

@@ -70,7 +70,7 @@ def _points(mesh: meshio.Mesh, name: str) -> np.ndarray:
         raise MeshFileError(f"{name}: the file holds no nodes (empty or truncated?)")
     if points.ndim != 2 or points.shape[1] not in (2, 3):
         raise MeshFileError(f"{name}: points must have 2 or 3 coordinates")
-    points = np.asarray(points, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)  # a copy only if it is not one
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         raise MeshFileError(f"{name}: {int(bad.sum())} node(s) have NaN or infinite coordinates "
