@@ -30,7 +30,7 @@ from .cells import QUAD, ElementKind
 from .driver import Operator
 from .guard import GuardedMoves
 from .shape import raise_minimum
-from .untangle import ROUNDS, UntangleResult, barrier, frame, minimise, reference_sizes
+from .untangle import INNER_ITERATIONS, ROUNDS, UntangleResult, barrier, frame, minimise, reference_sizes
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
@@ -150,13 +150,12 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     return current, details
 
 
-def _barrier_stage(local, elements, kind, free_idx, compiled, iterations=None, sizes=None):
+def _barrier_stage(local, elements, kind, free_idx, compiled, iterations=INNER_ITERATIONS,
+                   sizes=None):
     """The barrier minimisation of the whole mesh from ``local`` (its energy's arrays are freed on
-    return); ``iterations`` bounds the first round's L-BFGS iterations (None: ``minimise``'s)."""
+    return); ``iterations`` bounds the first round's L-BFGS iterations, ``sizes`` gives the
+    elements' reference sizes (None: from ``local``)."""
     energy = barrier(local, elements, kind, free_idx, compiled, sizes)
-    del sizes  # the whole mesh's barrier is auto's memory peak
-    if iterations is None:
-        return minimise(energy, local, ROUNDS)
     return minimise(energy, local, ROUNDS, iterations=iterations)
 
 
