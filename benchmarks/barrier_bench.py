@@ -47,7 +47,7 @@ def mesh(case: str):
         _, points, elements, kind = cases.make(name, "large")
     normal = None
     if kind is QUAD:
-        normal = quality.quad_orientation(points[elements]).normal
+        normal = quality.quad_orientation(points, elements).normal
     local = frame(points, kind, normal).local(points)
     free = np.flatnonzero(free_nodes(elements, kind, np.zeros(len(points), bool))[0])
     return local, elements, kind, free

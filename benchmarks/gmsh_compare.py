@@ -69,7 +69,7 @@ def main() -> None:
     print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>10}")
     for name in args.cases:
         gmsh, points, elements, kind = make(name, args.scale)
-        orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+        orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
         used = np.zeros(len(points), bool)
         used[elements.ravel()] = True
         rows = [("input", measure(points, elements, kind, orientation), 0.0)]

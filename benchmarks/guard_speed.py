@@ -35,7 +35,7 @@ def grid_case(kind_name: str, count: int):
 def measure(label: str, points, elements, kind) -> None:
     free = np.flatnonzero(free_nodes(elements, kind, np.zeros(len(points), bool))[0])
     classes = element_classes(elements, len(points), free)
-    normal = quality.quad_orientation(points[elements]).normal if kind is QUAD else None
+    normal = quality.quad_orientation(points, elements).normal if kind is QUAD else None
     row = [f"{label:<28}"]
     for method in ("laplace", "parallelogram"):
         op = prepare(METHODS[method](elements, kind, len(points)), free, points, colours=tuple(classes))

@@ -83,7 +83,7 @@ def test_compiled_directions_equal_numpy():
 def test_minimise_compiled_untangles_like_numpy(name):
     em = meshfile.load(DATA / name)
     free = np.flatnonzero(free_nodes(em.elements, em.kind, em.constrained)[0])
-    normal = quality.quad_orientation(em.points[em.elements]).normal if em.kind is QUAD else None
+    normal = quality.quad_orientation(em.points, em.elements).normal if em.kind is QUAD else None
     local = frame(em.points, em.kind, normal).local(em.points)
     reference = minimise(barrier(local, em.elements, em.kind, free), local)
     result = minimise(barrier(local, em.elements, em.kind, free, compiled=True), local)

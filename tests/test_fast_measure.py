@@ -71,7 +71,7 @@ def test_guard_takes_the_longest_allowed_halving(halvings):
     """The batched shorter steps give what one-at-a-time halving would: for every node the first
     of 1, 1/2, 1/4, ... that inverts nothing and keeps the local minimum."""
     points, quads = perturbed_grid(12, 10, amount=0.3, seed=4)
-    normal = quality.quad_orientation(points[quads]).normal
+    normal = quality.quad_orientation(points, quads).normal
     free = np.flatnonzero(free_nodes(quads, QUAD, np.zeros(len(points), bool))[0])
     nodes = element_classes(quads, len(points), free)[0]
     rng = np.random.default_rng(1)
@@ -104,7 +104,7 @@ def test_auto_scores_with_the_report_values(kind, compiled, monkeypatch):
     monkeypatch.setattr(quality, "_compiled", lambda n: compiled)
     if kind is QUAD:
         points, elements = perturbed_grid(30, amount=0.6, seed=4)
-        orientation = quality.quad_orientation(points[elements])
+        orientation = quality.quad_orientation(points, elements)
     else:
         points, elements = perturbed_box(9, amount=0.45, seed=3)
         orientation = None

@@ -24,7 +24,7 @@ from meshsmooth_cli.smoothing import smooth_mesh  # noqa: E402
 def test_auto_beats_gmsh_optimisers(name):
     model, points, elements, kind = make(name, "small", seed=7)
     try:
-        orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+        orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
         # UntangleMeshGeometry takes minutes on hexes and leaves them worse (see README)
         methods = ["UntangleMeshGeometry", "Relocate2D"] if kind is QUAD else ["Relocate3D"]
         theirs = [measure(gmsh_optimise(model, points, m)[0], elements, kind, orientation)

@@ -16,12 +16,12 @@ from .conftest import SAMPLES, perturbed_box, perturbed_grid
 
 
 def _inverted(points, elements, kind):
-    orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+    orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     return int(quality.element_metrics(points, elements, kind, orientation)["inverted"].sum())
 
 
 def _signed_min(points, elements, kind):
-    normal = quality.quad_orientation(points[elements]).normal if kind is QUAD else None
+    normal = quality.quad_orientation(points, elements).normal if kind is QUAD else None
     return float(signed_scaled_jacobian(points[elements], kind, normal).min())
 
 

@@ -41,7 +41,7 @@ def _case(name: str):
 
 
 def _guards(points, elements, kind, columns, **kw):
-    normal = quality.quad_orientation(points[elements]).normal if kind is QUAD else None
+    normal = quality.quad_orientation(points, elements).normal if kind is QUAD else None
     return [Guard(points, elements, kind, normal, columns, **kw) for _ in range(2)]
 
 
@@ -128,7 +128,7 @@ def test_ascent_passes_in_class_order_equal_the_numpy_path(name):
 def test_compiled_measure_only_for_planar_quads_and_full_hexes():
     points, quads = perturbed_grid(5, 4)
     tilted = points @ np.array([[1, 0, 0], [0, 0.6, 0.8], [0, -0.8, 0.6]])
-    normal = quality.quad_orientation(tilted[quads]).normal
+    normal = quality.quad_orientation(tilted, quads).normal
     assert not Guard(tilted, quads, QUAD, normal, np.arange(3)).compiled_measure
     assert not Guard(tilted, quads, QUAD, None, np.arange(3)).compiled_measure  # curved surface
     assert Guard(points, quads, QUAD, np.array([0, 0, -1.0]), np.arange(2)).plane_sign == -1.0

@@ -106,7 +106,7 @@ def test_parallelogram_restores_tfi_from_a_perturbed_interior():
 
 def test_paper_experiment_laplace_folds_spike_grid_parallelogram_does_not():
     points, quads = grids.spike_domain()
-    orientation = quality.quad_orientation(points[quads])
+    orientation = quality.quad_orientation(points, quads)
     constrained = np.zeros(len(points), bool)
 
     def inverted_after(method, **kw):

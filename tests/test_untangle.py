@@ -17,7 +17,7 @@ CASES = sorted(p.name for p in DATA.glob("*.msh"))
 
 
 def _quality(points, elements, kind):
-    orientation = quality.quad_orientation(points[elements]) if kind is QUAD else None
+    orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     m = quality.element_metrics(points, elements, kind, orientation)
     return int(m["inverted"].sum()), float(m["scaled_jacobian"].min())
 
@@ -137,7 +137,7 @@ def _untangle_inputs(name):
     from meshsmooth_cli.untangle import frame
 
     em = meshfile.load(DATA / name)
-    orientation = quality.quad_orientation(em.points[em.elements]) if em.kind is QUAD else None
+    orientation = quality.quad_orientation(em.points, em.elements) if em.kind is QUAD else None
     flags, sj = quality.inverted_and_scaled_jacobian(em.points, em.elements, em.kind, orientation)
     where = frame(em.points, em.kind, orientation.normal if orientation else None)
     free = np.flatnonzero(free_nodes(em.elements, em.kind, em.constrained)[0])

@@ -45,9 +45,9 @@ SHAPE_ITERATIONS = 30
 # most ``REGION_MAX_SHARE`` of the elements; then it moves every free node. Measured on the quad
 # target cases (15% of the nodes perturbed): their inverted quads hold under a tenth of the nodes,
 # which untangle in 2 ms instead of 20-30 ms for the whole mesh; a 203k-quad Gmsh mesh perturbed
-# so took 3.8 s for a whole run instead of 13.9 s, and ended at min scaled Jacobian 0.851 instead
-# of 0.752. The perturbed hex cases' inverted hexes touch 60% of the hexes, and parts that large
-# took more continuation rounds than the whole mesh.
+# so (benchmarks/perturb.py) took 3.6-4.3 s for a whole run instead of 13.9-15.8 s, and ended at
+# min scaled Jacobian 0.851 instead of 0.752. The perturbed hex cases' inverted hexes touch 60% of
+# the hexes, and parts that large took more continuation rounds than the whole mesh.
 UNTANGLE_RINGS = 2
 REGION_MAX_SHARE = 0.5
 REGION_ROUNDS = 4  # continuation rounds on a part before it grows
@@ -174,9 +174,10 @@ def _untangle_stage(local, elements, kind, free_idx, compiled, seeds) -> Untangl
     free = np.zeros(len(local), dtype=bool)
     free[free_idx] = True
     tangled = seeds & free[elements].any(axis=1)
-    if not tangled.any():
-        return Untangled(local.copy(), 0, 0, _smallest_corner(local, elements[seeds], kind, sizes[seeds],
-                                                             compiled))
+    if not tangled.any():  # a part with nothing to move: only its corners are measured
+        result, _ = _untangle_part(local, elements[seeds], kind, np.zeros_like(free), sizes[seeds],
+                                   compiled)
+        return Untangled(**vars(result), moved=0)
     rounds = 0
     moved = np.zeros(len(local), dtype=bool)
     for rings in range(UNTANGLE_RINGS + 1):
@@ -214,14 +215,6 @@ def _untangle_part(local, part_elements, kind, movable, sizes, compiled):
     out = local.copy()
     out[nodes] = result.local
     return UntangleResult(out, result.rounds, result.evaluations, result.min_det), corners
-
-
-def _smallest_corner(local, part_elements, kind, sizes, compiled) -> float:
-    """The smallest corner determinant of ``part_elements`` (nothing of them moves)."""
-    nodes = np.unique(part_elements)
-    energy = barrier(local[nodes], np.searchsorted(nodes, part_elements), kind,
-                     np.empty(0, dtype=np.int64), compiled, sizes)
-    return float(energy.determinants(np.empty((kind.dim, 0))).min(initial=np.inf))
 
 
 def _sweep_candidate(op, moves, points, kind, normal, sweeps):
