@@ -28,6 +28,7 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from meshsmooth_cli import driver, grids, quality, report, smoothing
 from meshsmooth_cli.commands._common import load
+from meshsmooth_cli.numbering import local_numbering
 from meshsmooth_cli.smoothers import METHODS
 
 HERE = Path(__file__).resolve().parent
@@ -43,6 +44,20 @@ def best(fn, repeat: int = 3) -> float:
         fn()
         times.append(time.perf_counter() - start)
     return min(times)
+
+
+def numbered_setup(em, method: str) -> tuple[np.ndarray, np.ndarray, smoothing.Setup]:
+    """What ``smooth_mesh`` sets up: the mesh in its local numbering (``numbering.py``; the
+    file's where the setup runs in numpy), then the setup. Returns the points, elements and setup
+    in that numbering."""
+    numbering, corners = local_numbering(em.elements, em.kind, len(em.points))
+    if numbering is None:
+        points, elements, constrained = em.points, em.elements, em.constrained
+    else:
+        points, elements, constrained = numbering.mesh(em.points, em.elements, em.constrained)
+    prepared = smoothing.setup(points, elements, em.kind, constrained, method,
+                               local=numbering is not None, corners=corners)
+    return points, elements, prepared
 
 
 # --- meshes ------------------------------------------------------------------------------------
@@ -233,17 +248,16 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
     vtk_s = vtk_scaled_jacobian_seconds(em.source, kind)
     gmsh_s = gmsh_smoothing_per_sweep(kind, path) if opts.gmsh_smoothing and label == "gmsh" else {}
     for method in ("laplace", "parallelogram"):
-        setup_s = best(lambda m=method: smoothing.setup(em.points, em.elements, em.kind,
-                                                          em.constrained, m), 2)
-        prepared = smoothing.setup(em.points, em.elements, em.kind, em.constrained, method)
+        setup_s = best(lambda m=method: numbered_setup(em, m), 2)
+        points, elements, prepared = numbered_setup(em, method)
         op = prepared.operator
         n_free = len(op.free)
-        smoothing.smooth(prepared, em.points, 1)  # compile or load the cached kernel first
-        sweep_s = best(lambda p=prepared: smoothing.smooth(p, em.points, SWEEPS), 3) / SWEEPS
-        coords = np.ascontiguousarray(em.points[:, op.columns])
+        smoothing.smooth(prepared, points, 1)  # compile or load the cached kernel first
+        sweep_s = best(lambda p=prepared, x=points: smoothing.smooth(p, x, SWEEPS), 3) / SWEEPS
+        coords = np.ascontiguousarray(points[:, op.columns])
         numpy_op = driver.Operator(op.matrix, op.free, op.columns)
         numpy_s = best(lambda o=numpy_op, c=coords: driver.colour_sweep(o, c.copy()), 2)
-        laplacian = METHODS["laplace"](em.elements, em.kind, len(em.points))
+        laplacian = METHODS["laplace"](elements, em.kind, len(points))
         ref_lap = reference(laplacian, op.free, coords)
         ref_same = reference(op.matrix, op.free, coords)
         row = {"mesh": f"{label} {kind}", "elements": n_el, "method": method, "free": n_free,
@@ -256,15 +270,15 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
         for name, seconds in gmsh_s.items():
             row[f"gmsh {name}"] = seconds
         if n_free <= opts.exact_max_free:
-            row["exact"] = best(lambda o=op: driver.solve_exact(o, em.points), 1)
+            row["exact"] = best(lambda o=op, x=points: driver.solve_exact(o, x), 1)
             splu_limit = opts.splu_max_free if kind == "quad" else opts.splu_max_free_3d
             if n_free <= splu_limit:
-                row["exact splu"] = exact_seconds(op, em.points, "splu")
+                row["exact splu"] = exact_seconds(op, points, "splu")
             if kind == "hex" and n_free <= opts.pcg_max_free and method == "parallelogram":
-                row["exact pcg"] = exact_seconds(op, em.points, "pcg")
+                row["exact pcg"] = exact_seconds(op, points, "pcg")
             if kind == "hex" and (method == "laplace" or n_free <= opts.amg_max_free):
-                row["exact amg"] = exact_seconds(op, em.points, "amg")
-            row["pardiso"] = exact_seconds(op, em.points, "pardiso")
+                row["exact amg"] = exact_seconds(op, points, "amg")
+            row["pardiso"] = exact_seconds(op, points, "pardiso")
         if not opts.no_memory:
             row["smooth run"], rss = peak_rss_bytes(path, ["-m", method, "-n", "10"])
             row["bytes/element"] = rss / n_el

@@ -1,6 +1,6 @@
-"""Setup (boundary, operator, sweep order and rows) against meshsmooth's whole read of the same
-binary .msh: structured meshes of 1M quads and 500k / 1M hexes, and any .msh files named (e.g. the
-Gmsh meshes bench.py writes); best of 3 each, plus one sweep.
+"""Setup (local numbering, boundary, operator, sweep order and rows) against meshsmooth's whole
+read of the same binary .msh: structured meshes of 1M quads and 500k / 1M hexes, and any .msh
+files named (e.g. the Gmsh meshes bench.py writes); best of 3 each, plus one sweep.
 
     python benchmarks/setup_vs_read.py [--dir DIR] [--numpy] [MESH.msh ...]
 
@@ -15,7 +15,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from bench import best, structured
+from bench import best, numbered_setup, structured
 
 from meshsmooth_cli import driver, guard, smoothing
 from meshsmooth_cli.commands._common import load
@@ -37,10 +37,10 @@ def compare(path: Path) -> None:
     read = best(lambda: load(str(path), True))
     em, _ = load(str(path), True)
     for method in ("laplace", "parallelogram"):
-        setup = best(lambda m=method: smoothing.setup(em.points, em.elements, em.kind, em.constrained, m))
-        prepared = smoothing.setup(em.points, em.elements, em.kind, em.constrained, method)
-        smoothing.smooth(prepared, em.points, 1)  # compile or load the cached kernel first
-        sweep = best(lambda p=prepared: smoothing.smooth(p, em.points, 10)) / 10
+        setup = best(lambda m=method: numbered_setup(em, m))
+        points, _, prepared = numbered_setup(em, method)
+        smoothing.smooth(prepared, points, 1)  # compile or load the cached kernel first
+        sweep = best(lambda p=prepared, x=points: smoothing.smooth(p, x, 10)) / 10
         print(f"{path.name:18s} {len(em.elements):>9,} {method:13s} read {read:5.2f} s  setup {setup:5.2f} s"
               f"  setup/read {setup / read:4.2f}  sweep {sweep * 1e3:5.1f} ms", flush=True)
 

@@ -82,3 +82,27 @@ def test_compiled_quad_values_equal_the_numpy_formulas(monkeypatch):
     for name in quad_metrics.VALUES:
         np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0, err_msg=name)
     _assert_both_paths_agree(monkeypatch, points, elements, QUAD)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_histogram_counts_equal_numpys(seed, monkeypatch):
+    """The report's histograms, compiled and in numpy: values on the edges and just below them,
+    outside the range (to the end bins), NaN (left out), evenly spaced or uneven edges."""
+    from meshsmooth_cli import quality, report
+
+    rng = np.random.default_rng(seed)
+    values = rng.normal(0.3, 0.8, 5000)
+    edges = np.linspace(-1.0, 1.0, 11) if seed % 2 else np.sort(rng.uniform(-1, 1, 8))
+    values[:200] = rng.choice(edges, 200)
+    values[200:300] = np.nextafter(rng.choice(edges, 100), -np.inf)
+    values[300:320] = np.nan
+    got = kernels.histogram_counts(values, edges)
+    expected = np.histogram(np.clip(values[~np.isnan(values)], edges[0], edges[-1]), bins=edges)[0]
+    np.testing.assert_array_equal(got, expected)
+    assert got.sum() == 4980 and got[0] > 0 and got[-1] > 0
+    stats = {}
+    for compiled in (True, False):
+        monkeypatch.setattr(quality, "compiled_pass", lambda n, c=compiled: c)
+        monkeypatch.setattr(report, "compiled_pass", lambda n, c=compiled: c)
+        stats[compiled] = report.stats(values, edges)
+    assert stats[True] == stats[False]

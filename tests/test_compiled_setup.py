@@ -51,6 +51,24 @@ def test_compiled_boundary_equals_the_numpy_one(kind, seed, monkeypatch):
     assert expected.any() and not expected.all()
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_one_pass_quad_boundary_and_length_equal_the_two_passes(seed):
+    """Quads whose edges are used by one, two, three and four of them, a collapsed edge and
+    unused nodes: the same mask as the facet kernel's (and numpy's), the same mean length."""
+    from meshsmooth_cli import setup_kernels
+
+    elements, n_points = _scrambled(QUAD, seed)
+    elements = np.concatenate([elements, elements[:2], elements[:1]])
+    elements[5, 2] = elements[5, 1]
+    points = np.random.default_rng(seed).normal(size=(n_points, 3))
+    corners = setup_kernels.Corners.of(elements, n_points)
+    mask, length = setup_kernels.quad_boundary_and_length(points, corners)
+    np.testing.assert_array_equal(mask, setup_kernels.unshared_facet_nodes(corners, QUAD.edges))
+    np.testing.assert_array_equal(mask, boundary_nodes(elements, QUAD, n_points))
+    assert length == pytest.approx(mean_edge_length(points, unique_edges(elements, QUAD)), rel=1e-13)
+    assert mask.any() and not mask.all()
+
+
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
 def test_compiled_edges_equal_the_numpy_ones(kind, monkeypatch):
     elements, n_points = _scrambled(kind, 0)
@@ -124,20 +142,25 @@ def test_compiled_setup_is_the_same_on_any_number_of_threads(kind, monkeypatch):
         renumbered = setup_kernels.renumbered_rows(matrices[1].indptr, matrices[1].indices,
                                                    matrices[1].data, rows,
                                                    np.arange(n_points, dtype=np.int32)[::-1].copy())
+        lengths = [setup_kernels.mean_edge_length(points, corners, kind.edges)]
+        masks = [setup_kernels.unshared_facet_nodes(corners, local)]
+        if kind is QUAD:
+            mask, length = setup_kernels.quad_boundary_and_length(points, corners)
+            masks.append(mask)
+            lengths.append(length)
         return ([a for m in matrices for a in (m.indptr, m.indices, m.data)], renumbered,
-                setup_kernels.unshared_facet_nodes(corners, local),
-                setup_kernels.mean_edge_length(points, corners, kind.edges))
+                masks, lengths)
 
     results = {}
     for count in (1, 2, 3):
         monkeypatch.setattr(setup_kernels, "threads", lambda c=count: c)
         results[count] = everything()
     for count in (2, 3):
-        (arrays, renumbered, mask, length), expected = results[count], results[1]
-        for got, want in zip([*arrays, *renumbered, mask], [*expected[0], *expected[1], expected[2]],
+        (arrays, renumbered, masks, lengths), expected = results[count], results[1]
+        for got, want in zip([*arrays, *renumbered, *masks], [*expected[0], *expected[1], *expected[2]],
                              strict=True):
             np.testing.assert_array_equal(got, want)
-        assert length == expected[3]
+        assert lengths == expected[3]
 
 
 @pytest.mark.parametrize("guarded", [True, False])
@@ -204,3 +227,20 @@ def test_renumbered_rows_are_the_negated_off_diagonal_rows_in_int8_only_when_exa
         got = dict(zip(columns[indptr[i]:indptr[i + 1]], coef[indptr[i]:indptr[i + 1]], strict=True))
         start, stop = off.indptr[row], off.indptr[row + 1]
         assert got == dict(zip(new_index[off.indices[start:stop]], -off.data[start:stop], strict=True))
+
+
+@pytest.mark.parametrize("threshold", [0, 10**18], ids=["compiled", "numpy"])
+def test_a_sweeps_only_setup_keeps_the_compiled_rows_not_the_matrix(threshold, monkeypatch):
+    """Only unguarded sweeps will run: the compiled sweep needs its rows alone, so the matrix
+    goes; the numpy sweep keeps it (its classes are made from it). The sweeps are the same."""
+    from meshsmooth_cli.smoothing import setup, smooth
+
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", threshold)
+    points, quads = grids.rectangle(30, 20, (3.0, 2.0))
+    points[:, :2] += np.random.default_rng(0).uniform(-0.02, 0.02, (len(points), 2))
+    constrained = np.zeros(len(points), dtype=bool)
+    lean = setup(points, quads, QUAD, constrained, "parallelogram", sweeps_only=True)
+    full = setup(points, quads, QUAD, constrained, "parallelogram")
+    assert (lean.operator.matrix is None) == (threshold == 0) and full.operator.matrix is not None
+    assert (lean.operator.compiled is not None) == (threshold == 0)
+    np.testing.assert_array_equal(smooth(lean, points, 4).points, smooth(full, points, 4).points)

@@ -101,7 +101,7 @@ def test_guard_takes_the_longest_allowed_halving(halvings):
 def test_auto_scores_with_the_report_values(kind, compiled, monkeypatch):
     """What ``auto`` compares is the report's ``inverted`` and ``scaled_jacobian``, on the numpy
     route and on the compiled pass."""
-    monkeypatch.setattr(quality, "_compiled", lambda n: compiled)
+    monkeypatch.setattr(quality, "compiled_pass", lambda n: compiled)
     if kind is QUAD:
         points, elements = perturbed_grid(30, amount=0.6, seed=4)
         orientation = quality.quad_orientation(points, elements)

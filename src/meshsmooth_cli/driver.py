@@ -82,7 +82,7 @@ class Operator:
     path runs and a caller can use to update independent nodes together.
     """
 
-    matrix: sp.csr_matrix
+    matrix: sp.csr_matrix | None  # None where only the compiled sweep runs (``prepare``)
     free: np.ndarray  # indices of the nodes that move
     columns: np.ndarray  # coordinate columns that vary (a planar mesh keeps z exactly)
     compiled: CompiledRows | None = None  # set when sweeps run in the compiled kernel
@@ -113,26 +113,31 @@ class SmoothResult:
 
 def prepare(
     matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, compiled: bool | None = None,
-    colours: tuple[np.ndarray, ...] | None = None,
+    colours: tuple[np.ndarray, ...] | None = None, local: bool = False, sweeps_only: bool = False,
 ) -> Operator:
     """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``colours`` gives the classes
     (each a subset of ``free`` independent in ``A``, e.g. sharing no element, as the numpy move
     guard needs); ``compiled`` chooses the sweep (None: the compiled kernel when numba is
-    installed, the mesh is large enough and no colours ask for classes)."""
+    installed, the mesh is large enough and no colours ask for classes); ``local``: the nodes'
+    order is local already (``numbering.py``), and the compiled sweep keeps it. ``sweeps_only``:
+    nothing but unguarded sweeps will run, so where the compiled sweep's rows are made the matrix
+    is not kept (on 1M hexes the parallelogram matrix is 324 MB, three times its rows)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
-    used = np.flatnonzero(np.diff(matrix.indptr))  # nodes with a row (A is symmetric)
-    # column by column: a strided 1-D range is 3x faster than ``np.ptp(axis=0)`` of (n, 3)
-    varying = np.array([np.ptp(c) > 0 for c in points[used].T]) if len(used) else np.zeros(3, dtype=bool)
+    used = np.diff(matrix.indptr) > 0  # nodes with a row (A is symmetric)
+    # column by column, each selected by the mask: 3x faster than gathering the (n, 3) rows
+    varying = (np.array([np.ptp(c[used]) > 0 for c in points.T]) if used.any()
+               else np.zeros(points.shape[1], dtype=bool))
     columns = np.flatnonzero(varying)
     if compiled is None:
         compiled = colours is None and compiled_available() and len(free) >= COMPILED_MIN_FREE
-    rows = _compiled_rows(matrix, free, diag) if compiled and len(columns) in (2, 3) else None
+    rows = _compiled_rows(matrix, free, diag, local) if compiled and len(columns) in (2, 3) else None
     if colours is not None:  # drop what the diagonal test removed from ``free``
         kept = np.zeros(matrix.shape[0], dtype=bool)
         kept[free] = True
         colours = tuple(c for c in (c[kept[c]] for c in colours) if len(c))
-    return Operator(matrix, free, columns, rows, colours)
+    return Operator(None if sweeps_only and rows is not None else matrix, free, columns, rows,
+                    colours)
 
 
 def compiled_available() -> bool:
@@ -170,14 +175,18 @@ def sweep_order(matrix: sp.csr_matrix) -> np.ndarray:
     return np.arange(len(rcm)) if file_distance <= LOCAL_ENOUGH * rcm_distance else rcm
 
 
-def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray, diag: np.ndarray) -> CompiledRows:
+def _compiled_rows(matrix: sp.csr_matrix, free: np.ndarray, diag: np.ndarray,
+                   local: bool) -> CompiledRows:
     from .setup_kernels import renumbered_rows
 
     n = matrix.shape[0]
-    base = sweep_order(matrix)
     is_free = np.zeros(n, dtype=bool)
     is_free[free] = True
-    order = np.concatenate([base[is_free[base]], base[~is_free[base]]]).astype(np.int64)
+    if local:  # the free nodes in their order, then the others
+        order = np.concatenate([np.flatnonzero(is_free), np.flatnonzero(~is_free)])
+    else:
+        base = sweep_order(matrix)
+        order = np.concatenate([base[is_free[base]], base[~is_free[base]]]).astype(np.int64)
     new_index = np.empty(n, dtype=np.int32)
     new_index[order] = np.arange(n, dtype=np.int32)
     rows = order[: len(free)]

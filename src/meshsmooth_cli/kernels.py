@@ -136,6 +136,28 @@ def quad_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str,
     return dict(zip(quad_metrics.VALUES, out, strict=True))
 
 
+@numba.njit(cache=True, nogil=True)
+def histogram_counts(values, edges):  # pragma: no cover - compiled
+    """``np.histogram(np.clip(v, edges[0], edges[-1]), bins=edges)`` of the values ``v`` that are
+    not NaN, in one pass: bin ``i`` holds ``edges[i] <= v < edges[i + 1]``, the last bin its
+    right edge too. The bin is guessed from evenly spaced edges (the report's), then moved until
+    the edges hold it, so the counts follow the edges exactly whatever their spacing."""
+    k = len(edges) - 1
+    counts = np.zeros(k, dtype=np.int64)
+    span = edges[k] - edges[0]
+    scale = k / span if span > 0 else 0.0
+    for v in values:
+        if np.isnan(v):
+            continue
+        i = int(min(max((v - edges[0]) * scale, 0.0), k - 1.0))
+        while i > 0 and v < edges[i]:
+            i -= 1
+        while i < k - 1 and v >= edges[i + 1]:
+            i += 1
+        counts[i] += 1
+    return counts
+
+
 # --- the exact solve's kernels: A_II products and the symmetric Gauss-Seidel preconditioner -------
 # Over the compiled rows (free nodes first, renumbered): ``A_II x = x / scale - C x`` with only the
 # columns of free nodes (j < n) kept.

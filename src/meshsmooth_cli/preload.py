@@ -63,6 +63,7 @@ def load() -> None:
     corners = setup_kernels.Corners.of(quads, len(points))
     setup_kernels.unshared_facet_nodes(corners, QUAD.edges)
     setup_kernels.mean_edge_length(points, corners, QUAD.edges)
+    setup_kernels.quad_boundary_and_length(points, corners)
     for method in METHODS.values():
         matrix = method(quads, QUAD, len(points), corners)
         order = setup_kernels.reverse_cuthill_mckee(matrix)

@@ -201,7 +201,7 @@ def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind:
     if kind is QUAD and normal is None:  # a curved surface: each element's own normal
         sj = np.concatenate(_chunks(quad_metrics.scaled_jacobian, points, elements))
         return _quad_inverted(points, elements, orientation), sj
-    if _compiled(len(elements)):
+    if compiled_pass(len(elements)):
         from . import kernels
 
         values = kernels.score_compiled(points, elements, normal if kind is QUAD else None)
@@ -235,9 +235,9 @@ def _chunks(function, points: np.ndarray, elements: np.ndarray, size: int = CHUN
             for s in range(0, max(len(elements), 1), size)]
 
 
-def _compiled(n_elements: int) -> bool:
-    """Whether the metrics run in the compiled pass: numba installed and either loaded already or
-    paid for by the mesh size."""
+def compiled_pass(n_elements: int) -> bool:
+    """Whether the metrics (and the report's histograms) run compiled: numba installed and either
+    loaded already or paid for by the mesh size."""
     loaded = "numba" in sys.modules
     return compiled_available() and n_elements >= (COMPILED_MIN_LOADED if loaded else COMPILED_MIN_ELEMENTS)
 
@@ -245,7 +245,7 @@ def _compiled(n_elements: int) -> bool:
 def _all_values(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> dict[str, np.ndarray]:
     """``all_metrics`` of ``kind``'s module: one compiled pass where ``_compiled``, else numpy
     chunks."""
-    if _compiled(len(elements)):
+    if compiled_pass(len(elements)):
         from . import kernels
 
         compiled = kernels.hex_metrics_compiled if kind is HEXAHEDRON else kernels.quad_metrics_compiled
@@ -263,7 +263,8 @@ def _hex_metrics(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarr
     if len(undecided):  # coefficients of both signs: subdivide these few
         invalid[undecided] = hex_validity.invalid(points[elements[undecided]])
     out = {"inverted": values.pop("inverted").astype(bool), "invalid": invalid}
-    return out | {name: values[name].astype(np.float64) for name in metric_names(HEXAHEDRON)}
+    # the compiled pass's rows are float64 already: no copy of them
+    return out | {name: np.asarray(values[name], dtype=np.float64) for name in metric_names(HEXAHEDRON)}
 
 
 def cell_fields(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from rich.table import Table
 
-from .quality import FLAGS, METRICS
+from .quality import FLAGS, METRICS, compiled_pass
 
 # Metrics with a bounded range get fixed histogram edges, so two reports compare bin by bin.
 FIXED_RANGES: dict[str, tuple[float, float]] = {
@@ -40,8 +40,9 @@ def histogram_edges(name: str, samples: Sequence[np.ndarray], bins: int) -> np.n
 def stats(values: np.ndarray, edges: np.ndarray) -> dict:
     """min/mean/max and the histogram of one metric (values outside the edges go to the end bins;
     NaN, which Verdict's clamps leave out, is left out here too)."""
-    values = values[~np.isnan(values)]
-    counts, _ = np.histogram(np.clip(values, edges[0], edges[-1]), bins=edges)
+    counts = _counts(values, edges)
+    if np.isnan(values).any():
+        values = values[~np.isnan(values)]
     empty = len(values) == 0
     return {
         "min": None if empty else float(values.min()),
@@ -49,6 +50,18 @@ def stats(values: np.ndarray, edges: np.ndarray) -> dict:
         "max": None if empty else float(values.max()),
         "histogram": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
     }
+
+
+def _counts(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """``stats``' histogram counts: in one compiled pass where the metrics ran compiled (45 ms
+    of numpy's 55 for the nine metrics of 493k hexes, which sorts the values to bin them)."""
+    if compiled_pass(len(values)):
+        from .kernels import histogram_counts
+
+        return histogram_counts(np.ascontiguousarray(values, dtype=np.float64),
+                                np.ascontiguousarray(edges, dtype=np.float64))
+    values = values[~np.isnan(values)]
+    return np.histogram(np.clip(values, edges[0], edges[-1]), bins=edges)[0]
 
 
 def quality_blocks(

@@ -310,6 +310,64 @@ def mean_edge_length(points: np.ndarray, corners: Corners, edges: np.ndarray) ->
     return total / count if count else 0.0
 
 
+# --- both at once, for quads -----------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _quad_edge_pass(elements, ptr, owner, corner, points, start, stop,
+                    mask):  # pragma: no cover - compiled
+    """For the nodes ``p`` in ``start:stop``: marks ``p`` in ``mask`` if one of its edges is used
+    by other than exactly two quads (a quad's facets are its edges), and returns (sum of the
+    lengths, number) of its distinct edges ``p < q``. A quad corner's edges lead to the corners
+    before and after it; ``uses`` counts each neighbour's edge within the node's own corners
+    (which are all the corners of the quads using that edge)."""
+    n_points = len(ptr) - 1
+    mark = np.full(n_points, -1, dtype=np.int64)  # the node that last met a neighbour
+    uses = np.zeros(n_points, dtype=np.int64)
+    total = 0.0
+    count = 0
+    for p in range(start, stop):
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            for step in (1, 3):
+                q = elements[e, (corner[c] + step) % 4]
+                if q == p and step == 3:  # a collapsed edge: counted once, from its first corner
+                    continue
+                if mark[q] == p:
+                    uses[q] += 1
+                    continue
+                mark[q] = p
+                uses[q] = 1
+                if q > p:
+                    length = 0.0
+                    for d in range(points.shape[1]):
+                        length += (points[q, d] - points[p, d]) ** 2
+                    total += np.sqrt(length)
+                    count += 1
+        for c in range(ptr[p], ptr[p + 1]):
+            e = owner[c]
+            for step in (1, 3):
+                if uses[elements[e, (corner[c] + step) % 4]] != 2:
+                    mask[p] = True
+    return total, count
+
+
+def quad_boundary_and_length(points: np.ndarray, corners: Corners) -> tuple[np.ndarray, float]:
+    """For a quad mesh, in one pass over every node's corners instead of two: the boundary of
+    ``unshared_facet_nodes`` (nodes on edges not shared by exactly two quads) and the mean length
+    of the distinct edges (``mean_edge_length``). 12 ms instead of 26 + 14 on a 203k-quad Gmsh
+    mesh here. Fixed node blocks, as the length sum's, in threads."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    mask = np.zeros(corners.n_points, dtype=np.bool_)
+    n = corners.n_points
+    parts = over_blocks(lambda a, b: _quad_edge_pass(corners.elements, corners.ptr, corners.owner,
+                                                      corners.corner, points, a, b, mask),
+                        n, -(-n // SUM_BLOCK_NODES))
+    total = sum(part[0] for part in parts)  # in block order: the same rounding on any machine
+    count = sum(part[1] for part in parts)
+    return mask, total / count if count else 0.0
+
+
 # --- the compiled sweep's rows ---------------------------------------------------------------------
 
 
@@ -357,6 +415,91 @@ def renumbered_rows(indptr, indices, data, rows, new_index):
         if status == 0:
             break
     return out_ptr, columns, coef
+
+
+# --- the mesh's numbering --------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
+    """Nodes and elements in breadth-first order over the elements: from each unvisited node of
+    fewest corners (Cuthill-McKee's start), a node's elements not yet placed are placed, and
+    their nodes not yet met are queued. Nodes of no element come last, in their order."""
+    n = len(ptr) - 1
+    n_elements, per = elements.shape
+    top = 0
+    for p in range(n):
+        top = max(top, ptr[p + 1] - ptr[p])
+    count = np.zeros(top + 2, dtype=np.int64)
+    for p in range(n):
+        count[ptr[p + 1] - ptr[p] + 1] += 1
+    for d in range(top + 1):
+        count[d + 1] += count[d]
+    by_corners = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        d = ptr[p + 1] - ptr[p]
+        by_corners[count[d]] = p
+        count[d] += 1
+    visited = np.zeros(n, dtype=np.bool_)
+    placed = np.zeros(n_elements, dtype=np.bool_)
+    order = np.empty(n, dtype=np.int64)
+    element_order = np.empty(n_elements, dtype=np.int64)
+    head = 0
+    tail = 0
+    filled = 0
+    for start in by_corners:
+        if visited[start] or ptr[start + 1] == ptr[start]:
+            continue
+        visited[start] = True
+        order[tail] = start
+        tail += 1
+        while head < tail:
+            v = order[head]
+            head += 1
+            for c in range(ptr[v], ptr[v + 1]):
+                e = owner[c]
+                if placed[e]:
+                    continue
+                placed[e] = True
+                element_order[filled] = e
+                filled += 1
+                for k in range(per):
+                    w = elements[e, k]
+                    if not visited[w]:
+                        visited[w] = True
+                        order[tail] = w
+                        tail += 1
+    for p in range(n):
+        if not visited[p]:
+            order[tail] = p
+            tail += 1
+    return order, element_order
+
+
+@numba.njit(cache=True, nogil=True)
+def _renumbered_table(elements, element_order, nodes):  # pragma: no cover - compiled
+    """``index[elements[element_order]]`` with ``index`` the inverse of ``nodes``, in one pass."""
+    index = np.empty(len(nodes), dtype=elements.dtype)
+    for i in range(len(nodes)):
+        index[nodes[i]] = i
+    out = np.empty((len(element_order), elements.shape[1]), dtype=elements.dtype)
+    for i in range(len(element_order)):
+        for k in range(elements.shape[1]):
+            out[i, k] = index[elements[element_order[i], k]]
+    return out
+
+
+def renumbered_table(elements: np.ndarray, element_order: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """The element table in a new numbering: its rows ``element_order``, their nodes by their
+    place in ``nodes`` (both new -> old)."""
+    return _renumbered_table(np.ascontiguousarray(elements), element_order, nodes)
+
+
+def breadth_first(corners: Corners) -> tuple[np.ndarray, np.ndarray]:
+    """(node order, element order), both new -> old, of ``_breadth_first``: neighbouring nodes
+    and elements get near numbers, as in reverse Cuthill-McKee's order but in one pass over the
+    corners, with no matrix."""
+    return _breadth_first(corners.elements, corners.ptr, corners.owner)
 
 
 # --- the sweep's node order ------------------------------------------------------------------------

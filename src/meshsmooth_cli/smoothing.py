@@ -17,6 +17,7 @@ from . import auto, quality
 from .cells import QUAD, ElementKind
 from .driver import Operator, Progress, SmoothResult, compiled_wanted, prepare, run_sweeps, solve_exact
 from .guard import Guard, GuardedMoves
+from .numbering import local_numbering
 from .smoothers import METHODS
 from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
 from .untangle import untangle
@@ -61,14 +62,17 @@ class Setup:
 
 
 def free_nodes(
-    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray, corners: Corners | None = None
+    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray, corners: Corners | None = None,
+    boundary: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
     """Nodes of the elements that are neither on the boundary nor used by other cell types
-    (``corners``: the compiled setup's, if made)."""
+    (``corners``: the compiled setup's, if made; ``boundary``: the boundary mask, if found)."""
     n_points = len(constrained)
     in_elements = np.zeros(n_points, dtype=bool)
     in_elements[elements.ravel()] = True
-    fixed = in_elements & (boundary_nodes(elements, kind, n_points, corners) | constrained)
+    if boundary is None:
+        boundary = boundary_nodes(elements, kind, n_points, corners)
+    fixed = in_elements & (boundary | constrained)
     return in_elements & ~fixed, int(fixed.sum())
 
 
@@ -80,20 +84,35 @@ def setup(
     method: str | None,
     sweep_rows: bool = True,
     guarded: bool = True,
+    local: bool = False,
+    corners: Corners | None = None,
+    sweeps_only: bool = False,
 ) -> Setup:
     """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); None
     prepares no operator (``auto`` makes its candidates' when their sweeps run, so no matrix is
     held during its barrier stage, the peak of its memory). ``sweep_rows`` False skips the
     compiled sweep's rows (guarded sweeps run their own kernel). On large meshes with numba every
     step starts from one table of the nodes' element corners (``setup_kernels.Corners``), kept
-    for the guards if ``guarded`` (else freed: 80 bytes per hex, made again when a guard needs it)."""
-    corners = compiled_corners(elements, len(points))
-    free, n_fixed = free_nodes(elements, kind, constrained, corners)
+    for the guards if ``guarded`` (else freed: 80 bytes per hex, made again when a guard needs it).
+    ``local``: the node order is local already (``numbering.py``), and the compiled sweep keeps
+    it; ``corners``: the table, if made already; ``sweeps_only``: only unguarded sweeps will run
+    (``driver.prepare``)."""
+    if corners is None:
+        corners = compiled_corners(elements, len(points))
+    boundary = scale = None
+    if corners is not None and kind is QUAD:  # a quad's facets are its edges: one pass for both
+        from .setup_kernels import quad_boundary_and_length
+
+        boundary, scale = quad_boundary_and_length(points, corners)
+    free, n_fixed = free_nodes(elements, kind, constrained, corners, boundary)
     matrix = METHODS[method](elements, kind, len(points), corners) if method else None
-    scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None, corners)
+    if scale is None:
+        scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None,
+                              corners)
     free_idx = np.flatnonzero(free)
     operator = None if matrix is None else prepare(matrix, free_idx, points,
-                                                   compiled=None if sweep_rows else False)
+                                                   compiled=None if sweep_rows else False,
+                                                   local=local, sweeps_only=sweeps_only)
     return Setup(free, n_fixed, scale, operator,
                  GuardedMoves.plan(elements, len(points), free_idx, corners if guarded else None))
 
@@ -166,20 +185,28 @@ def smooth_mesh(
 
     ``guard`` keeps only moves that invert nothing (and, with ``keep_min``, do not lower the
     smallest scaled Jacobian around the node). ``auto`` always guards; ``untangle`` with ``guard``
-    approaches the untangled mesh by guarded moves."""
+    approaches the untangled mesh by guarded moves. The linear smoothers run in a local numbering
+    of the mesh where their setup is compiled (``numbering.py``); the points come back in the
+    file's order."""
     start = time.perf_counter()
+    numbering, corners = local_numbering(elements, kind, len(points)) if method in METHODS else (None, None)
+    if numbering is not None:
+        points, elements, constrained = numbering.mesh(points, elements, constrained)
     linear = method if method in METHODS else "laplace"
     # guarded sweeps and untangling never run the compiled unguarded sweep; exact solves may
     rows = exact or not (guard or method == "untangle")
     # guards right after the setup keep its corner table; ``auto`` guards after its barrier stage,
     # its peak of memory, so it makes the table there (``GuardedMoves.corner_table``)
-    guarded = guard and method != "auto"
+    guarded = checker_wanted = guard and method != "auto"
+    sweeps_only = method in METHODS and not (exact or guard)
     prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows,
-                     guarded)
+                     guarded, numbering is not None, corners, sweeps_only)
+    del corners  # the setup keeps it for guards only
     setup_seconds = time.perf_counter() - start
-    normal = _mesh_normal(points, elements, kind)
+    # the plane the guard and the untangler measure inversion against (auto finds its own)
+    normal = _mesh_normal(points, elements, kind) if checker_wanted or method == "untangle" else None
     checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
-                                   keep_min=keep_min) if guard and method != "auto" else None
+                                   keep_min=keep_min) if checker_wanted else None
     details: dict = {}
     if method == "auto":
         free_idx = np.flatnonzero(prepared.free)
@@ -207,7 +234,8 @@ def smooth_mesh(
         details["guard"] = checker.stats.as_dict()
     if result.solver is not None:
         details["exact_solver"] = result.solver
-    return Outcome(result.points, method, result.sweeps, result.converged, result.max_move,
+    new_points = result.points if numbering is None else numbering.restore(result.points)
+    return Outcome(new_points, method, result.sweeps, result.converged, result.max_move,
                    int(prepared.free.sum()), prepared.n_fixed, prepared.length_scale,
                    setup_seconds, details)
 

@@ -1,0 +1,86 @@
+"""The local numbering the linear smoothers run in: the same mesh, the same results, the file's
+order back."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshsmooth_cli import driver, numbering
+from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+from meshsmooth_cli.smoothing import smooth_mesh
+
+from .conftest import perturbed_box, perturbed_grid
+
+pytest.importorskip("numba")
+
+
+@pytest.fixture
+def compiled_setup(monkeypatch):
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "COMPILED_SETUP_MIN", 0)
+
+
+def _scrambled(kind, seed=0):
+    """A perturbed grid with its nodes and elements in random order, two unused nodes (one off
+    the mesh's plane) and a constrained interior node."""
+    rng = np.random.default_rng(seed)
+    points, elements = perturbed_grid(17, 13, seed=seed) if kind is QUAD else perturbed_box(8, seed=seed)
+    perm = rng.permutation(len(points))
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(len(perm))
+    points = np.concatenate([points[perm], [[50.0, 50.0, 3.0], [-7.0, 2.0, 0.0]]])
+    elements = inverse[elements][rng.permutation(len(elements))]
+    constrained = np.zeros(len(points), dtype=bool)
+    constrained[elements[len(elements) // 2, 2]] = True
+    return points, elements, constrained
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_a_scrambled_mesh_is_renumbered_into_the_same_mesh(kind, compiled_setup):
+    points, elements, constrained = _scrambled(kind)
+    order, _ = numbering.local_numbering(elements, kind, len(points))
+    assert order.nodes is not None
+    new_points, new_elements, new_constrained = order.mesh(points, elements, constrained)
+    # element i of the new numbering is element order.elements[i], corner for corner
+    np.testing.assert_array_equal(new_points[new_elements], points[elements[order.elements]])
+    np.testing.assert_array_equal(new_constrained, constrained[order.nodes])
+    np.testing.assert_array_equal(np.sort(order.elements), np.arange(len(elements)))
+    np.testing.assert_array_equal(order.restore(new_points), points)
+    # the unused nodes come last; coupled nodes lie closer than in the scrambled order
+    assert set(order.nodes[-2:]) == {len(points) - 2, len(points) - 1}
+    spread = np.abs(new_elements[:, 0] - new_elements[:, 1]).mean()
+    assert spread < 0.5 * np.abs(elements[:, 0] - elements[:, 1]).mean()
+
+
+def test_a_local_file_numbering_is_kept_with_its_corner_table(compiled_setup):
+    points, quads = perturbed_grid(17, 13)
+    order, corners = numbering.local_numbering(quads, QUAD, len(points))
+    assert order.nodes is None and corners is not None
+    assert order.mesh(points, quads, np.zeros(len(points), bool))[0] is points
+    assert numbering.local_numbering(quads[:0], QUAD, len(points))[0].nodes is None
+
+
+def test_no_numbering_where_the_setup_runs_in_numpy(monkeypatch):
+    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 10**18)
+    points, elements, _ = _scrambled(QUAD)
+    assert numbering.local_numbering(elements, QUAD, len(points)) == (None, None)
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+@pytest.mark.parametrize("method", ["laplace", "parallelogram"])
+def test_smoothing_in_the_local_numbering_gives_the_files_result(kind, method, compiled_setup,
+                                                                 monkeypatch):
+    """The exact minimiser is unique: renumbered or not, the same points in the file's order;
+    fixed, constrained and unused nodes keep their coordinates bit for bit."""
+    points, elements, constrained = _scrambled(kind)
+    renumbered = smooth_mesh(points, elements, kind, constrained, method, exact=True)
+    monkeypatch.setattr(numbering, "LOCAL_ENOUGH", np.inf)  # the file's scrambled order kept
+    kept = smooth_mesh(points, elements, kind, constrained, method, exact=True)
+    np.testing.assert_allclose(renumbered.points, kept.points, rtol=0, atol=1e-9)
+    moved = np.linalg.norm(renumbered.points - points, axis=1) > 0
+    assert moved.sum() == renumbered.n_free > 0
+    assert not moved[constrained].any() and not moved[-2:].any()
+    assert renumbered.length_scale == pytest.approx(kept.length_scale, rel=1e-12)
+    sweeps = smooth_mesh(points, elements, kind, constrained, method, sweeps=3)
+    np.testing.assert_array_equal(sweeps.points[~moved], points[~moved])
