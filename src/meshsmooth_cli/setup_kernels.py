@@ -73,7 +73,7 @@ class Corners:
 def _row_sizes(elements, ptr, owner, corner, stencil_ptr, stencil_local, laplacian, start, stop,
                sizes):  # pragma: no cover - compiled
     """``sizes[p]``: the distinct columns row ``p`` couples (an upper bound: zero sums drop later)."""
-    mark = np.full(len(ptr) - 1, -1, dtype=np.int64)  # the row that last met a column
+    mark = np.full(len(ptr) - 1, -1, dtype=np.int32)  # the row that last met a column
     for p in range(start, stop):
         size = 1 if laplacian and ptr[p + 1] > ptr[p] else 0
         mark[p] = p if laplacian else -1
@@ -94,7 +94,7 @@ def _fill_rows(elements, ptr, owner, corner, stencil_ptr, stencil_local, stencil
     """Row ``p`` into ``indptr[p]:`` sorted by column, zero sums dropped; ``kept[p]``: its length.
     The sums gather in a scratch array indexed by column, so the sort moves only the columns."""
     n_points = len(ptr) - 1
-    mark = np.full(n_points, -1, dtype=np.int64)  # the row that last met a column
+    mark = np.full(n_points, -1, dtype=np.int32)  # the row that last met a column
     total = np.zeros(n_points, dtype=np.float64)  # a column's sum in the current row
     for p in range(start, stop):
         first = indptr[p]
@@ -277,7 +277,7 @@ def _edge_length_sum(elements, ptr, owner, corner, points, stencil_ptr, stencil_
                      stop):  # pragma: no cover - compiled
     """(sum of the lengths, number) of the distinct edges ``p < q`` with ``p`` in ``start:stop``
     (each node visits its own neighbours above it once)."""
-    mark = np.full(len(ptr) - 1, -1, dtype=np.int64)
+    mark = np.full(len(ptr) - 1, -1, dtype=np.int32)
     total = 0.0
     count = 0
     for p in range(start, stop):
@@ -322,8 +322,9 @@ def _quad_edge_pass(elements, ptr, owner, corner, points, start, stop,
     before and after it; ``uses`` counts each neighbour's edge within the node's own corners
     (which are all the corners of the quads using that edge)."""
     n_points = len(ptr) - 1
-    mark = np.full(n_points, -1, dtype=np.int64)  # the node that last met a neighbour
-    uses = np.zeros(n_points, dtype=np.int64)
+    # per neighbour: the node that last met it, and its edge's uses (int32: half the scratch)
+    mark = np.full(n_points, -1, dtype=np.int32)
+    uses = np.zeros(n_points, dtype=np.int32)
     total = 0.0
     count = 0
     for p in range(start, stop):
