@@ -422,25 +422,34 @@ def renumbered_rows(indptr, indices, data, rows, new_index):
 
 
 @numba.njit(cache=True, nogil=True)
+def _by_row_length(ptr):  # pragma: no cover - compiled
+    """The rows of a CSR pointer by ascending length, ties in row order (a counting sort: the
+    lengths are small integers). Cuthill-McKee's and the breadth-first numbering's starts."""
+    n = len(ptr) - 1
+    top = 0
+    for i in range(n):
+        top = max(top, ptr[i + 1] - ptr[i])
+    count = np.zeros(top + 2, dtype=np.int64)
+    for i in range(n):
+        count[ptr[i + 1] - ptr[i] + 1] += 1
+    for d in range(top + 1):
+        count[d + 1] += count[d]
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        d = ptr[i + 1] - ptr[i]
+        order[count[d]] = i
+        count[d] += 1
+    return order
+
+
+@numba.njit(cache=True, nogil=True)
 def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
     """Nodes and elements in breadth-first order over the elements: from each unvisited node of
     fewest corners (Cuthill-McKee's start), a node's elements not yet placed are placed, and
     their nodes not yet met are queued. Nodes of no element come last, in their order."""
     n = len(ptr) - 1
     n_elements, per = elements.shape
-    top = 0
-    for p in range(n):
-        top = max(top, ptr[p + 1] - ptr[p])
-    count = np.zeros(top + 2, dtype=np.int64)
-    for p in range(n):
-        count[ptr[p + 1] - ptr[p] + 1] += 1
-    for d in range(top + 1):
-        count[d + 1] += count[d]
-    by_corners = np.empty(n, dtype=np.int64)
-    for p in range(n):
-        d = ptr[p + 1] - ptr[p]
-        by_corners[count[d]] = p
-        count[d] += 1
+    by_corners = _by_row_length(ptr)
     visited = np.zeros(n, dtype=np.bool_)
     placed = np.zeros(n_elements, dtype=np.bool_)
     order = np.empty(n, dtype=np.int64)
@@ -512,20 +521,8 @@ def _cuthill_mckee(indptr, indices):  # pragma: no cover - compiled
     breadth-first search that queues every node's new neighbours by ascending degree (ties in
     row order). Degrees are small integers, so both sorts are counting or insertion sorts."""
     n = len(indptr) - 1
-    degree = np.empty(n, dtype=np.int64)
-    top = 0
-    for i in range(n):
-        degree[i] = indptr[i + 1] - indptr[i]
-        top = max(top, degree[i])
-    count = np.zeros(top + 2, dtype=np.int64)
-    for i in range(n):
-        count[degree[i] + 1] += 1
-    for d in range(len(count) - 1):
-        count[d + 1] += count[d]
-    by_degree = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        by_degree[count[degree[i]]] = i
-        count[degree[i]] += 1
+    degree = indptr[1:] - indptr[:-1]
+    by_degree = _by_row_length(indptr)
     visited = np.zeros(n, dtype=np.bool_)
     order = np.empty(n, dtype=np.int64)
     head = 0
