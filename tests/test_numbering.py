@@ -42,10 +42,10 @@ def test_a_scrambled_mesh_is_renumbered_into_the_same_mesh(kind, compiled_setup)
     order, _ = numbering.local_numbering(elements, kind, len(points))
     assert order.nodes is not None
     new_points, new_elements, new_constrained = order.mesh(points, elements, constrained)
-    # element i of the new numbering is element order.elements[i], corner for corner
-    np.testing.assert_array_equal(new_points[new_elements], points[elements[order.elements]])
+    # element i of the new numbering is element order.element_order[i], corner for corner
+    np.testing.assert_array_equal(new_points[new_elements], points[elements[order.element_order]])
     np.testing.assert_array_equal(new_constrained, constrained[order.nodes])
-    np.testing.assert_array_equal(np.sort(order.elements), np.arange(len(elements)))
+    np.testing.assert_array_equal(np.sort(order.element_order), np.arange(len(elements)))
     np.testing.assert_array_equal(order.restore(new_points), points)
     # the unused nodes come last; coupled nodes lie closer than in the scrambled order
     assert set(order.nodes[-2:]) == {len(points) - 2, len(points) - 1}
@@ -82,5 +82,7 @@ def test_smoothing_in_the_local_numbering_gives_the_files_result(kind, method, c
     assert moved.sum() == renumbered.n_free > 0
     assert not moved[constrained].any() and not moved[-2:].any()
     assert renumbered.length_scale == pytest.approx(kept.length_scale, rel=1e-12)
-    sweeps = smooth_mesh(points, elements, kind, constrained, method, sweeps=3)
-    np.testing.assert_array_equal(sweeps.points[~moved], points[~moved])
+    for guard in (False, True):  # guarded moves run in the numbering too
+        sweeps = smooth_mesh(points, elements, kind, constrained, method, sweeps=3, guard=guard)
+        np.testing.assert_array_equal(sweeps.points[~moved], points[~moved])
+        assert np.linalg.norm(sweeps.points - points, axis=1).max() > 0

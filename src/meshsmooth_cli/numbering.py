@@ -34,11 +34,11 @@ SAMPLE = 1 << 14
 
 @dataclass(frozen=True)
 class Numbering:
-    """A local numbering of a mesh: ``nodes[i]`` and ``elements[i]`` are the file's index of new
-    node and element ``i``; both None where the file's own numbering is local already."""
+    """A local numbering of a mesh: ``nodes[i]`` and ``element_order[i]`` are the file's index of
+    new node and element ``i``; both None where the file's own numbering is local already."""
 
     nodes: np.ndarray | None = None
-    elements: np.ndarray | None = None
+    element_order: np.ndarray | None = None
 
     def mesh(self, points: np.ndarray, elements: np.ndarray, constrained: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -48,7 +48,7 @@ class Numbering:
         from .setup_kernels import renumbered_table
 
         return (np.take(points, self.nodes, axis=0),
-                renumbered_table(elements, self.elements, self.nodes),
+                renumbered_table(elements, self.element_order, self.nodes),
                 np.take(constrained, self.nodes))
 
     def restore(self, points: np.ndarray) -> np.ndarray:
@@ -70,15 +70,16 @@ def local_numbering(elements: np.ndarray, kind: ElementKind, n_points: int
         return None, None
     if len(elements) == 0:
         return Numbering(), corners
-    sample = elements[np.linspace(0, len(elements) - 1, min(len(elements), SAMPLE)).astype(np.int64)]
+    rows = np.linspace(0, len(elements) - 1, min(len(elements), SAMPLE)).astype(np.int64)
+    sample = elements[rows].astype(np.int64)  # signed: the spread takes differences
     file_spread = _spread(sample, kind)
     if file_spread <= LOCAL_ENOUGH * n_points ** ((kind.dim - 1) / kind.dim):
         return Numbering(), corners
     from .setup_kernels import breadth_first
 
     nodes, order = breadth_first(corners)
-    position = np.empty(n_points, dtype=elements.dtype)
-    position[nodes] = np.arange(n_points, dtype=elements.dtype)
+    position = np.empty(n_points, dtype=np.int64)
+    position[nodes] = np.arange(n_points)
     if file_spread <= LOCAL_ENOUGH * _spread(position[sample], kind):
         return Numbering(), corners
     return Numbering(nodes, order), None
