@@ -12,6 +12,8 @@ from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import free_nodes, smooth_mesh
 from meshsmooth_cli.untangle import barrier
 
+from .conftest import perturbed_grid
+
 DATA = Path(__file__).resolve().parent / "data" / "tangled"
 CASES = sorted(p.name for p in DATA.glob("*.msh"))
 
@@ -148,11 +150,11 @@ def _untangle_inputs(name):
 @pytest.mark.parametrize("name", [n for n in CASES if "quads" in n and not n.startswith("lshape")])
 def test_auto_untangles_by_moving_only_the_inverted_elements_nodes(name):
     """The inverted quads' free nodes alone untangle each quad case; no other node moves."""
-    from meshsmooth_cli.auto import _untangle_stage
+    from meshsmooth_cli.untangle_parts import untangle_parts
 
     em, where, free, seeds = _untangle_inputs(name)
     local = where.local(em.points)
-    result = _untangle_stage(local, em.elements, em.kind, free, False, seeds)
+    result = untangle_parts(local, em.elements, em.kind, free, False, seeds)
     region = np.intersect1d(np.unique(em.elements[seeds]), free)
     assert result.moved == len(region) < len(free) and result.min_det > 0
     still = np.setdiff1d(np.arange(len(local)), region)
@@ -166,34 +168,34 @@ def test_auto_untangle_grows_its_part_ring_by_ring_then_takes_the_whole_mesh(mon
     untangler moves the nodes around the still tangled elements with one ring of elements more,
     then two, and then every free node; a part over ``REGION_MAX_SHARE`` of the elements goes
     straight to the whole mesh."""
-    from meshsmooth_cli import auto
+    from meshsmooth_cli import untangle_parts
 
     em, where, free, seeds = _untangle_inputs("gear_quads.msh")
     local = where.local(em.points)
     sizes = []
-    minimise = auto.minimise
-    monkeypatch.setattr(auto, "minimise",
+    minimise = untangle_parts.minimise
+    monkeypatch.setattr(untangle_parts, "minimise",
                         lambda energy, *a, **k: sizes.append(len(energy.free)) or minimise(energy, *a, **k))
-    monkeypatch.setattr(auto, "REGION_ROUNDS", 0)
-    monkeypatch.setattr(auto, "REGION_MAX_SHARE", 1.0)
-    result = auto._untangle_stage(local, em.elements, em.kind, free, False, seeds)
+    monkeypatch.setattr(untangle_parts, "REGION_ROUNDS", 0)
+    monkeypatch.setattr(untangle_parts, "REGION_MAX_SHARE", 1.0)
+    result = untangle_parts.untangle_parts(local, em.elements, em.kind, free, False, seeds)
     expected, nodes = [], np.zeros(len(local), bool)
     nodes[em.elements[seeds].ravel()] = True  # nothing moved, so the same elements stay tangled
-    for _ in range(auto.UNTANGLE_RINGS + 1):
+    for _ in range(untangle_parts.UNTANGLE_RINGS + 1):
         expected.append(np.count_nonzero(nodes[free]))
         nodes[em.elements[nodes[em.elements].any(axis=1)].ravel()] = True
     assert sizes == [*expected, len(free)] and expected == sorted(set(expected))
     assert result.moved == len(free) and result.min_det > 0
     sizes.clear()
-    monkeypatch.setattr(auto, "REGION_MAX_SHARE", 0.0)
-    assert auto._untangle_stage(local, em.elements, em.kind, free, False, seeds).moved == len(free)
+    monkeypatch.setattr(untangle_parts, "REGION_MAX_SHARE", 0.0)
+    assert untangle_parts.untangle_parts(local, em.elements, em.kind, free, False, seeds).moved == len(free)
     assert sizes == [len(free)]
 
 
 def test_auto_untangle_leaves_inverted_elements_that_no_move_can_mend():
     """Inverted quads whose nodes are all fixed: nothing moves, and the stage says they stay
     inverted (it used to report an empty part as valid)."""
-    from meshsmooth_cli.auto import _untangle_stage
+    from meshsmooth_cli.untangle_parts import untangle_parts
 
     points, quads = grids.rectangle(6, 6, (5.0, 5.0))
     points[14, :2] += [1.9, 1.9]  # folds the quads around node 14, which the test holds fixed
@@ -204,7 +206,7 @@ def test_auto_untangle_leaves_inverted_elements_that_no_move_can_mend():
     assert seeds.any()
     held = np.unique(quads[seeds])
     free = np.setdiff1d(np.flatnonzero(free_nodes(quads, QUAD, np.zeros(len(points), bool))[0]), held)
-    result = _untangle_stage(local, quads, QUAD, free, False, seeds)
+    result = untangle_parts(local, quads, QUAD, free, False, seeds)
     assert (result.moved, result.rounds) == (0, 0) and result.min_det <= 0
     assert np.array_equal(result.local, local)
 
@@ -214,12 +216,45 @@ def test_auto_untangle_compiled_moves_the_same_part_as_numpy(name):
     """The compiled barrier on the same sub-meshes: the same nodes moved, every corner valid, and
     the coordinates within the two energies' rounding."""
     pytest.importorskip("numba")
-    from meshsmooth_cli.auto import _untangle_stage
+    from meshsmooth_cli.untangle_parts import untangle_parts
 
     em, where, free, seeds = _untangle_inputs(name)
     local = where.local(em.points)
-    numpy_result = _untangle_stage(local, em.elements, em.kind, free, False, seeds)
-    compiled = _untangle_stage(local, em.elements, em.kind, free, True, seeds)
+    numpy_result = untangle_parts(local, em.elements, em.kind, free, False, seeds)
+    compiled = untangle_parts(local, em.elements, em.kind, free, True, seeds)
     assert compiled.moved == numpy_result.moved and compiled.min_det > 0 and numpy_result.min_det > 0
     size = np.ptp(local, axis=0).max()
     np.testing.assert_allclose(compiled.local, numpy_result.local, rtol=0, atol=1e-9 * size)
+
+
+def test_untangle_repairs_the_tangled_part_then_shapes_the_whole_mesh():
+    """``-m untangle`` on a perturbed grid folded at one node: the parts stage moves only nodes
+    near the inverted quads (the others keep their coordinates bit for bit), then the barrier improves the
+    whole mesh's shape from there, so the worst element ends better than the input's worst valid
+    one, which the parts stage alone leaves as it was."""
+    from meshsmooth_cli.untangle import frame
+    from meshsmooth_cli.untangle_parts import tangled_elements, untangle_parts
+
+    points, quads = perturbed_grid(30, 30, amount=0.3, seed=3)
+    points[465, :2] += 1.6  # folds the quads around node (15, 15)
+    constrained = np.zeros(len(points), bool)
+    inverted, _ = _quality(points, quads, QUAD)
+    orientation = quality.quad_orientation(points, quads)
+    seeds = tangled_elements(points, quads, QUAD, orientation)
+    sj = quality.element_metrics(points, quads, QUAD, orientation)["scaled_jacobian"]
+    worst_valid = sj[~seeds].min()
+    assert inverted > 0 and 0 < worst_valid < 0.5
+    free = np.flatnonzero(free_nodes(quads, QUAD, constrained)[0])
+    where = frame(points, QUAD, orientation.normal)
+    part = untangle_parts(where.local(points), quads, QUAD, free, False, seeds)
+    moved = np.linalg.norm(where.place(points, part.local, free) - points, axis=1) > 0
+    near = np.zeros(len(points), bool)  # the seeds' nodes and two rings of elements around them
+    near[quads[seeds].ravel()] = True
+    for _ in range(2):
+        near[quads[near[quads].any(axis=1)].ravel()] = True
+    assert part.min_det > 0 and 0 < part.moved < len(free) // 4
+    assert moved.any() and not moved[~near].any() and near.sum() < len(points) // 2
+    result = smooth_mesh(points, quads, QUAD, constrained, "untangle")
+    after, after_min = _quality(result.points, quads, QUAD)
+    assert after == 0 and result.converged and after_min > worst_valid
+    assert result.details["untangle"]["moved_nodes"] == result.n_free

@@ -1,7 +1,7 @@
 """``-m auto``: untangle when needed, smooth, raise the minimum scaled Jacobian, keep the best.
 
 The chain, each step measured:
-1. if any element is inverted, the barrier untangler (``untangle.py``) on the tangled part: the
+1. if any element is inverted, the barrier untangler on the tangled part (``untangle_parts.py``): the
    free nodes of the inverted elements, then around the elements still inverted with one ring of
    elements more each time, and at last the whole mesh;
 2. candidates from there: the barrier's shape-improved mesh (also from a valid mesh, which it
@@ -30,27 +30,12 @@ from .cells import QUAD, ElementKind
 from .driver import Operator
 from .guard import GuardedMoves
 from .shape import raise_minimum
-from .untangle import INNER_ITERATIONS, ROUNDS, UntangleResult, barrier, frame, minimise, reference_sizes
+from .untangle import frame
+from .untangle_parts import SHAPE_ITERATIONS, barrier_stage, untangle_parts
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
 CANDIDATE_SWEEPS = 3
-# L-BFGS iterations of the barrier's first round from a valid mesh (shape improvement only, which
-# the ascent finishes): on a 200k-quad Gmsh mesh 200 took 9.7 s, 30 took 1.8 s, and the final mesh
-# was the same (min scaled Jacobian 0.8452), as on 250k-quad and 125k-hex perturbed grids
-SHAPE_ITERATIONS = 30
-# The untangler moves only the free nodes of the inverted elements first; where
-# ``REGION_ROUNDS`` continuation rounds leave corners inverted, it moves the nodes of their
-# elements and of one ring more around them, then two (``UNTANGLE_RINGS``), while a part has at
-# most ``REGION_MAX_SHARE`` of the elements; then it moves every free node. Measured on the quad
-# target cases (15% of the nodes perturbed): their inverted quads hold under a tenth of the nodes,
-# which untangle in 2 ms instead of 20-30 ms for the whole mesh; a 203k-quad Gmsh mesh perturbed
-# so (benchmarks/perturb.py) took 3.6-4.3 s for a whole run instead of 13.9-15.8 s, and ended at
-# min scaled Jacobian 0.851 instead of 0.752. The perturbed hex cases' inverted hexes touch 60% of
-# the hexes, and parts that large took more continuation rounds than the whole mesh.
-UNTANGLE_RINGS = 2
-REGION_MAX_SHARE = 0.5
-REGION_ROUNDS = 4  # continuation rounds on a part before it grows
 
 
 @dataclass(frozen=True)
@@ -100,10 +85,10 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seeds = flags | (sj <= 0) if start.inverted else None
     del flags, sj
     if start.inverted:
-        result = _untangle_stage(where.local(points), elements, kind, free_idx, moves.compiled,
+        result = untangle_parts(where.local(points), elements, kind, free_idx, moves.compiled,
                                  seeds)
     else:
-        result = _barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,
+        result = barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,
                                 SHAPE_ITERATIONS)
     del seeds
     shaped = where.place(points, result.local, free_idx)
@@ -148,73 +133,6 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     details["auto"]["seconds"] = seconds
     details["auto"]["improved"] = improved
     return current, details
-
-
-def _barrier_stage(local, elements, kind, free_idx, compiled, iterations=INNER_ITERATIONS,
-                   sizes=None):
-    """The barrier minimisation of the whole mesh from ``local`` (its energy's arrays are freed on
-    return); ``iterations`` bounds the first round's L-BFGS iterations, ``sizes`` gives the
-    elements' reference sizes (None: from ``local``)."""
-    energy = barrier(local, elements, kind, free_idx, compiled, sizes)
-    return minimise(energy, local, ROUNDS, iterations=iterations)
-
-
-@dataclass(frozen=True)
-class Untangled(UntangleResult):
-    moved: int = 0  # free nodes the barrier could move
-
-
-def _untangle_stage(local, elements, kind, free_idx, compiled, seeds) -> Untangled:
-    """The barrier on the elements around the free nodes of the elements ``seeds`` (bool per
-    element); while some corners stay inverted, again around their elements with one ring of
-    elements more each time; then on the whole mesh (see ``UNTANGLE_RINGS``). Elements beyond
-    the moved nodes keep their corners, and each part's reference sizes are the whole mesh's.
-    Inverted elements without a free node are left as they are: no move can mend them."""
-    sizes = reference_sizes(local, elements, kind)
-    free = np.zeros(len(local), dtype=bool)
-    free[free_idx] = True
-    tangled = seeds & free[elements].any(axis=1)
-    if not tangled.any():  # a part with nothing to move: only its corners are measured
-        result, _ = _untangle_part(local, elements[seeds], kind, np.zeros_like(free), sizes[seeds],
-                                   compiled)
-        return Untangled(**vars(result), moved=0)
-    rounds = 0
-    moved = np.zeros(len(local), dtype=bool)
-    for rings in range(UNTANGLE_RINGS + 1):
-        part = np.zeros(len(local), dtype=bool)
-        part[elements[tangled].ravel()] = True
-        for _ in range(rings):
-            part[elements[part[elements].any(axis=1)].ravel()] = True
-        part &= free
-        touching = np.flatnonzero(part[elements].any(axis=1))  # the elements the part moves
-        if len(touching) > REGION_MAX_SHARE * len(elements):
-            break
-        moved |= part
-        result, corners = _untangle_part(local, elements[touching], kind, part, sizes[touching],
-                                         compiled)
-        local, rounds = result.local, rounds + result.rounds
-        if result.min_det > 0:
-            return Untangled(**vars(result) | {"rounds": rounds}, moved=int(moved.sum()))
-        tangled = np.zeros(len(elements), dtype=bool)
-        tangled[touching[corners.reshape(len(touching), -1).min(axis=1) <= 0]] = True
-    del free, tangled, moved
-    result = _barrier_stage(local, elements, kind, free_idx, compiled, sizes=sizes)
-    return Untangled(**vars(result) | {"rounds": rounds + result.rounds}, moved=len(free_idx))
-
-
-def _untangle_part(local, part_elements, kind, movable, sizes, compiled):
-    """The barrier minimisation of the elements ``part_elements`` moving the nodes ``movable``
-    (bool per node), on the sub-mesh of their nodes alone (no arrays of the whole mesh's size per
-    evaluation). Returns the result on the whole ``local`` and the part's corner determinants."""
-    nodes = np.unique(part_elements)
-    sub = np.searchsorted(nodes, part_elements)
-    sub_free = np.flatnonzero(movable[nodes])
-    energy = barrier(local[nodes], sub, kind, sub_free, compiled, sizes)
-    result = minimise(energy, local[nodes], REGION_ROUNDS)
-    corners = energy.determinants(np.ascontiguousarray(result.local[sub_free, :kind.dim].T))
-    out = local.copy()
-    out[nodes] = result.local
-    return UntangleResult(out, result.rounds, result.evaluations, result.min_det), corners
 
 
 def _sweep_candidate(op, moves, points, kind, normal, sweeps):

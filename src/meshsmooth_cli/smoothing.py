@@ -20,7 +20,7 @@ from .guard import Guard, GuardedMoves
 from .numbering import local_numbering
 from .smoothers import METHODS
 from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
-from .untangle import untangle
+from .untangle_parts import untangle
 
 if TYPE_CHECKING:
     from .setup_kernels import Corners
@@ -204,7 +204,9 @@ def smooth_mesh(
     del corners  # the setup keeps it for guards only
     setup_seconds = time.perf_counter() - start
     # the plane the guard and the untangler measure inversion against (auto finds its own)
-    normal = _mesh_normal(points, elements, kind) if checker_wanted or method == "untangle" else None
+    orientation = (_orientation(points, elements, kind) if checker_wanted or method == "untangle"
+                   else None)
+    normal = None if orientation is None else orientation.normal
     checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
                                    keep_min=keep_min) if checker_wanted else None
     details: dict = {}
@@ -221,9 +223,10 @@ def smooth_mesh(
                                 prepared.moves)
         result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
     elif method == "untangle":
-        new, run = untangle(points, elements, kind, prepared.free, normal,
+        new, run = untangle(points, elements, kind, prepared.free, orientation,
                             compiled=prepared.moves.compiled)
-        details = {"untangle": {"rounds": run.rounds, "evaluations": run.evaluations}}
+        details = {"untangle": {"rounds": run.rounds, "evaluations": run.evaluations,
+                                "moved_nodes": run.moved}}
         if checker is None:
             result = SmoothResult(new, run.rounds, run.min_det > 0, _largest_move(points, new))
         else:
@@ -240,9 +243,11 @@ def smooth_mesh(
                    setup_seconds, details)
 
 
-def _mesh_normal(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> np.ndarray | None:
-    """The orientation the guard measures inversion against (None for hexes)."""
-    return quality.quad_orientation(points, elements).normal if kind is QUAD else None
+def _orientation(points: np.ndarray, elements: np.ndarray, kind: ElementKind
+                 ) -> quality.Orientation | None:
+    """The quad mesh's orientation, whose normal the guard measures inversion against (None for
+    hexes)."""
+    return quality.quad_orientation(points, elements) if kind is QUAD else None
 
 
 def _largest_move(before: np.ndarray, after: np.ndarray) -> float:

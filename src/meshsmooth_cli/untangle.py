@@ -323,15 +323,3 @@ def _det_and_cofactors(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             cof[1, k] = u[2] * v[0] - u[0] * v[2]
             cof[2, k] = u[0] * v[1] - u[1] * v[0]
     return (e[:, 0] * cof[:, 0]).sum(axis=0), cof
-
-
-def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
-             normal: np.ndarray | None, rounds: int = ROUNDS, compiled: bool = False
-             ) -> tuple[np.ndarray, UntangleResult]:
-    """New points with the free nodes (bool mask ``free``) moved by the barrier minimisation
-    (``compiled``: the compiled energy, which needs numba)."""
-    where = frame(points, kind, normal)
-    local = where.local(points)
-    free_idx = np.flatnonzero(free)
-    result = minimise(barrier(local, elements, kind, free_idx, compiled), local, rounds)
-    return where.place(points, result.local, free_idx), result
