@@ -117,8 +117,9 @@ def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: 
              ) -> tuple[np.ndarray, Untangled]:
     """``-m untangle``: new points with the free nodes (bool mask ``free``) moved by the barrier
     (``compiled``: the compiled energy, which needs numba). A tangled mesh untangles by parts
-    (``untangle_parts``), and the part it moved then improves its shape, as the whole mesh would:
-    from a valid mesh the barrier only improves. A valid mesh improves over the whole mesh."""
+    (``untangle_parts``); once they are valid, the whole mesh improves its shape from there
+    (``SHAPE_ITERATIONS`` in the first round; from a valid mesh the barrier cannot fold it). A
+    valid input improves over the whole mesh."""
     where = frame(points, kind, None if orientation is None else orientation.normal)
     local = where.local(points)
     free_idx = np.flatnonzero(free)
