@@ -14,6 +14,7 @@ import numpy as np
 
 from . import quality
 from .cells import ElementKind
+from .memory import release
 from .untangle import INNER_ITERATIONS, ROUNDS, UntangleResult, barrier, frame, minimise, reference_sizes
 
 # ``untangle_parts`` moves the free nodes of the inverted elements first; where ``REGION_ROUNDS``
@@ -129,6 +130,10 @@ def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: 
         return where.place(points, result.local, free_idx), Untangled(**vars(result),
                                                                     moved=len(free_idx))
     result = untangle_parts(local, elements, kind, free_idx, compiled, seeds)
+    # not held through the shape round, the peak of memory; the heap's free pages go back too
+    # (6 MB of a 312 MB peak on the 15%-perturbed 203k-quad Gmsh mesh)
+    del local, seeds
+    release()
     if result.min_det > 0 and result.moved < len(free_idx):
         shaped = barrier_stage(result.local, elements, kind, free_idx, compiled, SHAPE_ITERATIONS)
         result = Untangled(**vars(shaped) | {"rounds": result.rounds + shaped.rounds,
