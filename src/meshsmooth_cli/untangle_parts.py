@@ -131,7 +131,7 @@ def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: 
                                                                     moved=len(free_idx))
     result = untangle_parts(local, elements, kind, free_idx, compiled, seeds)
     # not held through the shape round, the peak of memory; the heap's free pages go back too
-    # (6 MB of a 312 MB peak on the 15%-perturbed 203k-quad Gmsh mesh)
+    # (6 MB of a 320 MB peak on the 15%-perturbed 203k-quad Gmsh mesh)
     del local, seeds
     release()
     if result.min_det > 0 and result.moved < len(free_idx):
