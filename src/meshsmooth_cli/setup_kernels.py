@@ -1,11 +1,13 @@
-"""The compiled setup (numba, the optional ``fast`` extra): boundary, energy matrices and length
-scale straight from the element table, then the sweep's node order and rows from the matrix.
+"""The compiled setup (numba, the optional ``fast`` extra): the mesh's local numbering, boundary,
+energy matrices and length scale straight from the element table, then the sweep's node order
+and rows from the matrix.
 
-The first three start from one counting sort of the element table, ``Corners``: per node, the
+All but the last start from one counting sort of the element table, ``Corners``: per node, the
 element corners it occupies. Each node's matrix row, boundary facets and edges are then found from
 its own corners, in scratch arrays indexed by node: no COO triplets, no sort of millions of keys,
 and ranges of nodes are independent, so those kernels (and the rows') run on blocks of nodes in
-threads (the kernels release the GIL); the counting sort and the Cuthill-McKee order run on one.
+threads (the kernels release the GIL); the counting sort, the breadth-first numbering and the
+Cuthill-McKee order run on one.
 Results do not depend on the number of threads: rows and masks are exact, and sums run over fixed
 blocks added in order.
 """
