@@ -51,12 +51,9 @@ def numbered_setup(em, method: str) -> tuple[np.ndarray, np.ndarray, smoothing.S
     file's where the setup runs in numpy), then the setup. Returns the points, elements and setup
     in that numbering."""
     numbering, corners = local_numbering(em.elements, em.kind, len(em.points))
-    if numbering is None:
-        points, elements, constrained = em.points, em.elements, em.constrained
-    else:
-        points, elements, constrained = numbering.mesh(em.points, em.elements, em.constrained)
+    points, elements, constrained = numbering.mesh(em.points, em.elements, em.constrained)
     prepared = smoothing.setup(points, elements, em.kind, constrained, method,
-                               local=numbering is not None, corners=corners)
+                               local=numbering.local, corners=corners)
     return points, elements, prepared
 
 

@@ -1,8 +1,10 @@
 """Setup (local numbering, boundary, operator, sweep order and rows) against meshsmooth's whole
 read of the same binary .msh: structured meshes of 1M quads and 500k / 1M hexes, and any .msh
-files named (e.g. the Gmsh meshes bench.py writes); best of 3 each, plus one sweep.
+files named (e.g. the Gmsh meshes bench.py writes): ``--repeat`` rounds of a read and each setup
+in turn (so each runs on the caches the others leave, as in a run), the best and the median of
+each, plus one sweep.
 
-    python benchmarks/setup_vs_read.py [--dir DIR] [--numpy] [MESH.msh ...]
+    python benchmarks/setup_vs_read.py [--dir DIR] [--numpy] [--repeat N] [MESH.msh ...]
 
 ``--dir``: where the structured meshes are written (default: a temporary folder); ``--numpy``: with
 numba hidden (the setup and sweep of an install without the ``fast`` extra). The focused check of
@@ -12,7 +14,9 @@ issue 6's "setup costs no more than reading the file"; bench.py has the rest.
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
+import time
 from pathlib import Path
 
 from bench import best, numbered_setup, structured
@@ -33,16 +37,28 @@ def structured_meshes(folder: Path) -> list[Path]:
     return paths
 
 
-def compare(path: Path) -> None:
-    read = best(lambda: load(str(path), True))
+METHODS = ("laplace", "parallelogram")
+
+
+def compare(path: Path, repeat: int) -> None:
     em, _ = load(str(path), True)
-    for method in ("laplace", "parallelogram"):
-        setup = best(lambda m=method: numbered_setup(em, m))
+    steps = {"read": lambda: load(str(path), True)}
+    steps |= {method: lambda m=method: numbered_setup(em, m) for method in METHODS}
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(repeat):
+        for name, step in steps.items():
+            start = time.perf_counter()
+            step()
+            times[name].append(time.perf_counter() - start)
+    read, read_median = min(times["read"]), statistics.median(times["read"])
+    for method in METHODS:
+        setup, median = min(times[method]), statistics.median(times[method])
         points, _, prepared = numbered_setup(em, method)
         smoothing.smooth(prepared, points, 1)  # compile or load the cached kernel first
         sweep = best(lambda p=prepared, x=points: smoothing.smooth(p, x, 10)) / 10
-        print(f"{path.name:18s} {len(em.elements):>9,} {method:13s} read {read:5.2f} s  setup {setup:5.2f} s"
-              f"  setup/read {setup / read:4.2f}  sweep {sweep * 1e3:5.1f} ms", flush=True)
+        print(f"{path.name:18s} {len(em.elements):>9,} {method:13s} read {read:5.3f} s  "
+              f"setup {setup:5.3f} s  setup/read {setup / read:4.2f} (medians {median / read_median:4.2f})"
+              f"  sweep {sweep * 1e3:5.1f} ms", flush=True)
 
 
 def main() -> None:
@@ -50,6 +66,7 @@ def main() -> None:
     parser.add_argument("meshes", nargs="*", type=Path)
     parser.add_argument("--dir", type=Path)
     parser.add_argument("--numpy", action="store_true", help="hide numba")
+    parser.add_argument("--repeat", type=int, default=5, help="rounds of read and setups")
     args = parser.parse_args()
     if args.numpy:
         driver.compiled_available = guard.compiled_available = lambda: False
@@ -57,7 +74,7 @@ def main() -> None:
         import meshsmooth_cli.setup_kernels  # noqa: F401  (numba loaded, as smooth loads it)
     with tempfile.TemporaryDirectory() as tmp:
         for path in [*structured_meshes(args.dir or Path(tmp)), *args.meshes]:
-            compare(path)
+            compare(path, args.repeat)
 
 
 if __name__ == "__main__":

@@ -56,7 +56,7 @@ def test_a_scrambled_mesh_is_renumbered_into_the_same_mesh(kind, compiled_setup)
 def test_a_local_file_numbering_is_kept_with_its_corner_table(compiled_setup):
     points, quads = perturbed_grid(17, 13)
     order, corners = numbering.local_numbering(quads, QUAD, len(points))
-    assert order.nodes is None and corners is not None
+    assert order.nodes is None and order.local and corners is not None
     assert order.mesh(points, quads, np.zeros(len(points), bool))[0] is points
     assert numbering.local_numbering(quads[:0], QUAD, len(points))[0].nodes is None
 
@@ -64,7 +64,9 @@ def test_a_local_file_numbering_is_kept_with_its_corner_table(compiled_setup):
 def test_no_numbering_where_the_setup_runs_in_numpy(monkeypatch):
     monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 10**18)
     points, elements, _ = _scrambled(QUAD)
-    assert numbering.local_numbering(elements, QUAD, len(points)) == (None, None)
+    order, corners = numbering.local_numbering(elements, QUAD, len(points))
+    assert order == numbering.Numbering(local=False) and corners is None
+    assert order.restore(points) is points
 
 
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)

@@ -233,14 +233,14 @@ def test_untangle_repairs_the_tangled_part_then_shapes_the_whole_mesh():
     whole mesh's shape from there, so the worst element ends better than the input's worst valid
     one, which the parts stage alone leaves as it was."""
     from meshsmooth_cli.untangle import frame
-    from meshsmooth_cli.untangle_parts import tangled_elements, untangle_parts
+    from meshsmooth_cli.untangle_parts import tangled, untangle_parts
 
     points, quads = perturbed_grid(30, 30, amount=0.3, seed=3)
     points[465, :2] += 1.6  # folds the quads around node (15, 15)
     constrained = np.zeros(len(points), bool)
     inverted, _ = _quality(points, quads, QUAD)
     orientation = quality.quad_orientation(points, quads)
-    seeds = tangled_elements(points, quads, QUAD, orientation)
+    seeds = tangled(*quality.inverted_and_scaled_jacobian(points, quads, QUAD, orientation))
     sj = quality.element_metrics(points, quads, QUAD, orientation)["scaled_jacobian"]
     worst_valid = sj[~seeds].min()
     assert inverted > 0 and 0 < worst_valid < 0.5

@@ -31,7 +31,7 @@ from .driver import Operator
 from .guard import GuardedMoves
 from .shape import raise_minimum
 from .untangle import frame
-from .untangle_parts import SHAPE_ITERATIONS, barrier_stage, untangle_parts
+from .untangle_parts import SHAPE_ITERATIONS, barrier_stage, tangled, untangle_parts
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
@@ -82,7 +82,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
     # the barrier untangles a tangled mesh and improves the shape of a valid one, never folding it
-    seeds = flags | (sj <= 0) if start.inverted else None
+    seeds = tangled(flags, sj) if start.inverted else None
     del flags, sj
     if start.inverted:
         result = untangle_parts(where.local(points), elements, kind, free_idx, moves.compiled,

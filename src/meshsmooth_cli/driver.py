@@ -121,7 +121,7 @@ def prepare(
     installed, the mesh is large enough and no colours ask for classes); ``local``: the nodes'
     order is local already (``numbering.py``), and the compiled sweep keeps it. ``sweeps_only``:
     nothing but unguarded sweeps will run, so where the compiled sweep's rows are made the matrix
-    is not kept (on 1M hexes the parallelogram matrix is 324 MB, three times its rows)."""
+    is not kept (on 1M grid hexes the parallelogram matrix is 235 MB, its rows 111 MB)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
     used = np.diff(matrix.indptr) > 0  # nodes with a row (A is symmetric)

@@ -34,11 +34,13 @@ SAMPLE = 1 << 14
 
 @dataclass(frozen=True)
 class Numbering:
-    """A local numbering of a mesh: ``nodes[i]`` and ``element_order[i]`` are the file's index of
-    new node and element ``i``; both None where the file's own numbering is local already."""
+    """A numbering of a mesh: ``nodes[i]`` and ``element_order[i]`` are the file's index of new
+    node and element ``i``; both None for the file's own numbering. ``local``: whether the order
+    is known to be local (the compiled route checks it; the numpy route does not look)."""
 
     nodes: np.ndarray | None = None
     element_order: np.ndarray | None = None
+    local: bool = True
 
     def mesh(self, points: np.ndarray, elements: np.ndarray, constrained: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -61,13 +63,13 @@ class Numbering:
 
 
 def local_numbering(elements: np.ndarray, kind: ElementKind, n_points: int
-                    ) -> tuple[Numbering | None, Corners | None]:
+                    ) -> tuple[Numbering, Corners | None]:
     """Where the setup runs compiled, a local numbering of the mesh: breadth-first, or the file's
-    own if that is about as local (then with its corner table, for the setup to reuse). (None,
-    None) where the setup runs in numpy (small meshes, no numba)."""
+    own if that is about as local (then with its corner table, for the setup to reuse). Where the
+    setup runs in numpy (small meshes, no numba), the file's numbering, not known to be local."""
     corners = compiled_corners(elements, n_points)
     if corners is None:
-        return None, None
+        return Numbering(local=False), None
     if len(elements) == 0:
         return Numbering(), corners
     rows = np.linspace(0, len(elements) - 1, min(len(elements), SAMPLE)).astype(np.int64)

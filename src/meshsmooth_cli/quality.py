@@ -243,7 +243,7 @@ def compiled_pass(n_elements: int) -> bool:
 
 
 def _all_values(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> dict[str, np.ndarray]:
-    """``all_metrics`` of ``kind``'s module: one compiled pass where ``_compiled``, else numpy
+    """``all_metrics`` of ``kind``'s module: one compiled pass where ``compiled_pass``, else numpy
     chunks."""
     if compiled_pass(len(elements)):
         from . import kernels

@@ -53,8 +53,9 @@ def stats(values: np.ndarray, edges: np.ndarray) -> dict:
 
 
 def _counts(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """``stats``' histogram counts: in one compiled pass where the metrics ran compiled (45 ms
-    of numpy's 55 for the nine metrics of 493k hexes, which sorts the values to bin them)."""
+    """``stats``' histogram counts: in one compiled pass where the metrics ran compiled (numpy's
+    ``histogram`` with an edge array sorts the values to bin them; with the kernel the nine
+    metrics' statistics of 493k hexes took 33 ms instead of 56)."""
     if compiled_pass(len(values)):
         from .kernels import histogram_counts
 

@@ -17,7 +17,7 @@ from . import auto, quality
 from .cells import QUAD, ElementKind
 from .driver import Operator, Progress, SmoothResult, compiled_wanted, prepare, run_sweeps, solve_exact
 from .guard import Guard, GuardedMoves
-from .numbering import local_numbering
+from .numbering import Numbering, local_numbering
 from .smoothers import METHODS
 from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
 from .untangle_parts import untangle
@@ -189,26 +189,25 @@ def smooth_mesh(
     of the mesh where their setup is compiled (``numbering.py``); the points come back in the
     file's order."""
     start = time.perf_counter()
-    numbering, corners = local_numbering(elements, kind, len(points)) if method in METHODS else (None, None)
-    if numbering is not None:
-        points, elements, constrained = numbering.mesh(points, elements, constrained)
+    numbering, corners = (local_numbering(elements, kind, len(points)) if method in METHODS
+                          else (Numbering(local=False), None))
+    points, elements, constrained = numbering.mesh(points, elements, constrained)
     linear = method if method in METHODS else "laplace"
     # guarded sweeps and untangling never run the compiled unguarded sweep; exact solves may
     rows = exact or not (guard or method == "untangle")
     # guards right after the setup keep its corner table; ``auto`` guards after its barrier stage,
     # its peak of memory, so it makes the table there (``GuardedMoves.corner_table``)
-    guarded = checker_wanted = guard and method != "auto"
+    guarded = guard and method != "auto"
     sweeps_only = method in METHODS and not (exact or guard)
     prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows,
-                     guarded, numbering is not None, corners, sweeps_only)
+                     guarded, numbering.local, corners, sweeps_only)
     del corners  # the setup keeps it for guards only
     setup_seconds = time.perf_counter() - start
     # the plane the guard and the untangler measure inversion against (auto finds its own)
-    orientation = (_orientation(points, elements, kind) if checker_wanted or method == "untangle"
-                   else None)
+    orientation = _orientation(points, elements, kind) if guarded or method == "untangle" else None
     normal = None if orientation is None else orientation.normal
     checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
-                                   keep_min=keep_min) if checker_wanted else None
+                                   keep_min=keep_min) if guarded else None
     details: dict = {}
     if method == "auto":
         free_idx = np.flatnonzero(prepared.free)
@@ -237,8 +236,7 @@ def smooth_mesh(
         details["guard"] = checker.stats.as_dict()
     if result.solver is not None:
         details["exact_solver"] = result.solver
-    new_points = result.points if numbering is None else numbering.restore(result.points)
-    return Outcome(new_points, method, result.sweeps, result.converged, result.max_move,
+    return Outcome(numbering.restore(result.points), method, result.sweeps, result.converged, result.max_move,
                    int(prepared.free.sum()), prepared.n_fixed, prepared.length_scale,
                    setup_seconds, details)
 

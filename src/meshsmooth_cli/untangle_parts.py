@@ -36,12 +36,10 @@ REGION_ROUNDS = 4  # continuation rounds on a part before it grows
 SHAPE_ITERATIONS = 30
 
 
-def tangled_elements(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-                     orientation: quality.Orientation | None) -> np.ndarray:
-    """Per element, whether the report counts it inverted or its scaled Jacobian is not positive
-    (a degenerate corner): the seeds of ``untangle_parts``."""
-    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
-    return flags | (sj <= 0)
+def tangled(inverted: np.ndarray, scaled_jacobian: np.ndarray) -> np.ndarray:
+    """Per element, whether the report counts it ``inverted`` or its scaled Jacobian is not
+    positive (a degenerate corner): the seeds of ``untangle_parts``."""
+    return inverted | (scaled_jacobian <= 0)
 
 
 def barrier_stage(local, elements, kind, free_idx, compiled, iterations=INNER_ITERATIONS,
@@ -60,7 +58,7 @@ class Untangled(UntangleResult):
 
 def untangle_parts(local, elements, kind, free_idx, compiled, seeds) -> Untangled:
     """The barrier on the elements around the free nodes of the elements ``seeds`` (bool per
-    element, e.g. ``tangled_elements``); while some corners stay inverted, again around their
+    element, e.g. ``tangled``); while some corners stay inverted, again around their
     elements with one ring of elements more each time; then on the whole mesh (see
     ``UNTANGLE_RINGS``). Elements beyond the moved nodes keep their corners, and each part's
     reference sizes are the whole mesh's.
@@ -124,7 +122,7 @@ def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: 
     where = frame(points, kind, None if orientation is None else orientation.normal)
     local = where.local(points)
     free_idx = np.flatnonzero(free)
-    seeds = tangled_elements(points, elements, kind, orientation)
+    seeds = tangled(*quality.inverted_and_scaled_jacobian(points, elements, kind, orientation))
     if not seeds.any():
         result = barrier_stage(local, elements, kind, free_idx, compiled)
         return where.place(points, result.local, free_idx), Untangled(**vars(result),
