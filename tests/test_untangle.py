@@ -258,3 +258,21 @@ def test_untangle_repairs_the_tangled_part_then_shapes_the_whole_mesh():
     after, after_min = _quality(result.points, quads, QUAD)
     assert after == 0 and result.converged and after_min > worst_valid
     assert result.details["untangle"]["moved_nodes"] == result.n_free
+
+
+@pytest.mark.parametrize("guard", [False, True])
+def test_untangle_builds_an_operator_only_to_approach_with_the_guard(guard, monkeypatch):
+    """Unguarded ``-m untangle`` makes no smoother matrix (it would be held through the barrier,
+    the peak of its memory); with ``--guard`` the Laplacian's classes approach the result."""
+    from meshsmooth_cli import smoothing
+
+    built = []
+    laplacian = smoothing.METHODS["laplace"]
+    monkeypatch.setitem(smoothing.METHODS, "laplace",
+                        lambda *args: built.append(1) or laplacian(*args))
+    points, quads = perturbed_grid(12, 12, amount=0.3, seed=3)
+    points[78, :2] += 1.6  # folds the quads around node (6, 6)
+    assert _quality(points, quads, QUAD)[0] > 0
+    result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "untangle", guard=guard)
+    assert _quality(result.points, quads, QUAD)[0] == 0
+    assert len(built) == int(guard)

@@ -192,15 +192,18 @@ def smooth_mesh(
     numbering, corners = (local_numbering(elements, kind, len(points)) if method in METHODS
                           else (Numbering(local=False), None))
     points, elements, constrained = numbering.mesh(points, elements, constrained)
-    linear = method if method in METHODS else "laplace"
+    # the operator of the linear smoother; ``untangle --guard`` approaches by the Laplacian's
+    # classes; unguarded ``untangle`` needs none (it would be held through the barrier, its peak),
+    # and ``auto`` makes its candidates' own
+    linear = method if method in METHODS else "laplace" if method == "untangle" and guard else None
     # guarded sweeps and untangling never run the compiled unguarded sweep; exact solves may
     rows = exact or not (guard or method == "untangle")
     # guards right after the setup keep its corner table; ``auto`` guards after its barrier stage,
     # its peak of memory, so it makes the table there (``GuardedMoves.corner_table``)
     guarded = guard and method != "auto"
     sweeps_only = method in METHODS and not (exact or guard)
-    prepared = setup(points, elements, kind, constrained, None if method == "auto" else linear, rows,
-                     guarded, numbering.local, corners, sweeps_only)
+    prepared = setup(points, elements, kind, constrained, linear, rows, guarded, numbering.local,
+                     corners, sweeps_only)
     del corners  # the setup keeps it for guards only
     setup_seconds = time.perf_counter() - start
     # the plane the guard and the untangler measure inversion against (auto finds its own)
