@@ -84,6 +84,61 @@ def test_auto_keeps_the_input_when_it_cannot_improve():
     assert np.array_equal(result.points, points)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_auto_improves_a_mesh_whose_worst_element_cannot_move(compiled, monkeypatch):
+    """The worst quad's nodes are all held fixed, so no candidate changes the minimum: the
+    elements that can move decide, and auto returns their improvement instead of the input."""
+    from meshsmooth_cli import guard
+
+    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
+    monkeypatch.setattr(guard, "compiled_available", lambda: compiled)
+    points, quads = perturbed_grid(20, 20, amount=0.35, seed=1)
+    before = quality.element_metrics(points, quads, QUAD, quality.quad_orientation(points, quads))
+    sj = before["scaled_jacobian"]
+    constrained = np.zeros(len(points), bool)
+    constrained[quads[sj.argmin()]] = True
+    result = smooth_mesh(points, quads, QUAD, constrained, "auto")
+    after = quality.element_metrics(result.points, quads, QUAD,
+                                    quality.quad_orientation(result.points, quads))
+    new_sj = after["scaled_jacobian"]
+    others = np.ones(len(quads), bool)
+    others[sj.argmin()] = False
+    assert result.details["auto"]["improved"] and result.details["chain"][-1] == "max-min"
+    assert new_sj.min() == sj.min() and not after["inverted"].any()
+    assert new_sj[others].min() > sj[others].min() + 0.3
+    final = result.details["auto"]["max-min"]
+    assert final["movable_min_scaled_jacobian"] == new_sj[others].min()
+    assert np.array_equal(result.points[constrained], points[constrained])
+
+
+def test_auto_scores_compare_the_worst_elements_first():
+    """Minimum, minimum over the elements with a free node, mean of the worst 1%, mean: a mesh
+    whose minima stay (no move raises them) is better for a higher low end even at a lower mean,
+    and never replaces the input with a lower minimum or more inverted elements."""
+    from meshsmooth_cli.auto import _score_of, better
+
+    sj = np.linspace(0.2, 1.0, 1000)
+    movable = np.ones(1000, bool)
+    movable[0] = False  # the worst element cannot move
+    flags = np.zeros(1000, bool)
+    start = _score_of(flags, sj, movable)
+    raised_low = sj.copy()
+    raised_low[1:10] += 0.05  # the worst 1% (10 elements) but the pinned one
+    raised_low[500:] -= 0.02  # a lower mean
+    assert better(_score_of(flags, raised_low, movable), start)
+    assert not better(start, _score_of(flags, raised_low, movable))
+    higher_mean = sj.copy()
+    higher_mean[1] -= 1e-4  # the worst movable element a little lower, the rest much better
+    higher_mean[100:] = 1.0
+    assert not better(_score_of(flags, higher_mean, movable), start)
+    lower_min = raised_low.copy()
+    lower_min[0] -= 1e-9
+    assert not better(_score_of(flags, lower_min, movable), start)
+    flags[5] = True
+    assert not better(_score_of(flags, raised_low, movable), start)
+    assert not better(start, start)
+
+
 def test_auto_and_untangle_keep_a_tilted_planar_mesh_in_its_plane():
     em = meshfile.load(DATA / "plate_hole_quads.msh")
     rotation = np.linalg.qr(np.random.default_rng(2).normal(size=(3, 3)))[0]

@@ -10,8 +10,13 @@ The chain, each step measured:
    (then mean) scaled Jacobian wins;
 3. the guarded max-min ascent (``shape.py``) on the winner;
 4. the result is returned only if it has no more inverted elements and no lower minimum scaled
-   Jacobian than the input (as the report measures them) and is better in one of the two;
-   otherwise the input's coordinates are kept, and the details say so.
+   Jacobian than the input (as the report measures them) and a better ``Score``; otherwise the
+   input's coordinates are kept, and the details say so.
+
+Scores compare the inverted count, the minimum scaled Jacobian, then the minimum over the elements
+with a free node, the mean of the worst 1%, and the mean: the worst elements first. The worst element
+often has no free node (a boundary corner, nodes shared with other cell types), or no move raises
+it; the minimum then stays, and the elements that can change decide.
 
 ``guard.GuardedMoves`` decides where the guarded moves and the barrier run: compiled (numba) on
 large meshes or once numba is loaded, else in numpy.
@@ -36,32 +41,50 @@ from .untangle_parts import SHAPE_ITERATIONS, barrier_stage, tangled, untangle_p
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
 CANDIDATE_SWEEPS = 3
+LOW_SHARE = 0.01  # the worst elements whose mean scores compare after the minima
 
 
 @dataclass(frozen=True)
 class Score:
-    """What ``auto`` compares: the report's inverted count and scaled Jacobian."""
+    """What ``auto`` compares: the report's inverted count and scaled Jacobian (its minimum, its
+    minimum over the elements with a free node, the mean of its lowest ``LOW_SHARE``, its mean)."""
 
     inverted: int
     min_sj: float
+    movable_min_sj: float
+    low_mean_sj: float
     mean_sj: float
 
-    def key(self) -> tuple[int, float, float]:
-        return (-self.inverted, self.min_sj, self.mean_sj)
+    def key(self) -> tuple[int, float, float, float, float]:
+        return (-self.inverted, self.min_sj, self.movable_min_sj, self.low_mean_sj, self.mean_sj)
 
     def as_dict(self) -> dict:
         return {"inverted": self.inverted, "min_scaled_jacobian": self.min_sj,
-                "mean_scaled_jacobian": self.mean_sj}
+                "movable_min_scaled_jacobian": self.movable_min_sj,
+                "low_mean_scaled_jacobian": self.low_mean_sj, "mean_scaled_jacobian": self.mean_sj}
 
 
 def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-          orientation: quality.Orientation | None) -> Score:
-    """The report's ``inverted`` count and ``scaled_jacobian``, without the report's other metrics."""
-    return _score_of(*quality.inverted_and_scaled_jacobian(points, elements, kind, orientation))
+          orientation: quality.Orientation | None, movable: np.ndarray) -> Score:
+    """The report's ``inverted`` count and ``scaled_jacobian``, without the report's other metrics;
+    ``movable``: per element, whether it has a free node."""
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    return _score_of(flags, sj, movable)
 
 
-def _score_of(flags: np.ndarray, sj: np.ndarray) -> Score:
-    return Score(int(flags.sum()), float(sj.min(initial=1.0)), float(sj.mean()) if len(sj) else 1.0)
+def _score_of(flags: np.ndarray, sj: np.ndarray, movable: np.ndarray) -> Score:
+    if len(sj) == 0:
+        return Score(int(flags.sum()), 1.0, 1.0, 1.0, 1.0)
+    low = max(int(LOW_SHARE * len(sj)), 1)
+    return Score(int(flags.sum()), float(sj.min()), float(sj.min(where=movable, initial=1.0)),
+                 float(np.partition(sj, low - 1)[:low].mean()), float(sj.mean()))
+
+
+def better(result: Score, start: Score) -> bool:
+    """Whether ``result`` may replace ``start``: no more inverted elements, no lower minimum, and a
+    better score."""
+    return (result.inverted <= start.inverted and result.min_sj >= start.min_sj
+            and result.key() > start.key())
 
 
 def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
@@ -74,7 +97,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
     flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
-    start = _score_of(flags, sj)
+    movable = free[elements].any(axis=1)
+    start = _score_of(flags, sj, movable)
     free_idx = np.flatnonzero(free)
     where = frame(points, kind, normal)
     chain: list[str] = []
@@ -93,7 +117,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     del seeds
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
-    scores = {"shape": score(shaped, elements, kind, orientation)}
+    scores = {"shape": score(shaped, elements, kind, orientation, movable)}
     if start.inverted:
         untangled = scores["shape"]
         chain.append("untangle")
@@ -108,7 +132,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     for name in SWEEP_CANDIDATES:
         candidate, rejections[name] = _sweep_candidate(
             operators[name](), moves, start_sweeps, kind, normal, min(sweeps, CANDIDATE_SWEEPS))
-        scores[name] = score(candidate, elements, kind, orientation)
+        scores[name] = score(candidate, elements, kind, orientation, movable)
         if scores[name].key() > scores[best].key():
             best, best_points = name, candidate
         del candidate
@@ -122,10 +146,9 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     chain.append("max-min")
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
-    final = score(current, elements, kind, orientation)
+    final = score(current, elements, kind, orientation, movable)
     details["auto"]["max-min"] = final.as_dict() | {"passes": ascent}
-    improved = final.inverted <= start.inverted and final.min_sj >= start.min_sj and (
-        final.inverted < start.inverted or final.min_sj > start.min_sj)
+    improved = better(final, start)
     if not improved:
         chain.append("kept input")
         current = points.copy()  # a new array, as every smoother returns
