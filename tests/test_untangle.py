@@ -139,6 +139,21 @@ def test_auto_scores_compare_the_worst_elements_first():
     assert not better(start, start)
 
 
+@pytest.mark.parametrize("method", ["untangle", "auto"])
+@pytest.mark.parametrize("name", ["gear_quads.msh", "box_hexes.msh"])
+def test_untangling_does_not_depend_on_the_unit_of_length(method, name):
+    """The barrier and the ascent work in units of the mesh's edge length: a mesh in kilometres
+    or micrometres untangles as in metres (the L-BFGS first step was 0.01 in the file's unit, so
+    a mesh scaled by 1e6 stayed tangled), and scaled by a power of two exactly alike."""
+    em = meshfile.load(DATA / name)
+    reference = smooth_mesh(em.points, em.elements, em.kind, em.constrained, method)
+    for scale in (1e-5, 1e6):
+        result = smooth_mesh(em.points * scale, em.elements, em.kind, em.constrained, method)
+        assert _quality(result.points, em.elements, em.kind)[0] == 0
+    scaled = smooth_mesh(em.points * 2.0**20, em.elements, em.kind, em.constrained, method)
+    assert np.array_equal(scaled.points, reference.points * 2.0**20)
+
+
 def test_auto_and_untangle_keep_a_tilted_planar_mesh_in_its_plane():
     em = meshfile.load(DATA / "plate_hole_quads.msh")
     rotation = np.linalg.qr(np.random.default_rng(2).normal(size=(3, 3)))[0]

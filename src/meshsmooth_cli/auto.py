@@ -88,19 +88,20 @@ def better(result: Score, start: Score) -> bool:
 
 
 def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
-        operators: Mapping[str, Callable[[], Operator]], sweeps: int, moves: GuardedMoves
-        ) -> tuple[np.ndarray, dict]:
+        operators: Mapping[str, Callable[[], Operator]], sweeps: int, moves: GuardedMoves,
+        length: float = 1.0) -> tuple[np.ndarray, dict]:
     """The auto chain on ``points``; ``operators`` maps the sweep candidates to functions making
     their prepared driver operators (made when needed: a hex parallelogram matrix is 300 bytes
-    per node, not to be held during the barrier stage), ``moves`` says how the guarded moves run.
-    Returns the new points and the report details."""
+    per node, not to be held during the barrier stage), ``moves`` says how the guarded moves run,
+    ``length`` is the mean edge length (the barrier's and the ascent's unit). Returns the new
+    points and the report details."""
     orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
     flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
     movable = free[elements].any(axis=1)
     start = _score_of(flags, sj, movable)
     free_idx = np.flatnonzero(free)
-    where = frame(points, kind, normal)
+    where = frame(points, kind, normal, length)
     chain: list[str] = []
     details: dict = {"auto": {"input": start.as_dict()}}
     seconds: dict[str, float] = {}

@@ -17,7 +17,7 @@ import numpy as np
 
 from .cells import ElementKind
 from .parallel import pool
-from .untangle import THETA
+from .untangle import FIRST_STEP, THETA
 
 # elements per thread at least: below that a thread costs more than the work it takes over
 THREAD_MIN_ELEMENTS = 20_000
@@ -231,7 +231,7 @@ def directions(grad, s, y, rho, history):  # pragma: no cover - compiled
             yy += yk * yk
         gamma = sy / yy
     else:
-        gamma = 1e-2 / max(largest, 1e-300)
+        gamma = FIRST_STEP / max(largest, 1e-300)
     dot = 0.0
     for k in range(n):
         q[k] *= gamma

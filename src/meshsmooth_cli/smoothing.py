@@ -222,11 +222,11 @@ def smooth_mesh(
 
         operators = {name: partial(operator, name) for name in auto.SWEEP_CANDIDATES}
         new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps,
-                                prepared.moves)
+                                prepared.moves, prepared.length_scale)
         result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
     elif method == "untangle":
         new, run = untangle(points, elements, kind, prepared.free, orientation,
-                            compiled=prepared.moves.compiled)
+                            prepared.moves.compiled, prepared.length_scale)
         details = {"untangle": {"rounds": run.rounds, "evaluations": run.evaluations,
                                 "moved_nodes": run.moved}}
         if checker is None:

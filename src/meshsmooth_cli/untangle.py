@@ -30,45 +30,54 @@ CHECK_ITERATIONS = 3  # ... in a round after one that left the mesh valid
 ENERGY_STALL = 1e-3  # stop once valid and a round lowers the energy by less than this fraction
 EPS_FLOOR = 1e-10
 LBFGS_RTOL = 1e-6  # an L-BFGS run stops when an iteration lowers the energy by less than this fraction
+# an L-BFGS run's first step (no pairs yet) moves no coordinate by more than this, in the frame's
+# unit (about an edge length)
+FIRST_STEP = 0.1
 
 
 @dataclass(frozen=True)
 class Frame:
     """The coordinates the barrier works in: the mesh plane for quads (oriented so the mesh's
-    normal is +z there), space for hexes. Fixed nodes are never written back."""
+    normal is +z there), space for hexes, in units of about an edge length (``unit``, a power of
+    two: dividing by it is exact), so that the untangler and the ascent behave alike on a mesh in
+    micrometres or in kilometres. Fixed nodes are never written back."""
 
     axes: np.ndarray | None  # columns of ``points`` for an axis-aligned plane or space
     basis: np.ndarray | None  # (2, 3) orthonormal in-plane basis for a tilted plane
     origin: np.ndarray
+    unit: float = 1.0
 
     def local(self, points: np.ndarray) -> np.ndarray:
         if self.axes is not None:
-            return points[:, self.axes].copy()
-        return (points - self.origin) @ self.basis.T
+            return points[:, self.axes] / self.unit
+        return ((points - self.origin) @ self.basis.T) / self.unit
 
     def place(self, points: np.ndarray, local: np.ndarray, free: np.ndarray) -> np.ndarray:
         out = points.copy()
         if self.axes is not None:
-            out[np.ix_(free, self.axes)] = local[free]
+            out[np.ix_(free, self.axes)] = local[free] * self.unit
         else:
-            out[free] = self.origin + local[free] @ self.basis
+            out[free] = self.origin + (local[free] * self.unit) @ self.basis
         return out
 
 
-def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> Frame:
-    """The working frame: ``normal`` is the quad mesh's (``quality.quad_orientation``)."""
+def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
+          length: float = 1.0) -> Frame:
+    """The working frame: ``normal`` is the quad mesh's (``quality.quad_orientation``), ``length``
+    the mesh's mean edge length (its unit is the nearest power of two)."""
+    unit = float(2.0 ** np.round(np.log2(length))) if np.isfinite(length) and length > 0 else 1.0
     if kind is not QUAD:
-        return Frame(np.arange(3), None, np.zeros(3))
+        return Frame(np.arange(3), None, np.zeros(3), unit)
     if normal is None:  # no orientation (zero total area): the plane of least extent
         axis = int(np.argmin(np.ptp(points, axis=0)))
         normal = np.eye(3)[axis]
     axis = int(np.argmax(np.abs(normal)))
     if np.isclose(abs(normal[axis]), 1.0, rtol=0, atol=1e-12):
         axes = np.array([(axis + 1) % 3, (axis + 2) % 3])
-        return Frame(axes if normal[axis] > 0 else axes[::-1], None, np.zeros(3))
+        return Frame(axes if normal[axis] > 0 else axes[::-1], None, np.zeros(3), unit)
     u = np.cross(normal, np.eye(3)[np.argmin(np.abs(normal))])
     u /= np.linalg.norm(u)
-    return Frame(None, np.stack([u, np.cross(normal, u)]), points[0].copy())
+    return Frame(None, np.stack([u, np.cross(normal, u)]), points[0].copy(), unit)
 
 
 @dataclass(frozen=True)
@@ -271,7 +280,7 @@ def lbfgs(fun, x: np.ndarray, iterations: int, memory: int = 8, rtol: float | No
 def directions(grad: np.ndarray, s: np.ndarray, y: np.ndarray, rho: np.ndarray,
                history: np.ndarray) -> np.ndarray:
     """The L-BFGS search direction ``-H grad`` from the pairs ``s[i], y[i]`` (``rho[i] = 1 / s.y``)
-    of the slots ``history`` (oldest first); without pairs a gradient step of 1e-2 at most."""
+    of the slots ``history`` (oldest first); without pairs a gradient step of ``FIRST_STEP`` at most."""
     direction = -grad
     alphas = []
     for i in history[::-1]:
@@ -282,7 +291,7 @@ def directions(grad: np.ndarray, s: np.ndarray, y: np.ndarray, rho: np.ndarray,
         last = history[-1]
         direction *= _dot(s[last], y[last]) / _dot(y[last], y[last])
     else:
-        direction *= 1e-2 / max(float(np.abs(grad).max()), 1e-300)
+        direction *= FIRST_STEP / max(float(np.abs(grad).max()), 1e-300)
     for i, a in zip(history, reversed(alphas), strict=True):
         b = rho[i] * _dot(y[i], direction)
         direction += (a - b) * s[i]
