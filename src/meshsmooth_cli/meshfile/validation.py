@@ -4,7 +4,7 @@ Errors (``MeshFileError``): no nodes, non-finite coordinates, a cell block of th
 node index out of range (meshio lets them through: negative ones stand for missing Gmsh tags),
 no quads or hexes, second-order elements. Warnings (the mesh is still used): duplicate elements
 (counted once), collapsed elements (a node used twice), duplicate nodes, unused nodes, a mesh
-whose hexes are all inside-out.
+whose hexes are mostly inside-out.
 """
 
 from __future__ import annotations
@@ -169,7 +169,10 @@ def _orientation_warnings(points, elements, kind) -> list[str]:
         return []
     from ..quality import hex_corner_jacobians  # local: quality imports nothing from here
 
-    negative = (hex_corner_jacobians(points[elements]) < 0).all(axis=1)
-    if negative.all():
-        return ["every hexahedron is inside-out (mirrored node order?); they count as inverted"]
+    negative = int((hex_corner_jacobians(points[elements]) < 0).all(axis=1).sum())
+    if 2 * negative > len(elements):  # most: a mirrored mesh, maybe tangled in places too
+        which = "every hexahedron is" if negative == len(elements) else \
+            f"{negative} of {len(elements)} hexahedra are"
+        return [f"{which} inside-out (mirrored node order?); they count as inverted, and no "
+                "smoothing mends them: reverse their node order (nodes 0-3 with 4-7)"]
     return []
