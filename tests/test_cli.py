@@ -219,3 +219,32 @@ def test_guard_option_reports_rejections(run, tmp_path):
 def test_auto_and_untangle_take_no_exact_or_tolerance(run, tmp_path, quad_file, method, extra):
     _one_line_error(*run("smooth", quad_file, tmp_path / "o.vtu", "-m", method, *extra)[::2])
     assert not (tmp_path / "o.vtu").exists()
+
+
+def test_smooth_takes_a_tilted_plane_in_float32_and_refuses_a_curved_surface(run, tmp_path):
+    """VTK files often hold Float32 points: a tilted planar mesh then lies about 1e-7 of its
+    coordinates off its plane and is smoothed, staying in it, written in Float32 again; a
+    half cylinder is refused with one line and exit 2, leaving no output file."""
+    x, y = np.meshgrid(np.linspace(0.0, 2.0, 9), np.linspace(0.0, 1.0, 6))
+    flat = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    flat[20, :2] += [0.1, 0.05]  # an interior node off its place: something to smooth
+    i = (np.arange(8)[None, :] + 9 * np.arange(5)[:, None]).ravel()
+    quads = np.column_stack([i, i + 1, i + 10, i + 9])
+    rotation = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))[0]
+    tilted = (flat @ rotation.T + [40.0, 7.0, -3.0]).astype(np.float32)
+    src, out = tmp_path / "tilted.vtu", tmp_path / "out.vtu"
+    meshio.write(src, meshio.Mesh(tilted, [("quad", quads)]))
+    code, _, err = run("smooth", src, out, "-m", "laplace", "-q")
+    assert code == 0, err
+    result = meshio.read(out)
+    assert result.points.dtype == np.float32
+    normal = rotation[:, 2]
+    heights = (result.points.astype(float) - tilted[0]) @ normal
+    assert np.abs(heights).max() < 1e-5 and not np.array_equal(result.points, tilted)
+    theta, z = np.meshgrid(np.linspace(0.0, np.pi, 9), np.linspace(0.0, 1.0, 6))
+    cylinder = np.column_stack([np.cos(theta.ravel()), np.sin(theta.ravel()), z.ravel()])
+    curved, out2 = tmp_path / "curved.vtu", tmp_path / "out2.vtu"
+    meshio.write(curved, meshio.Mesh(cylinder, [("quad", quads)]))
+    code, _, err = run("smooth", curved, out2, "-q")
+    assert code == 2 and "do not lie in one plane" in err and len(err.strip().splitlines()) == 1
+    assert not out2.exists()

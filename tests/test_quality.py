@@ -99,6 +99,24 @@ def _orientation_reference(xyz):
     return normal, bool((signed > 0).all() or (signed < 0).all())
 
 
+def test_a_tilted_plane_stored_in_float32_is_planar_and_a_real_bend_is_not():
+    """Float32 coordinates lie about 1e-7 of their size off their plane: planar still (it was
+    refused as curved). A bend float32 rounding cannot explain, or any bend of 1e-7 in float64
+    coordinates, is a curved surface."""
+    points, quads = grids.rectangle(21, 11, (2.0, 1.0))
+    tilted = (points + [50.0, -20.0, 3.0]) @ np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))[0].T
+    single = tilted.astype(np.float32).astype(np.float64)
+    off = np.abs((single - single[0]) @ quality.quad_orientation(tilted, quads).normal).max()
+    assert off > 1e-9 * 2.3  # over the float64 tolerance: refused before
+    assert quality.quad_orientation(single, quads).sense != "3d"
+    assert quality.quad_orientation(tilted, quads).sense != "3d"
+    normal = quality.quad_orientation(tilted, quads).normal
+    bump = np.sin(np.pi * points[:, 0] / 2.0)[:, None] * normal
+    assert quality.quad_orientation((tilted + 1e-4 * bump).astype(np.float32).astype(float),
+                                    quads).sense == "3d"
+    assert quality.quad_orientation(tilted + 1e-7 * bump, quads).sense == "3d"
+
+
 @pytest.mark.parametrize("tilt", [False, True])
 def test_orientation_from_points_and_elements_matches_a_cross_product_reference(tilt):
     """``quad_orientation(points, elements)`` (10,000 quads: two chunks) gives the normal of

@@ -93,7 +93,7 @@ def quad_orientation(points: np.ndarray, elements: np.ndarray | None = None) -> 
     used = points[corner]
     extent = np.linalg.norm([np.ptp(column) for column in used.T])
     height = used @ normal
-    if np.abs(height - height[0]).max() > 1e-9 * max(extent, DBL_MIN):
+    if np.abs(height - height[0]).max() > _plane_tolerance(used, extent):
         return Orientation(None, "3d")
     # the axis closest to the normal decides the sense: +z for a mesh in the xy plane
     axis = int(np.argmax(np.abs(normal)))
@@ -105,6 +105,18 @@ def quad_orientation(points: np.ndarray, elements: np.ndarray | None = None) -> 
     else:
         sense = "mixed"
     return Orientation(reference if np.allclose(normal, reference) else normal, sense)
+
+
+def _plane_tolerance(used: np.ndarray, extent: float) -> float:
+    """How far from one plane the nodes ``used`` may lie and count as planar: 1e-9 of the
+    mesh's extent, or, when every coordinate is a float32 value (a VTK file of Float32 points),
+    what rounding to float32 explains (the heights sum three coordinates, each within half an
+    ulp: 2^-24 of the largest magnitude; 4x that). A tilted plane stored in float32 lies about
+    1e-7 of its coordinates off its plane, and was refused as curved."""
+    tolerance = 1e-9 * max(extent, DBL_MIN)
+    if np.array_equal(used.astype(np.float32), used):
+        tolerance = max(tolerance, 4 * 3 * 2.0**-24 * float(np.abs(used).max()))
+    return tolerance
 
 
 def _vector_areas(xyz: np.ndarray) -> np.ndarray:
