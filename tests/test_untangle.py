@@ -154,6 +154,57 @@ def test_untangling_does_not_depend_on_the_unit_of_length(method, name):
     assert np.array_equal(scaled.points, reference.points * 2.0**20)
 
 
+def _boundary_layer(seed: int = 0):
+    """A graded boundary-layer grid (first row 0.31e-3 high, growth 1.25) with its interior nodes
+    moved along the wall by up to a fifth of a column: the grid itself minimises the
+    parallelogram energy (every quad a rectangle)."""
+    nx, ny = 41, 31
+    y = np.concatenate([[0.0], np.cumsum(1e-3 * 1.25 ** np.arange(ny - 1))])
+    x = np.linspace(0.0, 4.0, nx)
+    grid = np.column_stack([np.tile(x, ny), np.repeat(y / y[-1], nx), np.zeros(nx * ny)])
+    i = (np.arange(nx - 1)[None, :] + nx * np.arange(ny - 1)[:, None]).ravel()
+    quads = np.column_stack([i, i + 1, i + nx + 1, i + nx])
+    column, row = np.arange(nx * ny) % nx, np.arange(nx * ny) // nx
+    interior = (column > 0) & (column < nx - 1) & (row > 0) & (row < ny - 1)
+    moved = grid.copy()
+    rng = np.random.default_rng(seed)
+    moved[interior, 0] += rng.uniform(-0.2, 0.2, int(interior.sum())) * (x[1] - x[0])
+    return grid, moved, quads
+
+
+def test_auto_restores_a_boundary_layer_by_the_exact_parallelogram_minimiser():
+    """Sweeps barely mend thin skewed quads (and Laplacian ones spread the layer's rows); the
+    exact minimiser is the grid itself, so ``auto`` returns it: every quad a rectangle again."""
+    grid, moved, quads = _boundary_layer()
+    assert _quality(moved, quads, QUAD)[1] < 0.05
+    result = smooth_mesh(moved, quads, QUAD, np.zeros(len(grid), bool), "auto")
+    assert result.details["chain"][:1] == ["exact parallelogram"]
+    np.testing.assert_allclose(result.points, grid, rtol=0, atol=1e-7)  # the solve's pull: 1e-9
+    candidates = result.details["auto"]["candidates"]
+    assert candidates["exact parallelogram"]["min_scaled_jacobian"] > 0.999
+    assert max(candidates[n]["min_scaled_jacobian"] for n in ("parallelogram", "laplace")) < 0.2
+
+
+def test_auto_tries_the_exact_minimiser_only_where_it_is_cheap_and_survives_its_failure(monkeypatch):
+    from meshsmooth_cli import auto
+    from meshsmooth_cli.driver import SingularSystemError
+
+    _, moved, quads = _boundary_layer()
+    fixed = np.zeros(len(moved), bool)
+    monkeypatch.setitem(auto.EXACT_MAX_FREE, 2, 100)
+    result = smooth_mesh(moved, quads, QUAD, fixed, "auto")
+    assert "exact parallelogram" not in result.details["auto"]["candidates"]
+    monkeypatch.setitem(auto.EXACT_MAX_FREE, 2, 10**6)
+
+    def fail(*args, **kwargs):
+        raise SingularSystemError("singular")
+
+    monkeypatch.setattr(auto, "solve_exact", fail)
+    result = smooth_mesh(moved, quads, QUAD, fixed, "auto")
+    assert "exact parallelogram" not in result.details["auto"]["candidates"]
+    assert result.details["auto"]["improved"] and _quality(result.points, quads, QUAD)[0] == 0
+
+
 def test_auto_and_untangle_keep_a_tilted_planar_mesh_in_its_plane():
     em = meshfile.load(DATA / "plate_hole_quads.msh")
     rotation = np.linalg.qr(np.random.default_rng(2).normal(size=(3, 3)))[0]

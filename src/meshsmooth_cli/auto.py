@@ -6,8 +6,9 @@ The chain, each step measured:
    elements more each time, and at last the whole mesh;
 2. candidates from there: the barrier's shape-improved mesh (also from a valid mesh, which it
    cannot fold; from a valid mesh its first round is ``SHAPE_ITERATIONS`` L-BFGS iterations),
-   guarded parallelogram sweeps and guarded Laplacian sweeps; the one with the highest minimum
-   (then mean) scaled Jacobian wins;
+   guarded parallelogram sweeps, guarded Laplacian sweeps and, on meshes of at most
+   ``EXACT_MAX_FREE`` free nodes, the exact parallelogram minimiser (``EXACT``: as it is, so it
+   loses wherever it inverts an element); the best ``Score`` wins;
 3. the guarded max-min ascent (``shape.py``) on the winner;
 4. the result is returned only if it has no more inverted elements and no lower minimum scaled
    Jacobian than the input (as the report measures them) and a better ``Score``; otherwise the
@@ -32,13 +33,21 @@ import numpy as np
 
 from . import quality
 from .cells import QUAD, ElementKind
-from .driver import Operator
+from .driver import Operator, SingularSystemError, solve_exact
 from .guard import GuardedMoves
 from .shape import raise_minimum
 from .untangle import frame
 from .untangle_parts import SHAPE_ITERATIONS, barrier_stage, tangled, untangle_parts
 
 SWEEP_CANDIDATES = ("parallelogram", "laplace")
+# The exact parallelogram minimiser is a candidate up to this many free nodes (by dimension): it
+# restores a perturbed structured or boundary-layer mesh that sweeps barely change (a graded
+# 40x30-quad boundary layer with its interior nodes moved along the wall: min scaled Jacobian 1.0
+# instead of 0.33), and on unstructured meshes it usually inverts elements and loses. Measured
+# with SuperLU (PARDISO is faster): 2D 22k free nodes 0.15 s and 27 MB, 100k 1.0 s and 146 MB;
+# 3D 2.7k 0.1 s, 6.9k 0.4 s and 46 MB, 22k 5.5 s and 285 MB.
+EXACT = "exact parallelogram"
+EXACT_MAX_FREE = {2: 50_000, 3: 8_000}
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
 CANDIDATE_SWEEPS = 3
 LOW_SHARE = 0.01  # the worst elements whose mean scores compare after the minima
@@ -130,14 +139,27 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     seconds["untangle" if start.inverted else "shape"], clock = _lap(clock)
     rejections = {}
     best, best_points = "shape", shaped  # only the best candidate so far is kept
+
+    def consider(label: str, candidate: np.ndarray) -> None:
+        nonlocal best, best_points
+        scores[label] = score(candidate, elements, kind, orientation, movable)
+        if scores[label].key() > scores[best].key():
+            best, best_points = label, candidate
+
     for name in SWEEP_CANDIDATES:
-        candidate, rejections[name] = _sweep_candidate(
-            operators[name](), moves, start_sweeps, kind, normal, min(sweeps, CANDIDATE_SWEEPS))
-        scores[name] = score(candidate, elements, kind, orientation, movable)
-        if scores[name].key() > scores[best].key():
-            best, best_points = name, candidate
+        op = operators[name]()  # freed after its candidates
+        candidate, rejections[name] = _sweep_candidate(op, moves, start_sweeps, kind, normal,
+                                                       min(sweeps, CANDIDATE_SWEEPS))
+        consider(name, candidate)
         del candidate
         seconds[name], clock = _lap(clock)
+        if name == "parallelogram" and len(op.free) <= EXACT_MAX_FREE[kind.dim]:
+            candidate = _exact_candidate(op, start_sweeps)
+            if candidate is not None:
+                consider(EXACT, candidate)
+            del candidate
+            seconds[EXACT], clock = _lap(clock)
+        del op
     del shaped, start_sweeps
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections
@@ -160,10 +182,18 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
 
 
 def _sweep_candidate(op, moves, points, kind, normal, sweeps):
-    """Guarded sweeps of one candidate: its points and guard counts (the operator is freed on
-    return)."""
+    """Guarded sweeps of one candidate: its points and guard counts."""
     guard = moves.guard(points, kind, normal, op.columns)
     return moves.sweeps(guard, op, points, sweeps).points, guard.stats.as_dict()
+
+
+def _exact_candidate(op: Operator, points: np.ndarray) -> np.ndarray | None:
+    """The exact minimiser of ``op`` with the fixed nodes of ``points``, unguarded (None if the
+    solve fails)."""
+    try:
+        return solve_exact(op, points, residual=False).points
+    except SingularSystemError:
+        return None
 
 
 def _ascend(points, elements, kind, normal, free_idx, where, moves):

@@ -258,11 +258,13 @@ def run_sweeps(
 
 def solve_exact(
     op: Operator, points: np.ndarray, progress: Progress | None = None, solver: str | None = None,
+    residual: bool = True,
 ) -> SmoothResult:
     """The converged result in one solve of ``A_II x_I = -A_IB x_B`` for every coordinate (one
     factorisation or one AMG hierarchy for all), with a tiny pull toward the current positions
     against singular A_II.
-    ``solver`` forces one of ``EXACT_SOLVERS`` (None: ``exact_solver``'s choice)."""
+    ``solver`` forces one of ``EXACT_SOLVERS`` (None: ``exact_solver``'s choice); ``residual``
+    False skips the sweep that measures ``max_move`` (0 then)."""
     coords = points[:, op.columns].copy()
     if len(op.free):
         system, rhs, eps = _interior_system(op, coords)
@@ -289,7 +291,7 @@ def solve_exact(
         coords[op.free] = solution
     if progress is not None:
         progress(1, 0.0)
-    residual_move = sweep(op, coords.copy()) if len(op.free) else 0.0
+    residual_move = sweep(op, coords.copy()) if len(op.free) and residual else 0.0
     return SmoothResult(_with_columns(points, op.columns, coords), 0, True, residual_move,
                         chosen if len(op.free) else None)
 
