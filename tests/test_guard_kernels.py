@@ -100,6 +100,26 @@ def test_guarded_sweeps_in_class_order_equal_the_numpy_path(name, method, keep_m
     assert got.sweeps == expected.sweeps == 3
 
 
+@pytest.mark.parametrize("name", SWEEP_CASES)
+def test_guarded_approach_in_class_order_equals_the_numpy_path(name):
+    """``--exact --guard``'s approach toward the exact minimiser: node by node compiled in the
+    classes' order, the numpy path's coordinates, counts and passes bit for bit."""
+    from meshsmooth_cli.driver import solve_exact
+
+    points, elements, kind, free = _case(name)
+    classes = tuple(element_classes(elements, len(points), free))
+    op = prepare(METHODS["parallelogram"](elements, kind, len(points)), free, points, colours=classes)
+    goal = solve_exact(op, points).points[:, op.columns]
+    numpy_guard, compiled_guard = _guards(points, elements, kind, op.columns)
+    expected, got = (np.ascontiguousarray(points[:, op.columns]) for _ in range(2))
+    done = numpy_guard.approach(classes, expected, goal, 30, 1e-12)
+    assert guard_kernels.approach(compiled_guard, got, goal, np.concatenate(classes), 30,
+                                  1e-12) == done
+    np.testing.assert_array_equal(got, expected)
+    assert compiled_guard.stats == numpy_guard.stats and numpy_guard.stats.proposed > 0
+    assert not np.array_equal(got, points[:, op.columns])
+
+
 @pytest.mark.parametrize("name", ["quad grid", "hex box", "gear_quads.msh", "plate_hole_hexes.msh"])
 def test_ascent_passes_in_class_order_equal_the_numpy_path(name):
     points, elements, kind, free = _case(name)

@@ -395,15 +395,32 @@ class GuardedMoves:
     def sweeps(self, guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int,
                tolerance: float | None = None, progress: Progress | None = None) -> SmoothResult:
         """``max_sweeps`` Gauss-Seidel sweeps of ``op`` under ``guard`` (built on ``op.columns``)."""
-        order = self.order(guard)
+        order = self._order_within(guard, op)
         if order is not None:
             from .guard_kernels import guarded_sweeps
 
-            moving = np.zeros(self.n_points, dtype=bool)
-            moving[op.free] = True
-            order = order[moving[order]] if isinstance(order, np.ndarray) else order.within(moving)
             return guarded_sweeps(guard, op, points, max_sweeps, order, tolerance, progress)
         return run_sweeps(self.coloured(op), points, max_sweeps, tolerance, progress, guard.limit)
+
+    def approach(self, guard: Guard, op: Operator, coords: np.ndarray, target: np.ndarray,
+                 passes: int, tolerance: float) -> tuple[int, float]:
+        """``guard.approach`` over the free nodes of ``op`` (``coords`` and ``target`` in the
+        guard's columns; ``coords`` moves in place), compiled where the sweeps are."""
+        order = self._order_within(guard, op)
+        if order is not None:
+            from .guard_kernels import approach
+
+            return approach(guard, coords, target, order, passes, tolerance)
+        return guard.approach(self.classes_of(op), coords, target, passes, tolerance)
+
+    def _order_within(self, guard: Guard, op: Operator):
+        """``order(guard)`` restricted to the nodes ``op`` moves (None: the numpy route)."""
+        order = self.order(guard)
+        if order is None:
+            return None
+        moving = np.zeros(self.n_points, dtype=bool)
+        moving[op.free] = True
+        return order[moving[order]] if isinstance(order, np.ndarray) else order.within(moving)
 
     def classes_of(self, op: Operator) -> tuple[np.ndarray, ...]:
         """The classes restricted to the nodes ``op`` moves (empty ones dropped)."""

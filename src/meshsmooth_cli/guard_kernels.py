@@ -206,6 +206,22 @@ def guarded_sweep(indptr, indices, data, inv_diag, order, x, elements, inc_ptr, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def approach_pass(order, x, target, elements, inc_ptr, inc_elements, measure, is_hex, sign,
+                  keep_min, halvings, counts):  # pragma: no cover - compiled
+    """One pass of ``Guard.approach`` over the nodes ``order`` of ``x`` (in place): each moves
+    toward its row of ``target`` by ``guarded_move``. Returns the largest move."""
+    start = np.empty(x.shape[1])
+    after = np.empty(_widest(inc_ptr))
+    m = np.empty((9, 3, 3))
+    largest = 0.0
+    for i in order:
+        moved = guarded_move(i, target[i], x, elements, inc_ptr, inc_elements, measure, is_hex,
+                             sign, keep_min, halvings, counts, start, after, m)
+        largest = max(largest, moved)
+    return np.sqrt(largest)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def ascent_pass(order, x, h, step, threshold, width, flat, elements, inc_ptr, inc_elements, measure,
                 is_hex, sign, keep_min, halvings, counts):  # pragma: no cover - compiled
     """One pass of ``shape.raise_minimum`` over the nodes ``order``: each whose smallest measure
@@ -405,6 +421,33 @@ def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: i
             break
     _count(guard, sum(tallies, np.zeros(3, dtype=np.int64)))
     return SmoothResult(_with_columns(points, op.columns, coords), done, converged, move)
+
+
+def approach(guard: Guard, coords: np.ndarray, target: np.ndarray, order: np.ndarray | Batches,
+             passes: int, tolerance: float) -> tuple[int, float]:
+    """``Guard.approach`` compiled, node by node in ``order`` (or class by class for
+    ``Batches``): ``coords`` (the guard's columns) moves toward ``target`` in place. Returns
+    the passes made and the largest move of the last one."""
+    geometry = _geometry(guard)
+    work = np.ascontiguousarray(coords, dtype=np.float64)
+    goal = np.ascontiguousarray(target, dtype=np.float64)
+    tallies: list[np.ndarray] = []
+
+    def run(nodes: np.ndarray) -> float:
+        counts = np.zeros(3, dtype=np.int64)
+        tallies.append(counts)
+        return float(approach_pass(nodes, work, goal, *geometry, counts))
+
+    done, largest = 0, 0.0
+    while done < passes:
+        done += 1
+        largest = _each(order, run)
+        if largest < tolerance:
+            break
+    _count(guard, sum(tallies, np.zeros(3, dtype=np.int64)))
+    if work is not coords:
+        coords[:] = work
+    return done, largest
 
 
 def ascent(guard: Guard, coords: np.ndarray, order: np.ndarray, h: np.ndarray, step: np.ndarray,

@@ -160,8 +160,8 @@ def approach(prepared: Setup, guard: Guard, points: np.ndarray, target: np.ndarr
     op = prepared.operator
     coords = points[:, op.columns].copy()
     goal = target[:, op.columns]
-    passes, _ = guard.approach(prepared.moves.classes_of(op), coords, goal, APPROACH_PASSES,
-                               APPROACH_TOL * prepared.length_scale)
+    passes, _ = prepared.moves.approach(guard, op, coords, goal, APPROACH_PASSES,
+                                        APPROACH_TOL * prepared.length_scale)
     out = points.copy()
     out[:, op.columns] = coords
     gap = float(np.linalg.norm(coords - goal, axis=1).max(initial=0.0))
