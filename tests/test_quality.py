@@ -99,6 +99,38 @@ def _orientation_reference(xyz):
     return normal, bool((signed > 0).all() or (signed < 0).all())
 
 
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON])
+@pytest.mark.parametrize("power", [-40, 40])
+def test_metrics_do_not_depend_on_the_unit_of_length(kind, power):
+    """Verdict's absolute thresholds made every quad of a mesh in units 2^-40 (edges 1e-13)
+    degenerate: scaled Jacobian 0. Measured in a power-of-two unit, each value is the unit mesh's
+    bit for bit, sizes scaled exactly (Q a length, area and volume, the Jacobian an area or a
+    volume)."""
+    rng = np.random.default_rng(7)
+    if kind is QUAD:
+        points, elements = grids.rectangle(12, 9, (1.0, 0.8))
+        points[:, :2] += rng.uniform(-0.02, 0.02, (len(points), 2))
+    else:
+        points, elements = grids.box(6, 5, 4, (1.0, 0.8, 0.6))
+        points += rng.uniform(-0.03, 0.03, points.shape)
+    scale = 2.0**power
+
+    def orientation(p):
+        return quality.quad_orientation(p, elements) if kind is QUAD else None
+
+    reference = quality.element_metrics(points, elements, kind, orientation(points))
+    scaled_points = points * scale
+    got = quality.element_metrics(scaled_points, elements, kind, orientation(scaled_points))
+    sizes = {"Q": 1, "area": 2, "volume": 3, "jacobian": kind.dim}
+    for name, values in reference.items():
+        np.testing.assert_array_equal(got[name], values * scale ** sizes.get(name, 0), err_msg=name)
+    assert reference["scaled_jacobian"].min() > 0.5
+    flags, sj = quality.inverted_and_scaled_jacobian(scaled_points, elements, kind,
+                                                     orientation(scaled_points))
+    np.testing.assert_array_equal(sj, reference["scaled_jacobian"])
+    assert not flags.any()
+
+
 def test_a_tilted_plane_stored_in_float32_is_planar_and_a_real_bend_is_not():
     """Float32 coordinates lie about 1e-7 of their size off their plane: planar still (it was
     refused as curved). A bend float32 rounding cannot explain, or any bend of 1e-7 in float64

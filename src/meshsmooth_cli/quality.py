@@ -184,6 +184,28 @@ quad_scaled_jacobian = quad_metrics.scaled_jacobian
 hex_scaled_jacobian = hex_metrics.scaled_jacobian
 
 
+# Verdict's thresholds (``quad_metrics.LENGTH_MIN``, ``formulas.DBL_MIN``) are absolute: a quad of
+# 3e-8 edges (a nanometre mesh in metres) got scaled Jacobian 0. A mesh whose edges are far from 1
+# is measured in units of a power of two near its edge length, which is exact (every value the
+# same bit for bit, the sizes scaled back exactly), so the thresholds judge shapes, not the unit.
+UNIT_RANGE = 2.0**20
+SIZE_POWERS = {"Q": 1, "area": 2, "volume": 3}  # lengths, areas, volumes; "jacobian": the dimension
+
+
+def measuring_unit(points: np.ndarray, elements: np.ndarray) -> float:
+    """1, or a power of two near the median length of edge 0-1 of about 1,000 elements when that
+    is outside [1 / ``UNIT_RANGE``, ``UNIT_RANGE``]."""
+    if len(elements) == 0:
+        return 1.0
+    sample = elements[:: max(1, len(elements) // 1024)]
+    lengths = np.linalg.norm(points[sample[:, 1]] - points[sample[:, 0]], axis=1)
+    lengths = lengths[np.isfinite(lengths) & (lengths > 0)]
+    typical = float(np.median(lengths)) if len(lengths) else 1.0
+    if 1.0 / UNIT_RANGE <= typical <= UNIT_RANGE:
+        return 1.0
+    return float(2.0 ** np.round(np.log2(typical)))
+
+
 def element_metrics(
     points: np.ndarray, elements: np.ndarray, kind: ElementKind, orientation: Orientation | None
 ) -> dict[str, np.ndarray]:
@@ -195,7 +217,13 @@ def element_metrics(
     element, which the corners decide for a bilinear quad and ``hex_validity`` decides for a hex.
     Hexes run in one compiled pass when numba is installed and the mesh is large (``kernels``),
     else in numpy chunks that stay in cache; quads the same way (``quad_metrics.all_metrics``).
+    A mesh of very small or large elements is measured in its ``measuring_unit``.
     """
+    unit = measuring_unit(points, elements)
+    if unit != 1.0:
+        values = element_metrics(points / unit, elements, kind, orientation)
+        powers = SIZE_POWERS | {"jacobian": kind.dim}
+        return {name: v * unit ** powers[name] if name in powers else v for name, v in values.items()}
     if kind is HEXAHEDRON:
         return _hex_metrics(points, elements)
     flags = _quad_inverted(points, elements, orientation)
@@ -208,7 +236,10 @@ def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind:
     """The report's ``inverted`` flags and ``scaled_jacobian`` values alone (what ``auto``
     compares): the same values as ``element_metrics``'s, from the same formulas (``_score`` of
     ``hex_metrics`` and ``quad_metrics``), compiled where the report's pass would be, else in
-    numpy chunks."""
+    numpy chunks; in the mesh's ``measuring_unit``."""
+    unit = measuring_unit(points, elements)
+    if unit != 1.0:
+        points = points / unit
     normal = orientation.normal if orientation else None
     if kind is QUAD and normal is None:  # a curved surface: each element's own normal
         sj = np.concatenate(_chunks(quad_metrics.scaled_jacobian, points, elements))

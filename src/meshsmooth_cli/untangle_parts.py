@@ -115,10 +115,10 @@ def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: 
              orientation: quality.Orientation | None, compiled: bool = False, length: float = 1.0
              ) -> tuple[np.ndarray, Untangled]:
     """``-m untangle``: new points with the free nodes (bool mask ``free``) moved by the barrier
-    (``compiled``: the compiled energy, which needs numba; ``length``: the mean edge length). A tangled mesh untangles by parts
-    (``untangle_parts``); once they are valid, the whole mesh improves its shape from there
-    (``SHAPE_ITERATIONS`` in the first round; from a valid mesh the barrier cannot fold it). A
-    valid input improves over the whole mesh."""
+    (``compiled``: the compiled energy, which needs numba; ``length``: the mean edge length). A
+    tangled mesh untangles by parts (``untangle_parts``); once they are valid, the whole mesh
+    improves its shape from there (``SHAPE_ITERATIONS`` in the first round; from a valid mesh the
+    barrier cannot fold it). A valid input improves over the whole mesh."""
     where = frame(points, kind, None if orientation is None else orientation.normal, length)
     local = where.local(points)
     free_idx = np.flatnonzero(free)
