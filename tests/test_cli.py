@@ -248,3 +248,18 @@ def test_smooth_takes_a_tilted_plane_in_float32_and_refuses_a_curved_surface(run
     code, _, err = run("smooth", curved, out2, "-q")
     assert code == 2 and "do not lie in one plane" in err and len(err.strip().splitlines()) == 1
     assert not out2.exists()
+
+
+@pytest.mark.parametrize("argv", [("smooth", "OUT", "-m", "laplace", "-t", "nan"),
+                                  ("smooth", "OUT", "-m", "laplace", "-t", "inf"),
+                                  ("check", "--min-scaled-jacobian", "nan"),
+                                  ("check", "--max-skew", "inf")])
+def test_a_threshold_or_tolerance_that_is_not_a_finite_number_is_a_usage_error(run, tmp_path,
+                                                                              quad_file, argv):
+    """click's float ranges let nan through (it compares false with every bound): -t nan ran
+    every sweep, and check --min-scaled-jacobian nan failed every mesh with exit 1."""
+    out = tmp_path / "out.vtu"
+    command, *rest = argv
+    args = [command, quad_file, *[out if a == "OUT" else a for a in rest]]
+    code, _, err = run(*args)
+    assert code == 2 and "not a finite number" in err and not out.exists()

@@ -215,13 +215,29 @@ def outside_test(em: ElementMesh, orientation: quality.Orientation | None
 
 
 
+class FiniteFloat(click.FloatRange):
+    """A float option that must be a finite number: click's ``FloatRange`` lets ``nan`` (which
+    compares false with every bound) and ``inf`` through."""
+
+    name = "float"
+
+    def _describe_range(self) -> str:
+        return super()._describe_range() if self.min is not None or self.max is not None else "finite"
+
+    def convert(self, value, param, ctx):
+        number = super().convert(value, param, ctx)
+        if not np.isfinite(number):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return number
+
+
 def sweep_options(command: Callable) -> Callable:
     """The ``-n``, ``-t`` and ``--exact`` options of every command that smooths."""
     options = [
         click.option("-n", "--sweeps", type=click.IntRange(min=1), default=None,
                      help=f"Number of sweeps [default: {DEFAULT_SWEEPS}; with -t at most "
                           f"{MAX_SWEEPS_WITH_TOL}]."),
-        click.option("-t", "--tol", type=click.FloatRange(min=0, min_open=True), default=None,
+        click.option("-t", "--tol", type=FiniteFloat(min=0, min_open=True), default=None,
                      help="Stop when no node moves by TOL x mean edge length in a sweep."),
         click.option("--exact", is_flag=True, help="Converged result in one sparse solve."),
     ]

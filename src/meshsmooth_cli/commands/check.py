@@ -12,7 +12,7 @@ import click
 import numpy as np
 
 from .. import meshfile, report
-from ._common import bins_option, dump_json, format_option, load, mesh_report, metrics, stderr
+from ._common import FiniteFloat, bins_option, dump_json, format_option, load, mesh_report, metrics, stderr
 
 EXIT_FAILED = 1
 
@@ -91,7 +91,7 @@ def _with_threshold_options(command):
     """One click option per threshold; only --max-inverted has a default (0)."""
     for t in reversed(THRESHOLDS):
         default = 0 if t.metric == "inverted" else None
-        command = click.option(t.option, t.name, type=click.IntRange(min=0) if t.count else float,
+        command = click.option(t.option, t.name, type=click.IntRange(min=0) if t.count else FiniteFloat(),
                                default=default, show_default=default is not None,
                                metavar="N" if t.count else "X", help=t.help)(command)
     return command
