@@ -263,3 +263,39 @@ def test_a_threshold_or_tolerance_that_is_not_a_finite_number_is_a_usage_error(r
     args = [command, quad_file, *[out if a == "OUT" else a for a in rest]]
     code, _, err = run(*args)
     assert code == 2 and "not a finite number" in err and not out.exists()
+
+
+@pytest.mark.parametrize("out_name, cells", [("out.stl", "quad"), ("out.off", "quad"),
+                                             ("out.wkt", "hexahedron"), ("out.ply", "hexahedron")])
+def test_a_format_that_cannot_hold_the_elements_is_refused_before_smoothing(run, tmp_path,
+                                                                            out_name, cells):
+    """meshio's STL, OFF and WKT writers keep triangles only, and PLY no volume cells: the
+    quads or hexes were dropped without a word (an .stl of a quad mesh was empty, exit 0)."""
+    if cells == "quad":
+        points, elements = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float), [[0, 1, 2, 3]]
+    else:
+        points = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
+        elements = [[0, 1, 3, 2, 4, 5, 7, 6]]
+    src, out = tmp_path / "in.vtu", tmp_path / out_name
+    meshio.write(src, meshio.Mesh(points, [(cells, np.array(elements))]))
+    code, _, err = run("smooth", src, out, "-q")
+    assert code == 2 and "cannot hold" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_obj_output_keeps_the_quads_and_says_which_cells_it_drops(run, tmp_path):
+    """OBJ holds triangles and quads; meshio failed on a Gmsh file's boundary lines after the
+    whole run. They are left out, with one warning line."""
+    x, y = np.meshgrid(np.arange(4.0), np.arange(4.0))
+    points = np.column_stack([x.ravel(), y.ravel(), np.zeros(16)])
+    points[5, :2] += 0.3
+    i = (np.arange(3)[None, :] + 4 * np.arange(3)[:, None]).ravel()
+    quads = np.column_stack([i, i + 1, i + 5, i + 4])
+    lines = np.array([[0, 1], [1, 2], [2, 3]])
+    src, out = tmp_path / "in.vtu", tmp_path / "out.obj"
+    meshio.write(src, meshio.Mesh(points, [("line", lines), ("quad", quads)]))
+    code, _, err = run("smooth", src, out, "-m", "laplace")
+    assert code == 0 and "obj cannot hold cells line; not written" in err
+    written = meshio.read(out)
+    assert [b.type for b in written.cells] == ["quad"] and len(written.cells[0].data) == 9
+    assert not np.allclose(written.points[5], points[5])

@@ -32,6 +32,27 @@ _HOLDS = {  # what each writer keeps, of the kinds of data a meshio mesh has
 }
 
 
+# the cell types each of meshio's writers keeps, where that is not every type: the others it drops
+# without a word (a quad mesh written to .stl was an empty file) or fails on (.obj)
+_CELL_TYPES = {
+    "stl": {"triangle"}, "wkt": {"triangle"}, "off": {"triangle"}, "neuroglancer": {"triangle"},
+    "tetgen": {"tetra"}, "dolfin-xml": {"triangle", "tetra"}, "obj": {"triangle", "quad"},
+    "ply": {"vertex", "line", "triangle", "quad", "polygon"},
+}
+_PLURAL = {"quad": "quadrilaterals", "hexahedron": "hexahedra"}
+
+
+def check_cells(path: str | os.PathLike, file_format: str | None, element_type: str) -> str:
+    """The format ``path`` is written in; fails if it cannot hold the ``element_type`` cells the
+    run smooths (checked before smoothing, so a run never ends in a file without its mesh)."""
+    fmt = formats.for_output(Path(path), file_format)
+    if element_type not in _CELL_TYPES.get(fmt, {element_type}):
+        holds = ", ".join(sorted(_CELL_TYPES[fmt]))
+        raise MeshFileError(f"{path}: the {fmt} format cannot hold {_PLURAL[element_type]} (its "
+                            f"cells: {holds}); write .msh, .vtu, .vtk or .inp")
+    return fmt
+
+
 def write(path: str | os.PathLike, mesh: meshio.Mesh, file_format: str | None = None,
           binary: bool | None = None) -> list[str]:
     """Write ``mesh`` to ``path`` atomically; returns warnings about data the format cannot hold."""
@@ -56,7 +77,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         except gmsh_rewrite.Unmappable as exc:
             warnings.append(f"the input's $Nodes could not be rewritten in place ({exc}); "
                             "written by meshio, which renumbers node and element tags from 1")
-    warnings += _lost(mesh, fmt)
+    warnings += _lost(mesh, fmt) + _lost_cells(mesh, fmt)
     mesh = _copy(mesh, fmt)
     if fmt == "gmsh" and "gmsh:dim_tags" not in mesh.point_data:
         mesh = gmsh.with_entities(mesh)
@@ -107,8 +128,23 @@ def _lost(mesh: meshio.Mesh, fmt: str) -> list[str]:
     return [f"{fmt} cannot hold: {'; '.join(lost)}; not written"] if lost else []
 
 
+def _lost_cells(mesh: meshio.Mesh, fmt: str) -> list[str]:
+    """One line naming the cell types ``fmt`` cannot hold (they are not written)."""
+    holds = _CELL_TYPES.get(fmt)
+    lost = sorted({b.type for b in mesh.cells} - holds) if holds is not None else []
+    return [f"{fmt} cannot hold cells {', '.join(lost)}; not written"] if lost else []
+
+
 def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
-    """A mesh of fresh arrays holding what ``fmt``'s meshio writer can take."""
+    """A mesh of fresh arrays holding what ``fmt``'s meshio writer can take: the blocks of the
+    cell types it holds, with their cell data and sets."""
+    keep = [b.type in _CELL_TYPES.get(fmt, {b.type}) for b in mesh.cells]
+    if not all(keep):
+        mesh = meshio.Mesh(
+            mesh.points, [b for b, k in zip(mesh.cells, keep, strict=True) if k],
+            point_data=mesh.point_data, field_data=mesh.field_data, point_sets=mesh.point_sets,
+            cell_data={n: [a for a, k in zip(v, keep, strict=True) if k] for n, v in mesh.cell_data.items()},
+            cell_sets={n: [a for a, k in zip(v, keep, strict=True) if k] for n, v in mesh.cell_sets.items()})
     holds = _HOLDS.get(fmt, {"point_data", "cell_data", "field_data", "point_sets", "cell_sets"})
     keep_gmsh = fmt.startswith("gmsh")
     point_data = {k: np.array(v) for k, v in mesh.point_data.items()
