@@ -10,12 +10,36 @@ from functools import cache
 
 import numpy as np
 
+THREADS_VARIABLE = "MESHSMOOTH_THREADS"  # a positive integer overrides the count (results do not change)
 
+
+@cache
 def threads() -> int:
-    """The cores this process may run on."""
-    if hasattr(os, "sched_getaffinity"):
-        return max(1, len(os.sched_getaffinity(0)))
-    return max(1, os.cpu_count() or 1)
+    """The cores this process may run on: ``MESHSMOOTH_THREADS`` if set, else the CPUs of its
+    affinity mask, at most its container's CPU quota (a CI container often sees every core of
+    the host but may use two: that many threads would only wait for each other)."""
+    wanted = os.environ.get(THREADS_VARIABLE, "").strip()
+    if wanted.isdigit() and int(wanted) > 0:
+        return int(wanted)
+    count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(count, cpu_quota() or count))
+
+
+def cpu_quota(root: str = "/sys/fs/cgroup") -> int | None:
+    """The CPUs a cgroup quota allows (v2 ``cpu.max``, v1 ``cpu.cfs_quota_us``), rounded up; None
+    without a quota."""
+    for quota_file, period_file in (("cpu.max", None), ("cpu/cpu.cfs_quota_us", "cpu/cpu.cfs_period_us")):
+        try:
+            with open(f"{root}/{quota_file}") as f:
+                fields = f.read().split()
+            if period_file is not None:
+                with open(f"{root}/{period_file}") as f:
+                    fields.append(f.read().strip())
+        except OSError:
+            continue
+        if len(fields) == 2 and fields[0].isdigit() and fields[1].isdigit() and int(fields[1]) > 0:
+            return max(1, -(-int(fields[0]) // int(fields[1])))
+    return None
 
 
 @cache
