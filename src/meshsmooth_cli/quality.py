@@ -201,9 +201,13 @@ def measuring_unit(points: np.ndarray, elements: np.ndarray) -> float:
     lengths = np.linalg.norm(points[sample[:, 1]] - points[sample[:, 0]], axis=1)
     lengths = lengths[np.isfinite(lengths) & (lengths > 0)]
     typical = float(np.median(lengths)) if len(lengths) else 1.0
-    if 1.0 / UNIT_RANGE <= typical <= UNIT_RANGE:
-        return 1.0
-    return float(2.0 ** np.round(np.log2(typical)))
+    return 1.0 if 1.0 / UNIT_RANGE <= typical <= UNIT_RANGE else power_of_two_near(typical)
+
+
+def power_of_two_near(length: float) -> float:
+    """The power of two nearest ``length`` on a log scale (1 for a length not positive and
+    finite): dividing by it, and multiplying back, is exact."""
+    return float(2.0 ** np.round(np.log2(length))) if np.isfinite(length) and length > 0 else 1.0
 
 
 def element_metrics(

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cells import QUAD, ElementKind
+from .quality import power_of_two_near
 
 THETA = 1.0 / 128.0  # weight of the size term (the paper's choice)
 ROUNDS = 40  # continuation rounds at most
@@ -65,7 +66,7 @@ def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
           length: float = 1.0) -> Frame:
     """The working frame: ``normal`` is the quad mesh's (``quality.quad_orientation``), ``length``
     the mesh's mean edge length (its unit is the nearest power of two)."""
-    unit = float(2.0 ** np.round(np.log2(length))) if np.isfinite(length) and length > 0 else 1.0
+    unit = power_of_two_near(length)
     if kind is not QUAD:
         return Frame(np.arange(3), None, np.zeros(3), unit)
     if normal is None:  # no orientation (zero total area): the plane of least extent
