@@ -299,3 +299,45 @@ def test_obj_output_keeps_the_quads_and_says_which_cells_it_drops(run, tmp_path)
     written = meshio.read(out)
     assert [b.type for b in written.cells] == ["quad"] and len(written.cells[0].data) == 9
     assert not np.allclose(written.points[5], points[5])
+
+
+def test_integer_coordinates_are_written_as_floats_not_truncated(run, tmp_path):
+    """A legacy VTK file may hold integer points: meshio reads them as int32, and the smoothed
+    coordinates were cast back to int32 (truncated) on writing."""
+    lines = ["# vtk DataFile Version 4.2", "ints", "ASCII", "DATASET UNSTRUCTURED_GRID", "POINTS 16 int"]
+    lines += [f"{10 * (k % 4) + (7 if k == 6 else 0)} {10 * (k // 4) + (3 if k == 6 else 0)} 0"
+              for k in range(16)]  # node 6 off the grid: node 5's average is no integer
+    cells = [f"4 {a} {a + 1} {a + 5} {a + 4}" for a in (j * 4 + i for j in range(3) for i in range(3))]
+    lines += ["CELLS 9 45", *cells, "CELL_TYPES 9", *["9"] * 9]
+    src, out = tmp_path / "ints.vtk", tmp_path / "out.vtk"
+    src.write_text("\n".join(lines) + "\n")
+    assert meshio.read(src).points.dtype.kind == "i"
+    code, _, err = run("smooth", src, out, "-m", "laplace", "-n", "1", "-q")
+    assert code == 0, err
+    written = meshio.read(out).points
+    assert written.dtype == np.float64
+    assert not np.allclose(written[5, :2], np.round(written[5, :2]))
+
+
+@pytest.mark.parametrize("offset, kept", [(1e3, True), (3e4, False)])
+def test_float32_output_is_what_the_report_measures(run, tmp_path, offset, kept):
+    """Float32 input stays float32 unless rounding the result would invert elements (far from the
+    origin a float32 step is a few percent of an edge): then float64, with a warning. Either way
+    the report's "after" is the written file's."""
+    from meshsmooth_cli import meshfile, quality
+
+    em = meshfile.load(Path(__file__).parent / "data" / "tangled" / "gear_quads.msh")
+    src, out, rep = tmp_path / "in.vtu", tmp_path / "out.vtu", tmp_path / "r.json"
+    points = (em.points + [offset, offset, 0.0]).astype(np.float32)
+    meshio.write(src, meshio.Mesh(points, [("quad", em.elements)]))
+    code, _, err = run("smooth", src, out, "--report", rep)
+    assert code == 0, err
+    written = meshio.read(out)
+    assert (written.points.dtype == np.float32) == kept
+    assert ("written with float64 coordinates" in err) == (not kept)
+    p = written.points.astype(np.float64)
+    flags, sj = quality.inverted_and_scaled_jacobian(p, em.elements, em.kind,
+                                                     quality.quad_orientation(p, em.elements))
+    after = json.loads(rep.read_text())["after"]
+    assert after["inverted"] == int(flags.sum()) == 0
+    assert after["scaled_jacobian"]["min"] == float(sj.min())

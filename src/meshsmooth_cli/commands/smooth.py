@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+import numpy as np
 
-from .. import meshfile, preload, report
+from .. import meshfile, preload, quality, report
 from ..driver import SingularSystemError
 from ..memory import release
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
@@ -96,15 +97,17 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     release()
     timings["setup"] += result.setup_seconds
     timings["smooth"] -= result.setup_seconds
+    points, dtype, stored = stored_points(em, result.points, orientation)
+    warn(stored, quiet)
     with timed(timings, "quality"):
-        after_arrays = metrics(em, result.points, orientation)
+        after_arrays = metrics(em, points, orientation)
         before, after = report.quality_blocks(
             [metrics(em, em.points, orientation), after_arrays], bins)
         if not fields:
             after_arrays = None  # 100 bytes an element, not to be held while the file is written
         release()
     with timed(timings, "write"):
-        out_mesh = meshfile.with_points(em.source, result.points)
+        out_mesh = meshfile.with_points(em.source, points, dtype)
         target, binary = output_format(em, output_path, out_format)
         if fields:
             out_mesh, binary = with_fields(out_mesh, em, after_arrays, output_path, target,
@@ -162,3 +165,21 @@ def output_format(em, output_path: str, out_format: str | None) -> tuple[str | N
             wanted == "vtk" or (wanted is None and Path(output_path).suffix.lower() == ".vtk")):
         return "vtk", source.binary
     return wanted, None
+
+
+def stored_points(em, points, orientation) -> tuple[np.ndarray, np.dtype, list[str]]:
+    """The smoothed points as the output will hold them, their type and warnings: rounded to the
+    input's float32 (VTK Float32 points) unless that rounding inverts more elements than the
+    float64 result has (an offset mesh's float32 steps can be a few percent of an edge), then in
+    float64; integer input coordinates are written as float64. The report measures these."""
+    dtype = meshfile.point_dtype(em.source)
+    if dtype == np.float64:
+        return points, dtype, []
+    rounded = points.astype(dtype).astype(np.float64)
+    counts = [int(quality.inverted_and_scaled_jacobian(p, em.elements, em.kind, orientation)[0].sum())
+              for p in (rounded, points)]
+    if counts[0] <= counts[1]:
+        return rounded, dtype, []
+    return points, np.dtype(np.float64), [
+        f"written with float64 coordinates: rounding them to the input's {dtype} would invert "
+        f"{counts[0] - counts[1]} element(s)"]

@@ -20,7 +20,7 @@ from .writing import check_cells, write
 __all__ = [
     "CELL_DATA_FORMATS", "PINNED_KEY", "SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source",
     "check_cell_data_format", "check_cells", "extract", "format_names", "gmsh_version", "load",
-    "node_ids", "read", "source_of", "with_cell_data", "with_points", "write",
+    "node_ids", "point_dtype", "read", "source_of", "with_cell_data", "with_points", "write",
 ]
 
 
@@ -37,11 +37,19 @@ def load(path: str | os.PathLike, file_format: str | None = None) -> ElementMesh
     return element_mesh
 
 
-def with_points(mesh: meshio.Mesh, points: np.ndarray) -> meshio.Mesh:
-    """A new meshio mesh: ``points`` (in the source's coordinate count), everything else shared."""
+def point_dtype(mesh: meshio.Mesh) -> np.dtype:
+    """The float type a mesh's coordinates are written in: the file's own (VTK may hold Float32),
+    float64 where it held integers (smoothed coordinates would be truncated)."""
+    dtype = np.asarray(mesh.points).dtype
+    return dtype if np.issubdtype(dtype, np.floating) else np.dtype(np.float64)
+
+
+def with_points(mesh: meshio.Mesh, points: np.ndarray, dtype: np.dtype | None = None) -> meshio.Mesh:
+    """A new meshio mesh: ``points`` (in the source's coordinate count, as ``dtype``, by default
+    ``point_dtype``), everything else shared."""
     dim = np.asarray(mesh.points).shape[1]
     return meshio.Mesh(
-        points[:, :dim].astype(np.asarray(mesh.points).dtype, copy=False),
+        points[:, :dim].astype(point_dtype(mesh) if dtype is None else dtype, copy=False),
         [meshio.CellBlock(b.type, b.data, getattr(b, "tags", None)) for b in mesh.cells],
         point_data=dict(mesh.point_data),
         cell_data={k: list(v) for k, v in mesh.cell_data.items()},
