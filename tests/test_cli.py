@@ -341,3 +341,33 @@ def test_float32_output_is_what_the_report_measures(run, tmp_path, offset, kept)
     after = json.loads(rep.read_text())["after"]
     assert after["inverted"] == int(flags.sum()) == 0
     assert after["scaled_jacobian"]["min"] == float(sj.min())
+
+
+def test_report_to_stdout_and_outputs_that_are_not_regular_files(run, tmp_path, quad_file,
+                                                                   monkeypatch):
+    """``--report -`` prints the JSON on stdout (it wrote a file named "-"). A symlinked output
+    is written through the link, which stays; a FIFO (as /dev/stdout or /dev/null are) is written
+    into, not replaced: renaming over /dev/stdout as root replaced the device with a file."""
+    import os
+    import threading
+
+    monkeypatch.chdir(tmp_path)  # where a file named "-" would appear
+    out = tmp_path / "out.vtu"
+    code, stdout, err = run("smooth", quad_file, out, "-m", "laplace", "--report", "-", "-q")
+    assert code == 0, err
+    assert json.loads(stdout)["method"] == "laplace" and not (tmp_path / "-").exists()
+
+    target, link = tmp_path / "real.vtu", tmp_path / "link.vtu"
+    link.symlink_to(target)
+    assert run("smooth", quad_file, link, "-m", "laplace", "-q")[0] == 0
+    assert link.is_symlink() and target.is_file() and len(meshio.read(link).points) > 0
+
+    fifo = tmp_path / "report.fifo"
+    os.mkfifo(fifo)
+    received = []
+    reader = threading.Thread(target=lambda: received.append(fifo.read_bytes()))
+    reader.start()
+    code, _, err = run("smooth", quad_file, out, "-m", "laplace", "--report", fifo, "-q")
+    reader.join(timeout=30)
+    assert code == 0, err
+    assert fifo.is_fifo() and json.loads(received[0])["method"] == "laplace"

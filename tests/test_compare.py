@@ -207,9 +207,8 @@ def test_panel_counts_and_table_use_invalid_when_the_metrics_have_it():
 def test_a_failed_write_leaves_no_picture(run, tmp_path, monkeypatch):
     import matplotlib.figure
 
-    def disk_full(self, fname, **kwargs):
-        with open(fname, "wb") as f:
-            f.write(PNG_SIGNATURE)  # half a picture, then the disk is full
+    def disk_full(self, file, **kwargs):
+        file.write(PNG_SIGNATURE)  # half a picture, then the disk is full
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", disk_full)

@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO
 
 import click
 import meshio
@@ -121,21 +122,15 @@ def dump_json(data: dict) -> str:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    write_atomic(path, lambda tmp: tmp.write_text(text + "\n"), "report")
+    write_atomic(path, lambda f: f.write((text + "\n").encode()), "report")
 
 
-def write_atomic(path: Path, write: Callable[[Path], object], what: str) -> None:
-    """``write`` into a temporary file beside ``path``, renamed into place only when complete."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+def write_atomic(path: Path, write: Callable[[BinaryIO], object], what: str) -> None:
+    """``write(file)`` by ``meshfile.write_atomically``: whole or not at all."""
     try:
-        write(tmp)
-        os.replace(tmp, path)
+        meshfile.write_atomically(path, write)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise Failure(f"{path}: cannot write {what}: {exc.strerror or exc}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def plot_format(path: str) -> str:
@@ -156,7 +151,7 @@ def write_plot(path: str, fmt: str, em: ElementMesh, orientation: quality.Orient
                panels: list[plot.Panel], title: str) -> None:
     normal = None if orientation is None else orientation.normal
     fig = plot.figure(em.elements, em.kind, normal, panels, title)
-    write_atomic(Path(path), lambda tmp: fig.savefig(tmp, format=fmt), "picture")
+    write_atomic(Path(path), lambda f: fig.savefig(f, format=fmt), "picture")
 
 
 @contextmanager
@@ -168,8 +163,13 @@ def timed(timings: dict[str, float], key: str) -> Iterator[None]:
 
 
 def check_writable(path: Path) -> None:
-    """Fail before any work if a file cannot be created at ``path``."""
-    directory = path.parent if str(path.parent) else Path(".")
+    """Fail before any work if ``path`` cannot be written: a file created in its directory (or
+    in the directory of the file a symlink names), or a device or pipe written directly."""
+    if path.exists() and not path.is_file():
+        if not os.access(path, os.W_OK):
+            raise Failure(f"{path}: cannot write: not writable")
+        return
+    directory = Path(os.path.realpath(path)).parent
     if not directory.is_dir() or not os.access(directory, os.W_OK):
         raise Failure(f"{path}: cannot write: the directory does not exist or is not writable")
 

@@ -45,8 +45,8 @@ from ._common import (
 @click.option("--guard-validity-only", is_flag=True,
               help="Like --guard, but allow moves that lower the local minimum if they invert "
                    "nothing.")
-@click.option("--report", "report_path", type=click.Path(dir_okay=False), default=None,
-              help="Write the JSON report to this file.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False, allow_dash=True),
+              default=None, help="Write the JSON report to this file (- for stdout).")
 @bins_option
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the input file.")
 @click.option("--fields", is_flag=True,
@@ -65,7 +65,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     if Path(output_path).resolve() == Path(input_path).resolve() and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
     for path in (output_path, report_path):
-        if path:
+        if path and path != "-":
             check_writable(Path(path))
     if fields:
         meshfile.check_cell_data_format(output_path, out_format)
@@ -127,7 +127,9 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     } | result.details
     if orientation is not None:
         data["orientation"] = orientation.sense
-    if report_path:
+    if report_path == "-":
+        click.echo(dump_json(data))
+    elif report_path:
         write_text_atomic(Path(report_path), dump_json(data))
     if not quiet:
         stderr.print(report.quality_table(

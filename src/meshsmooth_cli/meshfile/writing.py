@@ -14,8 +14,9 @@ import contextlib
 import io
 import os
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import BinaryIO
 
 import meshio
 import numpy as np
@@ -165,22 +166,33 @@ def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
 
 
 def _atomic(path: Path, pieces: Iterable[bytes]) -> None:
-    directory = path.parent if str(path.parent) else Path(".")
+    def put(f: BinaryIO) -> None:
+        for piece in pieces:  # made while they are written: a failure leaves no part
+            f.write(piece)
+
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+        write_atomically(path, put)
     except OSError as exc:
         raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
+def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
+    """``write(file)`` into a temporary file beside ``path`` (beside the file a symlink points
+    to), renamed into place only when complete, so no reader sees a part and a failure leaves
+    the old file. A path that is there but no regular file (``/dev/stdout``, ``/dev/null``, a
+    pipe) is written directly: renaming over it replaced the device with a file."""
+    if path.exists() and not path.is_file():  # both follow symlinks
+        with open(path, "wb") as f:
+            write(f)
+        return
+    target = Path(os.path.realpath(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            for piece in pieces:
-                f.write(piece)
+            write(f)
         os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
-    except BaseException:  # the pieces are made while they are written: never leave a part
+        os.replace(tmp, target)
+    except BaseException:
         with contextlib.suppress(OSError):
             os.remove(tmp)
         raise
