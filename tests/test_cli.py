@@ -371,3 +371,21 @@ def test_report_to_stdout_and_outputs_that_are_not_regular_files(run, tmp_path, 
     reader.join(timeout=30)
     assert code == 0, err
     assert fifo.is_fifo() and json.loads(received[0])["method"] == "laplace"
+
+
+def test_a_replaced_output_keeps_its_permissions(run, tmp_path, quad_file):
+    """The atomic write replaces OUT by a new file: it gave every file the umask's default mode,
+    so a private (0600) mesh smoothed in place came back readable by everyone."""
+    import os
+    import stat
+
+    out = tmp_path / "private.vtu"
+    out.write_bytes(b"old")
+    out.chmod(0o600)
+    assert run("smooth", quad_file, out, "-m", "laplace", "-q")[0] == 0
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600 and len(meshio.read(out).points) > 0
+    fresh = tmp_path / "fresh.vtu"
+    assert run("smooth", quad_file, fresh, "-m", "laplace", "-q")[0] == 0
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(fresh.stat().st_mode) == 0o666 & ~umask

@@ -186,11 +186,13 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
             write(f)
         return
     target = Path(os.path.realpath(path))
+    # a file replaced keeps its permissions (a private 0600 mesh must not come back 0644)
+    mode = target.stat().st_mode & 0o7777 if target.is_file() else 0o666 & ~_umask()
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, mode)
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):
