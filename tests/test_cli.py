@@ -171,6 +171,16 @@ def test_help_and_version(run):
     assert code == 0 and "meshsmooth" in out
 
 
+def test_a_bare_meshsmooth_prints_the_help_as_it_reads(run):
+    """Without a command: the usage and the command list on stderr, line by line, and exit 2
+    (it was folded into one "error:" line)."""
+    code, out, err = run()
+    assert code == 2 and out == ""
+    lines = err.splitlines()
+    assert lines[0].startswith("Usage: meshsmooth") and "error" not in err
+    assert any(line.split()[:1] == ["smooth"] for line in lines)
+
+
 def test_console_script_end_to_end(tmp_path):
     """The installed command, as a shell or a Makefile runs it."""
     out = tmp_path / "smoothed.vtu"

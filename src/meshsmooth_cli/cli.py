@@ -33,6 +33,10 @@ cli.add_command(compare_command.compare_command)
 cli.add_command(check_command.check_command)
 
 
+# click 8.2 raises this for a group called without a command (8.1 printed the help itself)
+_NO_ARGS = getattr(click.exceptions, "NoArgsIsHelpError", ())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: runs the CLI and turns every failure into one line and an exit code."""
     try:
@@ -41,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     except click.exceptions.Abort:
         _error("interrupted")
         return 130
+    except _NO_ARGS as exc:  # a bare ``meshsmooth``: the help as it reads, not folded into a line
+        click.echo(exc.ctx.get_help() if exc.ctx else exc.format_message(), err=True)
+        return EXIT_USAGE
     except click.ClickException as exc:
         _error(exc.format_message())
         return EXIT_USAGE
