@@ -152,8 +152,12 @@ def _suffix(fmt: str, path: Path) -> str:
 
 
 def _last_line(text: str) -> str:
+    """What meshio said last before it gave up, passing over its closing "Couldn't read file"
+    when a reason came before it (legacy VTK POLYDATA: "Only VTK 'UNSTRUCTURED_GRID', ...
+    supported (not POLYDATA)")."""
     lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
-    return lines[-1] if lines else ""
+    reasons = [line for line in lines if "Couldn't read file" not in line]
+    return reasons[-1] if reasons else lines[-1] if lines else ""
 
 
 def _warning_lines(text: str) -> list[str]:
