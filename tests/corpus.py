@@ -209,6 +209,8 @@ def build(directory: Path) -> list[Case]:
     polydata = (b"# vtk DataFile Version 3.0\nquads\nASCII\nDATASET POLYDATA\nPOINTS 4 float\n"
                 b"0 0 0 1 0 0 1 1 0 0 1 0\nPOLYGONS 1 5\n4 0 1 2 3\n")
     add("polydata.vtk", polydata, 2, "not POLYDATA")  # meshio's reason, not its closing line
+    add("polygon_quads.vtu", _bytes(d, meshio.Mesh(points, [("polygon", quads)]), "vtu"), 0,
+        "four-node polygon(s) read as quads", inverted=0)  # VTK_POLYGON cells of four nodes
     cube_points, cube = _cube()
     mirrored = meshio.Mesh(cube_points, [("hexahedron", cube[:, [4, 5, 6, 7, 0, 1, 2, 3]])])
     add("inside_out_hex.vtu", _bytes(d, mirrored, "vtu"), 0, "every hexahedron is inside-out",

@@ -33,7 +33,9 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
         return abaqus.read(data, str(path)), warnings
     mesh, meshio_warnings = _meshio_read(path, _for_meshio(data, fmt), fmt)
     if fmt in ("vtk", "vtu"):
-        mesh.cells = vtk.swap_wedges(mesh.cells)
+        mesh.cells, polygons = vtk.polygons_as_quads(vtk.swap_wedges(mesh.cells))
+        if polygons:
+            warnings.append(f"{polygons} four-node polygon(s) read as quads (and written as quads)")
     source = Source(fmt, _is_binary(data, fmt))
     if fmt == "gmsh":  # kept so that Gmsh to Gmsh changes only the coordinates (gmsh_rewrite)
         source.file_format = gmsh.header(data)[0]

@@ -99,3 +99,17 @@ def swap_wedges(cells: list[meshio.CellBlock]) -> list[meshio.CellBlock]:
     """New blocks with meshio's wedge permutation applied once more (it is its own inverse)."""
     return [meshio.CellBlock(b.type, np.asarray(b.data)[:, WEDGE_SWAP]) if b.type == "wedge"
             else b for b in cells]
+
+
+def polygons_as_quads(cells: list[meshio.CellBlock]) -> tuple[list[meshio.CellBlock], int]:
+    """Blocks of 4-node polygons (``VTK_POLYGON``, which some tools write for quads) as quad
+    blocks, and how many cells that made quads; other blocks as they are."""
+    out, count = [], 0
+    for b in cells:
+        data = np.asarray(b.data)
+        if b.type == "polygon" and data.ndim == 2 and data.shape[1] == 4:
+            out.append(meshio.CellBlock("quad", data))
+            count += len(data)
+        else:
+            out.append(b)
+    return out, count
