@@ -399,3 +399,16 @@ def test_a_replaced_output_keeps_its_permissions(run, tmp_path, quad_file):
     umask = os.umask(0)
     os.umask(umask)
     assert stat.S_IMODE(fresh.stat().st_mode) == 0o666 & ~umask
+
+
+def test_a_writer_that_needs_a_missing_package_fails_before_smoothing(run, tmp_path, quad_file,
+                                                                     monkeypatch):
+    """meshio's Exodus writer imports netCDF4 and its XDMF, CGNS, MED and H5M writers h5py: the
+    run failed only at the end, after the smoothing, with "No module named 'netCDF4'"."""
+    from meshsmooth_cli.meshfile import writing
+
+    monkeypatch.setattr(writing, "installed", lambda package: False)
+    out = tmp_path / "out.exo"
+    code, _, err = run("smooth", quad_file, out, "-q")
+    assert code == 2 and "needs the netCDF4 package" in err and str(out) in err
+    assert not out.exists()

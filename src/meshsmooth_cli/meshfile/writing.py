@@ -11,6 +11,7 @@ without added fields, is the input file with only the node coordinates changed
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 import os
 import tempfile
@@ -41,17 +42,30 @@ _CELL_TYPES = {
     "ply": {"vertex", "line", "triangle", "quad", "polygon"},
 }
 _PLURAL = {"quad": "quadrilaterals", "hexahedron": "hexahedra"}
+# the packages meshio's writers of these formats import (not meshio's own requirements)
+_NEEDS = {"exodus": "netCDF4", "xdmf": "h5py", "cgns": "h5py", "h5m": "h5py", "med": "h5py",
+          "hmf": "h5py"}
 
 
 def check_cells(path: str | os.PathLike, file_format: str | None, element_type: str) -> str:
     """The format ``path`` is written in; fails if it cannot hold the ``element_type`` cells the
-    run smooths (checked before smoothing, so a run never ends in a file without its mesh)."""
+    run smooths, or its writer needs a package that is not installed (checked before smoothing,
+    so a run never ends without its file)."""
     fmt = formats.for_output(Path(path), file_format)
+    needed = _NEEDS.get(fmt)
+    if needed and not installed(needed):
+        raise MeshFileError(f"{path}: writing {fmt} needs the {needed} package "
+                            f"(pip install {needed}), which is not installed")
     if element_type not in _CELL_TYPES.get(fmt, {element_type}):
         holds = ", ".join(sorted(_CELL_TYPES[fmt]))
         raise MeshFileError(f"{path}: the {fmt} format cannot hold {_PLURAL[element_type]} (its "
                             f"cells: {holds}); write .msh, .vtu, .vtk or .inp")
     return fmt
+
+
+def installed(package: str) -> bool:
+    """Whether ``package`` can be imported (looked up, not imported)."""
+    return importlib.util.find_spec(package) is not None
 
 
 def write(path: str | os.PathLike, mesh: meshio.Mesh, file_format: str | None = None,
