@@ -222,3 +222,22 @@ def test_smoothing_leaves_the_read_points_as_they_were(name):
         if source.file_format.startswith("gmsh"):  # the array the rewrite checks the file against
             assert np.array_equal(source.nodes, before), method
     assert em.points.flags.c_contiguous  # msh 2.2 text: meshio's strided view is made compact
+
+
+def test_a_reader_that_needs_a_missing_package_says_which(tmp_path, monkeypatch):
+    """meshio's Exodus reader imports netCDF4 when it reads: the error names the package and
+    how to install it."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def without_netcdf(name, *args, **kwargs):
+        if name == "netCDF4":
+            raise ModuleNotFoundError("No module named 'netCDF4'", name="netCDF4")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", without_netcdf)
+    path = tmp_path / "mesh.exo"
+    path.write_bytes(b"CDF\x01" + bytes(200))
+    with pytest.raises(meshfile.MeshFileError, match=r"needs the netCDF4 package \(pip install netCDF4\)"):
+        meshfile.load(path)

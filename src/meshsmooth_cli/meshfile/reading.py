@@ -146,6 +146,8 @@ def _reason(exc: Exception, data: bytes, fmt: str) -> str:
                 "or none (ParaView: Save Data, Compressor)")
     if isinstance(exc, IndexError):
         return f"an element refers to a node that does not exist ({text})"
+    if isinstance(exc, ModuleNotFoundError) and exc.name:
+        return f"meshio's {fmt} reader needs the {exc.name} package (pip install {exc.name})"
     return text
 
 
