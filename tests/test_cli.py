@@ -412,3 +412,30 @@ def test_a_writer_that_needs_a_missing_package_fails_before_smoothing(run, tmp_p
     code, _, err = run("smooth", quad_file, out, "-q")
     assert code == 2 and "needs the netCDF4 package" in err and str(out) in err
     assert not out.exists()
+
+
+def test_a_partly_mirrored_hex_mesh_is_smoothed_not_folded(run, tmp_path):
+    """A block of hexes with a mirrored node order: one warning, the file's node order kept, and
+    the mesh smoothed as if numbered consistently (auto folded it: 118 truly inverted hexes)."""
+    from meshsmooth_cli import quality
+    from meshsmooth_cli.cells import HEXAHEDRON
+
+    from .conftest import perturbed_box
+
+    points, hexes = perturbed_box(7, amount=0.15, seed=4)
+    centres = points[hexes].mean(axis=1)
+    mirrored = centres[:, 0] < np.quantile(centres[:, 0], 0.3)
+    labelled = hexes.copy()
+    labelled[mirrored] = labelled[mirrored][:, HEXAHEDRON.mirror]
+    src, out, rep = tmp_path / "in.vtu", tmp_path / "out.vtu", tmp_path / "r.json"
+    meshio.write(src, meshio.Mesh(points, [("hexahedron", labelled)]))
+    code, _, err = run("smooth", src, out, "--report", rep)
+    assert code == 0 and f"{int(mirrored.sum())} of {len(hexes)} hexahedra are inside-out" in err
+    written = meshio.read(out)
+    np.testing.assert_array_equal(written.cells[0].data, labelled)
+    data = json.loads(rep.read_text())
+    assert data["mirrored"] == int(mirrored.sum()) == data["before"]["inverted"] == data["after"]["inverted"]
+    consistent = quality.element_metrics(written.points, hexes, HEXAHEDRON, None)
+    before = quality.element_metrics(points, hexes, HEXAHEDRON, None)
+    assert not consistent["inverted"].any()
+    assert consistent["scaled_jacobian"].min() > before["scaled_jacobian"].min()

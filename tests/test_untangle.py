@@ -12,7 +12,7 @@ from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import free_nodes, smooth_mesh
 from meshsmooth_cli.untangle import barrier
 
-from .conftest import perturbed_grid
+from .conftest import perturbed_box, perturbed_grid
 
 DATA = Path(__file__).resolve().parent / "data" / "tangled"
 CASES = sorted(p.name for p in DATA.glob("*.msh"))
@@ -397,3 +397,28 @@ def test_untangle_builds_an_operator_only_to_approach_with_the_guard(guard, monk
     result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "untangle", guard=guard)
     assert _quality(result.points, quads, QUAD)[0] == 0
     assert len(built) == int(guard)
+
+
+@pytest.mark.parametrize("method", ["auto", "untangle", "laplace"])
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_mirrored_elements_are_smoothed_as_their_mirror_images(kind, method):
+    """A part of the mesh with its node order mirrored (as a mirrored part merged into a mesh
+    has) is inside-out as a whole: untangling it folded the mesh (a half-mirrored 7x7x7 box came
+    out with 118 truly inverted hexes from none). Given the mask, the run moves the nodes exactly
+    as on the consistently numbered mesh."""
+    if kind is QUAD:
+        points, elements = perturbed_grid(14, 12, amount=0.3, seed=4)
+    else:
+        points, elements = perturbed_box(7, amount=0.15, seed=4)
+    centres = points[elements].mean(axis=1)
+    mirrored = centres[:, 0] < np.quantile(centres[:, 0], 0.35)  # a minority: the rest decides
+    labelled = elements.copy()
+    labelled[mirrored] = labelled[mirrored][:, kind.mirror]
+    orientation = quality.quad_orientation(points, labelled) if kind is QUAD else None
+    np.testing.assert_array_equal(quality.inside_out(points, labelled, kind, orientation), mirrored)
+    fixed = np.zeros(len(points), bool)
+    expected = smooth_mesh(points, elements, kind, fixed, method)
+    got = smooth_mesh(points, labelled, kind, fixed, method, mirrored=mirrored)
+    np.testing.assert_array_equal(got.points, expected.points)
+    assert got.details["mirrored"] == int(mirrored.sum())
+    assert _quality(got.points, elements, kind)[0] == 0

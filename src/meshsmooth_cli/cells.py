@@ -26,6 +26,7 @@ class ElementKind:
     edges: np.ndarray  # (n_edges, 2) local node pairs
     faces: np.ndarray  # (n_faces, 4) local quad faces, outward, cyclic
     corners: np.ndarray  # (n_nodes, dim + 1): corner node followed by its dim neighbours, right-handed
+    mirror: np.ndarray  # the node order of the same element with the opposite orientation
 
 
 QUAD = ElementKind(
@@ -36,6 +37,7 @@ QUAD = ElementKind(
     faces=np.array([[0, 1, 2, 3]]),
     # corner i: (v_i, v_{i+1}, v_{i-1}); cross(v_{i+1}-v_i, v_{i-1}-v_i) > 0 for a ccw quad
     corners=np.array([[0, 1, 3], [1, 2, 0], [2, 3, 1], [3, 0, 2]]),
+    mirror=np.array([0, 3, 2, 1]),
 )
 
 HEXAHEDRON = ElementKind(
@@ -61,6 +63,7 @@ HEXAHEDRON = ElementKind(
             [7, 6, 4, 3],
         ]
     ),
+    mirror=np.array([4, 5, 6, 7, 0, 1, 2, 3]),
 )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -138,6 +139,19 @@ def quad_corner_jacobians(xyz: np.ndarray, normal: np.ndarray | None) -> np.ndar
         normal_per = quad_metrics.centre_normal(xyz)[:, np.newaxis, :]
         return (cross * normal_per).sum(axis=2)
     return cross @ normal
+
+
+def inside_out(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
+               orientation: Orientation | None) -> np.ndarray:
+    """Per element, whether every corner is negative (quads: along the mesh's normal; none on a
+    curved surface): the element's mirror image is valid. In chunks."""
+    if kind is QUAD:
+        if orientation is None or orientation.normal is None:
+            return np.zeros(len(elements), dtype=bool)
+        corners = partial(quad_corner_jacobians, normal=orientation.normal)
+    else:
+        corners = hex_corner_jacobians
+    return np.concatenate(_chunks(lambda xyz: (corners(xyz) < 0).all(axis=1), points, elements))
 
 
 def hex_corner_jacobians(xyz: np.ndarray) -> np.ndarray:

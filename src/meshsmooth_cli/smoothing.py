@@ -180,6 +180,7 @@ def smooth_mesh(
     progress: Progress | None = None,
     guard: bool = False,
     keep_min: bool = True,
+    mirrored: np.ndarray | None = None,
 ) -> Outcome:
     """The whole job on arrays: set up ``method`` for this mesh and smooth ``points``.
 
@@ -187,8 +188,13 @@ def smooth_mesh(
     smallest scaled Jacobian around the node). ``auto`` always guards; ``untangle`` with ``guard``
     approaches the untangled mesh by guarded moves. The linear smoothers run in a local numbering
     of the mesh where their setup is compiled (``numbering.py``); the points come back in the
-    file's order."""
+    file's order. ``mirrored`` marks elements inside-out as a whole (a mirrored node order): they
+    are smoothed as their mirror images, not untangled by folding the mesh around them."""
     start = time.perf_counter()
+    n_mirrored = 0 if mirrored is None else int(np.count_nonzero(mirrored))
+    if n_mirrored:
+        elements = elements.copy()
+        elements[mirrored] = elements[mirrored][:, kind.mirror]
     numbering, corners = (local_numbering(elements, kind, len(points)) if method in METHODS
                           else (Numbering(local=False), None))
     points, elements, constrained = numbering.mesh(points, elements, constrained)
@@ -239,6 +245,8 @@ def smooth_mesh(
         details["guard"] = checker.stats.as_dict()
     if result.solver is not None:
         details["exact_solver"] = result.solver
+    if n_mirrored:
+        details["mirrored"] = n_mirrored
     return Outcome(numbering.restore(result.points), method, result.sweeps, result.converged, result.max_move,
                    int(prepared.free.sum()), prepared.n_fixed, prepared.length_scale,
                    setup_seconds, details)

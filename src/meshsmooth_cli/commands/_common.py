@@ -51,10 +51,17 @@ def format_option(command: Callable) -> Callable:
 def load(path: str, quiet: bool, file_format: str | None = None
          ) -> tuple[ElementMesh, quality.Orientation | None]:
     element_mesh = meshfile.load(path, file_format)
-    warn(element_mesh.warnings, quiet)
     orientation = None
     if element_mesh.kind is QUAD:
         orientation = quality.quad_orientation(element_mesh.points, element_mesh.elements)
+        if orientation.sense == "mixed":  # quads that wind against the others as a whole
+            mirrored = quality.inside_out(element_mesh.points, element_mesh.elements, QUAD,
+                                          orientation)
+            if mirrored.any():
+                element_mesh.mirrored = mirrored
+                element_mesh.warnings.append(meshfile.mirrored_warning(
+                    int(mirrored.sum()), len(mirrored), QUAD))
+    warn(element_mesh.warnings, quiet)
     return element_mesh, orientation
 
 

@@ -100,7 +100,7 @@ def _run(em, input_path, method, budget, tol, exact, show):
     with progress(label, None if exact else budget, show and stderr.is_terminal) as tick:
         try:
             return smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
-                               budget, tol, exact, tick)
+                               budget, tol, exact, tick, mirrored=em.mirrored)
         except SingularSystemError as exc:
             raise Failure(f"{input_path}: the exact solve of {method} failed: {exc}") from None
 

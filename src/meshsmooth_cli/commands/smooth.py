@@ -91,7 +91,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
                 result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
                                      budget, tol, exact, tick,
                                      guard=guard or guard_validity_only,
-                                     keep_min=not guard_validity_only)
+                                     keep_min=not guard_validity_only, mirrored=em.mirrored)
             except SingularSystemError as exc:
                 raise Failure(f"{input_path}: the exact solve failed: {exc}") from None
     release()

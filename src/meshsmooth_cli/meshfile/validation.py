@@ -37,6 +37,9 @@ class ElementMesh:
     constrained: np.ndarray  # (n,) bool
     warnings: list[str] = field(default_factory=list)
     file_format: str | None = None  # what the file was read as ("gmsh22", "vtu", ...)
+    # per element, whether it is inside-out as a whole (every corner negative: a mirrored node
+    # order, as a mirrored part merged into a mesh has); None if none is
+    mirrored: np.ndarray | None = None
 
 
 def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
@@ -56,12 +59,14 @@ def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
         constrained[pinned[(pinned >= 0) & (pinned < len(points3))]] = True
     elements, warnings = _unique_elements(elements, kind)
     warnings += _node_warnings(points3, blocks)
-    warnings += _orientation_warnings(points3, elements, kind)
+    mirrored = _inside_out_hexes(points3, elements, kind)
+    if mirrored is not None:
+        warnings.append(mirrored_warning(int(mirrored.sum()), len(elements), kind))
     source = source_of(mesh)
     if source is not None:
         warnings += source.notes
     return ElementMesh(mesh, points3, kind, elements, constrained, warnings,
-                       source.file_format if source else None)
+                       source.file_format if source else None, mirrored)
 
 
 def _points(mesh: meshio.Mesh, name: str) -> np.ndarray:
@@ -164,15 +169,23 @@ def _node_warnings(points: np.ndarray, blocks: list[np.ndarray]) -> list[str]:
     return warnings
 
 
-def _orientation_warnings(points, elements, kind) -> list[str]:
+def _inside_out_hexes(points, elements, kind) -> np.ndarray | None:
+    """Per hex, whether every corner determinant is negative (None if none is, or for quads:
+    their sense needs the mesh's orientation, ``quality.inside_out``). Tangling inverts some
+    corners of a hex; all eight, a mirrored node order (none of the perturbed test meshes had
+    one)."""
     if kind is not HEXAHEDRON or not len(elements):
-        return []
-    from ..quality import hex_corner_jacobians  # local: quality imports nothing from here
+        return None
+    from ..quality import inside_out  # local: quality imports nothing from here
 
-    negative = int((hex_corner_jacobians(points[elements]) < 0).all(axis=1).sum())
-    if 2 * negative > len(elements):  # most: a mirrored mesh, maybe tangled in places too
-        which = "every hexahedron is" if negative == len(elements) else \
-            f"{negative} of {len(elements)} hexahedra are"
-        return [f"{which} inside-out (mirrored node order?); they count as inverted, and no "
-                "smoothing mends them: reverse their node order (nodes 0-3 with 4-7)"]
-    return []
+    mask = inside_out(points, elements, kind, None)
+    return mask if mask.any() else None
+
+
+def mirrored_warning(count: int, total: int, kind) -> str:
+    """The warning line for ``count`` of ``total`` elements inside-out as a whole."""
+    names = {"quad": "quads", "hexahedron": "hexahedra"}[kind.name]
+    which = f"every {kind.name} is" if count == total else f"{count} of {total} {names} are"
+    return (f"{which} inside-out (every corner negative: a mirrored node order?); the report "
+            "counts them inverted, and smoothing moves them as their mirror images, keeping "
+            "their node order in the file (reverse it to make them valid)")
