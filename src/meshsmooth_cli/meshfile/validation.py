@@ -4,7 +4,7 @@ Errors (``MeshFileError``): no nodes, non-finite coordinates, a cell block of th
 node index out of range (meshio lets them through: negative ones stand for missing Gmsh tags),
 no quads or hexes, second-order elements. Warnings (the mesh is still used): duplicate elements
 (counted once), collapsed elements (a node used twice), duplicate nodes, unused nodes, a mesh
-whose hexes are mostly inside-out.
+with hexes inside-out as a whole (a mirrored node order, ``ElementMesh.mirrored``).
 """
 
 from __future__ import annotations
