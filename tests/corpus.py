@@ -213,7 +213,7 @@ def build(directory: Path) -> list[Case]:
         "four-node polygon(s) read as quads", inverted=0)  # VTK_POLYGON cells of four nodes
     cube_points, cube = _cube()
     mirrored = meshio.Mesh(cube_points, [("hexahedron", cube[:, [4, 5, 6, 7, 0, 1, 2, 3]])])
-    add("inside_out_hex.vtu", _bytes(d, mirrored, "vtu"), 0, "every hexahedron is inside-out",
+    add("inside_out_hex.vtu", _bytes(d, mirrored, "vtu"), 0, "the hexahedra are inside-out",
         inverted=1)
     grid = np.stack(np.meshgrid(*[np.arange(4.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
     index = np.arange(64).reshape(4, 4, 4)
@@ -221,7 +221,7 @@ def build(directory: Path) -> list[Case]:
     boxes = np.stack([corner + o for o in (0, 16, 20, 4, 1, 17, 21, 5)], axis=1)  # x, y, then z
     grid[21] += 0.95  # an interior node: the mirrored hexes around it fold back in places
     tangled = meshio.Mesh(grid, [("hexahedron", boxes[:, [4, 5, 6, 7, 0, 1, 2, 3]])])
-    add("inside_out_tangled_hexes.vtu", _bytes(d, tangled, "vtu"), 0, "of 27 hexahedra are inside-out",
+    add("inside_out_tangled_hexes.vtu", _bytes(d, tangled, "vtu"), 0, "inside-out (26 wholly",
         inverted=27)
     return cases
 

@@ -422,3 +422,23 @@ def test_mirrored_elements_are_smoothed_as_their_mirror_images(kind, method):
     np.testing.assert_array_equal(got.points, expected.points)
     assert got.details["mirrored"] == int(mirrored.sum())
     assert _quality(got.points, elements, kind)[0] == 0
+
+
+def test_a_mirrored_tangled_hex_mesh_is_mirrored_as_a_whole_and_untangled(tmp_path):
+    """Every hex of a tangled box numbered the other way round: the tangled ones are not inside-out
+    as a whole, but most hexes are, so the whole mesh counts as mirrored (else untangling the
+    tangled ones in their order would fold them against the rest); it untangles as the box does."""
+    import meshio
+
+    em = meshfile.load(DATA / "box_hexes.msh")
+    path = tmp_path / "mirrored.vtu"
+    meshio.write(path, meshio.Mesh(em.points, [("hexahedron", em.elements[:, HEXAHEDRON.mirror])]))
+    mirrored = meshfile.load(path)
+    assert mirrored.mirrored is not None and mirrored.mirrored.all()
+    wholly = int(quality.inside_out(mirrored.points, mirrored.elements, HEXAHEDRON, None).sum())
+    assert 0 < wholly < len(em.elements)
+    assert f"({wholly} wholly, the others tangled too)" in mirrored.warnings[-1]
+    result = smooth_mesh(mirrored.points, mirrored.elements, HEXAHEDRON, mirrored.constrained,
+                         "auto", mirrored=mirrored.mirrored)
+    assert _quality(result.points, em.elements, HEXAHEDRON)[0] == 0
+    assert _quality(result.points, mirrored.elements, HEXAHEDRON)[0] == len(em.elements)

@@ -59,8 +59,9 @@ def load(path: str, quiet: bool, file_format: str | None = None
                                           orientation)
             if mirrored.any():
                 element_mesh.mirrored = mirrored
-                element_mesh.warnings.append(meshfile.mirrored_warning(
-                    int(mirrored.sum()), len(mirrored), QUAD))
+                count = int(mirrored.sum())
+                element_mesh.warnings.append(meshfile.mirrored_warning(count, count,
+                                                                       len(mirrored), QUAD))
     warn(element_mesh.warnings, quiet)
     return element_mesh, orientation
 

@@ -59,9 +59,11 @@ def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
         constrained[pinned[(pinned >= 0) & (pinned < len(points3))]] = True
     elements, warnings = _unique_elements(elements, kind)
     warnings += _node_warnings(points3, blocks)
-    mirrored = _inside_out_hexes(points3, elements, kind)
+    inside_out = _inside_out_hexes(points3, elements, kind)
+    mirrored = _whole_mesh_if_most(inside_out)
     if mirrored is not None:
-        warnings.append(mirrored_warning(int(mirrored.sum()), len(elements), kind))
+        warnings.append(mirrored_warning(int(mirrored.sum()), int(inside_out.sum()),
+                                         len(elements), kind))
     source = source_of(mesh)
     if source is not None:
         warnings += source.notes
@@ -182,10 +184,20 @@ def _inside_out_hexes(points, elements, kind) -> np.ndarray | None:
     return mask if mask.any() else None
 
 
-def mirrored_warning(count: int, total: int, kind) -> str:
-    """The warning line for ``count`` of ``total`` elements inside-out as a whole."""
+def _whole_mesh_if_most(mask: np.ndarray | None) -> np.ndarray | None:
+    """Every element when most are inside-out: the mesh's own order is mirrored, its tangled
+    elements too (untangling them in their order would fold them against the rest)."""
+    if mask is not None and 2 * np.count_nonzero(mask) > len(mask):
+        return np.ones_like(mask)
+    return mask
+
+
+def mirrored_warning(count: int, whole: int, total: int, kind) -> str:
+    """The warning line for ``count`` of ``total`` elements taken as mirrored, ``whole`` of them
+    inside-out as a whole (the others, where the whole mesh is, tangled too)."""
     names = {"quad": "quads", "hexahedron": "hexahedra"}[kind.name]
-    which = f"every {kind.name} is" if count == total else f"{count} of {total} {names} are"
-    return (f"{which} inside-out (every corner negative: a mirrored node order?); the report "
-            "counts them inverted, and smoothing moves them as their mirror images, keeping "
-            "their node order in the file (reverse it to make them valid)")
+    which = f"the {names} are" if count == total else f"{count} of {total} {names} are"
+    tangled = f" ({whole} wholly, the others tangled too)" if whole < count else ""
+    return (f"{which} inside-out{tangled} (a mirrored node order?); the report counts them "
+            "inverted, and smoothing moves them as their mirror images, keeping their node "
+            "order in the file (reverse it to make them valid)")
