@@ -439,3 +439,28 @@ def test_a_partly_mirrored_hex_mesh_is_smoothed_not_folded(run, tmp_path):
     before = quality.element_metrics(points, hexes, HEXAHEDRON, None)
     assert not consistent["inverted"].any()
     assert consistent["scaled_jacobian"].min() > before["scaled_jacobian"].min()
+
+
+def test_a_writer_that_fails_on_the_mesh_fails_before_smoothing(run, tmp_path, quad_file,
+                                                                 monkeypatch):
+    """meshio 5.3's SU2 writer fails on any quad mesh ("cannot unpack non-iterable CellBlock
+    object"; here a stand-in that always fails, so the test outlives a fix): one cell of each
+    type is written first, so the run stops before smoothing."""
+    from meshsmooth_cli.commands import smooth as smooth_module
+
+    def never(*args, **kwargs):
+        raise AssertionError("smoothed although the output cannot be written")
+
+    real_write = meshio.write
+
+    def broken_su2(path, mesh, file_format=None, **kwargs):
+        if file_format == "su2":
+            raise TypeError("cannot unpack non-iterable CellBlock object")
+        return real_write(path, mesh, file_format=file_format, **kwargs)
+
+    monkeypatch.setattr(smooth_module, "smooth_mesh", never)
+    monkeypatch.setattr(meshio, "write", broken_su2)
+    out = tmp_path / "out.su2"
+    code, _, err = run("smooth", quad_file, out, "-q")
+    assert code == 2 and err.startswith(f"meshsmooth: error: {out}: cannot write su2")
+    assert not out.exists()

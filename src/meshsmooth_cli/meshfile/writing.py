@@ -47,15 +47,22 @@ _NEEDS = {"exodus": "netCDF4", "xdmf": "h5py", "cgns": "h5py", "h5m": "h5py", "m
           "hmf": "h5py"}
 
 
-def check_cells(path: str | os.PathLike, file_format: str | None, element_type: str) -> str:
+def check_cells(path: str | os.PathLike, file_format: str | None, element_type: str,
+                mesh: meshio.Mesh | None = None) -> str:
     """The format ``path`` is written in; fails if it cannot hold the ``element_type`` cells the
-    run smooths, or its writer needs a package that is not installed (checked before smoothing,
-    so a run never ends without its file)."""
+    run smooths, its writer needs a package that is not installed, or (given the ``mesh`` to be
+    written) meshio's writer fails on one cell of each of its types. All before smoothing, so a
+    run never ends without its file."""
     fmt = formats.for_output(Path(path), file_format)
     needed = _NEEDS.get(fmt)
     if needed and not installed(needed):
         raise MeshFileError(f"{path}: writing {fmt} needs the {needed} package "
                             f"(pip install {needed}), which is not installed")
+    if mesh is not None and fmt not in ("gmsh", "gmsh22", "vtk", "vtu", "abaqus"):
+        try:  # meshio 5.3's .su2 and .f3grid writers fail on quads whatever the mesh
+            _encode(_one_cell_each(mesh), fmt, None)
+        except MeshFileError as exc:
+            raise MeshFileError(f"{path}: {exc}") from None
     if element_type not in _CELL_TYPES.get(fmt, {element_type}):
         holds = ", ".join(sorted(_CELL_TYPES[fmt]))
         raise MeshFileError(f"{path}: the {fmt} format cannot hold {_PLURAL[element_type]} (its "
@@ -109,7 +116,8 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         except SystemExit:
             raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
         except Exception as exc:
-            raise MeshFileError(f"cannot write {fmt}: {exc}") from None
+            said = str(exc).strip() or f"{type(exc).__name__} in meshio's writer"
+            raise MeshFileError(f"cannot write {fmt}: {said}") from None
         return [target.read_bytes()], warnings
 
 
@@ -141,6 +149,23 @@ def _lost(mesh: meshio.Mesh, fmt: str) -> list[str]:
     lost = [f"{kind.replace('_', ' ')} {', '.join(map(str, keys))}"
             for kind, keys in present.items() if keys and kind not in holds]
     return [f"{fmt} cannot hold: {'; '.join(lost)}; not written"] if lost else []
+
+
+def _one_cell_each(mesh: meshio.Mesh) -> meshio.Mesh:
+    """A mesh of the first cell of each block type of ``mesh`` with its cell and point data, on
+    its nodes alone."""
+    firsts: dict[str, int] = {}  # cell type -> its first non-empty block
+    for k, block in enumerate(mesh.cells):
+        if len(block.data) and block.type not in firsts:
+            firsts[block.type] = k
+    cells = [np.asarray(mesh.cells[k].data[:1]) for k in firsts.values()]
+    nodes = np.unique(np.concatenate([c.ravel() for c in cells])) if cells else np.zeros(0, int)
+    return meshio.Mesh(
+        np.asarray(mesh.points)[nodes],
+        [(t, np.searchsorted(nodes, c)) for t, c in zip(firsts, cells, strict=True)],
+        point_data={n: np.asarray(v)[nodes] for n, v in mesh.point_data.items()},
+        cell_data={n: [np.asarray(v[k])[:1] for k in firsts.values()]
+                   for n, v in mesh.cell_data.items()})
 
 
 def _lost_cells(mesh: meshio.Mesh, fmt: str) -> list[str]:
