@@ -209,6 +209,22 @@ def build(directory: Path) -> list[Case]:
     polydata = (b"# vtk DataFile Version 3.0\nquads\nASCII\nDATASET POLYDATA\nPOINTS 4 float\n"
                 b"0 0 0 1 0 0 1 1 0 0 1 0\nPOLYGONS 1 5\n4 0 1 2 3\n")
     add("polydata.vtk", polydata, 2, "not POLYDATA")  # meshio's reason, not its closing line
+    grid = " ".join(f"{x} {y} 0" for y in range(3) for x in range(3))
+    add("pixels.vtk", (f"# vtk DataFile Version 3.0\npixels\nASCII\nDATASET UNSTRUCTURED_GRID\n"
+                       f"POINTS 9 float\n{grid}\nCELLS 4 20\n"
+                       + "\n".join(f"4 {a} {a + 1} {a + 3} {a + 4}" for a in (0, 1, 3, 4))
+                       + "\nCELL_TYPES 4\n8\n8\n8\n8\n").encode(), 0,
+        "pixel or voxel cell(s) read as quads", inverted=0)
+    voxel_points = " ".join(f"{x} {y} {z}" for z in range(2) for y in range(2) for x in range(2))
+    add("voxel.vtu", (
+        '<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="0.1">\n<UnstructuredGrid>'
+        '<Piece NumberOfPoints="8" NumberOfCells="1"><Points><DataArray type="Float64" '
+        f'NumberOfComponents="3" format="ascii">{voxel_points}</DataArray></Points><Cells>'
+        '<DataArray type="Int64" Name="connectivity" format="ascii">0 1 2 3 4 5 6 7</DataArray>'
+        '<DataArray type="Int64" Name="offsets" format="ascii">8</DataArray>'
+        '<DataArray type="UInt8" Name="types" format="ascii">11</DataArray></Cells></Piece>'
+        '</UnstructuredGrid></VTKFile>\n').encode(), 0, "pixel or voxel cell(s) read as quads",
+        inverted=0)  # VTK_PIXEL and VTK_VOXEL: nodes in x, y, z order (meshio failed on both)
     add("polygon_quads.vtu", _bytes(d, meshio.Mesh(points, [("polygon", quads)]), "vtu"), 0,
         "four-node polygon(s) read as quads", inverted=0)  # VTK_POLYGON cells of four nodes
     cube_points, cube = _cube()

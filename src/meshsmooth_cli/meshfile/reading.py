@@ -36,6 +36,10 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
         mesh.cells, polygons = vtk.polygons_as_quads(vtk.swap_wedges(mesh.cells))
         if polygons:
             warnings.append(f"{polygons} four-node polygon(s) read as quads (and written as quads)")
+        mesh.cells, lexicographic = vtk.pixels_and_voxels(mesh.cells)
+        if lexicographic:
+            warnings.append(f"{lexicographic} VTK pixel or voxel cell(s) read as quads or "
+                            "hexahedra (and written as such)")
     source = Source(fmt, _is_binary(data, fmt))
     if fmt == "gmsh":  # kept so that Gmsh to Gmsh changes only the coordinates (gmsh_rewrite)
         source.file_format = gmsh.header(data)[0]

@@ -11,7 +11,10 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
 - raw appended ``.vtu`` data is misread (offsets padded with spaces are not found, and the
   arrays are re-encoded to base64 with padding inside): meshsmooth turns it into inline arrays;
 - its writers change the mesh passed to them (cell sets become cell data, data is byte-swapped):
-  meshsmooth hands them a copy.
+  meshsmooth hands them a copy;
+- ``VTK_PIXEL`` and ``VTK_VOXEL`` cells (what ParaView's filters make of image data) fail to read
+  (meshio knows no node count for pixels and no voxel type): they are read, and numbered as the
+  quads and hexahedra they are (a pixel's and voxel's nodes run in x, then y, then z order).
 """
 
 from __future__ import annotations
@@ -24,9 +27,14 @@ from unittest import mock
 
 import meshio
 import numpy as np
+from meshio import _common, _mesh, _vtk_common
 from meshio.vtk import _vtk_42, _vtk_51
 
 WEDGE_SWAP = np.array([0, 2, 1, 3, 5, 4])
+VTK_VOXEL = 11
+# a pixel's and a voxel's nodes in the order of the quad and hexahedron they are
+LEXICOGRAPHIC = {"pixel": ("quad", np.array([0, 1, 3, 2])),
+                 "voxel": ("hexahedron", np.array([0, 1, 3, 2, 4, 5, 7, 6]))}
 
 # the legacy type names as VTK defines them (int is 32 bit, long 64 bit)
 _LEGACY_51_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
@@ -43,13 +51,20 @@ def _read_int_data_wide(f, is_ascii, num_items, dtype=None):
 
 
 _ORIGINAL_READ_INT = _vtk_42._read_int_data
+_NUMNODES = _vtk_42.vtk_type_to_numnodes.copy()  # the legacy reader's node count per VTK type
+_NUMNODES[[8, VTK_VOXEL]] = [4, 8]  # pixel, voxel (meshio: -1, cannot handle)
 
 
 @contextlib.contextmanager
 def reading_fixes() -> Iterator[None]:
-    """meshio's legacy readers with VTK's type widths; restored on exit."""
+    """meshio's legacy readers with VTK's type widths, and pixels and voxels known; restored on
+    exit."""
     with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_51_TYPES), \
-            mock.patch.object(_vtk_42, "_read_int_data", _read_int_data_wide):
+            mock.patch.object(_vtk_42, "_read_int_data", _read_int_data_wide), \
+            mock.patch.object(_vtk_42, "vtk_type_to_numnodes", _NUMNODES), \
+            mock.patch.dict(_vtk_common.vtk_to_meshio_type, {VTK_VOXEL: "voxel"}), \
+            mock.patch.dict(_common.num_nodes_per_cell, {"pixel": 4, "voxel": 8}), \
+            mock.patch.dict(_mesh.topological_dimension, {"pixel": 2, "voxel": 3}):
         yield
 
 
@@ -110,6 +125,20 @@ def polygons_as_quads(cells: list[meshio.CellBlock]) -> tuple[list[meshio.CellBl
         if b.type == "polygon" and data.ndim == 2 and data.shape[1] == 4:
             out.append(meshio.CellBlock("quad", data))
             count += len(data)
+        else:
+            out.append(b)
+    return out, count
+
+
+def pixels_and_voxels(cells: list[meshio.CellBlock]) -> tuple[list[meshio.CellBlock], int]:
+    """Pixel and voxel blocks as the quad and hexahedron blocks they are (nodes reordered), and
+    how many cells that were."""
+    out, count = [], 0
+    for b in cells:
+        if b.type in LEXICOGRAPHIC:
+            kind, order = LEXICOGRAPHIC[b.type]
+            out.append(meshio.CellBlock(kind, np.asarray(b.data)[:, order]))
+            count += len(b.data)
         else:
             out.append(b)
     return out, count
