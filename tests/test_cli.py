@@ -16,6 +16,17 @@ from .conftest import SAMPLES
 STATS_KEYS = {"min", "mean", "max", "histogram"}
 
 
+@pytest.fixture
+def no_smoothing(monkeypatch):
+    """Fails the test if a run gets as far as smoothing (checks that must come first)."""
+    from meshsmooth_cli.commands import smooth as smooth_module
+
+    def never(*args, **kwargs):
+        raise AssertionError("smoothed although the output cannot be written")
+
+    monkeypatch.setattr(smooth_module, "smooth_mesh", never)
+
+
 def _check_quality_block(block: dict) -> None:
     assert isinstance(block["inverted"], int)
     for name in ("Q", "q", "scaled_jacobian"):
@@ -278,7 +289,8 @@ def test_a_threshold_or_tolerance_that_is_not_a_finite_number_is_a_usage_error(r
 @pytest.mark.parametrize("out_name, cells", [("out.stl", "quad"), ("out.off", "quad"),
                                              ("out.wkt", "hexahedron"), ("out.ply", "hexahedron")])
 def test_a_format_that_cannot_hold_the_elements_is_refused_before_smoothing(run, tmp_path,
-                                                                            out_name, cells):
+                                                                            out_name, cells,
+                                                                            no_smoothing):
     """meshio's STL, OFF and WKT writers keep triangles only, and PLY no volume cells: the
     quads or hexes were dropped without a word (an .stl of a quad mesh was empty, exit 0)."""
     if cells == "quad":
@@ -402,7 +414,7 @@ def test_a_replaced_output_keeps_its_permissions(run, tmp_path, quad_file):
 
 
 def test_a_writer_that_needs_a_missing_package_fails_before_smoothing(run, tmp_path, quad_file,
-                                                                     monkeypatch):
+                                                                     monkeypatch, no_smoothing):
     """meshio's Exodus writer imports netCDF4 and its XDMF, CGNS, MED and H5M writers h5py: the
     run failed only at the end, after the smoothing, with "No module named 'netCDF4'"."""
     from meshsmooth_cli.meshfile import writing
@@ -442,15 +454,10 @@ def test_a_partly_mirrored_hex_mesh_is_smoothed_not_folded(run, tmp_path):
 
 
 def test_a_writer_that_fails_on_the_mesh_fails_before_smoothing(run, tmp_path, quad_file,
-                                                                 monkeypatch):
+                                                                 monkeypatch, no_smoothing):
     """meshio 5.3's SU2 writer fails on any quad mesh ("cannot unpack non-iterable CellBlock
     object"; here a stand-in that always fails, so the test outlives a fix): one cell of each
     type is written first, so the run stops before smoothing."""
-    from meshsmooth_cli.commands import smooth as smooth_module
-
-    def never(*args, **kwargs):
-        raise AssertionError("smoothed although the output cannot be written")
-
     real_write = meshio.write
 
     def broken_su2(path, mesh, file_format=None, **kwargs):
@@ -458,7 +465,6 @@ def test_a_writer_that_fails_on_the_mesh_fails_before_smoothing(run, tmp_path, q
             raise TypeError("cannot unpack non-iterable CellBlock object")
         return real_write(path, mesh, file_format=file_format, **kwargs)
 
-    monkeypatch.setattr(smooth_module, "smooth_mesh", never)
     monkeypatch.setattr(meshio, "write", broken_su2)
     out = tmp_path / "out.su2"
     code, _, err = run("smooth", quad_file, out, "-q")

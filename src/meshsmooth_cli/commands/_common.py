@@ -173,7 +173,7 @@ def timed(timings: dict[str, float], key: str) -> Iterator[None]:
 def check_writable(path: Path) -> None:
     """Fail before any work if ``path`` cannot be written: a file created in its directory (or
     in the directory of the file a symlink names), or a device or pipe written directly."""
-    if path.exists() and not path.is_file():
+    if meshfile.written_directly(path):
         if not os.access(path, os.W_OK):
             raise Failure(f"{path}: cannot write: not writable")
         return

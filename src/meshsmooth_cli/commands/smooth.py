@@ -77,7 +77,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
         if orientation is not None and orientation.sense == "3d":
             raise Failure(f"{input_path}: the quads do not lie in one plane; "
                           "meshsmooth smooths planar quad meshes and hex meshes")
-        meshfile.check_cells(output_path, out_format, em.kind.name, em.source)
+        meshfile.check_output(output_path, out_format, em.kind.name, em.source)
     with timed(timings, "setup"):  # whatever of numba's loading the read did not cover
         if loading is not None:
             loading.join()

@@ -15,13 +15,13 @@ from .fields import CELL_DATA_FORMATS, check_cell_data_format, with_cell_data
 from .formats import names as format_names
 from .reading import read
 from .validation import SECOND_ORDER, ElementMesh, extract, mirrored_warning
-from .writing import check_cells, write, write_atomically
+from .writing import check_output, write, write_atomically, written_directly
 
 __all__ = [
     "CELL_DATA_FORMATS", "PINNED_KEY", "SECOND_ORDER", "SOURCE_KEY", "ElementMesh", "MeshFileError", "Source",
-    "check_cell_data_format", "check_cells", "extract", "format_names", "gmsh_version", "load",
+    "check_cell_data_format", "check_output", "extract", "format_names", "gmsh_version", "load",
     "mirrored_warning", "node_ids", "point_dtype", "read", "source_of", "with_cell_data",
-    "with_points", "write", "write_atomically",
+    "with_points", "write", "write_atomically", "written_directly",
 ]
 
 

@@ -33,13 +33,13 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
         return abaqus.read(data, str(path)), warnings
     mesh, meshio_warnings = _meshio_read(path, _for_meshio(data, fmt), fmt)
     if fmt in ("vtk", "vtu"):
-        mesh.cells, polygons = vtk.polygons_as_quads(vtk.swap_wedges(mesh.cells))
-        if polygons:
-            warnings.append(f"{polygons} four-node polygon(s) read as quads (and written as quads)")
-        mesh.cells, lexicographic = vtk.pixels_and_voxels(mesh.cells)
-        if lexicographic:
-            warnings.append(f"{lexicographic} VTK pixel or voxel cell(s) read as quads or "
-                            "hexahedra (and written as such)")
+        mesh.cells, renamed = vtk.as_quads_and_hexes(vtk.swap_wedges(mesh.cells))
+        if renamed.get("polygon"):
+            warnings.append(f"{renamed['polygon']} four-node polygon(s) read as quads (and "
+                            "written as quads)")
+        if renamed.get("pixel", 0) + renamed.get("voxel", 0):
+            warnings.append(f"{renamed.get('pixel', 0) + renamed.get('voxel', 0)} VTK pixel or "
+                            "voxel cell(s) read as quads or hexahedra (and written as such)")
     source = Source(fmt, _is_binary(data, fmt))
     if fmt == "gmsh":  # kept so that Gmsh to Gmsh changes only the coordinates (gmsh_rewrite)
         source.file_format = gmsh.header(data)[0]

@@ -32,9 +32,12 @@ from meshio.vtk import _vtk_42, _vtk_51
 
 WEDGE_SWAP = np.array([0, 2, 1, 3, 5, 4])
 VTK_VOXEL = 11
-# a pixel's and a voxel's nodes in the order of the quad and hexahedron they are
-LEXICOGRAPHIC = {"pixel": ("quad", np.array([0, 1, 3, 2])),
-                 "voxel": ("hexahedron", np.array([0, 1, 3, 2, 4, 5, 7, 6]))}
+# (meshio type, nodes per cell) -> the quad or hexahedron it is, in that node order: a four-node
+# polygon (``VTK_POLYGON``, which some tools write for quads), and a pixel's and a voxel's nodes,
+# which run in x, then y, then z order
+AS_QUADS_AND_HEXES = {("polygon", 4): ("quad", np.arange(4)),
+                      ("pixel", 4): ("quad", np.array([0, 1, 3, 2])),
+                      ("voxel", 8): ("hexahedron", np.array([0, 1, 3, 2, 4, 5, 7, 6]))}
 
 # the legacy type names as VTK defines them (int is 32 bit, long 64 bit)
 _LEGACY_51_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
@@ -116,29 +119,17 @@ def swap_wedges(cells: list[meshio.CellBlock]) -> list[meshio.CellBlock]:
             else b for b in cells]
 
 
-def polygons_as_quads(cells: list[meshio.CellBlock]) -> tuple[list[meshio.CellBlock], int]:
-    """Blocks of 4-node polygons (``VTK_POLYGON``, which some tools write for quads) as quad
-    blocks, and how many cells that made quads; other blocks as they are."""
-    out, count = [], 0
+def as_quads_and_hexes(cells: list[meshio.CellBlock]) -> tuple[list[meshio.CellBlock], dict]:
+    """The blocks that are quads or hexahedra under another VTK name (``AS_QUADS_AND_HEXES``) as
+    quad and hexahedron blocks, their nodes reordered; and how many cells of each name were."""
+    out, counts = [], {}
     for b in cells:
         data = np.asarray(b.data)
-        if b.type == "polygon" and data.ndim == 2 and data.shape[1] == 4:
-            out.append(meshio.CellBlock("quad", data))
-            count += len(data)
-        else:
+        target = AS_QUADS_AND_HEXES.get((b.type, data.shape[1] if data.ndim == 2 else None))
+        if target is None:
             out.append(b)
-    return out, count
-
-
-def pixels_and_voxels(cells: list[meshio.CellBlock]) -> tuple[list[meshio.CellBlock], int]:
-    """Pixel and voxel blocks as the quad and hexahedron blocks they are (nodes reordered), and
-    how many cells that were."""
-    out, count = [], 0
-    for b in cells:
-        if b.type in LEXICOGRAPHIC:
-            kind, order = LEXICOGRAPHIC[b.type]
-            out.append(meshio.CellBlock(kind, np.asarray(b.data)[:, order]))
-            count += len(b.data)
-        else:
-            out.append(b)
-    return out, count
+            continue
+        kind, order = target
+        out.append(meshio.CellBlock(kind, data[:, order]))
+        counts[b.type] = counts.get(b.type, 0) + len(data)
+    return out, counts

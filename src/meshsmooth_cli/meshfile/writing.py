@@ -47,7 +47,7 @@ _NEEDS = {"exodus": "netCDF4", "xdmf": "h5py", "cgns": "h5py", "h5m": "h5py", "m
           "hmf": "h5py"}
 
 
-def check_cells(path: str | os.PathLike, file_format: str | None, element_type: str,
+def check_output(path: str | os.PathLike, file_format: str | None, element_type: str,
                 mesh: meshio.Mesh | None = None) -> str:
     """The format ``path`` is written in; fails if it cannot hold the ``element_type`` cells the
     run smooths, its writer needs a package that is not installed, or (given the ``mesh`` to be
@@ -58,15 +58,15 @@ def check_cells(path: str | os.PathLike, file_format: str | None, element_type: 
     if needed and not installed(needed):
         raise MeshFileError(f"{path}: writing {fmt} needs the {needed} package "
                             f"(pip install {needed}), which is not installed")
+    if element_type not in _CELL_TYPES.get(fmt, {element_type}):
+        holds = ", ".join(sorted(_CELL_TYPES[fmt]))
+        raise MeshFileError(f"{path}: the {fmt} format cannot hold {_PLURAL[element_type]} (its "
+                            f"cells: {holds}); write .msh, .vtu, .vtk or .inp")
     if mesh is not None and fmt not in ("gmsh", "gmsh22", "vtk", "vtu", "abaqus"):
         try:  # meshio 5.3's .su2 and .f3grid writers fail on quads whatever the mesh
             _encode(_one_cell_each(mesh), fmt, None)
         except MeshFileError as exc:
             raise MeshFileError(f"{path}: {exc}") from None
-    if element_type not in _CELL_TYPES.get(fmt, {element_type}):
-        holds = ", ".join(sorted(_CELL_TYPES[fmt]))
-        raise MeshFileError(f"{path}: the {fmt} format cannot hold {_PLURAL[element_type]} (its "
-                            f"cells: {holds}); write .msh, .vtu, .vtk or .inp")
     return fmt
 
 
@@ -215,12 +215,18 @@ def _atomic(path: Path, pieces: Iterable[bytes]) -> None:
         raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
 
 
+def written_directly(path: Path) -> bool:
+    """Whether ``path`` is there but no regular file (a device, a pipe; symlinks followed): it is
+    written into, not replaced."""
+    return path.exists() and not path.is_file()
+
+
 def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
     """``write(file)`` into a temporary file beside ``path`` (beside the file a symlink points
     to), renamed into place only when complete, so no reader sees a part and a failure leaves
     the old file. A path that is there but no regular file (``/dev/stdout``, ``/dev/null``, a
     pipe) is written directly: renaming over it replaced the device with a file."""
-    if path.exists() and not path.is_file():  # both follow symlinks
+    if written_directly(path):
         with open(path, "wb") as f:
             write(f)
         return
