@@ -112,3 +112,30 @@ def test_auto_scores_with_the_report_values(kind, compiled, monkeypatch):
     report = quality.element_metrics(points, elements, kind, orientation)
     assert flags.any() and np.array_equal(flags, report["inverted"])
     np.testing.assert_allclose(sj, report["scaled_jacobian"], rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON])
+def test_auto_scores_compiled_on_its_compiled_route(kind, monkeypatch):
+    """On numba's route ``auto`` scores its candidates by the compiled kernel on meshes of any
+    size (below the report's size rule too), with the numpy route's values bit for bit."""
+    from meshsmooth_cli import guard, kernels
+    from meshsmooth_cli.smoothing import smooth_mesh
+
+    if kind is QUAD:
+        points, elements = perturbed_grid(12, amount=0.6, seed=4)
+        orientation = quality.quad_orientation(points, elements)
+    else:
+        points, elements = perturbed_box(5, amount=0.45, seed=3)
+        orientation = None
+    assert not quality.compiled_pass(len(elements))
+    numpy_values = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    compiled_values = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation,
+                                                           compiled=True)
+    for a, b in zip(numpy_values, compiled_values, strict=True):
+        np.testing.assert_array_equal(a, b)
+    calls = []
+    score_compiled = kernels.score_compiled
+    monkeypatch.setattr(kernels, "score_compiled", lambda *a: calls.append(1) or score_compiled(*a))
+    monkeypatch.setattr(guard, "compiled_available", lambda: True)
+    smooth_mesh(points, elements, kind, np.zeros(len(points), bool), "auto")
+    assert len(calls) >= 4  # the input, the shaped mesh, the candidates, the result

@@ -74,10 +74,11 @@ class Score:
 
 
 def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-          orientation: quality.Orientation | None, movable: np.ndarray) -> Score:
+          orientation: quality.Orientation | None, movable: np.ndarray, compiled: bool = False
+          ) -> Score:
     """The report's ``inverted`` count and ``scaled_jacobian``, without the report's other metrics;
-    ``movable``: per element, whether it has a free node."""
-    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    ``movable``: per element, whether it has a free node; ``compiled``: measured by numba."""
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation, compiled)
     return _score_of(flags, sj, movable)
 
 
@@ -106,7 +107,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     points and the report details."""
     orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
-    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation,
+                                                     moves.compiled)
     movable = free[elements].any(axis=1)
     start = _score_of(flags, sj, movable)
     free_idx = np.flatnonzero(free)
@@ -127,7 +129,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     del seeds
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
-    scores = {"shape": score(shaped, elements, kind, orientation, movable)}
+    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled)}
     if start.inverted:
         untangled = scores["shape"]
         chain.append("untangle")
@@ -142,7 +144,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
 
     def consider(label: str, candidate: np.ndarray) -> None:
         nonlocal best, best_points
-        scores[label] = score(candidate, elements, kind, orientation, movable)
+        scores[label] = score(candidate, elements, kind, orientation, movable, moves.compiled)
         if scores[label].key() > scores[best].key():
             best, best_points = label, candidate
 
@@ -169,7 +171,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     chain.append("max-min")
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
-    final = score(current, elements, kind, orientation, movable)
+    final = score(current, elements, kind, orientation, movable, moves.compiled)
     details["auto"]["max-min"] = final.as_dict() | {"passes": ascent}
     improved = better(final, start)
     if not improved:

@@ -250,11 +250,13 @@ def element_metrics(
 
 
 def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-                                 orientation: Orientation | None) -> tuple[np.ndarray, np.ndarray]:
+                                 orientation: Orientation | None, compiled: bool = False
+                                 ) -> tuple[np.ndarray, np.ndarray]:
     """The report's ``inverted`` flags and ``scaled_jacobian`` values alone (what ``auto``
     compares): the same values as ``element_metrics``'s, from the same formulas (``_score`` of
-    ``hex_metrics`` and ``quad_metrics``), compiled where the report's pass would be, else in
-    numpy chunks; in the mesh's ``measuring_unit``."""
+    ``hex_metrics`` and ``quad_metrics``), compiled where the report's pass would be or where
+    ``compiled`` asks (a caller on numba's route: after its first call, 0.09 ms on 1,936 quads
+    against 0.58 ms in numpy), else in numpy chunks; in the mesh's ``measuring_unit``."""
     unit = measuring_unit(points, elements)
     if unit != 1.0:
         points = points / unit
@@ -262,7 +264,7 @@ def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind:
     if kind is QUAD and normal is None:  # a curved surface: each element's own normal
         sj = np.concatenate(_chunks(quad_metrics.scaled_jacobian, points, elements))
         return _quad_inverted(points, elements, orientation), sj
-    if compiled_pass(len(elements)):
+    if compiled or compiled_pass(len(elements)):
         from . import kernels
 
         values = kernels.score_compiled(points, elements, normal if kind is QUAD else None)

@@ -122,7 +122,8 @@ def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: 
     where = frame(points, kind, None if orientation is None else orientation.normal, length)
     local = where.local(points)
     free_idx = np.flatnonzero(free)
-    seeds = tangled(*quality.inverted_and_scaled_jacobian(points, elements, kind, orientation))
+    seeds = tangled(*quality.inverted_and_scaled_jacobian(points, elements, kind, orientation,
+                                                          compiled))
     if not seeds.any():
         result = barrier_stage(local, elements, kind, free_idx, compiled)
         return where.place(points, result.local, free_idx), Untangled(**vars(result),
