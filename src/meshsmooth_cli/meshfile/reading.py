@@ -63,7 +63,7 @@ def _bytes(path: Path) -> bytes:
         data = path.read_bytes()
     except OSError as exc:
         raise MeshFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if not data.strip():
+    if not data or data.isspace():  # isspace stops at the first other byte; strip copies
         raise MeshFileError(f"{path}: the file is empty")
     return data
 
@@ -111,7 +111,7 @@ def _clean(data: bytes, fmt: str) -> bytes:
 
 def _for_meshio(data: bytes, fmt: str) -> bytes:
     """What meshio cannot parse itself, rewritten for it (the source keeps the original)."""
-    if fmt != "gmsh":
+    if fmt != "gmsh" or gmsh.header(data)[0] != "gmsh22":  # $ParametricNodes is msh 2.2's
         return data
     if gmsh.is_parametric_22_binary(data):
         raise MeshFileError("binary msh 2.2 with $ParametricNodes is not supported; "
@@ -120,8 +120,12 @@ def _for_meshio(data: bytes, fmt: str) -> bytes:
 
 
 def _crlf_header(data: bytes) -> bytes:
-    head, sep, rest = data.partition(b"$EndMeshFormat")
-    return head.replace(b"\r\n", b"\n") + sep + rest if sep else data
+    """A binary msh file's header with Unix line ends (its data as it is): copied only if it has
+    CR LF ones (three copies of a 15 MB file took 19 ms)."""
+    end = data.find(b"$EndMeshFormat")
+    if end < 0 or b"\r\n" not in data[:end]:
+        return data
+    return data[:end].replace(b"\r\n", b"\n") + data[end:]
 
 
 def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[str]]:
