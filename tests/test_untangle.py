@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshsmooth_cli import grids, meshfile, quality
+from meshsmooth_cli import grids, hex_metrics, meshfile, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import free_nodes, smooth_mesh
 from meshsmooth_cli.untangle import barrier
@@ -442,3 +442,18 @@ def test_a_mirrored_tangled_hex_mesh_is_mirrored_as_a_whole_and_untangled(tmp_pa
                          "auto", mirrored=mirrored.mirrored)
     assert _quality(result.points, em.elements, HEXAHEDRON)[0] == 0
     assert _quality(result.points, mirrored.elements, HEXAHEDRON)[0] == len(em.elements)
+
+
+def test_inside_out_hexes_are_those_with_every_corner_negative():
+    """The first-corner shortcut of ``quality.inside_out`` changes no answer: on a tangled box
+    with some hexes mirrored, it flags exactly the hexes whose eight corners are all negative,
+    and hexes with a negative first corner but not all are among the tangled ones."""
+    points, hexes = perturbed_box(8, amount=0.45, seed=3)
+    mirrored = np.arange(len(hexes)) % 5 == 0
+    hexes[mirrored] = hexes[mirrored][:, HEXAHEDRON.mirror]
+    corners = quality.hex_corner_jacobians(points[hexes])
+    expected = (corners < 0).all(axis=1)
+    assert ((corners[:, 0] < 0) & ~expected).any() and expected.sum() > mirrored.sum() // 2
+    np.testing.assert_array_equal(quality.inside_out(points, hexes, HEXAHEDRON, None), expected)
+    first = hex_metrics.first_corner_jacobian(points[hexes[:, HEXAHEDRON.corners[0]]])
+    np.testing.assert_array_equal(first, corners[:, 0])

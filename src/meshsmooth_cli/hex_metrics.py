@@ -278,6 +278,13 @@ def principal_axes(xyz: np.ndarray) -> np.ndarray:
                      for nodes in _AXES], axis=1)
 
 
+def first_corner_jacobian(xyz: np.ndarray) -> np.ndarray:
+    """``corner_jacobians(...)[:, 0]`` with the same arithmetic, from the coordinates of that
+    corner's four nodes ``_CORNERS[0]`` alone, (n, 4, 3): a quarter of the gather."""
+    p = xyz.transpose(1, 2, 0)
+    return dot(edge(p, 0, 1), cross(edge(p, 0, 2), edge(p, 0, 3)))
+
+
 def corner_jacobians(xyz: np.ndarray) -> np.ndarray:
     """The 8 corner determinants, shape (n, 8)."""
     p = nodes_first(xyz)
