@@ -172,6 +172,22 @@ def test_output_over_input_needs_in_place(run, tmp_path, quad_file):
     assert quad_file.read_bytes() != original
 
 
+def test_a_report_or_picture_never_replaces_a_mesh(run, tmp_path, quad_file):
+    """--report, --fields and --plot naming the input (or OUT) are refused before any work: the
+    report went over the input mesh, exit 0. One device may take several outputs."""
+    original = quad_file.read_bytes()
+    out = tmp_path / "o.vtu"
+    for argv in (("smooth", quad_file, out, "--report", quad_file),
+                 ("smooth", quad_file, out, "--report", out),
+                 ("smooth", quad_file, quad_file, "--in-place", "--report", quad_file),
+                 ("quality", quad_file, "--plot", tmp_path / "p.png", "--fields", tmp_path / "p.png"),
+                 ("compare", quad_file, "--plot", quad_file, "--format", "vtu")):
+        _one_line_error(*run(*argv)[::2])
+        assert quad_file.read_bytes() == original and not out.exists()
+    assert run("smooth", quad_file, "/dev/null", "--out-format", "vtu", "--report", "/dev/null",
+               "-q")[0] == 0
+
+
 def test_unwritable_output_is_exit_2(run, tmp_path, quad_file):
     _one_line_error(*run("smooth", quad_file, tmp_path / "no" / "such" / "dir.vtu")[::2])
 

@@ -170,6 +170,22 @@ def timed(timings: dict[str, float], key: str) -> Iterator[None]:
     timings[key] = time.perf_counter() - start
 
 
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether ``a`` and ``b`` name one regular file, or one path not made yet (symlinks
+    followed): writing one would replace the other. A device or pipe may take both (/dev/null)."""
+    path = Path(a).resolve()
+    return path == Path(b).resolve() and (path.is_file() or not path.exists())
+
+
+def refuse_same(option: str, path: str | None, others: dict[str, str | None]) -> None:
+    """A usage error if the file ``option`` writes is one of ``others`` (what -> path)."""
+    if not path or path == "-":
+        return
+    for what, other in others.items():
+        if other and other != "-" and same_file(path, other):
+            raise click.UsageError(f"{option} is {what}; write it elsewhere")
+
+
 def check_writable(path: Path) -> None:
     """Fail before any work if ``path`` cannot be written: a file created in its directory (or
     in the directory of the file a symlink names), or a device or pipe written directly."""

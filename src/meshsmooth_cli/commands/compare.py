@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import click
 import numpy as np
@@ -14,6 +15,7 @@ from ..smoothing import DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
     bins_option,
+    check_writable,
     dump_json,
     element_counts,
     format_option,
@@ -24,6 +26,7 @@ from ._common import (
     outside_test,
     plot_format,
     progress,
+    refuse_same,
     stderr,
     sweep_options,
     write_plot,
@@ -51,6 +54,9 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     budget = max_sweeps(sweeps, tol, exact)
     methods = tuple(dict.fromkeys(methods)) or DEFAULT_METHODS
     fmt = plot_format(plot_path) if plot_path else None
+    refuse_same("--plot", plot_path, {"the input file": input_path})
+    if plot_path:
+        check_writable(Path(plot_path))
     quiet = quiet or as_json
 
     em, orientation = load(input_path, quiet, file_format)

@@ -17,6 +17,7 @@ from ._common import (
     metrics,
     outside_test,
     plot_format,
+    refuse_same,
     stderr,
     summary,
     warn,
@@ -41,9 +42,11 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
                     file_format) -> None:
     """Report the quality of the quads or hexes of IN."""
     fmt = plot_format(plot_path) if plot_path else None
+    refuse_same("--fields OUT", fields_path, {"the input file": input_path})
+    refuse_same("--plot", plot_path, {"the input file": input_path, "--fields OUT": fields_path})
+    if plot_path:
+        check_writable(Path(plot_path))
     if fields_path:
-        if Path(fields_path).resolve() == Path(input_path).resolve():
-            raise click.UsageError("--fields OUT is the input file; write the fields elsewhere")
         check_writable(Path(fields_path))
         meshfile.check_cell_data_format(fields_path)
     em, orientation = load(input_path, quiet or as_json, file_format)

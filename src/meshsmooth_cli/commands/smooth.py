@@ -22,6 +22,8 @@ from ._common import (
     max_sweeps,
     metrics,
     progress,
+    refuse_same,
+    same_file,
     stderr,
     summary,
     sweep_options,
@@ -62,8 +64,9 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     if method in ("auto", "untangle") and (exact or tol is not None):
         raise click.UsageError(f"-m {method} chooses its own steps; --exact and -t are for "
                                "-m laplace and -m parallelogram")
-    if Path(output_path).resolve() == Path(input_path).resolve() and not in_place:
+    if same_file(output_path, input_path) and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
+    refuse_same("--report", report_path, {"the input file": input_path, "OUT": output_path})
     for path in (output_path, report_path):
         if path and path != "-":
             check_writable(Path(path))
