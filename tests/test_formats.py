@@ -133,3 +133,68 @@ def test_every_sample_mesh_smooths_and_converts(run, tmp_path, name):
         assert code == 0, err
         assert len(meshio.read(tmp_path / f"out{suffix}").points) == len(
             meshio.read(SAMPLES / name).points)
+
+
+def _two_piece_vtu(tmp_path):
+    """A .vtu of two <Piece>s (two quad grids side by side, with cell data), as VTK's writer makes
+    with several pieces."""
+    pieces = []
+    for k in range(2):
+        points, quads = perturbed_grid(4, amount=0.2, seed=k)
+        points[:, 0] += 4.0 * k
+        mesh = meshio.Mesh(points, [("quad", quads)], cell_data={"mat": [np.full(len(quads), k + 1)]})
+        meshio.write(tmp_path / f"piece{k}.vtu", mesh, binary=False)
+        text = (tmp_path / f"piece{k}.vtu").read_text()
+        pieces.append(text[text.index("<Piece") : text.index("</Piece>") + len("</Piece>")])
+    first = (tmp_path / "piece0.vtu").read_text()
+    (tmp_path / "two.vtu").write_text(first.replace(pieces[0], pieces[0] + "\n" + pieces[1]))
+    return tmp_path / "two.vtu", len(quads)
+
+
+def test_every_piece_of_a_vtu_is_read_and_written(run, tmp_path):
+    """meshio kept the last <Piece>'s cells only: half the mesh was written, exit 0."""
+    path, per_piece = _two_piece_vtu(tmp_path)
+    assert run("smooth", path, tmp_path / "o.vtu", "-m", "laplace", "-q")[0] == 0
+    out = meshio.read(tmp_path / "o.vtu")
+    assert sum(len(b.data) for b in out.cells) == 2 * per_piece
+    np.testing.assert_array_equal(np.concatenate(out.cell_data["mat"]),
+                                  np.repeat([1, 2], per_piece))
+    assert np.unique(out.cells[0].data).size == len(out.points)  # each piece its own nodes
+
+
+@pytest.mark.parametrize("suffix, binary", [(".vtk", True), (".vtk", False), (".vtu", True)])
+def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, suffix, binary):
+    """A dataset's field data (ParaView's TIME) was dropped without a word, and int32 cell data
+    of legacy output was typed "vtktypeint32", which VTK refuses (the array was lost there)."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util import numpy_support
+
+    points, quads = perturbed_grid(5, amount=0.2, seed=1)
+    grid = vtk.vtkUnstructuredGrid()
+    grid.SetPoints(vtk.vtkPoints())
+    grid.GetPoints().SetData(numpy_support.numpy_to_vtk(points, deep=1))
+    for quad in quads:
+        grid.InsertNextCell(vtk.VTK_QUAD, 4, [int(i) for i in quad])
+    mat = numpy_support.numpy_to_vtk(np.arange(len(quads), dtype=np.int32), deep=1)
+    mat.SetName("mat")
+    grid.GetCellData().AddArray(mat)
+    time_value = numpy_support.numpy_to_vtk(np.array([1.5]), deep=1)
+    time_value.SetName("TIME")
+    grid.GetFieldData().AddArray(time_value)
+    writer = vtk.vtkUnstructuredGridWriter() if suffix == ".vtk" else vtk.vtkXMLUnstructuredGridWriter()
+    writer.SetFileName(str(tmp_path / f"in{suffix}"))
+    writer.SetInputData(grid)
+    if suffix == ".vtk" and binary:
+        writer.SetFileTypeToBinary()
+    writer.Write()
+    out = tmp_path / f"out{suffix}"
+    code, _, err = run("smooth", tmp_path / f"in{suffix}", out, "-m", "laplace")
+    assert code == 0 and "field data" not in err
+    reader = vtk.vtkUnstructuredGridReader() if suffix == ".vtk" else vtk.vtkXMLUnstructuredGridReader()
+    reader.SetFileName(str(out))
+    reader.Update()
+    got = reader.GetOutput()
+    assert got.GetNumberOfCells() == len(quads)
+    assert got.GetFieldData().GetArray("TIME").GetValue(0) == 1.5
+    np.testing.assert_array_equal(numpy_support.vtk_to_numpy(got.GetCellData().GetArray("mat")),
+                                  np.arange(len(quads)))

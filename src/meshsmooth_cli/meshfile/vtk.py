@@ -29,6 +29,7 @@ import meshio
 import numpy as np
 from meshio import _common, _mesh, _vtk_common
 from meshio.vtk import _vtk_42, _vtk_51
+from meshio.vtu import _vtu
 
 WEDGE_SWAP = np.array([0, 2, 1, 3, 5, 4])
 VTK_VOXEL = 11
@@ -43,7 +44,7 @@ AS_QUADS_AND_HEXES = {("polygon", 4): ("quad", np.arange(4)),
 _LEGACY_51_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
     "bit": "bool", "unsigned_char": "uint8", "char": "int8", "unsigned_short": "uint16",
     "short": "int16", "unsigned_int": "uint32", "int": "int32", "unsigned_long": "uint64",
-    "long": "int64", "vtkidtype": "int64", "vtkIdType": "int64",
+    "long": "int64", "vtkidtype": "int64", "vtkIdType": "int64", "signed_char": "int8",
 }
 
 
@@ -58,11 +59,47 @@ _NUMNODES = _vtk_42.vtk_type_to_numnodes.copy()  # the legacy reader's node coun
 _NUMNODES[[8, VTK_VOXEL]] = [4, 8]  # pixel, voxel (meshio: -1, cannot handle)
 
 
+def _cells_of_every_piece(point_offsets, cells, cell_data_raw):
+    """``_vtu._organize_cells`` keeping every ``<Piece>``'s cells and cell data, each piece's node
+    numbers shifted past the points of the pieces before it (meshio's kept the last piece's)."""
+    if len(cells) < 2 or any(np.any(c["types"] == 42) for c in cells):  # polyhedra: meshio's
+        return _ORIGINAL_ORGANIZE(point_offsets, cells, cell_data_raw)
+    if len({frozenset(raw) for raw in cell_data_raw}) > 1:
+        raise meshio.ReadError("its pieces hold different cell data arrays")
+    blocks, data = [], {}
+    for offset, piece, raw in zip(point_offsets, cells, cell_data_raw, strict=True):
+        piece_blocks, piece_data = _vtk_common.vtk_cells_from_data(
+            piece["connectivity"].ravel(), piece["offsets"].ravel(), piece["types"].ravel(), raw)
+        blocks += [meshio.CellBlock(b.type, b.data + offset) for b in piece_blocks]
+        for name, arrays in piece_data.items():
+            data.setdefault(name, []).extend(arrays)
+    return blocks, data
+
+
+def _dataset_field_data(subsection):
+    """A legacy reader's ``_read_subsection`` keeping a dataset's own ``FIELD`` block (ParaView's
+    ``TIME``) as field data: meshio read it into the dataset's geometry and dropped it."""
+    def read(f, info):
+        if info.section == "FIELD" and info.active == "DATASET":
+            info.active = None  # meshio's reader then files the arrays as field data
+            subsection(f, info)
+            info.active = "DATASET"
+        else:
+            subsection(f, info)
+    return read
+
+
+_ORIGINAL_ORGANIZE = _vtu._organize_cells
+
+
 @contextlib.contextmanager
 def reading_fixes() -> Iterator[None]:
-    """meshio's legacy readers with VTK's type widths, and pixels and voxels known; restored on
-    exit."""
+    """meshio's legacy readers with VTK's type widths, dataset field data kept, pixels and voxels
+    known, and every piece of a ``.vtu``; restored on exit."""
     with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_51_TYPES), \
+            mock.patch.object(_vtu, "_organize_cells", _cells_of_every_piece), \
+            mock.patch.object(_vtk_51, "_read_subsection", _dataset_field_data(_vtk_51._read_subsection)), \
+            mock.patch.object(_vtk_42, "_read_subsection", _dataset_field_data(_vtk_42._read_subsection)), \
             mock.patch.object(_vtk_42, "_read_int_data", _read_int_data_wide), \
             mock.patch.object(_vtk_42, "vtk_type_to_numnodes", _NUMNODES), \
             mock.patch.dict(_vtk_common.vtk_to_meshio_type, {VTK_VOXEL: "voxel"}), \
@@ -111,6 +148,67 @@ def raw_to_inline(data: bytes) -> bytes:
     body = _APPENDED_ARRAY.sub(inline, head)
     closing = rest.rfind(b"</AppendedData>")
     return body + rest[closing + len(b"</AppendedData>"):]
+
+
+# the legacy type names VTK 9 writes and reads for each width (meshio writes "vtktypeint32",
+# which VTK's reader refuses, losing the array: it reads only the 64-bit "vtktype" names)
+_LEGACY_WRITE_TYPES = {"int8": "signed_char", "uint8": "unsigned_char", "int16": "short",
+                       "uint16": "unsigned_short", "int32": "int", "uint32": "unsigned_int"}
+
+
+@contextlib.contextmanager
+def writing_fixes() -> Iterator[None]:
+    """meshio's legacy writer with the type names VTK reads; restored on exit."""
+    with mock.patch.dict(_vtk_51.numpy_to_vtk_dtype, _LEGACY_WRITE_TYPES):
+        yield
+
+
+def with_field_data(data: bytes, fmt: str, field_data: dict) -> tuple[bytes, list[str]]:
+    """meshio's ``.vtk`` or ``.vtu`` bytes with the mesh's field data (a dataset's ``FIELD`` block,
+    ``<FieldData>``), which its writers leave out; arrays that are not numbers, or named with a
+    space in legacy files, are not written (named in the warning returned)."""
+    kept = {name: np.asarray(v) for name, v in field_data.items()
+            if np.asarray(v).dtype.kind in "biuf" and not (fmt == "vtk" and re.search(r"\s", name))}
+    lost = [f"field data {', '.join(n for n in field_data if n not in kept)} (not numbers, or a "
+            "space in the name); not written"] if len(kept) < len(field_data) else []
+    if not kept:
+        return data, lost
+    if fmt == "vtk":
+        binary = data.split(b"\n", 3)[2].strip() == b"BINARY"  # meshio's third line
+        anchor, block = b"DATASET UNSTRUCTURED_GRID\n", _legacy_field_block(kept, binary)
+    else:
+        anchor, block = b"<UnstructuredGrid>\n", _vtu_field_block(kept)
+    head, sep, tail = data.partition(anchor)
+    return (head + sep + block + tail, lost) if sep else (data, lost)
+
+
+def _as_table(values: np.ndarray) -> np.ndarray:
+    return values.reshape(len(values), -1) if values.ndim else values.reshape(1, 1)
+
+
+def _legacy_field_block(arrays: dict[str, np.ndarray], binary: bool) -> bytes:
+    out = [f"FIELD FieldData {len(arrays)}\n".encode()]
+    for name, values in arrays.items():
+        table = _as_table(values.astype(np.int8) if values.dtype.kind == "b" else values)
+        vtk_type = _LEGACY_WRITE_TYPES.get(table.dtype.name) or _vtk_51.numpy_to_vtk_dtype[table.dtype.name]
+        out.append(f"{name} {table.shape[1]} {table.shape[0]} {vtk_type}\n".encode())
+        out.append(table.astype(table.dtype.newbyteorder(">")).tobytes() if binary
+                   else " ".join(map(str, table.ravel().tolist())).encode())
+        out.append(b"\n")
+    return b"".join(out)
+
+
+def _vtu_field_block(arrays: dict[str, np.ndarray]) -> bytes:
+    from xml.sax.saxutils import quoteattr
+
+    out = ["<FieldData>"]
+    for name, values in arrays.items():
+        table = _as_table(values.astype(np.uint8) if values.dtype.kind == "b" else values)
+        components = f' NumberOfComponents="{table.shape[1]}"' if values.ndim > 1 else ""
+        out.append(f'<DataArray type="{_vtu.numpy_to_vtu_type[table.dtype]}" Name={quoteattr(name)} '
+                   f'NumberOfTuples="{table.shape[0]}"{components} format="ascii">'
+                   f'{" ".join(map(str, table.ravel().tolist()))}</DataArray>')
+    return ("\n".join(out) + "\n</FieldData>\n").encode()
 
 
 def swap_wedges(cells: list[meshio.CellBlock]) -> list[meshio.CellBlock]:

@@ -28,7 +28,7 @@ from .errors import ADDED_KEY, MeshFileError, Source, source_of
 _HOLDS = {  # what each writer keeps, of the kinds of data a meshio mesh has
     "gmsh": {"point_data", "cell_data", "field_data"},
     "gmsh22": {"point_data", "cell_data", "field_data"},
-    "vtk": {"point_data", "cell_data"},
+    "vtk": {"point_data", "cell_data", "field_data"},
     "vtu": {"point_data", "cell_data", "field_data"},
     "abaqus": {"point_sets", "cell_sets", "field_data"},
 }
@@ -111,14 +111,18 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         target = Path(tmp) / f"out{_suffix(fmt)}"
         try:
             with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                    gmsh.writing_fixes(mesh):
+                    gmsh.writing_fixes(mesh), vtk.writing_fixes():
                 meshio.write(target, mesh, file_format=fmt, **kwargs)
         except SystemExit:
             raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
         except Exception as exc:
             said = str(exc).strip() or f"{type(exc).__name__} in meshio's writer"
             raise MeshFileError(f"cannot write {fmt}: {said}") from None
-        return [target.read_bytes()], warnings
+        written = target.read_bytes()
+    if fmt in ("vtk", "vtu") and mesh.field_data:  # meshio's writers leave it out
+        written, lost = vtk.with_field_data(written, fmt, mesh.field_data)
+        warnings += lost
+    return [written], warnings
 
 
 def _same_gmsh(mesh: meshio.Mesh, source: Source | None, fmt: str, binary: bool | None) -> bool:
