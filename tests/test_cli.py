@@ -172,6 +172,19 @@ def test_output_over_input_needs_in_place(run, tmp_path, quad_file):
     assert quad_file.read_bytes() != original
 
 
+def test_guard_and_validity_only_guard_are_alternatives(run, tmp_path, quad_file):
+    _one_line_error(*run("smooth", quad_file, tmp_path / "o.vtu", "--guard",
+                         "--guard-validity-only")[::2])
+
+
+def test_a_msh_file_of_neither_format_says_so(run, tmp_path):
+    """.msh is Gmsh's and ANSYS's extension: text of neither was reported as ANSYS's failure."""
+    (tmp_path / "notes.msh").write_text('{"a": 1}\n')
+    code, _, err = run("quality", tmp_path / "notes.msh")
+    _one_line_error(code, err)
+    assert "neither a Gmsh file" in err
+
+
 def test_a_report_or_picture_never_replaces_a_mesh(run, tmp_path, quad_file):
     """--report, --fields and --plot naming the input (or OUT) are refused before any work: the
     report went over the input mesh, exit 0. One device may take several outputs."""

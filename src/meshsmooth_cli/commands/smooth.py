@@ -64,6 +64,8 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     if method in ("auto", "untangle") and (exact or tol is not None):
         raise click.UsageError(f"-m {method} chooses its own steps; --exact and -t are for "
                                "-m laplace and -m parallelogram")
+    if guard and guard_validity_only:
+        raise click.UsageError("--guard and --guard-validity-only are alternatives; pass one")
     if same_file(output_path, input_path) and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
     refuse_same("--report", report_path, {"the input file": input_path, "OUT": output_path})

@@ -80,6 +80,9 @@ def _format(path: Path, data: bytes, override: str | None, warnings: list[str]) 
         warnings.append(f"{path.name} holds {by_content} data, not {by_name} as its extension "
                         f"says; reading it as {by_content}")
     fmt = by_content or by_name
+    if fmt == "ansys" and not data.lstrip()[:1] == b"(":  # ANSYS (Fluent) files open with "("
+        raise MeshFileError(f"{path}: cannot read: neither a Gmsh file (no $MeshFormat at its "
+                            "start) nor an ANSYS one")
     if fmt is None:
         raise MeshFileError(f"{path}: unknown format (extension '{path.suffix}'); "
                             "name it .msh/.vtk/.vtu/.inp or pass --format")
