@@ -164,8 +164,9 @@ def test_every_piece_of_a_vtu_is_read_and_written(run, tmp_path):
 
 @pytest.mark.parametrize("suffix, binary", [(".vtk", True), (".vtk", False), (".vtu", True)])
 def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, suffix, binary):
-    """A dataset's field data (ParaView's TIME) was dropped without a word, and int32 cell data
-    of legacy output was typed "vtktypeint32", which VTK refuses (the array was lost there)."""
+    """A dataset's field data (ParaView's TIME) was dropped without a word, int32 cell data of
+    legacy output was typed "vtktypeint32", which VTK refuses (the array was lost there), and a
+    string array made meshio refuse a .vtu (now it is left out, with a warning)."""
     vtk = pytest.importorskip("vtk")
     from vtk.util import numpy_support
 
@@ -181,6 +182,11 @@ def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, 
     time_value = numpy_support.numpy_to_vtk(np.array([1.5]), deep=1)
     time_value.SetName("TIME")
     grid.GetFieldData().AddArray(time_value)
+    if suffix == ".vtu":  # meshio reads no strings: the file was refused
+        name = vtk.vtkStringArray()
+        name.SetName("case")
+        name.InsertNextValue("run 7")
+        grid.GetFieldData().AddArray(name)
     writer = vtk.vtkUnstructuredGridWriter() if suffix == ".vtk" else vtk.vtkXMLUnstructuredGridWriter()
     writer.SetFileName(str(tmp_path / f"in{suffix}"))
     writer.SetInputData(grid)
@@ -190,6 +196,7 @@ def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, 
     out = tmp_path / f"out{suffix}"
     code, _, err = run("smooth", tmp_path / f"in{suffix}", out, "-m", "laplace")
     assert code == 0 and "field data" not in err
+    assert ("string array(s) case not read" in err) == (suffix == ".vtu")
     reader = vtk.vtkUnstructuredGridReader() if suffix == ".vtk" else vtk.vtkXMLUnstructuredGridReader()
     reader.SetFileName(str(out))
     reader.Update()

@@ -29,6 +29,11 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
     warnings: list[str] = []
     fmt = _format(path, data, file_format, warnings)
     data = _clean(data, fmt)
+    if fmt == "vtu":
+        data, strings = vtk.without_string_arrays(data)
+        if strings:
+            warnings.append(f"string array(s) {', '.join(strings)} not read (meshio reads "
+                            "numbers only); the output does not have them")
     if fmt == "abaqus":
         return abaqus.read(data, str(path)), warnings
     mesh, meshio_warnings = _meshio_read(path, _for_meshio(data, fmt), fmt)

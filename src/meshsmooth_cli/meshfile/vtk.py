@@ -108,6 +108,19 @@ def reading_fixes() -> Iterator[None]:
         yield
 
 
+_STRING_ARRAY = re.compile(rb'<Array\b[^>]*?type="String"[^>]*?(?:/>|>.*?</Array>)', re.S)
+
+
+def without_string_arrays(data: bytes) -> tuple[bytes, list[str]]:
+    """A ``.vtu`` without its string arrays (VTK's ``<Array type="String">``, e.g. a case name in
+    its field data), which meshio cannot read: it refused the whole file. Returns the names."""
+    head, sep, tail = data.partition(b"<AppendedData")
+    names = [re.search(rb'Name="([^"]*)"', m.group(0)) for m in _STRING_ARRAY.finditer(head)]
+    if not names:
+        return data, []
+    return _STRING_ARRAY.sub(b"", head) + sep + tail, [n.group(1).decode() if n else "?" for n in names]
+
+
 def unpad_offsets(data: bytes) -> bytes:
     """VTK pads ``offset="40      "`` with spaces; meshio looks offsets up verbatim and fails on
     raw appended data. Only the XML before ``<AppendedData`` is touched."""
