@@ -233,6 +233,17 @@ def test_console_script_end_to_end(tmp_path):
     assert result.returncode == 2 and result.stderr.count("\n") == 1
 
 
+@pytest.mark.parametrize("shell_redirect", [">&-", ">/dev/full"])
+def test_json_that_cannot_reach_stdout_is_an_error(tmp_path, shell_redirect):
+    """A closed stdout lost the JSON with exit 0; a full one was an internal error (exit 3)."""
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full here")
+    command = f'"{sys.executable}" -m meshsmooth_cli quality "{SAMPLES / "spike_tfi.msh"}" --json'
+    result = subprocess.run(f"{command} {shell_redirect}", shell=True, capture_output=False,
+                            stderr=subprocess.PIPE, text=True, check=False)
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "stdout" in result.stderr
+
+
 def test_default_method_is_auto_and_reports_its_chain(run, tmp_path):
     source = Path(__file__).resolve().parent / "data" / "tangled" / "gear_quads.msh"
     out, rep = tmp_path / "out.msh", tmp_path / "r.json"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -127,6 +128,20 @@ def json_safe(value):
 
 def dump_json(data: dict) -> str:
     return json.dumps(json_safe(data), indent=2, allow_nan=False)
+
+
+def print_json(data: dict) -> None:
+    """``data`` as JSON on stdout. A closed stdout (``>&-``), or one that fails (a full disk), is
+    an error: the report was lost with exit 0, or a write error was an internal error (exit 3)."""
+    if sys.stdout is None:
+        raise Failure("stdout is closed: nowhere to print the JSON")
+    try:
+        click.echo(dump_json(data))
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        raise Failure(f"cannot write the JSON to stdout: {exc.strerror or exc}") from None
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -12,7 +12,16 @@ import click
 import numpy as np
 
 from .. import meshfile, report
-from ._common import FiniteFloat, bins_option, dump_json, format_option, load, mesh_report, metrics, stderr
+from ._common import (
+    FiniteFloat,
+    bins_option,
+    format_option,
+    load,
+    mesh_report,
+    metrics,
+    print_json,
+    stderr,
+)
 
 EXIT_FAILED = 1
 
@@ -125,10 +134,9 @@ def check_command(input_path, worst, as_json, bins, quiet, file_format, **limits
         results.append(evaluate(threshold, limit, arrays, em.elements, worst, ids))
     passed = all(r["passed"] for r in results)
     if as_json:
-        click.echo(dump_json({
-            "input": input_path, "passed": passed,
-            "failed": [r for r in results if not r["passed"]], "checked": results,
-            "quality": mesh_report(input_path, em, orientation, arrays, bins)}))
+        print_json({"input": input_path, "passed": passed,
+                    "failed": [r for r in results if not r["passed"]], "checked": results,
+                    "quality": mesh_report(input_path, em, orientation, arrays, bins)})
     elif not quiet:
         _print_verdict(input_path, passed, results)
     return 0 if passed else EXIT_FAILED

@@ -16,7 +16,6 @@ from ._common import (
     Failure,
     bins_option,
     check_writable,
-    dump_json,
     element_counts,
     format_option,
     load,
@@ -25,6 +24,7 @@ from ._common import (
     node_counts,
     outside_test,
     plot_format,
+    print_json,
     progress,
     refuse_same,
     stderr,
@@ -91,7 +91,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     if plot_path:
         write_plot(plot_path, fmt, em, orientation, panels, f"meshsmooth compare: {input_path}")
     if as_json:
-        click.echo(dump_json(data))
+        print_json(data)
     elif not quiet:
         stderr.print(report.comparison_table(
             f"meshsmooth compare: {input_path}",

@@ -10,13 +10,13 @@ from .. import meshfile, plot, report
 from ._common import (
     bins_option,
     check_writable,
-    dump_json,
     format_option,
     load,
     mesh_report,
     metrics,
     outside_test,
     plot_format,
+    print_json,
     refuse_same,
     stderr,
     summary,
@@ -62,7 +62,7 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
         panel = plot.Panel("mesh", "", em.points, arrays, outside_test(em, orientation)(em.points))
         write_plot(plot_path, fmt, em, orientation, [panel], f"meshsmooth quality: {input_path}")
     if as_json:
-        click.echo(dump_json(data))
+        print_json(data)
     elif not quiet:
         block = {k: v for k, v in data.items() if k in arrays}
         stderr.print(report.quality_table(f"meshsmooth quality: {input_path}",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import click
@@ -21,6 +22,7 @@ from ._common import (
     load,
     max_sweeps,
     metrics,
+    print_json,
     progress,
     refuse_same,
     same_file,
@@ -69,6 +71,8 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     if same_file(output_path, input_path) and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
     refuse_same("--report", report_path, {"the input file": input_path, "OUT": output_path})
+    if report_path == "-" and sys.stdout is None:
+        raise click.UsageError("--report -: stdout is closed")
     for path in (output_path, report_path):
         if path and path != "-":
             check_writable(Path(path))
@@ -133,7 +137,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     if orientation is not None:
         data["orientation"] = orientation.sense
     if report_path == "-":
-        click.echo(dump_json(data))
+        print_json(data)
     elif report_path:
         write_text_atomic(Path(report_path), dump_json(data))
     if not quiet:
