@@ -13,6 +13,14 @@ What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
 - ``$NodeData``: binary sections must be tagged 1..n in order or meshio fails, ASCII ones are
   given to the nodes in row order whatever their tags say; here each row goes to the node of its
   tag, and a section that does not give every node one value is skipped with a warning;
+- ``$ElementData``: msh 2.2 always fails (block sizes taken as len() of (type, array) pairs),
+  and so does a view of some elements only (Gmsh's of the 2D ones); here each row goes to the
+  element of its tag, elements without one get NaN, rows of absent elements are ignored (one
+  warning), a section with a tag twice is skipped with a warning;
+- partitioned msh 4.1 (``$PartitionedEntities``) fails: its elements are on entities that
+  $Entities does not list; here they are read with that section's physical groups;
+- element node tags are looked up in a table as long as the largest tag (7.9 GB for 16 nodes
+  tagged from 1e9; from 5e9 it fails): here a sorted search when the tags are sparse;
 - msh 2.2 writes an element once per physical group it is in (a curve in two groups gives every
   line twice); meshsmooth keeps the copies in the file and counts each smoothed element once;
 - its msh 4.1 writer keeps one physical group per entity (a curve in two groups loses one) and
@@ -27,25 +35,148 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-from collections.abc import Iterator
+import dataclasses
+import sys
+from collections.abc import Callable, Iterator
 from functools import partial
+from typing import NamedTuple
 from unittest import mock
 
 import meshio
 import numpy as np
+from meshio import CellBlock
+from meshio._common import num_nodes_per_cell
 from meshio.gmsh import _gmsh22, _gmsh41
 
 from .errors import MeshFileError
 from .gmsh_rewrite import Unmappable, node_tags
 
 _ORIGINAL_ENTITIES = _gmsh41._read_entities
-_NODE_TAGS: contextvars.ContextVar = contextvars.ContextVar("node_tags", default=None)
+_ORIGINAL_READ_41 = _gmsh41.read_buffer
+_ORIGINAL_SKIP_41 = _gmsh41._fast_forward_to_end_block
+_ORIGINAL_NODES_22 = _gmsh22._read_nodes
+_ORIGINAL_CELLS_22 = (_gmsh22._read_cells_ascii, _gmsh22._read_cells_binary)
+_ORIGINAL_ORDER_22 = _gmsh22._gmsh_to_meshio_order
+DENSE_SLACK = 1 << 20  # a tag table this much longer than 4 entries per tag is still cheap
+
+
+def tag_finder(tags: np.ndarray | None) -> Callable[[np.ndarray], np.ndarray]:
+    """A function giving the position in ``tags`` of each tag asked for, -1 for one not there.
+
+    A table indexed by tag when the tags are compact (the fast path), else a sorted search: a
+    table spans the largest tag (37 GiB for 16 nodes tagged from 5e9), the search the tags."""
+    tags = np.asarray([] if tags is None else tags, dtype=np.int64)
+    if not len(tags):
+        return lambda wanted: np.full(np.shape(wanted), -1, dtype=np.int64)
+    top = int(tags.max())
+    if tags.min() >= 0 and top <= 4 * len(tags) + DENSE_SLACK:
+        table = np.full(top + 2, -1, dtype=np.int64)  # the last entry answers tags outside
+        table[tags] = np.arange(len(tags))
+        return lambda wanted: table[np.clip(wanted, -1, top + 1)]
+    order = np.argsort(tags, kind="stable")
+    ordered = tags[order]
+
+    def find(wanted: np.ndarray) -> np.ndarray:
+        at = np.minimum(np.searchsorted(ordered, wanted), len(tags) - 1)
+        return np.where(ordered[at] == wanted, order[at], -1)
+
+    return find
+
+
+@dataclasses.dataclass
+class _Read:
+    """What one read learns for the sections after: node tags, element tags (meshio's order), the
+    msh 4.1 encoding (ASCII, size_t size) and the entities of ``$PartitionedEntities``."""
+
+    node_tags: np.ndarray | None = None
+    element_tags: np.ndarray | Callable[[], np.ndarray | None] | None = None
+    encoding: tuple[bool, int] = (True, 8)
+    partitioned: tuple | None = None
+    _finder: Callable | None = None
+
+    def elements(self) -> np.ndarray | None:
+        """The element tags; msh 2.2's are read when first asked for."""
+        if callable(self.element_tags):
+            self.element_tags = self.element_tags()
+        return self.element_tags
+
+    def find_nodes(self) -> Callable[[np.ndarray], np.ndarray]:
+        if self._finder is None:
+            self._finder = tag_finder(self.node_tags)
+        return self._finder
+
+
+_STATE: contextvars.ContextVar = contextvars.ContextVar("gmsh_read", default=None)
+
+
+def _node_positions(tags: np.ndarray) -> np.ndarray:
+    """The point index of each element node tag; -1 for a tag in a gap of the node tags (as
+    meshio gives it: validation names it), refused for one below 1 or above the largest."""
+    where = _STATE.get().find_nodes()(tags)
+    if where.size and where.min() < 0:
+        missing = np.asarray(tags)[where < 0]
+        if missing.min() < 1:
+            raise MeshFileError("an element refers to node tag 0 or below (Gmsh node tags start at 1)")
+        known = _STATE.get().node_tags
+        if known is None or not len(known) or missing.max() > known.max():
+            raise MeshFileError(f"an element refers to node tag {int(missing.max())}, which does "
+                                "not exist")
+    return where
 
 
 def _entities_all_tagged(f, is_ascii, data_size):
     physical, bounding = _ORIGINAL_ENTITIES(f, is_ascii, data_size)
     return tuple({tag: (tags or [0]) for tag, tags in per_dim.items()} for per_dim in physical), \
         bounding
+
+
+def _read_41(f, is_ascii, data_size):
+    """meshio's msh 4.1 reader, the encoding kept for the sections it skips."""
+    _STATE.get().encoding = (is_ascii, data_size)
+    return _ORIGINAL_READ_41(f, is_ascii, data_size)
+
+
+def _skip_or_read(f, block):
+    """meshio skips the sections it does not know; ``$PartitionedEntities`` is read on the way
+    (a partitioned mesh's nodes and elements are on its entities, not on those of $Entities)."""
+    if block == "PartitionedEntities":
+        try:
+            _STATE.get().partitioned = _partitioned_entities(f, *_STATE.get().encoding)
+        except (IndexError, ValueError):  # a count or tag missing: the file ends in it
+            raise MeshFileError("the $PartitionedEntities section ends early") from None
+    _ORIGINAL_SKIP_41(f, block)
+
+
+def _partitioned_entities(f, is_ascii, data_size):
+    """(physical tags, bounding entities) of each partitioned entity, per dimension, as
+    ``_entities_all_tagged`` gives those of ``$Entities``."""
+    fromfile = partial(np.fromfile, sep=" " if is_ascii else "")
+    size_t = np.dtype(f"u{int(data_size)}")
+
+    def ints():  # a count, then that many ints
+        return fromfile(f, np.int32, int(fromfile(f, size_t, 1)[0]))
+
+    fromfile(f, size_t, 1)  # the number of partitions
+    fromfile(f, np.int32, 2 * int(fromfile(f, size_t, 1)[0]))  # ghost (entity, partition) pairs
+    physical, bounding = ({}, {}, {}, {}), ({}, {}, {}, {})
+    for dim, count in enumerate(fromfile(f, size_t, 4)):
+        for _ in range(int(count)):
+            tag = int(fromfile(f, np.int32, 3)[0])  # then the parent's dimension and tag
+            ints()  # its partitions
+            fromfile(f, np.float64, 3 if dim == 0 else 6)  # the bounding box
+            physical[dim][tag] = [int(t) for t in ints()] or [0]
+            if dim > 0:
+                bounding[dim][tag] = ints()
+    return physical, bounding
+
+
+def _all_entities(physical, bounding, partitioned):
+    if partitioned is None:
+        return physical, bounding
+    if physical is None:
+        return partitioned
+    return tuple(tuple({**a, **b} for a, b in zip(mine, theirs, strict=True))
+                 for mine, theirs in ((physical, partitioned[0]), (bounding, partitioned[1])))
 
 
 def _nodes_with_parametric(f, is_ascii, data_size):
@@ -70,12 +201,58 @@ def _nodes_with_parametric(f, is_ascii, data_size):
         dim_tags[start:stop] = dim, entity
         start = stop
     _gmsh41._fast_forward_to_end_block(f, "Nodes")
-    _NODE_TAGS.set(tags + 1)
+    _STATE.get().node_tags = tags + 1
     return points, tags, dim_tags
 
 
+def _element_block(f, fromfile, size_t):
+    """(dimension, entity tag, meshio type, rows of element tag and node tags) of one block."""
+    dim, entity, gmsh_type = (int(v) for v in fromfile(f, np.int32, 3))
+    count = int(fromfile(f, size_t, 1)[0])
+    kind = _gmsh41._gmsh_to_meshio_type[gmsh_type]
+    width = 1 + num_nodes_per_cell[kind]
+    rows = fromfile(f, size_t, count * width)
+    if rows.size != count * width:
+        raise MeshFileError("the $Elements section ends early")
+    return dim, entity, kind, rows.reshape(count, width).astype(np.int64)
+
+
+def _elements_41(f, point_tags, physical_tags, bounding_entities, is_ascii, data_size, field_data):
+    """msh 4.1 ``$Elements``, replacing meshio's: node tags found by ``tag_finder`` (meshio's
+    table spans the largest tag), blocks on ``$PartitionedEntities``' entities read (meshio looks
+    them up in $Entities and fails), element tags kept for ``$ElementData``."""
+    fromfile = partial(np.fromfile, sep=" " if is_ascii else "")
+    size_t = np.dtype(f"u{int(data_size)}")
+    try:
+        blocks = [_element_block(f, fromfile, size_t) for _ in range(int(fromfile(f, size_t, 4)[0]))]
+    except (IndexError, ValueError):  # a block header missing: the file ends in it
+        raise MeshFileError("the $Elements section ends early") from None
+    _gmsh41._fast_forward_to_end_block(f, "Elements")
+    _STATE.get().element_tags = np.concatenate([rows[:, 0] for *_, rows in blocks] or [[]])
+    physical, bounding = _all_entities(physical_tags, bounding_entities, _STATE.get().partitioned)
+    cells, cell_data, cell_sets = [], {}, {name: [] for name in field_data}
+    for dim, entity, kind, rows in blocks:
+        nodes = _node_positions(rows[:, 1:])
+        cells.append(CellBlock(kind, _gmsh41._gmsh_to_meshio_order(kind, nodes)))
+        groups = physical[dim].get(entity) if physical else None
+        if physical and groups is None:
+            raise MeshFileError(f"$Elements has a block on entity ({dim}, {entity}), which no "
+                                "$Entities or $PartitionedEntities section lists")
+        if groups:
+            cell_data.setdefault("gmsh:physical", []).append(np.full(len(rows), groups[0], int))
+        cell_data.setdefault("gmsh:geometrical", []).append(np.full(len(rows), entity, int))
+        for name, (tag, set_dim, *_) in field_data.items():
+            inside = bool(groups) and set_dim == dim and tag in groups
+            cell_sets[name].append(np.arange(len(rows) if inside else 0, dtype=size_t))
+        if bounding:
+            cell_sets.setdefault("gmsh:bounding_entities", []).append(
+                bounding[dim].get(entity) if dim > 0 else None)
+    return cells, cell_data, cell_sets
+
+
 def _nodes_22_any_tags(f, is_ascii):
-    """msh 2.2 ``$Nodes``: binary records with any positive tags (meshio wants 1..n in order)."""
+    """msh 2.2 ``$Nodes``: binary records with any positive tags (meshio wants 1..n in order);
+    meshio is given stand-in tags, ``_order_checking_tags`` looks up the real ones."""
     if is_ascii:
         points, tags = _ORIGINAL_NODES_22(f, is_ascii)
     else:
@@ -88,17 +265,80 @@ def _nodes_22_any_tags(f, is_ascii):
         points, tags = np.ascontiguousarray(data["x"]), data["tag"]
     if len(tags) and np.min(tags) < 1:
         raise MeshFileError("a node tag is 0 or below (Gmsh node tags start at 1)")
-    _NODE_TAGS.set(np.asarray(tags, dtype=np.int64))
-    return points, tags
+    _STATE.get().node_tags = np.asarray(tags, dtype=np.int64)
+    return points, np.arange(2, len(tags) + 2)  # see _order_checking_tags
 
 
-_ORIGINAL_DATA = _gmsh22._read_data
+def _order_checking_tags(cell_type, values):
+    """msh 2.2 element node tags (minus 1, as meshio holds them here) as point indices + 1, and 0
+    for a tag no node has: meshio's table, made of the tags 2..n+1 ``_nodes_22_any_tags`` gave
+    it, turns them into the indices and -1. Its own table would span the largest tag, and turn a
+    tag below 1 into node -1 (the last node), silently."""
+    return _ORIGINAL_ORDER_22(cell_type, _node_positions(np.asarray(values, dtype=np.int64) + 1) + 1)
 
 
-def _data_by_tag(f, tag, data_dict, data_size, is_ascii):
-    """``$NodeData`` rows placed by node tag; ``$ElementData`` as meshio reads it."""
-    if tag != "NodeData":
-        return _ORIGINAL_DATA(f, tag, data_dict, data_size, is_ascii)
+def _cells_22_ascii(f, cells, cell_tags, total):
+    """meshio's ASCII msh 2.2 elements; their tags are read from the same text again only if an
+    ``$ElementData`` section asks for them."""
+    start = f.tell()
+    _ORIGINAL_CELLS_22[0](f, cells, cell_tags, total)
+    _STATE.get().element_tags = partial(_reread, f, start, f.tell(), _line_heads)
+
+
+def _cells_22_binary(f, cells, cell_tags, total):
+    start = f.tell()
+    _ORIGINAL_CELLS_22[1](f, cells, cell_tags, total)
+    _STATE.get().element_tags = partial(_reread, f, start, f.tell(), _binary_22_tags)
+
+
+def _reread(f, start: int, stop: int, parse: Callable[[bytes], np.ndarray | None]):
+    at = f.tell()
+    f.seek(start)
+    try:
+        return parse(f.read(stop - start))
+    finally:
+        f.seek(at)
+
+
+def _line_heads(text: bytes) -> np.ndarray | None:
+    """The number each line starts with (msh 2.2 ASCII: the element tag), one digit position
+    of every line at a time; None if a line does not start with a digit."""
+    chars = np.frombuffer(text, dtype=np.uint8)
+    starts = np.concatenate([[0], np.flatnonzero(chars == ord("\n")) + 1])
+    starts = starts[starts < len(chars)]
+    value, going = np.zeros(len(starts), dtype=np.int64), np.ones(len(starts), dtype=bool)
+    for k in range(19):  # digits of an int64
+        at = starts + k
+        digit = chars[np.minimum(at, len(chars) - 1)].astype(np.int64) - ord("0")
+        going &= (at < len(chars)) & (digit >= 0) & (digit <= 9)
+        if k == 0 and not going.all():
+            return None
+        value[going] = 10 * value[going] + digit[going]
+    return value
+
+
+def _binary_22_tags(data: bytes) -> np.ndarray:
+    """The element tags of binary msh 2.2 elements: blocks of a (type, count, number of tags)
+    header and count records (element tag, tags, node tags)."""
+    ints = np.frombuffer(data, dtype=_gmsh22.c_int, count=len(data) // 4)
+    pieces, at = [], 0
+    while at + 3 <= len(ints):
+        gmsh_type, count, n_tags = (int(v) for v in ints[at:at + 3])
+        width = 1 + n_tags + num_nodes_per_cell[_gmsh22._gmsh_to_meshio_type[gmsh_type]]
+        pieces.append(ints[at + 3:at + 3 + count * width:width])
+        at += 3 + count * width
+    return np.concatenate(pieces or [[]]).astype(np.int64)
+
+
+class _Rows(NamedTuple):
+    """An ``$ElementData`` section's rows, placed once every element is read."""
+
+    tags: np.ndarray
+    values: np.ndarray
+
+
+def _data_rows(f, tag, is_ascii):
+    """(name, tags, values) of a ``$NodeData``/``$ElementData`` section, rows as in the file."""
     names = [f.readline().decode().strip().replace('"', "")
              for _ in range(int(f.readline().decode()))]
     for _ in range(int(f.readline().decode())):
@@ -113,32 +353,64 @@ def _data_by_tag(f, tag, data_dict, data_size, is_ascii):
                                                   ("values", _gmsh22.c_double, (width,))])
         index, values = rows["index"].astype(np.int64), rows["values"]
     _gmsh22._fast_forward_to_end_block(f, tag)
-    tags = _NODE_TAGS.get()
-    name = names[0] if names else "NodeData"
-    if tags is None or len(index) != len(tags) or not len(tags):
-        _gmsh22.warn(f"$NodeData '{name}' does not give every node one value; not read")
+    return (names[0] if names else tag), index, (values[:, 0] if width == 1 else values)
+
+
+def _data_by_tag(f, tag, data_dict, data_size, is_ascii):
+    """``$NodeData`` rows placed by node tag; ``$ElementData`` rows kept with their tags for
+    ``_cell_data_by_tag`` (the element tags may not all be known yet)."""
+    name, index, values = _data_rows(f, tag, is_ascii)
+    if tag == "ElementData":
+        data_dict[name] = _Rows(index, values)
         return
-    lookup = np.full(max(int(tags.max()), int(index.max(initial=0))) + 1, -1)
-    lookup[tags] = np.arange(len(tags))
-    where = lookup[np.clip(index, 0, len(lookup) - 1)]
-    if np.any(index < 0) or np.any(where < 0) or len(np.unique(where)) != len(tags):
-        _gmsh22.warn(f"$NodeData '{name}' does not give every node one value; not read")
+    tags = _STATE.get().node_tags
+    where = _STATE.get().find_nodes()(index)
+    if tags is None or len(index) != len(tags) or not len(tags) or np.any(where < 0) \
+            or len(np.unique(where)) != len(tags):
+        _warn(f"$NodeData '{name}' does not give every node one value; not read")
         return
     data = np.empty_like(values)
     data[where] = values
-    data_dict[name] = data[:, 0] if width == 1 else data
+    data_dict[name] = data
 
 
-_ORIGINAL_NODES_22 = _gmsh22._read_nodes
-_ORIGINAL_ORDER_22 = _gmsh22._gmsh_to_meshio_order
+def _cell_data_by_tag(cells, raw):
+    """meshio's ``cell_data_from_raw``, with ``$ElementData`` rows placed by element tag and the
+    sizes of msh 2.2's (type, array) blocks (meshio takes len() of the pair: 2)."""
+    sizes = [len(c[1]) if isinstance(c, tuple) else len(c) for c in cells]
+    placed = {name: _by_element_tag(name, rows, sum(sizes)) for name, rows in raw.items()}
+    return {name: np.split(data, np.cumsum(sizes)[:-1])
+            for name, data in placed.items() if data is not None}
 
 
-def _order_checking_tags(cell_type, values):
-    """msh 2.2 elements still hold node tags here: a tag below 1 would become node -1 (the last
-    node) in meshio's lookup, silently."""
-    if np.size(values) and np.min(values) < 0:  # tags minus 1 by now
-        raise MeshFileError("an element refers to node tag 0 or below (Gmsh node tags start at 1)")
-    return _ORIGINAL_ORDER_22(cell_type, values)
+def _warn(text: str) -> None:
+    """A warning line as meshio's (``reading`` collects them), unwrapped: meshio's console breaks
+    lines at 80 columns, and each piece becomes a warning."""
+    print(f"Warning: {text}", file=sys.stderr)
+
+
+def _by_element_tag(name, rows, count):
+    """A value for each element from the row of its tag, NaN without one (Gmsh writes views of
+    some elements only, e.g. of the 2D ones, and keeps rows of elements the file does not have);
+    None, with a warning, if no row fits or a tag has two rows."""
+    tags = _STATE.get().elements()
+    if tags is None or len(tags) != count or len(np.unique(rows.tags)) != len(rows.tags):
+        _warn(f"$ElementData '{name}' does not give each element one row; not read")
+        return None
+    where = tag_finder(rows.tags)(tags)
+    hit = where >= 0
+    used = len(np.unique(where[hit]))  # elements repeated in msh 2.2 share a row
+    if not used:
+        _warn(f"$ElementData '{name}' has no row of an element in the file; not read")
+        return None
+    said = [] if hit.all() else [f"covers {int(hit.sum())} of {count} elements (others NaN)"]
+    said += [f"{len(rows.tags) - used} row(s) of absent elements ignored"] \
+        if used < len(rows.tags) else []
+    if said:
+        _warn(f"$ElementData '{name}': " + "; ".join(said))
+    data = np.full((count, *rows.values.shape[1:]), np.nan)
+    data[hit] = rows.values[where[hit]]
+    return data
 
 
 @contextlib.contextmanager
@@ -149,15 +421,29 @@ def _reset(var: contextvars.ContextVar, token) -> Iterator[None]:
         var.reset(token)
 
 
+_READING_FIXES = (
+    (_gmsh41, "read_buffer", _read_41),
+    (_gmsh41, "_fast_forward_to_end_block", _skip_or_read),
+    (_gmsh41, "_read_entities", _entities_all_tagged),
+    (_gmsh41, "_read_nodes", _nodes_with_parametric),
+    (_gmsh41, "_read_elements", _elements_41),
+    (_gmsh41, "_read_data", _data_by_tag),
+    (_gmsh41, "cell_data_from_raw", _cell_data_by_tag),
+    (_gmsh22, "_read_nodes", _nodes_22_any_tags),
+    (_gmsh22, "_read_cells_ascii", _cells_22_ascii),
+    (_gmsh22, "_read_cells_binary", _cells_22_binary),
+    (_gmsh22, "_gmsh_to_meshio_order", _order_checking_tags),
+    (_gmsh22, "_read_data", _data_by_tag),
+    (_gmsh22, "cell_data_from_raw", _cell_data_by_tag),
+)
+
+
 @contextlib.contextmanager
 def reading_fixes() -> Iterator[None]:
-    token = _NODE_TAGS.set(None)
-    with _reset(_NODE_TAGS, token), mock.patch.object(_gmsh41, "_read_entities", _entities_all_tagged), \
-            mock.patch.object(_gmsh41, "_read_nodes", _nodes_with_parametric), \
-            mock.patch.object(_gmsh22, "_read_nodes", _nodes_22_any_tags), \
-            mock.patch.object(_gmsh22, "_read_data", _data_by_tag), \
-            mock.patch.object(_gmsh41, "_read_data", _data_by_tag), \
-            mock.patch.object(_gmsh22, "_gmsh_to_meshio_order", _order_checking_tags):
+    token = _STATE.set(_Read())
+    with _reset(_STATE, token), contextlib.ExitStack() as stack:
+        for module, name, fix in _READING_FIXES:
+            stack.enter_context(mock.patch.object(module, name, fix))
         yield
 
 
