@@ -161,6 +161,9 @@ def build(directory: Path) -> list[Case]:
     binary41 = _write(d, "base41b.msh", plain, "gmsh", binary=True)
     head, end, data = binary41.partition(b"$EndMeshFormat")
     add("crlf_header41b.msh", head.replace(b"\n", b"\r\n") + end + data, 0)  # the data as it is
+    comments = b"$Comments\nwritten by hand\n" + b"x" * 400 + b"\n$EndComments\n"  # meshio skips them
+    add("comments22.msh", comments + ascii22, 0)
+    add("comments41b.msh", comments + binary41, 0)
     add("crlf.vtk", vtk_ascii.replace(b"\n", b"\r\n"), 0)
     add("crlf.inp", INP_QUADS.format(nodes=SIX_NODES, t1="CPS4", t2="CPS4").replace("\n", "\r\n").encode(), 0)
     add("bom41.msh", b"\xef\xbb\xbf" + ascii41, 0)

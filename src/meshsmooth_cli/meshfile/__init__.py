@@ -66,7 +66,7 @@ def gmsh_version(path: str | os.PathLike) -> tuple[str, bool] | None:
     """The (meshio format, binary) of a Gmsh file, read from its ``$MeshFormat`` header."""
     try:
         with open(path, "rb") as f:
-            head = f.read(256).removeprefix(b"\xef\xbb\xbf").replace(b"\r\n", b"\n")
+            head = f.read(1 << 16).removeprefix(b"\xef\xbb\xbf").replace(b"\r\n", b"\n")
         from .gmsh import header
 
         return header(head)

@@ -43,7 +43,7 @@ def from_extension(path: Path, writing: bool = False) -> str | None:
 def sniff(head: bytes) -> str | None:
     """The format the first bytes of a file show, for the four formats that say so."""
     text = head.lstrip(b"\xef\xbb\xbf").lstrip()
-    if text.startswith(b"$MeshFormat"):
+    if text.startswith(b"$MeshFormat") or text.startswith(b"$Comments"):  # both Gmsh's
         return "gmsh"
     if text.startswith(b"# vtk DataFile"):
         return "vtk"

@@ -540,8 +540,9 @@ def is_parametric_22_binary(data: bytes) -> bool:
 
 
 def header(data: bytes) -> tuple[str, bool]:
-    """(meshio writer name, binary) from ``$MeshFormat``."""
-    lines = data[:256].split(b"\n")
+    """(meshio writer name, binary) from ``$MeshFormat`` (after any ``$Comments`` sections)."""
+    start = data.find(b"$MeshFormat") if data.lstrip().startswith(b"$Comments") else 0
+    lines = data[max(start, 0) : max(start, 0) + 256].split(b"\n")
     fields = lines[1].split() if len(lines) > 1 else []
     if not lines[0].strip().startswith(b"$MeshFormat") or len(fields) < 2:
         raise MeshFileError("no valid $MeshFormat header")
