@@ -205,3 +205,21 @@ def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, 
     assert got.GetFieldData().GetArray("TIME").GetValue(0) == 1.5
     np.testing.assert_array_equal(numpy_support.vtk_to_numpy(got.GetCellData().GetArray("mat")),
                                   np.arange(len(quads)))
+
+
+def test_nastran_output_fits_its_fields(run, tmp_path):
+    """meshio's Nastran writer failed after the whole run (an AssertionError) on a coordinate
+    whose 12 digits need more than its 16 characters, e.g. -1.2e-17; a real now takes the
+    shortest text that reads back exactly where it fits, else the most digits that fit."""
+    from meshsmooth_cli.meshfile.writing import nastran_real
+
+    for value in (0.0, 1.0, 0.1, -1.2345678901234567e-17, 9.999999999999999e9, -2.5e300, 5e-324,
+                  1 / 3, -123456.789):
+        text = nastran_real(value)
+        assert len(text) <= 16 and "." in text
+        back = float(text.replace("E", "e"))
+        assert back == value or abs(back - value) <= 1e-10 * abs(value)
+    assert nastran_real(0.1) == "1.E-1" and nastran_real(-1.2345678901234567e-17) == "-1.234567890E-17"
+    out = tmp_path / "o.bdf"
+    assert run("smooth", SAMPLES / "spike_tfi.msh", out, "-m", "laplace", "-q")[0] == 0
+    assert sum(len(b.data) for b in meshio.read(out).cells if b.type == "quad") == 800

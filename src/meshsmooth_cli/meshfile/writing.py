@@ -18,9 +18,11 @@ import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import BinaryIO
+from unittest import mock
 
 import meshio
 import numpy as np
+from meshio.nastran import _nastran
 
 from . import abaqus, formats, gmsh, gmsh_rewrite, vtk
 from .errors import ADDED_KEY, MeshFileError, Source, source_of
@@ -111,7 +113,8 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         target = Path(tmp) / f"out{_suffix(fmt)}"
         try:
             with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                    gmsh.writing_fixes(mesh), vtk.writing_fixes():
+                    gmsh.writing_fixes(mesh), vtk.writing_fixes(), \
+                    mock.patch.object(_nastran, "_float_to_nastran_string", nastran_real):
                 meshio.write(target, mesh, file_format=fmt, **kwargs)
         except SystemExit:
             raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
@@ -123,6 +126,23 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         written, lost = vtk.with_field_data(written, fmt, mesh.field_data)
         warnings += lost
     return [written], warnings
+
+
+def nastran_real(value: float, length: int = 16) -> str:
+    """A real number for a Nastran field of ``length`` characters: the shortest text that reads
+    back as the same double where it fits, else as many digits as fit. meshio's writer gave 12
+    digits and failed (an AssertionError, after the whole run) on values such as -1.2e-17, whose
+    12 digits and two-digit exponent need 17 characters."""
+    text = np.format_float_scientific(value, exp_digits=1).upper()
+    if len(text) <= length:
+        return text
+    exponent = len(text) - text.index("E")  # "E-17": the exponent's characters
+    digits = length - exponent - 2 - (value < 0)  # after the "d." of the mantissa
+    while len(text) > length:  # rounding up can lengthen the exponent (9.99E+9 -> 1.0E+10)
+        text = np.format_float_scientific(value, precision=digits, unique=False,
+                                          exp_digits=1).upper()
+        digits -= 1
+    return text
 
 
 def _same_gmsh(mesh: meshio.Mesh, source: Source | None, fmt: str, binary: bool | None) -> bool:
