@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import meshio
 import numpy as np
 import pytest
 
@@ -457,3 +459,32 @@ def test_inside_out_hexes_are_those_with_every_corner_negative():
     np.testing.assert_array_equal(quality.inside_out(points, hexes, HEXAHEDRON, None), expected)
     first = hex_metrics.first_corner_jacobian(points[hexes[:, HEXAHEDRON.corners[0]]])
     np.testing.assert_array_equal(first, corners[:, 0])
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_a_fold_is_not_taken_for_a_mirrored_node_order(kind, run, tmp_path):
+    """An element folded over wholly by its neighbours (every corner negative, its node order
+    consistent with theirs) is tangled, not mirrored: before, every inside-out element counted as
+    mirrored, and ``auto`` kept a perturbed star's 14 such folds folded."""
+    if kind is QUAD:
+        points, elements = grids.rectangle(6, 6, (5.0, 5.0))  # the middle quad's nodes are free
+        centre, swap = 12, [1, 0, 3, 2]
+    else:
+        points, elements = grids.box(4, 4, 4, (3.0, 3.0, 3.0))  # the middle hex's too
+        centre, swap = 13, [1, 0, 3, 2, 5, 4, 7, 6]
+    mirrored = elements.copy()
+    mirrored[centre] = mirrored[centre][kind.mirror]  # a mirrored node order on the grid
+    orientation = quality.quad_orientation(points, mirrored) if kind is QUAD else None
+    flagged, wholly = quality.mirrored(points, mirrored, kind, orientation)
+    assert wholly == 1 and np.flatnonzero(flagged).tolist() == [centre]
+    nodes = elements[centre]
+    points[nodes] = points[nodes[swap]]  # the element folded over in place, its numbering kept
+    orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
+    assert quality.inside_out(points, elements, kind, orientation)[centre]
+    assert quality.mirrored(points, elements, kind, orientation) == (None, 0)
+    path = tmp_path / "folded.vtu"
+    meshio.write(path, meshio.Mesh(points, [(kind.name, elements)]))
+    code, _, err = run("smooth", path, tmp_path / "out.vtu", "--report", tmp_path / "r.json")
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert code == 0 and "inside-out" not in err and "mirrored" not in report
+    assert report["before"]["inverted"] > 0 and report["after"]["inverted"] == 0

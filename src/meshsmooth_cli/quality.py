@@ -20,6 +20,7 @@ from .cells import HEXAHEDRON, QUAD, ElementKind
 from .driver import compiled_available
 from .formulas import face_parallelogram, nodes_first
 from .quad_metrics import DBL_MIN
+from .topology import orientation_groups
 
 CHUNK = 8192  # quads per chunk of element_metrics: the temporaries stay in cache (1.4x faster than 65536)
 HEX_CHUNK = 8192  # hexes per numpy chunk: the formulas' rows of one chunk stay in the L2 cache
@@ -159,6 +160,28 @@ def inside_out(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
         out[maybe] = np.concatenate(_chunks(lambda xyz: (hex_corner_jacobians(xyz) < 0).all(axis=1),
                                             points, elements[maybe]))
     return out
+
+
+def mirrored(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
+             orientation: Orientation | None) -> tuple[np.ndarray | None, int]:
+    """The elements to smooth as their mirror images (None if none), and how many of them are
+    inside-out as a whole.
+
+    An element with every corner negative has a mirrored node order (a mirrored part merged into
+    a mesh) or is folded over by its neighbours. Node order tells the two apart: a mirrored part
+    runs its shared facets the same way as the elements around it do, a fold does not
+    (``topology.orientation_groups``). Every element of a group most of whose elements are
+    inside-out is taken as mirrored, its tangled ones too; an element without a group, if it is
+    inside-out itself. Before, every inside-out element was: the folds of a perturbed star mesh
+    (14 of 644 quads) were kept folded as "mirrored" by ``auto``."""
+    inside = inside_out(points, elements, kind, orientation)
+    if not inside.any():
+        return None, 0
+    groups, none = orientation_groups(elements, kind, len(points))
+    mostly = 2 * np.bincount(groups, weights=inside) > np.bincount(groups)
+    mask = mostly[groups]
+    mask[none] = inside[none]
+    return (mask if mask.any() else None), int(np.count_nonzero(mask & inside))
 
 
 def hex_corner_jacobians(xyz: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from .cells import ElementKind
 
@@ -111,6 +112,49 @@ def _facet_uses(all_facets: np.ndarray, n_points: int) -> tuple[np.ndarray, np.n
     first = np.flatnonzero(starts)
     counts = np.diff(np.append(first, len(order)))
     return order[first], counts
+
+
+def orientation_groups(elements: np.ndarray, kind: ElementKind, n_points: int
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Per element, its orientation group, and whether it has none.
+
+    Two elements sharing a facet (an edge of two quads, a face of two hexes) run it in opposite
+    directions when their node orders agree, as a consistently numbered mesh's do: they are in
+    one group. Run the same way, one of the two has the mirror of the other's node order: they
+    are in the two groups of a pair. Groups are the components of a graph on two copies of the
+    elements (each element in both senses); an element whose two copies meet (a facet order no
+    sense satisfies) has no group; collapsed facets join nothing. Returns (group ids, none)."""
+    n, per = len(elements), (kind.edges if kind.dim == 2 else kind.faces).shape[0]
+    all_facets = facets(elements, kind)
+    order, starts = _facet_groups(all_facets, max(n_points, 1))
+    first = np.flatnonzero(starts)
+    pairs = first[np.diff(np.append(first, len(order))) == 2]  # facets of exactly two elements
+    cols = _sorted_columns(all_facets[order[pairs]])
+    collapsed = np.any([low == high for low, high in zip(cols, cols[1:], strict=False)], axis=0)
+    pairs = pairs[~collapsed]
+    a, b = all_facets[order[pairs]], all_facets[order[pairs + 1]]
+    agree = _same_direction(a, b)
+    ea, eb = order[pairs] // per, order[pairs + 1] // per
+    # same sense: (e, f) and (e + n, f + n); opposite (a mirrored order): (e, f + n), (e + n, f)
+    rows = np.concatenate([ea, ea + n])
+    cols = np.concatenate([np.where(agree, eb + n, eb), np.where(agree, eb, eb + n)])
+    graph = sp.coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(2 * n, 2 * n))
+    _, labels = connected_components(graph, directed=False)
+    return labels[:n], labels[:n] == labels[n:]
+
+
+def _same_direction(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether rows ``a`` and ``b``, one facet seen from two elements, run in the same direction:
+    an edge with the same first node, or a face cycle whose node after the smallest is the
+    same."""
+    if a.shape[1] == 2:
+        return a[:, 0] == b[:, 0]
+    rows = np.arange(len(a))
+
+    def after_smallest(face: np.ndarray) -> np.ndarray:
+        return face[rows, (np.argmin(face, axis=1) + 1) % face.shape[1]]
+
+    return after_smallest(a) == after_smallest(b)
 
 
 def boundary_facets(elements: np.ndarray, kind: ElementKind) -> np.ndarray:

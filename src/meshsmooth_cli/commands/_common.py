@@ -56,13 +56,12 @@ def load(path: str, quiet: bool, file_format: str | None = None
     if element_mesh.kind is QUAD:
         orientation = quality.quad_orientation(element_mesh.points, element_mesh.elements)
         if orientation.sense == "mixed":  # quads that wind against the others as a whole
-            mirrored = quality.inside_out(element_mesh.points, element_mesh.elements, QUAD,
-                                          orientation)
-            if mirrored.any():
+            mirrored, wholly = quality.mirrored(element_mesh.points, element_mesh.elements, QUAD,
+                                                orientation)
+            if mirrored is not None:
                 element_mesh.mirrored = mirrored
-                count = int(mirrored.sum())
-                element_mesh.warnings.append(meshfile.mirrored_warning(count, count,
-                                                                       len(mirrored), QUAD))
+                element_mesh.warnings.append(meshfile.mirrored_warning(
+                    int(mirrored.sum()), wholly, len(mirrored), QUAD))
     warn(element_mesh.warnings, quiet)
     return element_mesh, orientation
 

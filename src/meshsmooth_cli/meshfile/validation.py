@@ -60,11 +60,13 @@ def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
         constrained[pinned[(pinned >= 0) & (pinned < len(points3))]] = True
     elements, warnings = _unique_elements(elements, kind)
     warnings += _node_warnings(points3, blocks)
-    inside_out = _inside_out_hexes(points3, elements, kind)
-    mirrored = _whole_mesh_if_most(inside_out)
-    if mirrored is not None:
-        warnings.append(mirrored_warning(int(mirrored.sum()), int(inside_out.sum()),
-                                         len(elements), kind))
+    mirrored = None
+    if kind is HEXAHEDRON and len(elements):  # a quad's sense needs the mesh's orientation
+        from ..quality import mirrored as mirrored_hexes  # local: quality imports nothing from here
+
+        mirrored, wholly = mirrored_hexes(points3, elements, kind, None)
+        if mirrored is not None:
+            warnings.append(mirrored_warning(int(mirrored.sum()), wholly, len(elements), kind))
     source = source_of(mesh)
     if source is not None:
         warnings += source.notes
@@ -177,27 +179,6 @@ def _node_warnings(points: np.ndarray, blocks: list[np.ndarray]) -> list[str]:
         warnings.append(f"{len(points) - n_unique} node(s) repeat the coordinates of another "
                         "node; they are not merged (elements meeting only there are not joined)")
     return warnings
-
-
-def _inside_out_hexes(points, elements, kind) -> np.ndarray | None:
-    """Per hex, whether every corner determinant is negative (None if none is, or for quads:
-    their sense needs the mesh's orientation, ``quality.inside_out``). Tangling inverts some
-    corners of a hex; all eight, a mirrored node order (none of the perturbed test meshes had
-    one)."""
-    if kind is not HEXAHEDRON or not len(elements):
-        return None
-    from ..quality import inside_out  # local: quality imports nothing from here
-
-    mask = inside_out(points, elements, kind, None)
-    return mask if mask.any() else None
-
-
-def _whole_mesh_if_most(mask: np.ndarray | None) -> np.ndarray | None:
-    """Every element when most are inside-out: the mesh's own order is mirrored, its tangled
-    elements too (untangling them in their order would fold them against the rest)."""
-    if mask is not None and 2 * np.count_nonzero(mask) > len(mask):
-        return np.ones_like(mask)
-    return mask
 
 
 def mirrored_warning(count: int, whole: int, total: int, kind) -> str:
