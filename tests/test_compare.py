@@ -108,6 +108,14 @@ def test_compare_options_reach_every_method(run):
     assert exact["converged"] is True and exact["sweeps"] == 0 and exact["after"]["inverted"] > 0
 
 
+def test_compare_takes_every_method_of_smooth(run):
+    """``untangle`` was refused, though ``-m`` lists it for ``smooth``."""
+    code, out, _ = run("compare", SPIKE, "-m", "untangle", "-m", "laplace", "--json")
+    assert code == 0
+    untangled, _ = json.loads(out)["methods"]
+    assert untangled["method"] == "untangle" and untangled["after"]["inverted"] == 0
+
+
 def test_compare_prints_a_side_by_side_table(run):
     code, out, err = run("compare", SPIKE)
     assert code == 0 and out == ""

@@ -11,7 +11,7 @@ import numpy as np
 from .. import plot, report
 from ..driver import SingularSystemError
 from ..smoothers import METHODS
-from ..smoothing import DEFAULT_METHOD, smooth_mesh
+from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
     bins_option,
@@ -39,7 +39,7 @@ DEFAULT_METHODS = tuple(dict.fromkeys(("laplace", "parallelogram", DEFAULT_METHO
 @click.command("compare")
 @click.argument("input_path", metavar="IN", type=click.Path(dir_okay=False))
 @click.option("-m", "--method", "methods", multiple=True,
-              type=click.Choice(sorted(set(METHODS) | set(DEFAULT_METHODS))),
+              type=click.Choice(ALL_METHODS),
               help=f"A smoother to run; repeat for several [default: {', '.join(DEFAULT_METHODS)}].")
 @sweep_options
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
