@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,8 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
+
+from meshsmooth_cli import grids
 
 from .conftest import SAMPLES
 
@@ -231,6 +234,30 @@ def test_console_script_end_to_end(tmp_path):
     result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", "quality", "nowhere.msh"],
                             capture_output=True, text=True, check=False)
     assert result.returncode == 2 and result.stderr.count("\n") == 1
+
+
+def test_sigterm_leaves_no_temporary_file(tmp_path):
+    """Python's default SIGTERM ends the process at once: a partial ``.OUT.*.tmp`` beside OUT and
+    the read's copy of the input in TMPDIR stayed behind. Now it unwinds as Ctrl-C does."""
+    import signal
+    import time
+
+    points, quads = grids.rectangle(300, 300, (1.0, 1.0))
+    source = tmp_path / "in.msh"
+    meshio.write(source, meshio.Mesh(points, [("quad", quads)]), file_format="gmsh22", binary=False)
+    scratch, out = tmp_path / "tmp", tmp_path / "out"
+    scratch.mkdir()
+    out.mkdir()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "meshsmooth_cli", "smooth", source, out / "o.msh", "-m", "laplace", "-q"],
+        stderr=subprocess.PIPE, text=True, env=dict(os.environ, TMPDIR=str(scratch)))
+    deadline = time.monotonic() + 60
+    while not any(scratch.iterdir()) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)  # until the read has made its copy of the input
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 143 and err.strip() == "meshsmooth: error: terminated"
+    assert not list(scratch.iterdir()) and not list(out.iterdir())
 
 
 @pytest.mark.parametrize("shell_redirect", [">&-", ">/dev/full"])

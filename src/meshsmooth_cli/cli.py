@@ -2,14 +2,16 @@
 
 Exit codes: 0 success; 1 ``check`` found a threshold that fails; 2 usage error or an input that
 cannot be read or has nothing to smooth (one line on stderr, no output file); 3 an internal error
-(set MESHSMOOTH_DEBUG=1 for the traceback).
+(set MESHSMOOTH_DEBUG=1 for the traceback); 130 interrupted; 143 terminated (SIGTERM).
 Each subcommand lives in ``commands/``; this module only maps failures to one line and a code.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 
 import click
 
@@ -37,11 +39,34 @@ cli.add_command(check_command.check_command)
 _NO_ARGS = getattr(click.exceptions, "NoArgsIsHelpError", ())
 
 
+class Terminated(BaseException):
+    """SIGTERM (``timeout``, a cancelled CI job, ``docker stop``) raised in the main thread, so
+    that temporary files go on the way out, as on Ctrl-C: Python's default action ends the
+    process at once, and left a partial ``.OUT.*.tmp`` and the read's copy of the input behind."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: runs the CLI and turns every failure into one line and an exit code."""
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
+    try:
+        return _run(argv)
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(argv: list[str] | None) -> int:
     try:
         code = cli.main(args=argv, prog_name="meshsmooth", standalone_mode=False)
         return int(code or 0)
+    except Terminated:
+        _error("terminated")
+        return 128 + signal.SIGTERM
     except click.exceptions.Abort:
         _error("interrupted")
         return 130
