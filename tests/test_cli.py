@@ -175,6 +175,53 @@ def test_output_over_input_needs_in_place(run, tmp_path, quad_file):
     assert quad_file.read_bytes() != original
 
 
+@pytest.mark.parametrize("value", ["0", "-1", "abc"])
+def test_a_bad_thread_count_is_a_usage_error(run, tmp_path, quad_file, monkeypatch, value):
+    monkeypatch.setenv("MESHSMOOTH_THREADS", value)
+    _one_line_error(*run("smooth", quad_file, tmp_path / "o.vtu")[::2])
+    assert not (tmp_path / "o.vtu").exists()
+
+
+def test_outputs_that_cannot_be_named_or_reached(run, tmp_path, quad_file):
+    """A name of 242-255 bytes failed (the temporary file's name was 14 bytes longer than
+    NAME_MAX); a symlink loop as OUT or --report was an internal error."""
+    long_name = tmp_path / ("x" * 250 + ".vtu")
+    assert run("smooth", quad_file, long_name, "--report", tmp_path / ("y" * 250 + ".json"),
+               "-q")[0] == 0
+    assert meshio.read(long_name).points.shape[0] > 0
+    (tmp_path / "a.vtu").symlink_to(tmp_path / "b.vtu")
+    (tmp_path / "b.vtu").symlink_to(tmp_path / "a.vtu")
+    for argv in (("smooth", quad_file, tmp_path / "a.vtu"),
+                 ("smooth", quad_file, tmp_path / "o.vtu", "--report", tmp_path / "a.vtu"),
+                 ("quality", quad_file, "--fields", tmp_path / "a.vtu")):
+        code, _, err = run(*argv)
+        _one_line_error(code, err)
+        assert "symbolic links" in err
+
+
+def test_a_full_temporary_directory_is_a_file_error(run, tmp_path, quad_file, monkeypatch):
+    """The reader and the writer copy through TMPDIR: a full one was an internal error (exit 3)."""
+    import errno
+    import tempfile
+    from types import SimpleNamespace
+
+    from meshsmooth_cli.meshfile import reading, writing
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    no_room = SimpleNamespace(TemporaryDirectory=full, gettempdir=tempfile.gettempdir)
+    with monkeypatch.context() as patch:
+        patch.setattr(reading, "tempfile", no_room)
+        code, _, err = run("quality", quad_file)
+    _one_line_error(code, err)
+    assert "temporary copy" in err and "No space left" in err
+    monkeypatch.setattr(writing, "tempfile", no_room)
+    code, _, err = run("smooth", quad_file, tmp_path / "o.vtu")
+    _one_line_error(code, err)
+    assert "temporary file" in err and not (tmp_path / "o.vtu").exists()
+
+
 def test_guard_and_validity_only_guard_are_alternatives(run, tmp_path, quad_file):
     _one_line_error(*run("smooth", quad_file, tmp_path / "o.vtu", "--guard",
                          "--guard-validity-only")[::2])

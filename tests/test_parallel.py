@@ -26,10 +26,15 @@ def test_the_cpu_quota_of_a_container(tmp_path, files, expected):
 def test_threads_follow_the_quota_and_the_variable(monkeypatch):
     monkeypatch.setattr(parallel.os, "sched_getaffinity", lambda pid: set(range(64)), raising=False)
     monkeypatch.setattr(parallel, "cpu_quota", lambda: 2)
-    for value, expected in (("", 2), ("3", 3), ("0", 2), ("many", 2)):
+    for value, expected in (("", 2), ("3", 3), (" 4 ", 4), ("99999999999999999999", 256)):
         monkeypatch.setenv(parallel.THREADS_VARIABLE, value)
         parallel.threads.cache_clear()
         assert parallel.threads() == expected
+    for value in ("0", "-1", "many"):  # were ignored without a word
+        monkeypatch.setenv(parallel.THREADS_VARIABLE, value)
+        parallel.threads.cache_clear()
+        with pytest.raises(ValueError, match="positive whole number"):
+            parallel.threads()
     monkeypatch.setattr(parallel, "cpu_quota", lambda: None)
     monkeypatch.delenv(parallel.THREADS_VARIABLE)
     parallel.threads.cache_clear()

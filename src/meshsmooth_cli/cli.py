@@ -21,6 +21,7 @@ from .commands import quality as quality_command
 from .commands import smooth as smooth_command
 from .commands._common import EXIT_INTERNAL, EXIT_USAGE, Failure
 from .meshfile import MeshFileError
+from .parallel import threads_setting
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -61,6 +62,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(argv: list[str] | None) -> int:
+    try:
+        threads_setting()  # a bad MESHSMOOTH_THREADS is the caller's error, before any work
+    except ValueError as exc:
+        _error(str(exc))
+        return EXIT_USAGE
     try:
         code = cli.main(args=argv, prog_name="meshsmooth", standalone_mode=False)
         return int(code or 0)

@@ -11,6 +11,7 @@ from functools import cache
 import numpy as np
 
 THREADS_VARIABLE = "MESHSMOOTH_THREADS"  # a positive integer overrides the count (results do not change)
+MAX_THREADS = 256  # at most this many whatever the variable says (1e20 was an internal error)
 
 
 @cache
@@ -18,11 +19,22 @@ def threads() -> int:
     """The cores this process may run on: ``MESHSMOOTH_THREADS`` if set, else the CPUs of its
     affinity mask, at most its container's CPU quota (a CI container often sees every core of
     the host but may use two: that many threads would only wait for each other)."""
-    wanted = os.environ.get(THREADS_VARIABLE, "").strip()
-    if wanted.isdigit() and int(wanted) > 0:
-        return int(wanted)
+    wanted = threads_setting()
+    if wanted is not None:
+        return min(wanted, MAX_THREADS)
     count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return max(1, min(count, cpu_quota() or count))
+
+
+def threads_setting() -> int | None:
+    """``MESHSMOOTH_THREADS`` as a count (None if unset or empty); ValueError unless a positive
+    integer (0, -1 and "abc" were ignored without a word)."""
+    wanted = os.environ.get(THREADS_VARIABLE, "")
+    if not wanted.strip():
+        return None
+    if not wanted.strip().isdigit() or int(wanted) < 1:
+        raise ValueError(f"{THREADS_VARIABLE} must be a positive whole number, not {wanted!r}")
+    return int(wanted)
 
 
 def cpu_quota(root: str = "/sys/fs/cgroup") -> int | None:

@@ -187,8 +187,11 @@ def timed(timings: dict[str, float], key: str) -> Iterator[None]:
 def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
     """Whether ``a`` and ``b`` name one regular file, or one path not made yet (symlinks
     followed): writing one would replace the other. A device or pipe may take both (/dev/null)."""
-    path = Path(a).resolve()
-    return path == Path(b).resolve() and (path.is_file() or not path.exists())
+    try:
+        path = Path(a).resolve()
+        return path == Path(b).resolve() and (path.is_file() or not path.exists())
+    except (OSError, RuntimeError):  # a symlink loop names no file (the write then says so)
+        return False
 
 
 def refuse_same(option: str, path: str | None, others: dict[str, str | None]) -> None:
@@ -203,7 +206,11 @@ def refuse_same(option: str, path: str | None, others: dict[str, str | None]) ->
 def check_writable(path: Path) -> None:
     """Fail before any work if ``path`` cannot be written: a file created in its directory (or
     in the directory of the file a symlink names), or a device or pipe written directly."""
-    if meshfile.written_directly(path):
+    try:
+        direct = meshfile.written_directly(path)
+    except OSError as exc:  # a symlink loop
+        raise Failure(f"{path}: cannot write: {exc.strerror or exc}") from None
+    if direct:
         if not os.access(path, os.W_OK):
             raise Failure(f"{path}: cannot write: not writable")
         return

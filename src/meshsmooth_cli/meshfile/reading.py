@@ -137,21 +137,32 @@ def _crlf_header(data: bytes) -> bytes:
 
 
 def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[str]]:
+    """meshio's reader on a copy of the (cleaned) bytes in a temporary directory; a copy that
+    cannot be made (TMPDIR full, missing, read-only) is a file that cannot be read, exit 2."""
+    try:
+        with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
+            clean = Path(tmp) / f"input{_suffix(fmt, path)}"
+            clean.write_bytes(data)
+            return _read_copy(path, clean, data, fmt)
+    except OSError as exc:
+        raise MeshFileError(f"{path}: cannot read: its temporary copy in {tempfile.gettempdir()} "
+                            f"failed: {exc.strerror or exc}") from None
+
+
+def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[str]]:
+    """meshio's reader on ``clean``, every failure of it one ``MeshFileError`` line."""
     captured = io.StringIO()
-    with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
-        clean = Path(tmp) / f"input{_suffix(fmt, path)}"
-        clean.write_bytes(data)
-        try:
-            with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                    vtk.reading_fixes(), gmsh.reading_fixes():
-                mesh = meshio.read(clean, file_format=fmt)
-        except SystemExit:  # meshio exits by itself on some errors
-            said = _last_line(captured.getvalue()).replace(str(clean), path.name)
-            raise MeshFileError(f"{path}: cannot read as {fmt}: {said or 'not a valid file'}") from None
-        except MeshFileError as exc:
-            raise MeshFileError(f"{path}: cannot read: {exc}") from None
-        except Exception as exc:  # any parser failure of meshio is a failure to read the file
-            raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt)}") from None
+    try:
+        with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
+                vtk.reading_fixes(), gmsh.reading_fixes():
+            mesh = meshio.read(clean, file_format=fmt)
+    except SystemExit:  # meshio exits by itself on some errors
+        said = _last_line(captured.getvalue()).replace(str(clean), path.name)
+        raise MeshFileError(f"{path}: cannot read as {fmt}: {said or 'not a valid file'}") from None
+    except MeshFileError as exc:
+        raise MeshFileError(f"{path}: cannot read: {exc}") from None
+    except Exception as exc:  # any parser failure of meshio is a failure to read the file
+        raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt)}") from None
     return mesh, _warning_lines(captured.getvalue())
 
 

@@ -108,24 +108,33 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
     if fmt in ("vtk", "vtu"):
         mesh.cells = vtk.swap_wedges(mesh.cells)
     kwargs = {} if binary is None or fmt not in ("gmsh", "gmsh22", "vtk", "vtu") else {"binary": binary}
-    captured = io.StringIO()
-    with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
-        target = Path(tmp) / f"out{_suffix(fmt)}"
-        try:
-            with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                    gmsh.writing_fixes(mesh), vtk.writing_fixes(), \
-                    mock.patch.object(_nastran, "_float_to_nastran_string", nastran_real):
-                meshio.write(target, mesh, file_format=fmt, **kwargs)
-        except SystemExit:
-            raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
-        except Exception as exc:
-            said = str(exc).strip() or f"{type(exc).__name__} in meshio's writer"
-            raise MeshFileError(f"cannot write {fmt}: {said}") from None
-        written = target.read_bytes()
+    try:
+        with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
+            target = Path(tmp) / f"out{_suffix(fmt)}"
+            _meshio_write(target, mesh, fmt, kwargs)
+            written = target.read_bytes()
+    except OSError as exc:  # TMPDIR full, missing or read-only: the output cannot be made
+        raise MeshFileError(f"cannot write {fmt}: its temporary file in "
+                            f"{tempfile.gettempdir()} failed: {exc.strerror or exc}") from None
     if fmt in ("vtk", "vtu") and mesh.field_data:  # meshio's writers leave it out
         written, lost = vtk.with_field_data(written, fmt, mesh.field_data)
         warnings += lost
     return [written], warnings
+
+
+def _meshio_write(target: Path, mesh: meshio.Mesh, fmt: str, kwargs: dict) -> None:
+    """meshio's writer with the fixes, every failure of it one ``MeshFileError`` line."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
+                gmsh.writing_fixes(mesh), vtk.writing_fixes(), \
+                mock.patch.object(_nastran, "_float_to_nastran_string", nastran_real):
+            meshio.write(target, mesh, file_format=fmt, **kwargs)
+    except SystemExit:
+        raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
+    except Exception as exc:
+        said = str(exc).strip() or f"{type(exc).__name__} in meshio's writer"
+        raise MeshFileError(f"cannot write {fmt}: {said}") from None
 
 
 def nastran_real(value: float, length: int = 16) -> str:
@@ -239,9 +248,16 @@ def _atomic(path: Path, pieces: Iterable[bytes]) -> None:
         raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
 
 
+TEMP_NAME_BYTES = 200  # of an output's name in its temporary file's name (NAME_MAX is 255)
+
+
 def written_directly(path: Path) -> bool:
     """Whether ``path`` is there but no regular file (a device, a pipe; symlinks followed): it is
-    written into, not replaced."""
+    written into, not replaced. A symlink loop cannot be written (``OSError``)."""
+    try:
+        os.stat(path)
+    except FileNotFoundError:
+        return False
     return path.exists() and not path.is_file()
 
 
@@ -257,7 +273,9 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
     target = Path(os.path.realpath(path))
     # a file replaced keeps its permissions (a private 0600 mesh must not come back 0644)
     mode = target.stat().st_mode & 0o7777 if target.is_file() else 0o666 & ~_umask()
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    # the name's first 200 bytes: 14 more for mkstemp's part made a 242-byte name fail
+    prefix = "." + target.name.encode()[:TEMP_NAME_BYTES].decode(errors="ignore") + "."
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
