@@ -134,6 +134,29 @@ def test_abaqus_writer_uses_plain_types_and_physical_groups(run, tmp_path):
     assert "type=C3D8\n" in out3.read_text()
 
 
+def test_abaqus_set_names_are_safe_and_written_once():
+    """Physical groups came out twice (meshio's cell set under the raw name, the group under a
+    safe one), and "left wall" unquoted, which Abaqus reads as "leftwall"."""
+    from meshsmooth_cli.meshfile import abaqus
+
+    points, quads = grids.rectangle(4, 3, (3.0, 2.0))
+    lines = np.array([[0, 1], [1, 2], [4, 5]])
+    mesh = meshio.Mesh(points, [("line", lines[:2]), ("line", lines[2:]), ("quad", quads)],
+                       cell_data={"gmsh:physical": [np.full(2, 1), np.full(1, 2), np.full(len(quads), 3)]},
+                       field_data={"left wall": np.array([1, 1]), "left_wall": np.array([2, 1]),
+                                   "1st domain": np.array([3, 2])},
+                       cell_sets={"left wall": [np.arange(2), np.arange(0), np.arange(0)],
+                                  "left_wall": [np.arange(0), np.arange(1), np.arange(0)],
+                                  "1st domain": [np.arange(0), np.arange(0), np.arange(len(quads))]},
+                       point_sets={"my nodes": np.array([0, 3])})
+    text = abaqus.write_text(mesh)
+    sets = [line for line in text.splitlines() if line.startswith(("*Elset", "*Nset"))]
+    assert sets == ["*Elset, elset=left_wall", "*Elset, elset=left_wall_2",
+                    "*Elset, elset=1st_domain", "*Nset, nset=my_nodes"]
+    after = text.splitlines()
+    assert after[after.index("*Elset, elset=left_wall_2") + 1] == "1, 2"  # "left wall"'s lines
+
+
 def test_cross_format_loss_is_one_warning_line(run, tmp_path):
     code, _, err = run("smooth", SAMPLES / "plate_hole_quads.msh", tmp_path / "o.inp")
     assert code == 0

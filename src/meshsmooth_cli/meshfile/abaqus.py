@@ -307,22 +307,40 @@ def write_text(mesh: meshio.Mesh) -> str:
         if ids:
             out.append(f"*Elset, elset={key}")
             out += _rows(ids)
-    for key, nodes in mesh.point_sets.items():
+    for key, nodes in _safe_names(mesh.point_sets).items():
         out.append(f"*Nset, nset={key}")
         out += _rows([int(n) + 1 for n in nodes])
     return "\n".join(out) + "\n"
 
 
 def _element_sets(mesh: meshio.Mesh) -> dict[str, list[np.ndarray]]:
+    """The cell sets, and the Gmsh physical groups that are not among them (meshio's Gmsh reader
+    gives the named ones as cell sets already: they were written twice, once by their raw name)."""
     sets = {k: list(v) for k, v in mesh.cell_sets.items() if not k.startswith("gmsh:")}
     physical = mesh.cell_data.get("gmsh:physical")
     if physical is not None:
         names = {int(v[0]): k for k, v in mesh.field_data.items()}
         for tag in sorted({int(t) for block in physical for t in np.unique(block)} - {0}):
-            key = _safe_name(names.get(tag, f"PHYSICAL_{tag}"))
-            if key not in sets:
-                sets[key] = [np.flatnonzero(np.asarray(b) == tag) for b in physical]
-    return sets
+            name = names.get(tag, f"PHYSICAL_{tag}")
+            if name not in sets:
+                sets[name] = [np.flatnonzero(np.asarray(b) == tag) for b in physical]
+    return _safe_names(sets)
+
+
+def _safe_names(sets: dict) -> dict:
+    """``sets`` under names an Abaqus keyword line keeps as written (letters, digits, ``_.-``:
+    Abaqus drops blanks there, so "left wall" was read as "leftwall"), all distinct: names that
+    are safe already stay, the others get ``_`` for what is not, and ``_2``, ... if taken."""
+    out = {name: members for name, members in sets.items() if _safe_name(name) == name}
+    for name, members in sets.items():
+        if name in out:
+            continue
+        key = base = _safe_name(name)
+        count = 2
+        while key in out or key in sets:
+            key, count = f"{base}_{count}", count + 1
+        out[key] = members
+    return out
 
 
 def _safe_name(name: str) -> str:
