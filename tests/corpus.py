@@ -178,6 +178,11 @@ def build(directory: Path) -> list[Case]:
             add(path.name, path.read_bytes(), *answer, inverted=None if lz4 else 0)
     # Abaqus
     add("cpe4_cax4r.inp", INP_QUADS.format(nodes=SIX_NODES, t1="CPE4", t2="CAX4R").encode(), 0, inverted=0)
+    # a keyword line ending in a comma goes on on the next line (it was read as a data line)
+    continued = INP_QUADS.format(nodes=SIX_NODES, t1="CPS4", t2="CPS4").replace(
+        "*Element, type=CPS4, elset=LEFT", "*Element,\n type=CPS4,\n elset=LEFT").replace(
+        "*Nset, nset=BOTTOM, generate", "*Nset, nset=BOTTOM,\n generate")
+    add("continued_keywords.inp", continued.encode(), 0, inverted=0)
     add("cps4r_lower.inp", INP_QUADS.format(nodes=SIX_NODES, t1="cps4r", t2="s4r").encode(), 0)
     add("parts.inp", INP_PARTS.encode(), 0, inverted=0)
     add("hex_tet_spring.inp", INP_HEX_TET.encode(), 0, "SPRING2", inverted=0)

@@ -110,8 +110,12 @@ def read(data: bytes, name: str) -> meshio.Mesh:
         if not line.startswith("*") or line.startswith("**"):
             i += 1
             continue
+        i += 1
+        while line.endswith(",") and i < len(reader.lines):  # continued on the next line
+            line += reader.lines[i].strip()
+            i += 1
         word, params = _keyword(line)
-        i = _section(reader, word, params, i + 1, name)
+        i = _section(reader, word, params, i, name)
     return _to_mesh(reader, data, name)
 
 
