@@ -307,6 +307,24 @@ def test_sigterm_leaves_no_temporary_file(tmp_path):
     assert not list(scratch.iterdir()) and not list(out.iterdir())
 
 
+def test_ctrl_c_during_the_imports_is_one_line():
+    """The imports take about 0.3 s; a Ctrl-C then printed Python's traceback of them."""
+    program = "\n".join([
+        "import builtins, sys",
+        "real = builtins.__import__",
+        "def interrupted(name, *args):",
+        "    if name == 'cli':  # the relative import of meshsmooth_cli.cli",
+        "        raise KeyboardInterrupt",
+        "    return real(name, *args)",
+        "builtins.__import__ = interrupted",
+        "from meshsmooth_cli.__main__ import main",
+        "sys.exit(main())",
+    ])
+    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True,
+                            check=False)
+    assert result.returncode == 130 and result.stderr == "meshsmooth: error: interrupted\n"
+
+
 @pytest.mark.parametrize("shell_redirect", [">&-", ">/dev/full"])
 def test_json_that_cannot_reach_stdout_is_an_error(tmp_path, shell_redirect):
     """A closed stdout lost the JSON with exit 0; a full one was an internal error (exit 3)."""
