@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
@@ -100,6 +101,25 @@ def test_quality_table_on_stderr(run, quad_file):
     code, out, err = run("quality", quad_file)
     assert code == 0 and out == ""
     assert "scaled_jacobian" in err and "inverted" in err
+
+
+@pytest.mark.parametrize("width", [40, 60, 100])
+def test_tables_keep_every_digit_on_narrow_terminals(width):
+    """Below about 78 columns numbers were cut to "7.336…", losing their exponent (a skew
+    minimum of 1.1e-09 read as 1.1); now they fold onto a second line, and the histogram is cut."""
+    from rich.console import Console
+
+    from meshsmooth_cli import report
+
+    stats = {"min": 7.336123e-12, "mean": 0.5, "max": 1.128e-09,
+             "histogram": {"edges": [0.0, 0.5, 1.0], "counts": [3, 4]}}
+    console = Console(width=width, record=True, file=io.StringIO())
+    console.print(report.quality_table("quality", {"before": {"inverted": 0, "Q": stats},
+                                                    "after": {"inverted": 0, "Q": stats}}, {}))
+    text = console.export_text()
+    rows = [line.split("│") for line in text.splitlines() if line.count("│") == 7]
+    column = {k: "".join(row[k].strip() for row in rows) for k in (3, 5)}  # min, max, folded
+    assert "…" not in text and "7.336e-12" in column[3] and "1.128e-09" in column[5]
 
 
 def test_smooth_prints_before_and_after_table(run, tmp_path, quad_file):
@@ -220,6 +240,21 @@ def test_a_full_temporary_directory_is_a_file_error(run, tmp_path, quad_file, mo
     code, _, err = run("smooth", quad_file, tmp_path / "o.vtu")
     _one_line_error(code, err)
     assert "temporary file" in err and not (tmp_path / "o.vtu").exists()
+
+
+def test_an_internal_error_is_exit_3_with_or_without_its_traceback(run, quad_file, monkeypatch):
+    """With MESHSMOOTH_DEBUG the error was re-raised: Python's exit 1, ``check``'s "fails"."""
+    from meshsmooth_cli.commands import check
+
+    def bug(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(check, "metrics", bug)
+    code, _, err = run("check", quad_file)
+    assert code == 3 and err.count("\n") == 1 and "internal error: ZeroDivisionError" in err
+    monkeypatch.setenv("MESHSMOOTH_DEBUG", "1")
+    code, _, err = run("check", quad_file)
+    assert code == 3 and "Traceback" in err and "ZeroDivisionError: a bug" in err
 
 
 def test_guard_and_validity_only_guard_are_alternatives(run, tmp_path, quad_file):

@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import threading
+import traceback
 
 import click
 
@@ -93,8 +94,9 @@ def _run(argv: list[str] | None) -> int:
         return 130
     except Exception as exc:  # the last guard: a bug must still not print a traceback
         if os.environ.get("MESHSMOOTH_DEBUG"):
-            raise
-        _error(f"internal error: {type(exc).__name__}: {exc} (MESHSMOOTH_DEBUG=1 shows more)")
+            traceback.print_exc()  # and still exit 3: Python's own exit 1 is check's "fails"
+        else:
+            _error(f"internal error: {type(exc).__name__}: {exc} (MESHSMOOTH_DEBUG=1 shows more)")
         return EXIT_INTERNAL
 
 

@@ -110,9 +110,12 @@ def _fmt(value: float | None) -> str:
 def quality_table(title: str, blocks: Mapping[str, dict], summary: Mapping[str, str]) -> Table:
     """One row per metric and block (e.g. before / after): min, mean, max and the histogram."""
     table = Table(title=title, title_justify="left", caption_justify="left")
+    # on a narrow terminal the histogram is cut, and a number folds onto a second line: cut,
+    # "7.336e-12" showed as "7.336…"
     for header in ("metric", "", "min", "mean", "max"):
-        table.add_column(header, justify="left" if header in ("metric", "") else "right")
-    table.add_column("histogram", no_wrap=True)
+        table.add_column(header, justify="left" if header in ("metric", "") else "right",
+                         overflow="fold")
+    table.add_column("histogram", no_wrap=True, overflow="crop")
     first = next(iter(blocks.values()))
     for flag in (f for f in FLAGS if f in first):
         for i, (label, block) in enumerate(blocks.items()):
@@ -148,9 +151,9 @@ def comparison_table(title: str, columns: Mapping[str, Mapping], caption: str = 
     """One column per mesh state (a QUALITY block, with run facts for a smoothed one), one row per
     figure; rows no column has are left out, positive warning counts are shown in red."""
     table = Table(title=title, title_justify="left", caption=caption, caption_justify="left")
-    table.add_column("")
+    table.add_column("", overflow="fold")
     for label in columns:
-        table.add_column(label, justify="right")
+        table.add_column(label, justify="right", overflow="fold")
     for label, path, warning in _COMPARISON_ROWS:
         cells = [_lookup(column, path) for column in columns.values()]
         if all(c is None for c in cells):
@@ -183,7 +186,7 @@ def worst_table(rows: Sequence[Mapping], title: str = "worst elements") -> Table
         return table
     keys = [k for k in rows[0] if k != "nodes"]
     for key in [*keys, "nodes"]:
-        table.add_column(key, justify="left" if key == "nodes" else "right")
+        table.add_column(key, justify="left" if key == "nodes" else "right", overflow="fold")
     for row in rows:
         cells = [_fmt(row[k]) if isinstance(row[k], float) else str(row[k]).lower()
                  if isinstance(row[k], bool) else str(row[k]) for k in keys]
