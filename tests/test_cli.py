@@ -211,6 +211,9 @@ def test_outputs_that_cannot_be_named_or_reached(run, tmp_path, quad_file):
     assert meshio.read(long_name).points.shape[0] > 0
     (tmp_path / "a.vtu").symlink_to(tmp_path / "b.vtu")
     (tmp_path / "b.vtu").symlink_to(tmp_path / "a.vtu")
+    code, _, err = run("smooth", quad_file, f"{tmp_path}/new.vtu/")  # was written as new.vtu
+    _one_line_error(code, err)
+    assert not (tmp_path / "new.vtu").exists()
     for argv in (("smooth", quad_file, tmp_path / "a.vtu"),
                  ("smooth", quad_file, tmp_path / "o.vtu", "--report", tmp_path / "a.vtu"),
                  ("quality", quad_file, "--fields", tmp_path / "a.vtu")):
@@ -255,6 +258,14 @@ def test_an_internal_error_is_exit_3_with_or_without_its_traceback(run, quad_fil
     monkeypatch.setenv("MESHSMOOTH_DEBUG", "1")
     code, _, err = run("check", quad_file)
     assert code == 3 and "Traceback" in err and "ZeroDivisionError: a bug" in err
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(check, "metrics", no_memory)
+    code, _, err = run("check", quad_file)  # the machine's limit, not a bug (was exit 3)
+    _one_line_error(code, err)
+    assert "out of memory" in err
 
 
 def test_guard_and_validity_only_guard_are_alternatives(run, tmp_path, quad_file):

@@ -92,8 +92,11 @@ def _run(argv: list[str] | None) -> int:
     except KeyboardInterrupt:
         _error("interrupted")
         return 130
+    except MemoryError:  # the machine's limit, not a bug
+        _error("out of memory: the mesh needs more than this machine (or its limit) allows")
+        return EXIT_USAGE
     except Exception as exc:  # the last guard: a bug must still not print a traceback
-        if os.environ.get("MESHSMOOTH_DEBUG"):
+        if os.environ.get("MESHSMOOTH_DEBUG", "0") != "0":
             traceback.print_exc()  # and still exit 3: Python's own exit 1 is check's "fails"
         else:
             _error(f"internal error: {type(exc).__name__}: {exc} (MESHSMOOTH_DEBUG=1 shows more)")

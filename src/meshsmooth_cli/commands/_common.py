@@ -161,7 +161,7 @@ def plot_format(path: str) -> str:
     if fmt not in plot.FORMATS:
         raise Failure(f"{path}: --plot writes {', '.join(plot.FORMATS)} files; "
                       f"give the file one of these extensions")
-    check_writable(Path(path))
+    check_writable(path)
     try:
         plot.require()
     except plot.PlotUnavailable as exc:
@@ -203,9 +203,12 @@ def refuse_same(option: str, path: str | None, others: dict[str, str | None]) ->
             raise click.UsageError(f"{option} is {what}; write it elsewhere")
 
 
-def check_writable(path: Path) -> None:
-    """Fail before any work if ``path`` cannot be written: a file created in its directory (or
+def check_writable(name: str | os.PathLike) -> None:
+    """Fail before any work if ``name`` cannot be written: a file created in its directory (or
     in the directory of the file a symlink names), or a device or pipe written directly."""
+    if os.fspath(name).endswith(("/", os.sep)):  # "out.msh/" was written as the file out.msh
+        raise Failure(f"{name}: cannot write: the name ends in '/', a directory's")
+    path = Path(name)
     try:
         direct = meshfile.written_directly(path)
     except OSError as exc:  # a symlink loop

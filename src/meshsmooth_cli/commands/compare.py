@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import click
 import numpy as np
@@ -56,7 +55,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     fmt = plot_format(plot_path) if plot_path else None
     refuse_same("--plot", plot_path, {"the input file": input_path})
     if plot_path:
-        check_writable(Path(plot_path))
+        check_writable(plot_path)
     quiet = quiet or as_json
 
     em, orientation = load(input_path, quiet, file_format)

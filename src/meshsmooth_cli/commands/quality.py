@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 
 from .. import meshfile, plot, report
@@ -45,9 +43,9 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
     refuse_same("--fields OUT", fields_path, {"the input file": input_path})
     refuse_same("--plot", plot_path, {"the input file": input_path, "--fields OUT": fields_path})
     if plot_path:
-        check_writable(Path(plot_path))
+        check_writable(plot_path)
     if fields_path:
-        check_writable(Path(fields_path))
+        check_writable(fields_path)
         meshfile.check_cell_data_format(fields_path)
     em, orientation = load(input_path, quiet or as_json, file_format)
     arrays = metrics(em, em.points, orientation)

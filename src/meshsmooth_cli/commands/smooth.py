@@ -75,7 +75,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
         raise click.UsageError("--report -: stdout is closed")
     for path in (output_path, report_path):
         if path and path != "-":
-            check_writable(Path(path))
+            check_writable(path)
     if fields:
         meshfile.check_cell_data_format(output_path, out_format)
     timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
