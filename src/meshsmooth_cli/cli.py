@@ -96,7 +96,7 @@ def _run(argv: list[str] | None) -> int:
         _error("out of memory: the mesh needs more than this machine (or its limit) allows")
         return EXIT_USAGE
     except Exception as exc:  # the last guard: a bug must still not print a traceback
-        if os.environ.get("MESHSMOOTH_DEBUG", "0") != "0":
+        if os.environ.get("MESHSMOOTH_DEBUG", "") not in ("", "0"):
             traceback.print_exc()  # and still exit 3: Python's own exit 1 is check's "fails"
         else:
             _error(f"internal error: {type(exc).__name__}: {exc} (MESHSMOOTH_DEBUG=1 shows more)")
