@@ -14,7 +14,14 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
   meshsmooth hands them a copy;
 - ``VTK_PIXEL`` and ``VTK_VOXEL`` cells (what ParaView's filters make of image data) fail to read
   (meshio knows no node count for pixels and no voxel type): they are read, and numbered as the
-  quads and hexahedra they are (a pixel's and voxel's nodes run in x, then y, then z order).
+  quads and hexahedra they are (a pixel's and voxel's nodes run in x, then y, then z order);
+- a ``.vtu`` of several ``<Piece>``s keeps the last piece's cells only: every piece is read;
+- a dataset's own field data (ParaView's ``TIME``) is dropped by the legacy readers and by both
+  writers: it is read and written;
+- string arrays (``<Array type="String">``) make the ``.vtu`` reader refuse the file: they are left
+  out, with a warning;
+- its legacy writer names int32 arrays ``vtktypeint32``, which VTK's reader refuses (the array is
+  lost there): VTK's own names are written.
 """
 
 from __future__ import annotations
