@@ -7,11 +7,13 @@ types: a quad becomes ``CAX4P``, a hex ``C3D8RH``). This module:
 
 - reads ``*Node``, ``*Element`` (types by family, any case), ``*Nset``/``*Elset`` (lists,
   ``generate``, set names) at the top level and inside ``*Part``/``*Instance`` (each part has its
-  own id space; its sets are named ``PART.SET``), and skips every other keyword;
+  own id space; its sets are named ``PART.SET``), and skips every other keyword; a keyword line
+  ending in a comma goes on on the next line;
 - writes an ``.inp`` that came from an ``.inp`` by replacing the coordinates of the node lines and
   nothing else (every other line, id and keyword stays as it was);
 - writes other meshes with plain types (``CPS4``, ``C3D8``, ...) and keeps the node and element
-  order, cell sets and point sets (Gmsh physical groups become element sets).
+  order, cell sets and point sets (Gmsh physical groups become element sets, once each), under
+  names a keyword line keeps as written (``_`` for blanks and other characters).
 """
 
 from __future__ import annotations

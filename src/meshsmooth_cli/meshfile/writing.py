@@ -2,7 +2,8 @@
 
 The file is written to a temporary file beside the target and renamed into place when complete;
 on any failure the temporary file is removed. meshio's writers change the mesh handed to them,
-so they get a copy. What the target format cannot hold is dropped with one warning line.
+so they get a copy (and some fixes: ``vtk.writing_fixes``, ``gmsh.writing_fixes``, Nastran reals
+that fit their fields). What the target format cannot hold is dropped with one warning line.
 An ``.inp`` from an ``.inp``, and a ``.msh`` from a ``.msh`` of the same version and encoding
 without added fields, is the input file with only the node coordinates changed
 (``abaqus.rewrite``, ``gmsh_rewrite``).
