@@ -268,6 +268,22 @@ def test_an_internal_error_is_exit_3_with_or_without_its_traceback(run, quad_fil
     assert "out of memory" in err
 
 
+def test_repeated_elements_get_fields_and_file_indices(run, tmp_path):
+    """A file that repeats an element among the others: ``--fields`` was an internal error (one
+    value per distinct element), and ``--worst`` gave indices among the distinct elements."""
+    points, quads = grids.rectangle(4, 4, (3.0, 3.0))
+    points[10, :2] += [0.45, 0.4]  # node (2, 2): quad 8 (the last one) gets the worst corner
+    cells = np.vstack([quads[:5], quads[2:3], quads[5:]])  # quad 2 again, at file index 5
+    meshio.write(tmp_path / "rep.vtu", meshio.Mesh(points, [("quad", cells)]))
+    code, out, _ = run("quality", tmp_path / "rep.vtu", "--json", "--worst", "1",
+                       "--fields", tmp_path / "f.vtu")
+    assert code == 0 and json.loads(out)["worst"][0]["element"] == 9  # quad 8, after the repeat
+    sj = meshio.read(tmp_path / "f.vtu").cell_data["scaled_jacobian"][0]
+    assert len(sj) == 10 and sj[5] == sj[2] and sj[9] == sj.min()
+    code, out, _ = run("check", tmp_path / "rep.vtu", "--min-scaled-jacobian", "0.99", "--json")
+    assert code == 1 and json.loads(out)["failed"][0]["worst"][0]["element"] == 9
+
+
 def test_guard_and_validity_only_guard_are_alternatives(run, tmp_path, quad_file):
     _one_line_error(*run("smooth", quad_file, tmp_path / "o.vtu", "--guard",
                          "--guard-validity-only")[::2])

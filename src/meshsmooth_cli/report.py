@@ -80,17 +80,20 @@ def quality_blocks(
 
 
 def worst_elements(metrics: Mapping[str, np.ndarray], elements: np.ndarray, by: str, count: int,
-                   among: np.ndarray | None = None, node_ids: np.ndarray | None = None) -> list[dict]:
+                   among: np.ndarray | None = None, node_ids: np.ndarray | None = None,
+                   file_index: np.ndarray | None = None) -> list[dict]:
     """The ``count`` worst elements by metric ``by`` (optionally only those in the mask
-    ``among``): index in the file's element order, nodes (the file's own node numbers when
-    ``node_ids`` gives them, else 0-based indices), and their key metrics."""
+    ``among``): index in the file's element order (``file_index`` maps rows to it where the
+    file repeats elements), nodes (the file's own node numbers when ``node_ids`` gives them,
+    else 0-based indices), and their key metrics."""
     values = metrics[by]
     candidates = np.flatnonzero(among) if among is not None else np.arange(len(values))
     key = values[candidates] if METRICS[by].bad_end == "low" else -values[candidates]
     order = candidates[np.argsort(np.nan_to_num(key, nan=np.inf), kind="stable")[:count]]
     shown = dict.fromkeys([by, "scaled_jacobian"])
     ids = node_ids if node_ids is not None else np.arange(int(elements.max(initial=-1)) + 1)
-    return [{"element": int(i), "nodes": [int(n) for n in ids[elements[i]]]}
+    index = np.arange(len(values)) if file_index is None else file_index
+    return [{"element": int(index[i]), "nodes": [int(n) for n in ids[elements[i]]]}
             | {flag: bool(metrics[flag][i]) for flag in FLAGS}
             | {name: float(metrics[name][i]) for name in shown} for i in order]
 

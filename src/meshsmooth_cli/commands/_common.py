@@ -98,6 +98,8 @@ def with_fields(mesh: meshio.Mesh, em: ElementMesh, metric_arrays: dict, output_
               "cell fields in"], quiet)
         binary = True
     fields = quality.cell_fields(metric_arrays)
+    if em.file_rows is not None:  # a value for every element of the file, repeats too
+        fields = {name: values[em.file_rows] for name, values in fields.items()}
     return meshfile.with_cell_data(mesh, em.kind.name, fields), binary
 
 

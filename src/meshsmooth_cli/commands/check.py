@@ -57,9 +57,11 @@ THRESHOLDS = (
 
 
 def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndarray,
-             worst: int, node_ids: np.ndarray | None = None) -> dict:
+             worst: int, node_ids: np.ndarray | None = None,
+             file_index: np.ndarray | None = None) -> dict:
     """The verdict of one threshold: the value it saw, whether it holds, by how much it misses,
-    how many elements offend and the worst of them."""
+    how many elements offend and the worst of them (``file_index``: their file indices where the
+    file repeats elements)."""
     if threshold.count:
         offending = np.asarray(arrays[threshold.metric], dtype=bool)
         value: float = int(offending.sum())
@@ -78,7 +80,7 @@ def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndar
         "metric": threshold.metric, "bound": threshold.bound, "limit": limit, "value": value,
         "passed": bool(passed), "excess": 0 if passed else excess, "offending": n_offending,
         "worst": report.worst_elements(arrays, elements, by, worst, among=offending,
-                                       node_ids=node_ids),
+                                       node_ids=node_ids, file_index=file_index),
     }
 
 
@@ -131,7 +133,7 @@ def check_command(input_path, worst, as_json, bins, quiet, file_format, **limits
         if threshold.metric not in arrays:
             raise click.UsageError(f"{threshold.option}: {em.kind.name} elements have no "
                                    f"{threshold.metric} (it is a quad metric)")
-        results.append(evaluate(threshold, limit, arrays, em.elements, worst, ids))
+        results.append(evaluate(threshold, limit, arrays, em.elements, worst, ids, em.file_index))
     passed = all(r["passed"] for r in results)
     if as_json:
         print_json({"input": input_path, "passed": passed,

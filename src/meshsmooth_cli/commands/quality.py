@@ -52,7 +52,8 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
     data = mesh_report(input_path, em, orientation, arrays, bins)
     if worst:
         data["worst"] = report.worst_elements(arrays, em.elements, "scaled_jacobian", worst,
-                                              node_ids=meshfile.node_ids(em.source))
+                                              node_ids=meshfile.node_ids(em.source),
+                                              file_index=em.file_index)
     if fields_path:
         out, binary = with_fields(em.source, em, arrays, fields_path, None, None, quiet or as_json)
         warn(meshfile.write(fields_path, out, binary=binary), quiet or as_json)

@@ -41,6 +41,10 @@ class ElementMesh:
     # per element, whether it is inside-out as a whole (every corner negative: a mirrored node
     # order, as a mirrored part merged into a mesh has); None if none is
     mirrored: np.ndarray | None = None
+    # where the file repeats elements: per element of the file (its blocks of ``kind``, in
+    # order), the row of ``elements`` it is, and per row the file index of its first copy
+    file_rows: np.ndarray | None = None
+    file_index: np.ndarray | None = None
 
 
 def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
@@ -58,7 +62,7 @@ def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
     if pinned is not None and len(pinned):
         pinned = np.asarray(pinned)
         constrained[pinned[(pinned >= 0) & (pinned < len(points3))]] = True
-    elements, warnings = _unique_elements(elements, kind)
+    elements, warnings, file_rows, file_index = _unique_elements(elements, kind)
     warnings += _node_warnings(points3, blocks)
     mirrored = None
     if kind is HEXAHEDRON and len(elements):  # a quad's sense needs the mesh's orientation
@@ -71,7 +75,7 @@ def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
     if source is not None:
         warnings += source.notes
     return ElementMesh(mesh, points3, kind, elements, constrained, warnings,
-                       source.file_format if source else None, mirrored)
+                       source.file_format if source else None, mirrored, file_rows, file_index)
 
 
 def _points(mesh: meshio.Mesh, name: str) -> np.ndarray:
@@ -123,22 +127,28 @@ def _element_kind(mesh: meshio.Mesh, name: str) -> ElementKind:
     raise MeshFileError(f"{name}: no quadrilateral or hexahedral elements (found: {found})")
 
 
-def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple[np.ndarray, list[str]]:
-    """Each element once (msh 2.2 repeats an element per physical group it is in)."""
+def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple:
+    """Each element once (msh 2.2 repeats an element per physical group it is in), and where
+    some repeat, each file element's row and each row's file index (else None, None)."""
     warnings = []
+    file_rows = file_index = None
     if len(elements):
         node_sets = np.sort(elements, axis=1)
         if _has_repeated_rows(node_sets):
-            _, first = np.unique(node_sets, axis=0, return_index=True)
+            _, first, group = np.unique(node_sets, axis=0, return_index=True, return_inverse=True)
             warnings.append(f"{len(elements) - len(first)} {kind.name} element(s) repeat another "
                             "one (same nodes); the file keeps them, smoothing counts each once")
-            elements, node_sets = elements[np.sort(first)], node_sets[np.sort(first)]
+            file_index = np.sort(first)
+            row_of_group = np.empty(len(first), dtype=np.int64)
+            row_of_group[np.argsort(first)] = np.arange(len(first))
+            file_rows = row_of_group[group.ravel()]
+            elements, node_sets = elements[file_index], node_sets[file_index]
         same = node_sets[:, 1:] == node_sets[:, :-1]  # sorted: a repeated node is a neighbour
         if same.any():
             collapsed = same.any(axis=1)
             warnings.append(f"{int(collapsed.sum())} collapsed {kind.name} element(s) (a node "
                             "used twice); they are degenerate and count as inverted")
-    return elements, warnings
+    return elements, warnings, file_rows, file_index
 
 
 def _has_repeated_rows(rows: np.ndarray) -> bool:
