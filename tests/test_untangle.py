@@ -488,3 +488,22 @@ def test_a_fold_is_not_taken_for_a_mirrored_node_order(kind, run, tmp_path):
     report = json.loads((tmp_path / "r.json").read_text())
     assert code == 0 and "inside-out" not in err and "mirrored" not in report
     assert report["before"]["inverted"] > 0 and report["after"]["inverted"] == 0
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_auto_on_a_mesh_of_one_point_warns_nothing_and_keeps_it(compiled, monkeypatch):
+    """Every node at one point: the ascent's numpy slope divided by a zero length (a
+    RuntimeWarning on stderr, with -q too), and the report said elements were untangled though
+    the input was kept."""
+    import warnings
+
+    from meshsmooth_cli import guard
+
+    monkeypatch.setattr(guard, "compiled_available", lambda: compiled)
+    points, quads = grids.rectangle(4, 4, (3.0, 3.0))
+    points[:] = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "auto")
+    assert result.details["chain"][-1] == "kept input" and np.array_equal(result.points, points)
+    assert result.details.get("untangled", 0) == 0

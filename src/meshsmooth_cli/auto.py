@@ -177,6 +177,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     if not improved:
         chain.append("kept input")
         current = points.copy()  # a new array, as every smoother returns
+        if "untangled" in details:  # nothing of the untangling reaches the result
+            details["untangled"] = 0
     details["chain"] = chain
     details["auto"]["seconds"] = seconds
     details["auto"]["improved"] = improved

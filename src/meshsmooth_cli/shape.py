@@ -115,4 +115,6 @@ def _softmin_gradient(guard: Guard, coords: np.ndarray, nodes: np.ndarray,
     soft = -SOFTMIN_WIDTH * np.log(np.stack([np.bincount(owner, w, len(nodes)) for w in weights]))
     difference = soft[0::2] - soft[1::2]  # (d, nodes)
     difference[:, np.abs(difference).max(axis=0) <= FLAT] = 0.0
-    return (difference / (2.0 * delta)).T
+    # a node whose edges have no length (all of a mesh's nodes at one point) has no slope
+    slope = np.divide(difference, 2.0 * delta, out=np.zeros_like(difference), where=delta > 0)
+    return slope.T
