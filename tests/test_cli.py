@@ -225,21 +225,18 @@ def test_outputs_that_cannot_be_named_or_reached(run, tmp_path, quad_file):
 def test_a_full_temporary_directory_is_a_file_error(run, tmp_path, quad_file, monkeypatch):
     """The reader and the writer copy through TMPDIR: a full one was an internal error (exit 3)."""
     import errno
-    import tempfile
-    from types import SimpleNamespace
 
     from meshsmooth_cli.meshfile import reading, writing
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    no_room = SimpleNamespace(TemporaryDirectory=full, gettempdir=tempfile.gettempdir)
     with monkeypatch.context() as patch:
-        patch.setattr(reading, "tempfile", no_room)
+        patch.setattr(reading, "scratch_directory", full)
         code, _, err = run("quality", quad_file)
     _one_line_error(code, err)
     assert "temporary copy" in err and "No space left" in err
-    monkeypatch.setattr(writing, "tempfile", no_room)
+    monkeypatch.setattr(writing, "scratch_directory", full)
     code, _, err = run("smooth", quad_file, tmp_path / "o.vtu")
     _one_line_error(code, err)
     assert "temporary file" in err and not (tmp_path / "o.vtu").exists()

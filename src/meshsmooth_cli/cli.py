@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import tempfile
 import threading
 import traceback
 
@@ -22,6 +23,7 @@ from .commands import quality as quality_command
 from .commands import smooth as smooth_command
 from .commands._common import EXIT_INTERNAL, EXIT_USAGE, Failure
 from .meshfile import MeshFileError
+from .meshfile.scratch import interrupt
 from .parallel import threads_setting
 
 
@@ -48,18 +50,26 @@ class Terminated(BaseException):
 
 
 def _terminate(signum, frame) -> None:
-    raise Terminated
+    interrupt(Terminated())
+
+
+def _interrupt(signum, frame) -> None:
+    interrupt(KeyboardInterrupt())
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: runs the CLI and turns every failure into one line and an exit code."""
+    """Entry point: runs the CLI and turns every failure into one line and an exit code. Signals
+    raise their exceptions through ``scratch.interrupt``, which holds them back while a
+    temporary file is being made."""
     in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
+    tempfile.gettempdir()  # its first call writes a probe file there, which a signal would leave
+    handlers = {signal.SIGTERM: _terminate, signal.SIGINT: _interrupt}
+    previous = {s: signal.signal(s, h) for s, h in handlers.items()} if in_main_thread else {}
     try:
         return _run(argv)
     finally:
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, previous)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def _run(argv: list[str] | None) -> int:

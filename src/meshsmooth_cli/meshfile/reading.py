@@ -10,14 +10,15 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import tempfile
 from pathlib import Path
+from tempfile import gettempdir
 
 import meshio
 import numpy as np
 
 from . import abaqus, formats, gmsh, vtk
 from .errors import PINNED_KEY, SOURCE_KEY, MeshFileError, Source
+from .scratch import scratch_directory
 
 BOM = b"\xef\xbb\xbf"
 
@@ -140,12 +141,12 @@ def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[s
     """meshio's reader on a copy of the (cleaned) bytes in a temporary directory; a copy that
     cannot be made (TMPDIR full, missing, read-only) is a file that cannot be read, exit 2."""
     try:
-        with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
+        with scratch_directory() as tmp:
             clean = Path(tmp) / f"input{_suffix(fmt, path)}"
             clean.write_bytes(data)
             return _read_copy(path, clean, data, fmt)
     except OSError as exc:
-        raise MeshFileError(f"{path}: cannot read: its temporary copy in {tempfile.gettempdir()} "
+        raise MeshFileError(f"{path}: cannot read: its temporary copy in {gettempdir()} "
                             f"failed: {exc.strerror or exc}") from None
 
 

@@ -27,6 +27,7 @@ from meshio.nastran import _nastran
 
 from . import abaqus, formats, gmsh, gmsh_rewrite, vtk
 from .errors import ADDED_KEY, MeshFileError, Source, source_of
+from .scratch import scratch_directory, signals_held
 
 _HOLDS = {  # what each writer keeps, of the kinds of data a meshio mesh has
     "gmsh": {"point_data", "cell_data", "field_data"},
@@ -110,7 +111,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         mesh.cells = vtk.swap_wedges(mesh.cells)
     kwargs = {} if binary is None or fmt not in ("gmsh", "gmsh22", "vtk", "vtu") else {"binary": binary}
     try:
-        with tempfile.TemporaryDirectory(prefix="meshsmooth-") as tmp:
+        with scratch_directory() as tmp:
             target = Path(tmp) / f"out{_suffix(fmt)}"
             _meshio_write(target, mesh, fmt, kwargs)
             written = target.read_bytes()
@@ -276,16 +277,19 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
     mode = target.stat().st_mode & 0o7777 if target.is_file() else 0o666 & ~_umask()
     # the name's first 200 bytes: 14 more for mkstemp's part made a 242-byte name fail
     prefix = "." + target.name.encode()[:TEMP_NAME_BYTES].decode(errors="ignore") + "."
-    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.chmod(tmp, mode)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
+    with contextlib.ExitStack() as held:
+        held.enter_context(signals_held())
+        fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=target.parent)
+        try:
+            held.close()  # a signal that came meanwhile arrives here, where the file is removed
+            with os.fdopen(fd, "wb") as f:
+                write(f)
+            os.chmod(tmp, mode)
+            os.replace(tmp, target)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.remove(tmp)
+            raise
 
 
 def _umask() -> int:
