@@ -96,18 +96,22 @@ def test_guard_takes_the_longest_allowed_halving(halvings):
     np.testing.assert_allclose(guard.measure, reference.measure_elements(coords, np.arange(len(quads))))
 
 
+def _perturbed(kind, quads_across: int, hexes_across: int):
+    """A perturbed grid of quads or box of hexes (some elements inverted), and its orientation."""
+    if kind is QUAD:
+        points, elements = perturbed_grid(quads_across, amount=0.6, seed=4)
+        return points, elements, quality.quad_orientation(points, elements)
+    points, elements = perturbed_box(hexes_across, amount=0.45, seed=3)
+    return points, elements, None
+
+
 @pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON])
 def test_auto_scores_with_the_report_values(kind, compiled, monkeypatch):
     """What ``auto`` compares is the report's ``inverted`` and ``scaled_jacobian``, on the numpy
     route and on the compiled pass."""
     monkeypatch.setattr(quality, "compiled_pass", lambda n: compiled)
-    if kind is QUAD:
-        points, elements = perturbed_grid(30, amount=0.6, seed=4)
-        orientation = quality.quad_orientation(points, elements)
-    else:
-        points, elements = perturbed_box(9, amount=0.45, seed=3)
-        orientation = None
+    points, elements, orientation = _perturbed(kind, 30, 9)
     flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
     report = quality.element_metrics(points, elements, kind, orientation)
     assert flags.any() and np.array_equal(flags, report["inverted"])
@@ -121,12 +125,7 @@ def test_auto_scores_compiled_on_its_compiled_route(kind, monkeypatch):
     from meshsmooth_cli import guard, kernels
     from meshsmooth_cli.smoothing import smooth_mesh
 
-    if kind is QUAD:
-        points, elements = perturbed_grid(12, amount=0.6, seed=4)
-        orientation = quality.quad_orientation(points, elements)
-    else:
-        points, elements = perturbed_box(5, amount=0.45, seed=3)
-        orientation = None
+    points, elements, orientation = _perturbed(kind, 12, 5)
     assert not quality.compiled_pass(len(elements))
     numpy_values = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation)
     compiled_values = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation,
