@@ -366,14 +366,17 @@ def test_sigterm_leaves_no_temporary_file(tmp_path):
     assert not list(scratch.iterdir()) and not list(out.iterdir())
 
 
-def test_ctrl_c_during_the_imports_is_one_line():
-    """The imports take about 0.3 s; a Ctrl-C then printed Python's traceback of them."""
+@pytest.mark.parametrize("signal_name, code, word", [("SIGINT", 130, "interrupted"),
+                                                      ("SIGTERM", 143, "terminated")])
+def test_a_signal_during_the_imports_is_one_line(signal_name, code, word):
+    """The imports take 0.3-0.8 s; a Ctrl-C then printed Python's traceback of them, and a
+    SIGTERM ended the process without a word."""
     program = "\n".join([
-        "import builtins, sys",
+        "import builtins, os, signal, sys",
         "real = builtins.__import__",
         "def interrupted(name, *args):",
         "    if name == 'cli':  # the relative import of meshsmooth_cli.cli",
-        "        raise KeyboardInterrupt",
+        f"        os.kill(os.getpid(), signal.{signal_name})",
         "    return real(name, *args)",
         "builtins.__import__ = interrupted",
         "from meshsmooth_cli.__main__ import main",
@@ -381,7 +384,7 @@ def test_ctrl_c_during_the_imports_is_one_line():
     ])
     result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True,
                             check=False)
-    assert result.returncode == 130 and result.stderr == "meshsmooth: error: interrupted\n"
+    assert result.returncode == code and result.stderr == f"meshsmooth: error: {word}\n"
 
 
 @pytest.mark.parametrize("shell_redirect", [">&-", ">/dev/full"])

@@ -135,14 +135,16 @@ def test_every_sample_mesh_smooths_and_converts(run, tmp_path, name):
             meshio.read(SAMPLES / name).points)
 
 
-def _two_piece_vtu(tmp_path):
-    """A .vtu of two <Piece>s (two quad grids side by side, with cell data), as VTK's writer makes
-    with several pieces."""
+def _two_piece_vtu(tmp_path, point_data_in=()):
+    """A .vtu of two <Piece>s (two quad grids side by side, with cell data, and point data in the
+    pieces ``point_data_in``), as VTK's writer makes with several pieces."""
     pieces = []
     for k in range(2):
         points, quads = perturbed_grid(4, amount=0.2, seed=k)
         points[:, 0] += 4.0 * k
-        mesh = meshio.Mesh(points, [("quad", quads)], cell_data={"mat": [np.full(len(quads), k + 1)]})
+        point_data = {"pid": np.arange(len(points))} if k in point_data_in else {}
+        mesh = meshio.Mesh(points, [("quad", quads)], point_data=point_data,
+                           cell_data={"mat": [np.full(len(quads), k + 1)]})
         meshio.write(tmp_path / f"piece{k}.vtu", mesh, binary=False)
         text = (tmp_path / f"piece{k}.vtu").read_text()
         pieces.append(text[text.index("<Piece") : text.index("</Piece>") + len("</Piece>")])
@@ -160,6 +162,10 @@ def test_every_piece_of_a_vtu_is_read_and_written(run, tmp_path):
     np.testing.assert_array_equal(np.concatenate(out.cell_data["mat"]),
                                   np.repeat([1, 2], per_piece))
     assert np.unique(out.cells[0].data).size == len(out.points)  # each piece its own nodes
+    for only in ((0,), (1,)):  # meshio dropped the array, or failed on its bare name
+        path, _ = _two_piece_vtu(tmp_path, point_data_in=only)
+        code, _, err = run("smooth", path, tmp_path / "p.vtu", "-q")
+        assert code == 2 and "different point data" in err and not (tmp_path / "p.vtu").exists()
 
 
 @pytest.mark.parametrize("suffix, binary", [(".vtk", True), (".vtk", False), (".vtu", True)])

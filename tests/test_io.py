@@ -157,6 +157,20 @@ def test_abaqus_set_names_are_safe_and_written_once():
     assert after[after.index("*Elset, elset=left_wall_2") + 1] == "1, 2"  # "left wall"'s lines
 
 
+def test_abaqus_set_names_are_distinct_without_case_and_80_long():
+    """Abaqus ignores case in names ("Left" and "LEFT" were written as two sets, one for it) and
+    takes 80 characters."""
+    from meshsmooth_cli.meshfile import abaqus
+
+    points, quads = grids.rectangle(3, 3, (2.0, 2.0))
+    names = ["Left", "LEFT", "x" * 90, "x" * 85]
+    mesh = meshio.Mesh(points, [("quad", quads)],
+                       cell_sets={name: [np.array([k % 4])] for k, name in enumerate(names)})
+    written = [line.split("=", 1)[1] for line in abaqus.write_text(mesh).splitlines()
+               if line.startswith("*Elset")]
+    assert written == ["Left", "LEFT_2", "x" * 80, "x" * 78 + "_2"]
+
+
 def test_cross_format_loss_is_one_warning_line(run, tmp_path):
     code, _, err = run("smooth", SAMPLES / "plate_hole_quads.msh", tmp_path / "o.inp")
     assert code == 0

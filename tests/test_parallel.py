@@ -30,7 +30,10 @@ def test_threads_follow_the_quota_and_the_variable(monkeypatch):
         monkeypatch.setenv(parallel.THREADS_VARIABLE, value)
         parallel.threads.cache_clear()
         assert parallel.threads() == expected
-    for value in ("0", "-1", "many"):  # were ignored without a word
+    monkeypatch.setenv(parallel.THREADS_VARIABLE, "9" * 5000)  # int() refuses it
+    parallel.threads.cache_clear()
+    assert parallel.threads() == 256
+    for value in ("0", "000", "-1", "many", "\u00b2"):  # were ignored without a word
         monkeypatch.setenv(parallel.THREADS_VARIABLE, value)
         parallel.threads.cache_clear()
         with pytest.raises(ValueError, match="positive whole number"):

@@ -4,6 +4,7 @@ one pool of them that every compiled kernel shares, and the even split of a rang
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from functools import cache
@@ -32,9 +33,10 @@ def threads_setting() -> int | None:
     wanted = os.environ.get(THREADS_VARIABLE, "")
     if not wanted.strip():
         return None
-    if not wanted.strip().isdigit() or int(wanted) < 1:
+    digits = wanted.strip()
+    if not re.fullmatch(r"[0-9]+", digits) or not digits.strip("0"):  # ASCII: "²" is isdigit()
         raise ValueError(f"{THREADS_VARIABLE} must be a positive whole number, not {wanted!r}")
-    return int(wanted)
+    return int(digits) if len(digits) <= 12 else MAX_THREADS  # int() refuses 4,300 digits
 
 
 def cpu_quota(root: str = "/sys/fs/cgroup") -> int | None:

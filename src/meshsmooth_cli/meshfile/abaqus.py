@@ -290,6 +290,9 @@ def rewrite(source: Source, points: np.ndarray) -> bytes:
     return "\n".join(lines).encode("utf-8", errors="surrogateescape")
 
 
+NAME_LENGTH = 80  # Abaqus's longest set name
+
+
 def write_text(mesh: meshio.Mesh) -> str:
     """An ``.inp`` of any meshio mesh: nodes and elements numbered from 1 in order, plain types,
     cell sets (and Gmsh physical groups) as element sets, point sets as node sets."""
@@ -334,23 +337,25 @@ def _element_sets(mesh: meshio.Mesh) -> dict[str, list[np.ndarray]]:
 
 
 def _safe_names(sets: dict) -> dict:
-    """``sets`` under names an Abaqus keyword line keeps as written (letters, digits, ``_.-``:
-    Abaqus drops blanks there, so "left wall" was read as "leftwall"), all distinct: names that
-    are safe already stay, the others get ``_`` for what is not, and ``_2``, ... if taken."""
-    out = {name: members for name, members in sets.items() if _safe_name(name) == name}
-    for name, members in sets.items():
-        if name in out:
-            continue
+    """``sets`` under names an Abaqus keyword line keeps as written (letters, digits, ``_.-``, at
+    most 80 characters: Abaqus drops blanks there, so "left wall" was read as "leftwall"), distinct
+    without regard to case (Abaqus ignores it: "Left" and "LEFT" are one set): names that are safe
+    and free stay, the others get ``_`` for what is not, and ``_2``, ... if taken."""
+    out: dict = {}
+    taken: set[str] = set()
+    for name, members in sorted(sets.items(), key=lambda item: _safe_name(item[0]) != item[0]):
         key = base = _safe_name(name)
         count = 2
-        while key in out or key in sets:
-            key, count = f"{base}_{count}", count + 1
+        while key.upper() in taken:
+            suffix = f"_{count}"
+            key, count = base[: NAME_LENGTH - len(suffix)] + suffix, count + 1
+        taken.add(key.upper())
         out[key] = members
     return out
 
 
 def _safe_name(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", name) or "SET"
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:NAME_LENGTH] or "SET"
 
 
 def _rows(ids: list[int], per_line: int = 16) -> list[str]:

@@ -31,6 +31,9 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
     fmt = _format(path, data, file_format, warnings)
     data = _clean(data, fmt)
     if fmt == "vtu":
+        if vtk.pieces_differ(data):
+            raise MeshFileError(f"{path}: cannot read: its pieces hold different point data "
+                                "arrays (merge them into one piece first)")
         data, strings = vtk.without_string_arrays(data)
         if strings:
             warnings.append(f"string array(s) {', '.join(strings)} not read (meshio reads "

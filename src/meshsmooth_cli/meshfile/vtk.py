@@ -128,6 +128,20 @@ def without_string_arrays(data: bytes) -> tuple[bytes, list[str]]:
     return _STRING_ARRAY.sub(b"", head) + sep + tail, [n.group(1).decode() if n else "?" for n in names]
 
 
+_PIECE = re.compile(rb"<Piece\b.*?</Piece>", re.S)
+_POINT_DATA = re.compile(rb"<PointData\b[^>]*>(.*?)</PointData>", re.S)
+_ARRAY_NAME = re.compile(rb'<DataArray\b[^>]*?Name="([^"]*)"')
+
+
+def pieces_differ(data: bytes) -> bool:
+    """Whether the ``<Piece>``s of a ``.vtu`` hold different point data arrays: meshio's reader
+    then drops one silently (when the first piece lacks it) or fails on a bare name."""
+    head = data.partition(b"<AppendedData")[0]
+    names = {frozenset(_ARRAY_NAME.findall(b"".join(_POINT_DATA.findall(piece))))
+             for piece in _PIECE.findall(head)}
+    return len(names) > 1
+
+
 def unpad_offsets(data: bytes) -> bytes:
     """VTK pads ``offset="40      "`` with spaces; meshio looks offsets up verbatim and fails on
     raw appended data. Only the XML before ``<AppendedData`` is touched."""
