@@ -507,3 +507,15 @@ def test_auto_on_a_mesh_of_one_point_warns_nothing_and_keeps_it(compiled, monkey
         result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "auto")
     assert result.details["chain"][-1] == "kept input" and np.array_equal(result.points, points)
     assert result.details.get("untangled", 0) == 0
+
+
+def test_a_mirrored_part_with_collapsed_quads_is_still_mirrored():
+    """Collapsed quads (triangles stored as quads) have no sense: in a mirrored part they
+    outvoted its one inside-out quad, so the part was untangled by folding it."""
+    points, quads = grids.rectangle(6, 6, (5.0, 5.0))
+    a, b, c, d = quads[13]
+    part = np.array([quads[12][::-1], [c, c, b, a], [d, d, c, a]])  # quad 13 split, reversed
+    elements = np.vstack([np.delete(quads, [12, 13], axis=0), part])
+    orientation = quality.quad_orientation(points, elements)
+    flagged, wholly = quality.mirrored(points, elements, QUAD, orientation)
+    assert wholly == 1 and np.flatnonzero(flagged).tolist() == [23, 24, 25]

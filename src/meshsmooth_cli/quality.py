@@ -178,10 +178,23 @@ def mirrored(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
     if not inside.any():
         return None, 0
     groups, none = orientation_groups(elements, kind, len(points))
-    mostly = 2 * np.bincount(groups, weights=inside) > np.bincount(groups)
+    # a degenerate element (a zero corner: a collapsed one) has no sense, so no vote: a mirrored
+    # part holding collapsed quads was outvoted by them
+    votes = ~_zero_corner(points, elements, kind, orientation)
+    mostly = 2 * np.bincount(groups, weights=inside) > np.bincount(groups, weights=votes)
     mask = mostly[groups]
     mask[none] = inside[none]
     return (mask if mask.any() else None), int(np.count_nonzero(mask & inside))
+
+
+def _zero_corner(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
+                 orientation: Orientation | None) -> np.ndarray:
+    """Per element, whether a corner is exactly zero (quads: along the mesh's normal)."""
+    if kind is QUAD:
+        corners = partial(quad_corner_jacobians, normal=orientation.normal)
+    else:
+        corners = hex_corner_jacobians
+    return np.concatenate(_chunks(lambda xyz: (corners(xyz) == 0).any(axis=1), points, elements))
 
 
 def hex_corner_jacobians(xyz: np.ndarray) -> np.ndarray:
