@@ -147,18 +147,18 @@ def inside_out(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
     """Per element, whether every corner is negative (quads: along the mesh's normal; none on a
     curved surface): the element's mirror image is valid. In chunks; a hex whose first corner is
     not negative (most of a mesh) is not measured further (512k hexes: 114 -> 25 ms)."""
+    if kind is QUAD and (orientation is None or orientation.normal is None):
+        return np.zeros(len(elements), dtype=bool)
+    corners = _corner_function(kind, orientation)
     if kind is QUAD:
-        if orientation is None or orientation.normal is None:
-            return np.zeros(len(elements), dtype=bool)
-        corners = partial(quad_corner_jacobians, normal=orientation.normal)
         return np.concatenate(_chunks(lambda xyz: (corners(xyz) < 0).all(axis=1), points, elements))
     first = np.concatenate(_chunks(hex_metrics.first_corner_jacobian, points,
                                    elements[:, HEXAHEDRON.corners[0]]))
     out = first < 0
     maybe = np.flatnonzero(out)
     if len(maybe):
-        out[maybe] = np.concatenate(_chunks(lambda xyz: (hex_corner_jacobians(xyz) < 0).all(axis=1),
-                                            points, elements[maybe]))
+        out[maybe] = np.concatenate(_chunks(lambda xyz: (corners(xyz) < 0).all(axis=1), points,
+                                            elements[maybe]))
     return out
 
 
@@ -190,11 +190,16 @@ def mirrored(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
 def _zero_corner(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
                  orientation: Orientation | None) -> np.ndarray:
     """Per element, whether a corner is exactly zero (quads: along the mesh's normal)."""
-    if kind is QUAD:
-        corners = partial(quad_corner_jacobians, normal=orientation.normal)
-    else:
-        corners = hex_corner_jacobians
+    corners = _corner_function(kind, orientation)
     return np.concatenate(_chunks(lambda xyz: (corners(xyz) == 0).any(axis=1), points, elements))
+
+
+def _corner_function(kind: ElementKind, orientation: Orientation | None):
+    """The corner Jacobians (n, corners) of element coordinates (n, nodes, 3): quads' along the
+    mesh's normal, hexes' right-handed."""
+    if kind is QUAD:
+        return partial(quad_corner_jacobians, normal=orientation.normal)
+    return hex_corner_jacobians
 
 
 def hex_corner_jacobians(xyz: np.ndarray) -> np.ndarray:
