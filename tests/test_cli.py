@@ -342,6 +342,25 @@ def test_console_script_end_to_end(tmp_path):
     assert result.returncode == 2 and result.stderr.count("\n") == 1
 
 
+def test_a_signal_is_reported_whatever_its_exception_became(run, quad_file, monkeypatch):
+    """numpy's C code can put its own error in place of a signal's exception: a SIGTERM during a
+    read came out as "cannot read as gmsh: expected str, ..." (exit 2), or as exit 1."""
+    import signal
+
+    from meshsmooth_cli import cli
+    from meshsmooth_cli.commands import check
+
+    def replaced(*args, **kwargs):
+        try:
+            cli._terminate(signal.SIGTERM, None)
+        except BaseException:
+            raise TypeError("expected str, bytes or os.PathLike object") from None
+
+    monkeypatch.setattr(check, "metrics", replaced)
+    code, _, err = run("check", quad_file)
+    assert code == 143 and err == "meshsmooth: error: terminated\n"
+
+
 def test_sigterm_leaves_no_temporary_file(tmp_path):
     """Python's default SIGTERM ends the process at once: a partial ``.OUT.*.tmp`` beside OUT and
     the read's copy of the input in TMPDIR stayed behind. Now it unwinds as Ctrl-C does."""

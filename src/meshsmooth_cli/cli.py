@@ -49,12 +49,22 @@ class Terminated(BaseException):
     process at once, and left a partial ``.OUT.*.tmp`` and the read's copy of the input behind."""
 
 
+# the first signal of a run: its line and exit code, whatever its exception surfaces as (numpy's C
+# code can put its own error in its place: a SIGTERM during a read came out as "cannot read as
+# gmsh: expected str, ..."); later signals are ignored, so they cannot break off the unwinding
+_SIGNALLED: list = []
+
+
 def _terminate(signum, frame) -> None:
-    interrupt(Terminated())
+    if not _SIGNALLED:
+        _SIGNALLED.extend(["terminated", 128 + signal.SIGTERM])
+        interrupt(Terminated())
 
 
 def _interrupt(signum, frame) -> None:
-    interrupt(KeyboardInterrupt())
+    if not _SIGNALLED:
+        _SIGNALLED.extend(["interrupted", 130])
+        interrupt(KeyboardInterrupt())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     in_main_thread = threading.current_thread() is threading.main_thread()
     tempfile.gettempdir()  # its first call writes a probe file there, which a signal would leave
     handlers = {signal.SIGTERM: _terminate, signal.SIGINT: _interrupt}
+    _SIGNALLED.clear()
     previous = {s: signal.signal(s, h) for s, h in handlers.items()} if in_main_thread else {}
     try:
         return _run(argv)
@@ -81,6 +92,17 @@ def _run(argv: list[str] | None) -> int:
     try:
         code = cli.main(args=argv, prog_name="meshsmooth", standalone_mode=False)
         return int(code or 0)
+    except BaseException as exc:
+        if _SIGNALLED:
+            _error(_SIGNALLED[0])
+            return _SIGNALLED[1]
+        return _failure(exc)
+
+
+def _failure(exc: BaseException) -> int:
+    """The one line and exit code of what ended the run (re-raised here to be sorted)."""
+    try:
+        raise exc
     except Terminated:
         _error("terminated")
         return 128 + signal.SIGTERM
