@@ -229,3 +229,44 @@ def test_nastran_output_fits_its_fields(run, tmp_path):
     out = tmp_path / "o.bdf"
     assert run("smooth", SAMPLES / "spike_tfi.msh", out, "-m", "laplace", "-q")[0] == 0
     assert sum(len(b.data) for b in meshio.read(out).cells if b.type == "quad") == 800
+
+
+def _legacy_ascii(points: np.ndarray, quads: np.ndarray, data: dict[str, np.ndarray]) -> str:
+    """A legacy ASCII .vtk of quads with ``data`` as two-component point ("point ...") and cell
+    arrays, as VTK writes them (meshio's writer would pad them to three)."""
+    def table(name: str, values: np.ndarray) -> list[str]:
+        return [f"{name} 2 {len(values)} double", " ".join(map(repr, values.ravel().tolist()))]
+
+    lines = ["# vtk DataFile Version 5.1", "t", "ASCII", "DATASET UNSTRUCTURED_GRID",
+             f"POINTS {len(points)} double", " ".join(map(repr, points.ravel().tolist())),
+             f"CELLS {len(quads) + 1} {quads.size}", "OFFSETS vtktypeint64",
+             " ".join(map(str, range(0, quads.size + 1, 4))), "CONNECTIVITY vtktypeint64",
+             " ".join(map(str, quads.ravel().tolist())), f"CELL_TYPES {len(quads)}",
+             " ".join(["9"] * len(quads)), f"POINT_DATA {len(points)}", "FIELD FieldData 1",
+             *table("two", data["point"]), f"CELL_DATA {len(quads)}", "FIELD FieldData 1",
+             *table("two", data["cell"])]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("suffix", [".vtk", ".vtu"])
+def test_two_component_arrays_keep_two_components_in_legacy_vtk(run, tmp_path, suffix):
+    """meshio's legacy writer appended a zero component to every two-component data array (a
+    2D displacement came back as a 3-vector), without a word; only 2D points need a third."""
+    points, quads = perturbed_grid(5, amount=0.2, seed=1)
+    data = {"point": np.arange(2.0 * len(points)).reshape(-1, 2),
+            "cell": np.arange(2.0 * len(quads)).reshape(-1, 2)}
+    if suffix == ".vtk":
+        (tmp_path / "in.vtk").write_text(_legacy_ascii(points, quads, data))
+    else:  # 2D points, which the legacy format needs in 3D
+        meshio.write(tmp_path / "in.vtu", meshio.Mesh(
+            np.ascontiguousarray(points[:, :2]), [("quad", quads)],
+            point_data={"two": data["point"]}, cell_data={"two": [data["cell"]]}))
+    assert run("smooth", tmp_path / f"in{suffix}", tmp_path / "out.vtk", "-m", "laplace", "-q")[0] == 0
+    header = [line.split()[1:3] for line in (tmp_path / "out.vtk").read_bytes().split(b"\n")
+              if line.startswith(b"two ")]
+    assert sorted(header) == sorted([[b"2", str(len(points)).encode()],
+                                     [b"2", str(len(quads)).encode()]])
+    out = meshio.read(tmp_path / "out.vtk")
+    assert out.points.shape == (len(points), 3) and not out.points[:, 2].any()
+    np.testing.assert_array_equal(out.cell_data["two"][0], data["cell"])
+    np.testing.assert_array_equal(out.point_data["two"], data["point"])

@@ -21,7 +21,9 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
 - string arrays (``<Array type="String">``) make the ``.vtu`` reader refuse the file: they are left
   out, with a warning;
 - its legacy writer names int32 arrays ``vtktypeint32``, which VTK's reader refuses (the array is
-  lost there): VTK's own names are written.
+  lost there): VTK's own names are written;
+- its legacy writer appends a zero component to every two-component point or cell data array:
+  they are written with their two.
 """
 
 from __future__ import annotations
@@ -191,9 +193,17 @@ _LEGACY_WRITE_TYPES = {"int8": "signed_char", "uint8": "unsigned_char", "int16":
 
 
 @contextlib.contextmanager
-def writing_fixes() -> Iterator[None]:
-    """meshio's legacy writer with the type names VTK reads; restored on exit."""
-    with mock.patch.dict(_vtk_51.numpy_to_vtk_dtype, _LEGACY_WRITE_TYPES):
+def writing_fixes(mesh: meshio.Mesh) -> Iterator[None]:
+    """meshio's legacy writer, for ``mesh``, with the type names VTK reads and a third coordinate
+    added to 2D points only (it added a zero component to every two-component data array too,
+    which VTK's ``FIELD`` arrays do not need); restored on exit."""
+    pad = _vtk_51._pad
+
+    def points_only(array: np.ndarray) -> np.ndarray:
+        return pad(array) if array is mesh.points else array
+
+    with mock.patch.dict(_vtk_51.numpy_to_vtk_dtype, _LEGACY_WRITE_TYPES), \
+            mock.patch.object(_vtk_51, "_pad", points_only):
         yield
 
 

@@ -129,7 +129,7 @@ def _meshio_write(target: Path, mesh: meshio.Mesh, fmt: str, kwargs: dict) -> No
     captured = io.StringIO()
     try:
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                gmsh.writing_fixes(mesh), vtk.writing_fixes(), \
+                gmsh.writing_fixes(mesh), vtk.writing_fixes(mesh), \
                 mock.patch.object(_nastran, "_float_to_nastran_string", nastran_real):
             meshio.write(target, mesh, file_format=fmt, **kwargs)
     except SystemExit:
