@@ -150,6 +150,10 @@ def build(directory: Path) -> list[Case]:
     inf = points.copy()
     inf[2, 1] = np.inf
     add("inf.vtk", _bytes(d, meshio.Mesh(inf, [("quad", quads)]), "vtk", binary=False), 2, "NaN")
+    # products of lengths overflow (every quad was counted inverted at 1e100) or underflow
+    for scale, code in ((1e100, 2), (1e-100, 2)):
+        add(f"scaled{scale:.0e}.vtu", _bytes(d, meshio.Mesh(points * scale, [("quad", quads)]),
+                                             "vtu"), code, "rescale the mesh")
     # wrong or missing extension, case of the extension, line endings, byte-order marks
     add("really_vtu.msh", vtu, 0, "holds vtu data")
     add("noextension", ascii41, 0)

@@ -270,3 +270,26 @@ def test_two_component_arrays_keep_two_components_in_legacy_vtk(run, tmp_path, s
     assert out.points.shape == (len(points), 3) and not out.points[:, 2].any()
     np.testing.assert_array_equal(out.cell_data["two"][0], data["cell"])
     np.testing.assert_array_equal(out.point_data["two"], data["point"])
+
+
+@pytest.mark.parametrize("scale", [1e-29, 1e29, 1e40, 1e150, 1e-300])
+def test_coordinates_beyond_double_precision_are_refused_and_within_measured(run, tmp_path, scale):
+    """Scaled by 1e100 every quad was counted inverted (exit 0), hexes at 1e150 gave an internal
+    error, and 1e-300 printed numpy warnings with -q. Up to 1e30 (extents from 1e-30) the report
+    is the unscaled mesh's, without a warning."""
+    points, hexes = perturbed_box(4, amount=0.2, seed=3)
+    points = points / np.abs(points).max()
+    results = []
+    for factor in (1.0, scale):
+        meshio.write(tmp_path / "in.vtu", meshio.Mesh(points * factor, [("hexahedron", hexes)]))
+        results.append(run("quality", tmp_path / "in.vtu", "--json"))
+    code, out, err = results[1]
+    if 1e-30 <= scale <= 1e30:
+        assert code == 0 and err == ""
+        unscaled, scaled = json.loads(results[0][1]), json.loads(out)
+        for metric in ("scaled_jacobian", "condition", "skew"):
+            assert scaled[metric]["min"] == pytest.approx(unscaled[metric]["min"], rel=1e-12)
+    else:
+        assert code == 2 and "rescale the mesh" in err and len(err.strip().splitlines()) == 1
+        assert run("smooth", tmp_path / "in.vtu", tmp_path / "out.vtu", "-q")[0] == 2
+        assert not (tmp_path / "out.vtu").exists()

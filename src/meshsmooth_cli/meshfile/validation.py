@@ -19,6 +19,9 @@ from .errors import PINNED_KEY, MeshFileError, source_of
 
 SECOND_ORDER = {"quad8": "quad", "quad9": "quad", "hexahedron20": "hexahedron",
                 "hexahedron24": "hexahedron", "hexahedron27": "hexahedron"}
+# the largest coordinate, and the inverse of the smallest extent, meshsmooth measures (the
+# observable universe is 8.8e26 m across)
+COORDINATE_LIMIT = 1e30
 HASH_ROWS = 16_384  # rows hashed at a time: 512k hexes 20 -> 8 ms (column by column over the whole table)
 
 
@@ -85,15 +88,34 @@ def _points(mesh: meshio.Mesh, name: str) -> np.ndarray:
     if points.ndim != 2 or points.shape[1] not in (2, 3):
         raise MeshFileError(f"{name}: points must have 2 or 3 coordinates")
     points = np.ascontiguousarray(points, dtype=np.float64)  # a copy only if it is not one
-    bad = ~np.isfinite(points).all(axis=1)
-    if bad.any():
+    # per column, NaN if a coordinate is (8 ms at 1M nodes; min(axis=0) took 85, isfinite 38)
+    low = np.array([points[:, k].min() for k in range(points.shape[1])])
+    high = np.array([points[:, k].max() for k in range(points.shape[1])])
+    if not (np.isfinite(low).all() and np.isfinite(high).all()):
+        bad = ~np.isfinite(points).all(axis=1)
         raise MeshFileError(f"{name}: {int(bad.sum())} node(s) have NaN or infinite coordinates "
                             f"(the first is node {int(np.flatnonzero(bad)[0])}, counting from 0)")
+    _check_scale(np.maximum(np.abs(low), np.abs(high)).max(), (high - low).max(), name)
     if points.shape[1] == 3:  # the file's own array, not a copy (smoothers return new arrays)
         return points
     points3 = np.zeros((len(points), 3))
     points3[:, : points.shape[1]] = points
     return points3
+
+
+def _check_scale(largest: float, extent: float, name: str) -> None:
+    """Refuse coordinates too large or a mesh too small for the quality measures in float64 (their
+    products of lengths overflow or underflow). Measured on the sample meshes scaled by powers of
+    ten: numpy warnings from 1e50, every quad counted inverted at 1e100, an internal error on hexes
+    at 1e150, warnings again at 1e-300; the limits keep a wide margin."""
+    if largest > COORDINATE_LIMIT:
+        what = f"the largest coordinate, {largest:.3g},"
+    elif 0 < extent < 1 / COORDINATE_LIMIT:
+        what = f"the mesh's extent, {extent:.3g},"
+    else:
+        return
+    raise MeshFileError(f"{name}: {what} is beyond what meshsmooth measures in double precision "
+                        "(coordinates up to 1e30 and extents from 1e-30, in any unit); rescale the mesh")
 
 
 def _block(block: meshio.CellBlock, n_points: int, name: str) -> np.ndarray:
