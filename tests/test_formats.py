@@ -293,3 +293,67 @@ def test_coordinates_beyond_double_precision_are_refused_and_within_measured(run
         assert code == 2 and "rescale the mesh" in err and len(err.strip().splitlines()) == 1
         assert run("smooth", tmp_path / "in.vtu", tmp_path / "out.vtu", "-q")[0] == 2
         assert not (tmp_path / "out.vtu").exists()
+
+
+def _vtk_grid_with(array_of, suffix: str, binary: bool, path):
+    """A 4x4 quad grid written by VTK itself with the cell array ``array_of(vtk, n_cells)``."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util import numpy_support
+
+    points, quads = perturbed_grid(5, amount=0.2, seed=1)
+    grid = vtk.vtkUnstructuredGrid()
+    grid.SetPoints(vtk.vtkPoints())
+    grid.GetPoints().SetData(numpy_support.numpy_to_vtk(points, deep=1))
+    for quad in quads:
+        grid.InsertNextCell(vtk.VTK_QUAD, 4, [int(i) for i in quad])
+    grid.GetCellData().AddArray(array_of(vtk, len(quads)))
+    mat = numpy_support.numpy_to_vtk(np.arange(len(quads), dtype=np.float64), deep=1)
+    mat.SetName("mat")  # after the array: the reader must find its place again
+    grid.GetCellData().AddArray(mat)
+    writer = vtk.vtkUnstructuredGridWriter() if suffix == ".vtk" else vtk.vtkXMLUnstructuredGridWriter()
+    writer.SetFileName(str(path))
+    writer.SetInputData(grid)
+    if suffix == ".vtk":
+        writer.SetFileTypeToBinary() if binary else writer.SetFileTypeToASCII()
+    else:
+        writer.SetDataModeToBinary() if binary else writer.SetDataModeToAscii()
+    writer.Write()
+    return len(quads)
+
+
+def _bits(vtk, n):
+    flags = vtk.vtkBitArray()
+    flags.SetName("flag")
+    for i in range(n):
+        flags.InsertNextValue(i % 3 == 0)
+    return flags
+
+
+def _strings(vtk, n):
+    labels = vtk.vtkStringArray()
+    labels.SetName("label")
+    for i in range(n):  # binary length headers of one and two bytes, an empty string
+        labels.InsertNextValue("x" * (0 if i == 0 else 5 * i))
+    return labels
+
+
+@pytest.mark.parametrize("binary", [False, True])
+@pytest.mark.parametrize("suffix", [".vtk", ".vtu"])
+def test_vtk_bit_and_string_arrays(run, tmp_path, suffix, binary):
+    """Legacy bit arrays were misread in binary files (a byte each; VTK packs 8) and failed at
+    writing after the whole run (meshio writes no booleans); .vtu bit arrays and legacy string
+    arrays made the file unreadable. Legacy bit arrays are read and written as 0/1 bytes; .vtu bit
+    arrays and string arrays are left out, with a warning naming them."""
+    n = _vtk_grid_with(_bits, suffix, binary, tmp_path / f"bits{suffix}")
+    code, _, err = run("smooth", tmp_path / f"bits{suffix}", tmp_path / "out.vtu", "-m", "laplace")
+    assert code == 0
+    out = meshio.read(tmp_path / "out.vtu")
+    np.testing.assert_array_equal(out.cell_data["mat"][0], np.arange(n))
+    if suffix == ".vtk":
+        np.testing.assert_array_equal(out.cell_data["flag"][0], np.arange(n) % 3 == 0)
+    else:
+        assert "bit array(s) flag not read" in err and "flag" not in out.cell_data
+    _vtk_grid_with(_strings, suffix, binary, tmp_path / f"strings{suffix}")
+    code, _, err = run("smooth", tmp_path / f"strings{suffix}", tmp_path / "out.vtk", "-m", "laplace")
+    assert code == 0 and "string array(s) label not read" in err
+    np.testing.assert_array_equal(meshio.read(tmp_path / "out.vtk").cell_data["mat"][0], np.arange(n))

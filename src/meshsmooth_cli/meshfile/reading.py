@@ -34,10 +34,8 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
         if vtk.pieces_differ(data):
             raise MeshFileError(f"{path}: cannot read: its pieces hold different point data "
                                 "arrays (merge them into one piece first)")
-        data, strings = vtk.without_string_arrays(data)
-        if strings:
-            warnings.append(f"string array(s) {', '.join(strings)} not read (meshio reads "
-                            "numbers only); the output does not have them")
+        data, left_out = vtk.without_unreadable_arrays(data)
+        warnings += [_not_read(kind, names) for kind, names in left_out.items()]
     if fmt == "abaqus":
         return abaqus.read(data, str(path)), warnings
     mesh, meshio_warnings = _meshio_read(path, _for_meshio(data, fmt), fmt)
@@ -158,7 +156,7 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
     captured = io.StringIO()
     try:
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                vtk.reading_fixes(), gmsh.reading_fixes():
+                vtk.reading_fixes() as skipped, gmsh.reading_fixes():
             mesh = meshio.read(clean, file_format=fmt)
     except SystemExit:  # meshio exits by itself on some errors
         said = _last_line(captured.getvalue()).replace(str(clean), path.name)
@@ -167,7 +165,12 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
         raise MeshFileError(f"{path}: cannot read: {exc}") from None
     except Exception as exc:  # any parser failure of meshio is a failure to read the file
         raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt)}") from None
-    return mesh, _warning_lines(captured.getvalue())
+    return mesh, ([_not_read("string", skipped)] if skipped else []) + _warning_lines(captured.getvalue())
+
+
+def _not_read(kind: str, names: list[str]) -> str:
+    return (f"{kind} array(s) {', '.join(names)} not read (meshio reads numbers only); the output "
+            "does not have them")
 
 
 def _reason(exc: Exception, data: bytes, fmt: str) -> str:

@@ -18,8 +18,9 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
 - a ``.vtu`` of several ``<Piece>``s keeps the last piece's cells only: every piece is read;
 - a dataset's own field data (ParaView's ``TIME``) is dropped by the legacy readers and by both
   writers: it is read and written;
-- string arrays (``<Array type="String">``) make the ``.vtu`` reader refuse the file: they are left
-  out, with a warning;
+- string arrays (``<Array type="String">``) and bit arrays make the ``.vtu`` reader refuse the file,
+  and the legacy readers fail on string arrays and misread binary bit arrays: string arrays, and
+  bit arrays in ``.vtu``, are left out with a warning; legacy bit arrays are read;
 - its legacy writer names int32 arrays ``vtktypeint32``, which VTK's reader refuses (the array is
   lost there): VTK's own names are written;
 - its legacy writer appends a zero component to every two-component point or cell data array:
@@ -37,6 +38,7 @@ from unittest import mock
 import meshio
 import numpy as np
 from meshio import _common, _mesh, _vtk_common
+from meshio._exceptions import ReadError
 from meshio.vtk import _vtk_42, _vtk_51
 from meshio.vtu import _vtu
 
@@ -98,14 +100,73 @@ def _dataset_field_data(subsection):
     return read
 
 
+def _legacy_fields(module, skipped: list[str]):
+    """A legacy reader's ``_read_fields`` (``module``: meshio's 4.2 or 5.1 reader) that reads bit
+    arrays in binary files (VTK packs them 8 to a byte; meshio read a byte each and lost its place)
+    and leaves string arrays out, naming them in ``skipped`` (meshio failed on their type)."""
+    def read(f, num_fields, is_ascii):
+        data = {}
+        for _ in range(num_fields):
+            line = f.readline().decode().split()
+            if line[0] == "METADATA":
+                module._skip_meta(f)
+                line = f.readline().decode().split()
+            name, components, tuples, data_type = line
+            count = int(components) * int(tuples)
+            if data_type.lower() == "string":
+                _skip_strings(f, count, is_ascii)
+                skipped.append(name)
+                continue
+            if data_type.lower() == "bit" and not is_ascii:
+                values = np.unpackbits(np.fromfile(f, count=(count + 7) // 8, dtype=np.uint8))
+                values = values[:count].astype(bool)
+                if f.readline() != b"\n":
+                    raise ReadError(f"bit array {name} is not followed by a line end")
+            else:
+                dtype = np.dtype(module.vtk_to_numpy_dtype_name[data_type.lower()])
+                if is_ascii:
+                    values = np.fromfile(f, count=count, sep=" ", dtype=dtype)
+                else:
+                    values = np.fromfile(f, count=count, dtype=dtype.newbyteorder(">"))
+                    if f.readline() != b"\n":
+                        raise ReadError(f"array {name} is not followed by a line end")
+            data[name] = values.reshape(int(tuples), int(components)) if int(components) != 1 else values
+        return data
+    return read
+
+
+def _skip_strings(f, count: int, is_ascii: bool) -> None:
+    """Past the ``count`` values of a legacy string array: a line each in ASCII (an empty line may
+    follow); in binary each has a length header of 1, 2, 4 or 8 big-endian bytes (its top two bits
+    11, 10, 01, 00), then a line end after the last."""
+    for _ in range(count):
+        if is_ascii:
+            f.readline()
+            continue
+        first = f.read(1)[0]
+        size = {3: 1, 2: 2, 1: 4, 0: 8}[first >> 6]
+        length = int.from_bytes(bytes([first & 0x3F]) + f.read(size - 1), "big")
+        f.seek(length, 1)
+    if not is_ascii and f.readline() != b"\n":
+        raise ReadError("a string array is not followed by a line end")
+    if is_ascii:  # VTK ends the array with an empty line
+        where = f.tell()
+        if f.readline().strip():
+            f.seek(where)
+
+
 _ORIGINAL_ORGANIZE = _vtu._organize_cells
 
 
 @contextlib.contextmanager
-def reading_fixes() -> Iterator[None]:
-    """meshio's legacy readers with VTK's type widths, dataset field data kept, pixels and voxels
+def reading_fixes() -> Iterator[list[str]]:
+    """meshio's legacy readers with VTK's type widths, dataset field data kept, binary bit arrays
+    read and string arrays left out (their names are put in the list given), pixels and voxels
     known, and every piece of a ``.vtu``; restored on exit."""
+    skipped: list[str] = []
     with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_51_TYPES), \
+            mock.patch.object(_vtk_51, "_read_fields", _legacy_fields(_vtk_51, skipped)), \
+            mock.patch.object(_vtk_42, "_read_fields", _legacy_fields(_vtk_42, skipped)), \
             mock.patch.object(_vtu, "_organize_cells", _cells_of_every_piece), \
             mock.patch.object(_vtk_51, "_read_subsection", _dataset_field_data(_vtk_51._read_subsection)), \
             mock.patch.object(_vtk_42, "_read_subsection", _dataset_field_data(_vtk_42._read_subsection)), \
@@ -114,20 +175,27 @@ def reading_fixes() -> Iterator[None]:
             mock.patch.dict(_vtk_common.vtk_to_meshio_type, {VTK_VOXEL: "voxel"}), \
             mock.patch.dict(_common.num_nodes_per_cell, {"pixel": 4, "voxel": 8}), \
             mock.patch.dict(_mesh.topological_dimension, {"pixel": 2, "voxel": 3}):
-        yield
+        yield skipped
 
 
-_STRING_ARRAY = re.compile(rb'<Array\b[^>]*?type="String"[^>]*?(?:/>|>.*?</Array>)', re.S)
+# what meshio's .vtu reader refuses a file for: string arrays (VTK's ``<Array type="String">``, e.g.
+# a case name in its field data) and bit arrays (``vtkBitArray``)
+_UNREADABLE_ARRAYS = {
+    "string": re.compile(rb'<Array\b[^>]*?type="String"[^>]*?(?:/>|>.*?</Array>)', re.S),
+    "bit": re.compile(rb'<DataArray\b[^>]*?type="Bit"[^>]*?(?:/>|>.*?</DataArray>)', re.S)}
 
 
-def without_string_arrays(data: bytes) -> tuple[bytes, list[str]]:
-    """A ``.vtu`` without its string arrays (VTK's ``<Array type="String">``, e.g. a case name in
-    its field data), which meshio cannot read: it refused the whole file. Returns the names."""
+def without_unreadable_arrays(data: bytes) -> tuple[bytes, dict[str, list[str]]]:
+    """A ``.vtu`` without the arrays meshio cannot read (it refused the whole file for one), and
+    their names by kind ("string", "bit")."""
     head, sep, tail = data.partition(b"<AppendedData")
-    names = [re.search(rb'Name="([^"]*)"', m.group(0)) for m in _STRING_ARRAY.finditer(head)]
-    if not names:
-        return data, []
-    return _STRING_ARRAY.sub(b"", head) + sep + tail, [n.group(1).decode() if n else "?" for n in names]
+    left_out = {}
+    for kind, pattern in _UNREADABLE_ARRAYS.items():
+        names = [re.search(rb'Name="([^"]*)"', m.group(0)) for m in pattern.finditer(head)]
+        if names:
+            left_out[kind] = [n.group(1).decode() if n else "?" for n in names]
+            head = pattern.sub(b"", head)
+    return head + sep + tail, left_out
 
 
 _PIECE = re.compile(rb"<Piece\b.*?</Piece>", re.S)

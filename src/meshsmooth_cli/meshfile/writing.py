@@ -222,9 +222,9 @@ def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
             cell_sets={n: [a for a, k in zip(v, keep, strict=True) if k] for n, v in mesh.cell_sets.items()})
     holds = _HOLDS.get(fmt, {"point_data", "cell_data", "field_data", "point_sets", "cell_sets"})
     keep_gmsh = fmt.startswith("gmsh")
-    point_data = {k: np.array(v) for k, v in mesh.point_data.items()
+    point_data = {k: _numbers(v) for k, v in mesh.point_data.items()
                   if "point_data" in holds and (keep_gmsh or k != "gmsh:dim_tags")}
-    cell_data = {k: [np.array(b) for b in v] for k, v in mesh.cell_data.items()
+    cell_data = {k: [_numbers(b) for b in v] for k, v in mesh.cell_data.items()
                  if "cell_data" in holds}
     cell_sets = {k: [None if b is None else np.array(b) for b in v] for k, v in mesh.cell_sets.items()
                  if keep_gmsh or ("cell_sets" in holds and not k.startswith("gmsh:"))}
@@ -232,11 +232,18 @@ def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
         np.array(mesh.points),
         [meshio.CellBlock(b.type, np.array(b.data)) for b in mesh.cells],
         point_data=point_data, cell_data=cell_data,
-        field_data={k: np.array(v) for k, v in mesh.field_data.items() if "field_data" in holds},
+        field_data={k: _numbers(v) for k, v in mesh.field_data.items() if "field_data" in holds},
         point_sets={k: np.array(v) for k, v in mesh.point_sets.items() if "point_sets" in holds},
         cell_sets=cell_sets,
         gmsh_periodic=getattr(mesh, "gmsh_periodic", None) if keep_gmsh else None,
     )
+
+
+def _numbers(values) -> np.ndarray:
+    """A fresh copy of a data array, booleans (a legacy VTK bit array) as 0/1 bytes: meshio's VTK
+    writers failed on them after the whole run, and its Gmsh writer left them out silently."""
+    values = np.array(values)
+    return values.astype(np.uint8) if values.dtype == bool else values
 
 
 def _atomic(path: Path, pieces: Iterable[bytes]) -> None:
