@@ -157,6 +157,24 @@ def test_abaqus_set_names_are_safe_and_written_once():
     assert after[after.index("*Elset, elset=left_wall_2") + 1] == "1, 2"  # "left wall"'s lines
 
 
+def test_gmsh_physical_points_become_abaqus_node_sets(run, tmp_path):
+    """Abaqus has no point element: a .msh with a physical point failed to write as .inp (exit 2,
+    "no element for meshio's 'vertex'"). Its vertex cells are node sets now, named as the group."""
+    points, quads = grids.rectangle(4, 3, (3.0, 2.0))
+    blocks = [("vertex", np.array([[0], [3]])), ("line", np.array([[0, 1], [1, 2]])), ("quad", quads)]
+    tags = [np.array([1, 1]), np.array([2, 2]), np.full(len(quads), 3)]
+    meshio.write(tmp_path / "in.msh", meshio.Mesh(
+        points, blocks, cell_data={"gmsh:physical": tags, "gmsh:geometrical": tags},
+        field_data={"corners": np.array([1, 0]), "bottom": np.array([2, 1]),
+                    "plate": np.array([3, 2])}), file_format="gmsh22", binary=False)
+    code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.inp", "-m", "laplace")
+    assert code == 0 and "2 vertex cell(s) not written as elements" in " ".join(err.split())
+    out = meshio.read(tmp_path / "out.inp")
+    np.testing.assert_array_equal(out.point_sets["corners"], [0, 3])
+    assert [b.type for b in out.cells] == ["line", "quad"]
+    assert sorted(out.cell_sets) == ["bottom", "plate"]
+
+
 def test_abaqus_set_names_are_distinct_without_case_and_80_long():
     """Abaqus ignores case in names ("Left" and "LEFT" were written as two sets, one for it) and
     takes 80 characters."""

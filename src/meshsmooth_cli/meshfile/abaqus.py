@@ -295,7 +295,9 @@ NAME_LENGTH = 80  # Abaqus's longest set name
 
 def write_text(mesh: meshio.Mesh) -> str:
     """An ``.inp`` of any meshio mesh: nodes and elements numbered from 1 in order, plain types,
-    cell sets (and Gmsh physical groups) as element sets, point sets as node sets."""
+    cell sets (and Gmsh physical groups) as element sets, point sets as node sets. Vertex cells
+    (Gmsh's physical points), which Abaqus has no element for, are not elements: the sets holding
+    them are node sets of their nodes (besides the element set of their other cells)."""
     points = np.asarray(mesh.points, dtype=np.float64)
     flat = points.shape[1] == 2 or not np.any(points[:, 2:])
     out = ["*Heading", "written by meshsmooth", "*Node"]
@@ -304,6 +306,9 @@ def write_text(mesh: meshio.Mesh) -> str:
     first_id, offsets = 1, []
     for block in mesh.cells:
         types = WRITE_TYPE.get(block.type)
+        if block.type == "vertex":
+            offsets.append(None)
+            continue
         if types is None:
             raise MeshFileError(f"Abaqus has no element for meshio's '{block.type}'")
         out.append(f"*Element, type={types[0 if flat else 1]}")
@@ -311,21 +316,30 @@ def write_text(mesh: meshio.Mesh) -> str:
         for k, row in enumerate(np.asarray(block.data).tolist()):
             out.append(f"{first_id + k}, " + ", ".join(str(n + 1) for n in row))
         first_id += len(block.data)
+    node_sets = {k: {int(n) for n in v} for k, v in mesh.point_sets.items()}
     for key, per_block in _element_sets(mesh).items():
-        ids = [off + int(k) for off, idx in zip(offsets, per_block, strict=True) for k in idx]
+        ids, nodes = [], set()
+        for offset, block, members in zip(offsets, mesh.cells, per_block, strict=True):
+            if offset is None:
+                nodes.update(np.asarray(block.data)[members].ravel().tolist())
+            else:
+                ids += [offset + int(k) for k in members]
         if ids:
             out.append(f"*Elset, elset={key}")
             out += _rows(ids)
-    for key, nodes in _safe_names(mesh.point_sets).items():
+        if nodes:
+            node_sets[key] = node_sets.get(key, set()) | nodes
+    for key, nodes in _safe_names(node_sets).items():
         out.append(f"*Nset, nset={key}")
-        out += _rows([int(n) + 1 for n in nodes])
+        out += _rows(sorted(int(n) + 1 for n in nodes))
     return "\n".join(out) + "\n"
 
 
 def _element_sets(mesh: meshio.Mesh) -> dict[str, list[np.ndarray]]:
     """The cell sets, and the Gmsh physical groups that are not among them (meshio's Gmsh reader
     gives the named ones as cell sets already: they were written twice, once by their raw name)."""
-    sets = {k: list(v) for k, v in mesh.cell_sets.items() if not k.startswith("gmsh:")}
+    sets = {k: [np.zeros(0, dtype=np.int64) if b is None else np.asarray(b) for b in v]
+            for k, v in mesh.cell_sets.items() if not k.startswith("gmsh:")}  # None: no members
     physical = mesh.cell_data.get("gmsh:physical")
     if physical is not None:
         names = {int(v[0]): k for k, v in mesh.field_data.items()}

@@ -95,7 +95,10 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
     if fmt == "abaqus":
         if source is not None and source.file_format == "abaqus":
             return [abaqus.rewrite(source, np.asarray(mesh.points, dtype=np.float64))], []
-        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt)
+        vertices = sum(len(b.data) for b in mesh.cells if b.type == "vertex")
+        points = [f"Abaqus has no point element: {vertices} vertex cell(s) not written as elements; "
+                  "the sets holding them are node sets"] if vertices else []
+        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt) + points
     warnings = []
     if _same_gmsh(mesh, source, fmt, binary):
         try:
