@@ -212,7 +212,7 @@ def test_unwritable_output_leaves_nothing(run, tmp_path, quad_file):
     code, _, err = run("smooth", quad_file, quad_file / "o.vtu")
     assert code == 2 and err.count("\n") == 1
     with pytest.raises(meshfile.MeshFileError):  # a failing writer: its temporary file goes too
-        meshfile.write(tmp_path / "o.inp", meshio.Mesh(np.eye(3), [("vertex", np.array([[0]]))]))
+        meshfile.write(tmp_path / "o.inp", meshio.Mesh(np.eye(3), [("polygon", np.array([[0, 1, 2]]))]))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.vtu"]
 
 
