@@ -71,8 +71,10 @@ def test_auto_reaches_zero_inverted_and_raises_the_minimum(name):
     result = smooth_mesh(em.points, em.elements, em.kind, em.constrained)  # auto is the default
     after_inverted, after_min = _quality(result.points, em.elements, em.kind)
     assert after_inverted == 0 and after_min > max(min_sj, 0.0)
-    chain = result.details["chain"]
-    assert chain[-1] == "max-min" and (chain[0] == "untangle") == (inverted > 0)
+    chain, candidates = result.details["chain"], result.details["auto"]["candidates"]
+    assert chain[-1] in ("max-min", *candidates) and (chain[0] == "untangle") == (inverted > 0)
+    assert after_min >= max(c["min_scaled_jacobian"] for c in candidates.values())
+    assert (chain[-1] == "max-min") == result.details["auto"]["max-min"]["kept"]
     assert result.details.get("untangled", 0) == inverted
     assert set(result.details["guard"]) == {"parallelogram", "laplace", "max-min"}
     if em.kind is QUAD:
@@ -252,7 +254,8 @@ def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
         expected = {"numpy": [], "file order": [np.ndarray] * 2, "classes": [guard_kernels.Batches] * 2}
         assert orders == expected[route]  # the route ran: both candidates' sweeps
         inverted, minimum[route] = _quality(result.points, em.elements, em.kind)
-        assert inverted == 0 and result.details["chain"][-1] == "max-min"
+        assert inverted == 0 and result.details["chain"][-1] in ("max-min", "shape", "laplace",
+                                                                  "parallelogram", "exact parallelogram")
         assert np.array_equal(result.points[~free], em.points[~free])
     assert max(minimum.values()) - min(minimum.values()) < 0.05
 
@@ -519,3 +522,18 @@ def test_a_mirrored_part_with_collapsed_quads_is_still_mirrored():
     orientation = quality.quad_orientation(points, elements)
     flagged, wholly = quality.mirrored(points, elements, QUAD, orientation)
     assert wholly == 1 and np.flatnonzero(flagged).tolist() == [23, 24, 25]
+
+
+def test_auto_returns_no_less_than_its_best_candidate_next_to_collapsed_hexes():
+    """Hexes with a node twice measure 0 in the guard's measure and 1e30 in the report's: the
+    ascent, whose guard saw a local minimum of 0 around them, lowered the report's minimum from
+    the exact candidate's 0.92 to 0.64, and auto returned that. Its result is now never below the
+    best candidate."""
+    points, hexes = grids.box(6, 6, 6, (1.0, 1.0, 1.0))
+    at = {tuple(np.round(p * 5).astype(int)): k for k, p in enumerate(points)}
+    a, b = at[2, 2, 2], at[2, 2, 3]  # an interior edge, collapsed onto a
+    hexes = np.where(hexes == b, a, hexes)
+    result = smooth_mesh(points, hexes, HEXAHEDRON, np.zeros(len(points), bool), "auto")
+    candidates = result.details["auto"]["candidates"]
+    best = max(s["min_scaled_jacobian"] for s in candidates.values())
+    assert _quality(result.points, hexes, HEXAHEDRON)[1] >= best > 0.9

@@ -9,7 +9,9 @@ The chain, each step measured:
    guarded parallelogram sweeps, guarded Laplacian sweeps and, on meshes of at most
    ``EXACT_MAX_FREE`` free nodes, the exact parallelogram minimiser (``EXACT``: as it is, so it
    loses wherever it inverts an element); the best ``Score`` wins;
-3. the guarded max-min ascent (``shape.py``) on the winner;
+3. the guarded max-min ascent (``shape.py``) on the winner, kept if it scores no worse (the
+   guard's own measure gives a collapsed element, a node twice, 0 where the report's gives 1e30:
+   next to collapsed hexes the ascent lowered the report's minimum from 0.92 to 0.64);
 4. the result is returned only if it has no more inverted elements and no lower minimum scaled
    Jacobian than the input (as the report measures them) and a better ``Score``; otherwise the
    input's coordinates are kept, and the details say so.
@@ -167,12 +169,16 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     details["guard"] = rejections
     chain.append(best)
     current, ascent, guard = _ascend(best_points, elements, kind, normal, free_idx, where, moves)
-    del best_points
-    chain.append("max-min")
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
     final = score(current, elements, kind, orientation, movable, moves.compiled)
-    details["auto"]["max-min"] = final.as_dict() | {"passes": ascent}
+    gained = final.key() >= scores[best].key()  # the guard's measure may differ from the score's
+    details["auto"]["max-min"] = final.as_dict() | {"passes": ascent, "kept": gained}
+    if gained:
+        chain.append("max-min")
+    else:
+        current, final = best_points, scores[best]
+    del best_points
     improved = better(final, start)
     if not improved:
         chain.append("kept input")
