@@ -199,6 +199,10 @@ def build(directory: Path) -> list[Case]:
     add("quad9.vtu", _bytes(d, quad9, "vtu"), 2, "second-order")
     hex20 = meshio.Mesh(np.random.default_rng(0).random((20, 3)), [("hexahedron20", np.arange(20)[None])])
     add("hex20.msh", _bytes(d, hex20, "gmsh22", binary=False), 2, "second-order")
+    # beside linear elements: the second-order ones were neither smoothed nor measured (an
+    # inverted quad9 passed check)
+    add("quads_and_quad9.vtu", _bytes(d, meshio.Mesh(np.vstack([points, points[:9] + [0, 0, 1]]), [
+        ("quad", quads), ("quad9", len(points) + np.arange(9)[None])]), "vtu"), 2, "second-order")
     tri = meshio.Mesh(points, [("triangle", quads[:, :3])])
     add("triangles.vtu", _bytes(d, tri, "vtu"), 2, "no quadrilateral")
     dup = np.vstack([points, points[:2]])

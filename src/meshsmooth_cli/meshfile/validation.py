@@ -137,14 +137,14 @@ def _block(block: meshio.CellBlock, n_points: int, name: str) -> np.ndarray:
 
 def _element_kind(mesh: meshio.Mesh, name: str) -> ElementKind:
     types = [b.type for b in mesh.cells if len(b.data)]
-    for kind in (HEXAHEDRON, QUAD):
-        if kind.name in types:
-            return kind
     higher = sorted({t for t in types if t in SECOND_ORDER})
-    if higher:
+    if higher:  # beside linear ones too: they were neither smoothed nor measured, and check passed
         raise MeshFileError(
             f"{name}: second-order elements ({', '.join(higher)}) are not supported; "
             "convert the mesh to linear quads or hexes first")
+    for kind in (HEXAHEDRON, QUAD):
+        if kind.name in types:
+            return kind
     found = ", ".join(sorted(set(types))) or "no cells at all"
     raise MeshFileError(f"{name}: no quadrilateral or hexahedral elements (found: {found})")
 
