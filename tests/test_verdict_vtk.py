@@ -28,3 +28,22 @@ def test_every_metric_equals_vtk_mesh_quality(name):
     for metric in measures:
         mine, reference = ours[metric](xyz), vtk_quality(xyz, metric)
         np.testing.assert_allclose(mine, reference, rtol=1e-6, atol=1e-12, err_msg=metric)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e3])
+def test_corners_closed_by_rounding_equal_vtk(scale):
+    """A quad whose node 2 is the computed midpoint of nodes 1 and 3 (a hanging node) has a corner
+    normal of about 1e-17: meshsmooth gave warpage -1 and a finite condition where VTK takes the
+    corner as zero (relative to the quad's size): 2.2e-15 and 1e30."""
+    rng = np.random.default_rng(5)
+    xyz = rng.uniform(0, 1, (40, 4, 3)) * [1, 1, 0]
+    xyz[:, 2] = 0.5 * (xyz[:, 1] + xyz[:, 3])
+    sliver = xyz[:10].copy()
+    sliver[:, 2] = xyz[:10, 2] + rng.uniform(-1, 1, (10, 3)) * [1e-16, 1e-16, 0]
+    xyz = np.concatenate([xyz, sliver]) * scale
+    for metric in ("warpage", "condition"):
+        reference = vtk_quality(xyz, metric)
+        np.testing.assert_allclose(quad_metrics.METRICS[metric](xyz), reference, rtol=1e-6,
+                                   atol=1e-12, err_msg=metric)
+        compiled = quad_metrics.all_metrics(xyz)[metric]
+        np.testing.assert_allclose(compiled, reference, rtol=1e-6, atol=1e-12, err_msg=metric)

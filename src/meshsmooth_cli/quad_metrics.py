@@ -32,6 +32,14 @@ LENGTH_MIN = 10 * np.finfo(float).eps
 # gives a quad with a corner of zero normal a warpage of WARPAGE_DEGENERATE.
 NORMALIZE_MIN = 20 * np.finfo(float).eps
 WARPAGE_DEGENERATE = 10 * np.finfo(float).eps
+# Measured on VTK 9.7 (a corner closed by rounding, as a hanging node's midpoint gives): warpage
+# takes a corner normal shorter than WARPAGE_NORMAL_MIN times the longest edge squared (or DBL_MIN)
+# as zero, and condition a corner area below CONDITION_AREA_MIN times it (or DBL_MIN); DBL_MIN alone
+# gave warpage -1 and condition 2.5e14 where VTK gives 2.2e-15 and 1e30. (VTK's own rule is not
+# exactly this: on a sliver whose corner normal is 24 eps times the longest edge squared, VTK took
+# it as zero; the limits here hold on the four shapes that measured them to four digits.)
+WARPAGE_NORMAL_MIN = 20 * np.finfo(float).eps
+CONDITION_AREA_MIN = 10 * np.finfo(float).eps
 SQRT3 = np.sqrt(3.0)
 _NEXT, _PREVIOUS = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])  # node k + 1 and k - 1
 
@@ -166,14 +174,16 @@ def aspect_ratio(xyz: np.ndarray) -> np.ndarray:
 def condition(xyz: np.ndarray) -> np.ndarray:
     """Largest corner condition number ``(|a|^2 + |b|^2) / (2 area)`` of the four corners
     (Verdict ``quad_condition``). Acceptable [1, 4], range [1, DBL_MAX], 1 for a square; DBL_MAX
-    when a corner area is below DBL_MIN; a collapsed quad gets the triangle condition."""
+    when a corner area is below ``CONDITION_AREA_MIN`` times the longest edge squared; a collapsed
+    quad gets the triangle condition."""
     e = edges(xyz)
     squares = _dot(e, e)
     numerators = squares + squares[:, _PREVIOUS]  # corner k: edges k and k-1
     areas = signed_corner_areas(xyz)
-    degenerate = (areas < DBL_MIN).any(axis=1)
+    tiny = areas < np.maximum(CONDITION_AREA_MIN * squares.max(axis=1, keepdims=True), DBL_MIN)
+    degenerate = tiny.any(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        worst = (numerators / np.where(areas < DBL_MIN, 1.0, areas)).max(axis=1)
+        worst = (numerators / np.where(tiny, 1.0, areas)).max(axis=1)
     values = np.where(degenerate | (worst >= DBL_MAX), DBL_MAX, worst / 2.0)
     return _with_triangle(xyz, values, triangle_condition)
 
@@ -215,9 +225,11 @@ def max_angle(xyz: np.ndarray) -> np.ndarray:
 def warpage(xyz: np.ndarray) -> np.ndarray:
     """Cube of the smaller cosine between the unit normals of opposite corners (Verdict
     ``quad_warpage``). Range [-1, 1], 1 for a planar convex quad (Verdict's own name for a
-    measure where 1 is best); a corner without a normal gives 2.2e-15 (Verdict's guard value)."""
+    measure where 1 is best); a corner without a normal (shorter than ``WARPAGE_NORMAL_MIN`` times
+    the longest edge squared) gives 2.2e-15 (Verdict's guard value)."""
     units, lengths = normalized(corner_normals(xyz))
-    degenerate = (lengths < DBL_MIN).any(axis=1)
+    longest = (_norm(edges(xyz)) ** 2).max(axis=1, keepdims=True)
+    degenerate = (lengths < np.maximum(WARPAGE_NORMAL_MIN * longest, DBL_MIN)).any(axis=1)
     cosines = np.fmin(_dot(units[:, 0], units[:, 2]), _dot(units[:, 1], units[:, 3]))
     return np.where(degenerate, WARPAGE_DEGENERATE, clamp(cosines**3))
 
@@ -378,23 +390,24 @@ def _all(p):
     e, lengths, corner, areas, collapsed, short = _corner_terms(p)
     zero_edge = (lengths[0] <= LENGTH_MIN) | (lengths[1] <= LENGTH_MIN) | \
         (lengths[2] <= LENGTH_MIN) | (lengths[3] <= LENGTH_MIN)
-    small_area = (areas[0] < DBL_MIN) | (areas[1] < DBL_MIN) | (areas[2] < DBL_MIN) | \
-        (areas[3] < DBL_MIN)
+    longest = np.maximum(np.maximum(lengths[0], lengths[1]), np.maximum(lengths[2], lengths[3]))
+    zero_area = np.maximum(CONDITION_AREA_MIN * longest * longest, DBL_MIN)  # as VTK's
+    small_area = (areas[0] < zero_area) | (areas[1] < zero_area) | (areas[2] < zero_area) | \
+        (areas[3] < zero_area)
     negative = (areas[0] < 0) | (areas[1] < 0) | (areas[2] < 0) | (areas[3] < 0)
 
     smallest_area, worst = areas[0], -np.inf
     smallest_angle, largest_angle = np.inf, -np.inf
-    area_sum, length_sum, longest = 0.0, 0.0, -np.inf
+    area_sum, length_sum = 0.0, 0.0
     for k in range(4):  # corner k: edges k - 1 and k; angle k: edges k and k + 1
         before, after = (k + 3) % 4, (k + 1) % 4
         smallest_area = np.minimum(smallest_area, areas[k])
-        tiny = areas[k] < DBL_MIN
+        tiny = areas[k] < zero_area
         worst = np.maximum(worst, (dot(e[k], e[k]) + dot(e[before], e[before]))
                            / select(tiny, 1.0, areas[k]))
         angle = np.degrees(np.arccos(-dot(e[k], e[after]) / (lengths[k] * lengths[after])))
         smallest_angle, largest_angle = np.fmin(smallest_angle, angle), np.fmax(largest_angle, angle)
         area_sum, length_sum = area_sum + areas[k], length_sum + lengths[k]
-        longest = np.maximum(longest, lengths[k])
 
     jacobian_value = select(collapsed, vclamp(norm(cross3(edge(p, 0, 1), edge(p, 0, 2)))),
                             vclamp(smallest_area))
@@ -420,8 +433,9 @@ def _all(p):
     taper_value = select(thin, DBL_MAX, np.minimum(derivative / select(thin, 1.0, shortest), DBL_MAX))
 
     corner_lengths = (norm(corner[0]), norm(corner[1]), norm(corner[2]), norm(corner[3]))
-    flat = (corner_lengths[0] < DBL_MIN) | (corner_lengths[1] < DBL_MIN) | \
-        (corner_lengths[2] < DBL_MIN) | (corner_lengths[3] < DBL_MIN)
+    no_normal = np.maximum(WARPAGE_NORMAL_MIN * longest * longest, DBL_MIN)
+    flat = (corner_lengths[0] < no_normal) | (corner_lengths[1] < no_normal) | \
+        (corner_lengths[2] < no_normal) | (corner_lengths[3] < no_normal)
     n0 = _unit(corner[0], corner_lengths[0], corner_lengths[0] > 0)
     n1 = _unit(corner[1], corner_lengths[1], corner_lengths[1] > 0)
     n2 = _unit(corner[2], corner_lengths[2], corner_lengths[2] > 0)
