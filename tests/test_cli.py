@@ -683,3 +683,31 @@ def test_a_writer_that_fails_on_the_mesh_fails_before_smoothing(run, tmp_path, q
     code, _, err = run("smooth", quad_file, out, "-q")
     assert code == 2 and err.startswith(f"meshsmooth: error: {out}: cannot write su2")
     assert not out.exists()
+
+
+def test_an_output_name_that_is_not_utf8_is_written(run, tmp_path, quad_file):
+    """A legal Linux name such as b"out_\\xe9.vtu" failed after the whole run (exit 3)."""
+    out = tmp_path / os.fsdecode(b"out_\xe9.vtu")
+    assert run("smooth", quad_file, out, "-m", "laplace", "-q")[0] == 0
+    assert meshio.read(out).points.shape[0] == meshio.read(quad_file).points.shape[0]
+    assert sorted(os.listdir(tmp_path)) == sorted(["grid.vtu", out.name])
+
+
+def test_messages_stay_on_one_line_in_a_log(run, tmp_path, quad_file):
+    """rich wrapped check's verdict and warnings at 80 columns when stderr was not a terminal,
+    splitting the file name: grep for it found nothing."""
+    deep = tmp_path / ("a_long_folder_name_" * 4) / "meshes"
+    deep.mkdir(parents=True)
+    path = deep / "grid.vtu"
+    path.write_bytes(quad_file.read_bytes())
+    code, _, err = run("check", path)
+    assert code == 0 and f"{path}: PASS" in err.splitlines()[0]
+
+
+def test_no_progress_bar_off_a_terminal_even_with_force_color(monkeypatch):
+    """rich's is_terminal is true under FORCE_COLOR: the bar's redraws went into CI logs."""
+    from meshsmooth_cli.commands import _common
+
+    monkeypatch.setenv("FORCE_COLOR", "1")
+    monkeypatch.setattr(_common.sys, "stderr", io.StringIO())
+    assert not _common.on_terminal()

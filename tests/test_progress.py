@@ -18,6 +18,7 @@ def _fake_stderr(monkeypatch, terminal: bool) -> io.StringIO:
     console = Console(file=stream, force_terminal=terminal, width=100)
     monkeypatch.setattr(_common, "stderr", console)
     monkeypatch.setattr(smooth_module, "stderr", console)
+    monkeypatch.setattr(smooth_module, "on_terminal", lambda: terminal)  # sys.stderr's isatty
     return stream
 
 

@@ -8,6 +8,8 @@ import pytest
 from meshsmooth_cli import grids, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 
+from .conftest import perturbed_grid
+
 SQUARE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
 CUBE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
                  [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
@@ -175,3 +177,20 @@ def test_orientation_from_points_and_elements_matches_a_cross_product_reference(
         np.testing.assert_allclose(got.normal, reference, rtol=0, atol=1e-12)
     ccw, cw = quality.quad_orientation(points, quads), quality.quad_orientation(points, quads[:, ::-1])
     assert {ccw.sense, cw.sense} == {"counter-clockwise", "clockwise"}
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-16, 1e-25])
+def test_orientation_and_inverted_count_do_not_depend_on_the_unit(scale):
+    """The test for "no sense prevails" was an absolute 1e-30 on the summed area: at 1e-16
+    across, a valid grid came out "mixed" and a folded quad was no longer counted as inverted."""
+    points, quads = perturbed_grid(4, 4, amount=0.0)
+    middle = np.flatnonzero(np.all(np.isclose(points[:, :2], [1.0, 1.0]), axis=1))[0]
+    folded = points.copy()
+    folded[middle, :2] = [2.4, 2.4]  # past its neighbours: the quads around it fold
+    for mesh, valid in ((points, True), (folded, False)):
+        orientation = quality.quad_orientation(mesh * scale, quads)
+        unscaled = quality.quad_orientation(mesh, quads)
+        assert orientation.sense == unscaled.sense and (unscaled.sense == "counter-clockwise") == valid
+        flags = quality.element_metrics(mesh * scale, quads, QUAD, orientation)["inverted"]
+        reference = quality.element_metrics(mesh, quads, QUAD, unscaled)["inverted"]
+        assert np.array_equal(flags, reference) and reference.any() != valid

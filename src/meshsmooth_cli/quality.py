@@ -22,6 +22,9 @@ from .formulas import face_parallelogram, nodes_first
 from .quad_metrics import DBL_MIN
 from .topology import orientation_groups
 
+# the summed vector area below this share of the areas' sum: no sense prevails ("mixed")
+MIXED_SHARE = 1e-12
+
 CHUNK = 8192  # quads per chunk of element_metrics: the temporaries stay in cache (1.4x faster than 65536)
 HEX_CHUNK = 8192  # hexes per numpy chunk: the formulas' rows of one chunk stay in the L2 cache
 # Elements (hexes or quads) from which the compiled pass pays for numba's start-up (about 0.5 s:
@@ -87,7 +90,9 @@ def quad_orientation(points: np.ndarray, elements: np.ndarray | None = None) -> 
         points, elements = points.reshape(-1, 3), np.arange(points.shape[0] * 4).reshape(-1, 4)
     areas = np.concatenate(_chunks(_vector_areas, points, elements), axis=1)  # (3, n)
     total = areas.sum(axis=1)
-    if np.linalg.norm(total) <= DBL_MIN:
+    # relative to the areas, not 1e-30: at 1e-16 across a valid grid came out "mixed" and a folded
+    # quad was no longer counted as inverted
+    if np.linalg.norm(total) <= MIXED_SHARE * np.sqrt((areas * areas).sum(axis=0)).sum():
         return Orientation(None, "mixed")
     normal = total / np.linalg.norm(total)
     corner = np.zeros(len(points), dtype=bool)

@@ -27,7 +27,15 @@ EXIT_INTERNAL = 3
 DEFAULT_SWEEPS = 10
 MAX_SWEEPS_WITH_TOL = 1000
 
-stderr = Console(stderr=True)
+# soft wrap: a message or warning stays one line in a CI log (rich wrapped them at 80 columns
+# when stderr is not a terminal, splitting file names); tables still fit the width
+stderr = Console(stderr=True, soft_wrap=True)
+
+
+def on_terminal() -> bool:
+    """Whether stderr is a terminal, for the progress bar (rich's ``is_terminal`` is true under
+    ``FORCE_COLOR``, which wrote the bar's redraws into CI logs)."""
+    return sys.stderr.isatty()
 
 
 class Failure(Exception):

@@ -21,6 +21,7 @@ from ._common import (
     max_sweeps,
     metrics,
     node_counts,
+    on_terminal,
     outside_test,
     plot_format,
     print_json,
@@ -102,7 +103,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
 
 def _run(em, input_path, method, budget, tol, exact, show):
     label = f"{method}: " + ("solve" if exact else "smooth")
-    with progress(label, None if exact else budget, show and stderr.is_terminal) as tick:
+    with progress(label, None if exact else budget, show and on_terminal()) as tick:
         try:
             return smooth_mesh(em.points, em.elements, em.kind, em.constrained, method,
                                budget, tol, exact, tick, mirrored=em.mirrored)

@@ -22,6 +22,7 @@ from ._common import (
     load,
     max_sweeps,
     metrics,
+    on_terminal,
     print_json,
     progress,
     refuse_same,
@@ -92,7 +93,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
             loading.join()
         release()  # what the read's temporaries left on the heap
     with timed(timings, "smooth"):
-        show = stderr.is_terminal and not quiet
+        show = on_terminal() and not quiet
         stepwise = not exact and method not in ("auto", "untangle")  # these report no sweep count
         label = "solve" if exact else method if not stepwise else "smooth"
         with progress(label, budget if stepwise else None, show) as tick:

@@ -286,7 +286,8 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
     # a file replaced keeps its permissions (a private 0600 mesh must not come back 0644)
     mode = target.stat().st_mode & 0o7777 if target.is_file() else 0o666 & ~_umask()
     # the name's first 200 bytes: 14 more for mkstemp's part made a 242-byte name fail
-    prefix = "." + target.name.encode()[:TEMP_NAME_BYTES].decode(errors="ignore") + "."
+    # (os.fsencode: a name that is not UTF-8, a legal Linux name, failed as an internal error)
+    prefix = "." + os.fsdecode(os.fsencode(target.name)[:TEMP_NAME_BYTES]) + "."
     with contextlib.ExitStack() as held:
         held.enter_context(signals_held())
         fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=target.parent)
