@@ -711,3 +711,15 @@ def test_no_progress_bar_off_a_terminal_even_with_force_color(monkeypatch):
     monkeypatch.setenv("FORCE_COLOR", "1")
     monkeypatch.setattr(_common.sys, "stderr", io.StringIO())
     assert not _common.on_terminal()
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_report_that_cannot_be_written_keeps_no_output(run, tmp_path, quad_file):
+    """The mesh was written before the report failed: exit 2 with OUT left behind."""
+    out = tmp_path / "out.vtu"
+    code, _, err = run("smooth", quad_file, out, "-m", "laplace", "-q", "--report", "/dev/full")
+    assert code == 2 and "not kept" in err and not out.exists()
+    copy = tmp_path / "copy.vtu"
+    copy.write_bytes(quad_file.read_bytes())
+    code, _, err = run("smooth", copy, copy, "--in-place", "-m", "laplace", "-q", "--report", "/dev/full")
+    assert code == 2 and "written over" in err

@@ -137,14 +137,27 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     } | result.details
     if orientation is not None:
         data["orientation"] = orientation.sense
-    if report_path == "-":
-        print_json(data)
-    elif report_path:
-        write_text_atomic(Path(report_path), dump_json(data))
+    deliver_report(data, report_path, output_path, same_file(output_path, input_path))
     if not quiet:
         stderr.print(report.quality_table(
             f"meshsmooth {method}: {input_path} -> {output_path}",
             {"before": before, "after": after}, summary(data) | guard_summary(data)))
+
+
+def deliver_report(data: dict, report_path: str | None, output_path: str, in_place: bool) -> None:
+    """The JSON report to stdout or its file. If that fails, OUT (written already) goes too: exit
+    2 means no output file (it stayed, with exit 2); a mesh written over the input is said to be."""
+    try:
+        if report_path == "-":
+            print_json(data)
+        elif report_path:
+            write_text_atomic(Path(report_path), dump_json(data))
+    except Failure as exc:
+        if in_place:
+            raise Failure(f"{exc} (the smoothed mesh was written over {output_path})") from None
+        if Path(output_path).is_file():
+            Path(output_path).unlink()
+        raise Failure(f"{exc}; {output_path} was not kept") from None
 
 
 def guard_summary(data: dict) -> dict[str, str]:
