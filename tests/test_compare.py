@@ -9,6 +9,7 @@ import io
 import json
 import struct
 import sys
+import warnings
 
 import meshio
 import numpy as np
@@ -223,3 +224,12 @@ def test_a_failed_write_leaves_no_picture(run, tmp_path, monkeypatch):
     code, _, err = run("compare", SPIKE, "-m", "laplace", "--plot", tmp_path / "x.png", "-q")
     _one_line_error(code, err)
     assert "No space left on device" in err and list(tmp_path.iterdir()) == []
+
+
+def test_a_mesh_of_no_extent_plots_without_a_warning(run, tmp_path):
+    """Its magnified view had identical limits: matplotlib's UserWarning, with -q too."""
+    meshio.write(tmp_path / "point.vtu", meshio.Mesh(np.zeros((4, 3)), [("quad", np.array([[0, 1, 2, 3]]))]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        code, _, err = run("quality", tmp_path / "point.vtu", "--plot", tmp_path / "q.png", "-q")
+    assert code == 0 and err == "" and (tmp_path / "q.png").stat().st_size > 0

@@ -238,7 +238,7 @@ def _zoom_box(spots: Sequence[np.ndarray], everything: np.ndarray) -> np.ndarray
     low, high = spots.min(axis=0), spots.max(axis=0)
     extent = np.ptp(everything, axis=0)
     span = np.maximum(high - low, 0.02 * extent.max()) * 1.4
-    if (span > ZOOM_BELOW * extent).all():
+    if (span > ZOOM_BELOW * extent).all() or not span.any():  # none: a mesh of no extent
         return None
     if span[1] < ZOOM_ASPECT * span[0]:  # fill the row: widen or heighten to its shape
         span[1] = ZOOM_ASPECT * span[0]
