@@ -233,3 +233,17 @@ def test_a_mesh_of_no_extent_plots_without_a_warning(run, tmp_path):
         warnings.simplefilter("error")
         code, _, err = run("quality", tmp_path / "point.vtu", "--plot", tmp_path / "q.png", "-q")
     assert code == 0 and err == "" and (tmp_path / "q.png").stat().st_size > 0
+
+
+def test_compare_measures_what_smooth_writes_for_float32_points(run, tmp_path):
+    """compare measured the float64 result, smooth the float32 points it writes: on a float32
+    mesh far from the origin they disagreed (min scaled Jacobian 0.8475 against 0.8290)."""
+    mesh = meshio.read(SAMPLES / "plate_hole_quads.msh")
+    points = (mesh.points + [30000.0, 0.0, 0.0]).astype(np.float32)
+    meshio.write(tmp_path / "far.vtu", meshio.Mesh(points, [b for b in mesh.cells if b.type == "quad"]))
+    code, out, _ = run("compare", tmp_path / "far.vtu", "-m", "laplace", "--json")
+    assert code == 0
+    compared = json.loads(out)["methods"][0]["after"]["scaled_jacobian"]["min"]
+    code, out, _ = run("smooth", tmp_path / "far.vtu", tmp_path / "o.vtu", "-m", "laplace",
+                       "-q", "--report", "-")
+    assert code == 0 and json.loads(out)["after"]["scaled_jacobian"]["min"] == compared

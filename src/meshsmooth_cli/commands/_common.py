@@ -309,3 +309,21 @@ def max_sweeps(sweeps: int | None, tol: float | None, exact: bool) -> int:
     if exact and (sweeps is not None or tol is not None):
         raise click.UsageError("--exact solves to convergence; it takes neither -n nor -t")
     return sweeps or (MAX_SWEEPS_WITH_TOL if tol is not None else DEFAULT_SWEEPS)
+
+
+def stored_points(em, points, orientation) -> tuple[np.ndarray, np.dtype, list[str]]:
+    """The smoothed points as the output will hold them, their type and warnings: rounded to the
+    input's float32 (VTK Float32 points) unless that rounding inverts more elements than the
+    float64 result has (an offset mesh's float32 steps can be a few percent of an edge), then in
+    float64; integer input coordinates are written as float64. The report measures these."""
+    dtype = meshfile.point_dtype(em.source)
+    if dtype == np.float64:
+        return points, dtype, []
+    rounded = points.astype(dtype).astype(np.float64)
+    counts = [int(quality.inverted_and_scaled_jacobian(p, em.elements, em.kind, orientation)[0].sum())
+              for p in (rounded, points)]
+    if counts[0] <= counts[1]:
+        return rounded, dtype, []
+    return points, np.dtype(np.float64), [
+        f"written with float64 coordinates: rounding them to the input's {dtype} would invert "
+        f"{counts[0] - counts[1]} element(s)"]

@@ -28,6 +28,7 @@ from ._common import (
     progress,
     refuse_same,
     stderr,
+    stored_points,
     sweep_options,
     write_plot,
 )
@@ -71,10 +72,11 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
         start = time.perf_counter()
         outcome = _run(em, input_path, method, budget, tol, exact, not quiet)
         seconds = time.perf_counter() - start
+        points = stored_points(em, outcome.points, orientation)[0]  # what smooth would write
         runs.append({"method": method, "sweeps": outcome.sweeps, "converged": outcome.converged,
                      "max_move": outcome.max_move, "seconds": seconds} | outcome.details)
-        panels.append(plot.Panel(method, _note(outcome, exact, seconds), outcome.points,
-                                 metrics(em, outcome.points, orientation), outside(outcome.points)))
+        panels.append(plot.Panel(method, _note(outcome, exact, seconds), points,
+                                 metrics(em, points, orientation), outside(points)))
 
     blocks = report.quality_blocks([p.metrics for p in panels], bins)
     for block, panel in zip(blocks, panels, strict=True):

@@ -6,9 +6,8 @@ import sys
 from pathlib import Path
 
 import click
-import numpy as np
 
-from .. import meshfile, preload, quality, report
+from .. import meshfile, preload, report
 from ..driver import SingularSystemError
 from ..memory import release
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
@@ -28,6 +27,7 @@ from ._common import (
     refuse_same,
     same_file,
     stderr,
+    stored_points,
     summary,
     sweep_options,
     timed,
@@ -190,21 +190,3 @@ def output_format(em, output_path: str, out_format: str | None) -> tuple[str | N
             wanted == "vtk" or (wanted is None and Path(output_path).suffix.lower() == ".vtk")):
         return "vtk", source.binary
     return wanted, None
-
-
-def stored_points(em, points, orientation) -> tuple[np.ndarray, np.dtype, list[str]]:
-    """The smoothed points as the output will hold them, their type and warnings: rounded to the
-    input's float32 (VTK Float32 points) unless that rounding inverts more elements than the
-    float64 result has (an offset mesh's float32 steps can be a few percent of an edge), then in
-    float64; integer input coordinates are written as float64. The report measures these."""
-    dtype = meshfile.point_dtype(em.source)
-    if dtype == np.float64:
-        return points, dtype, []
-    rounded = points.astype(dtype).astype(np.float64)
-    counts = [int(quality.inverted_and_scaled_jacobian(p, em.elements, em.kind, orientation)[0].sum())
-              for p in (rounded, points)]
-    if counts[0] <= counts[1]:
-        return rounded, dtype, []
-    return points, np.dtype(np.float64), [
-        f"written with float64 coordinates: rounding them to the input's {dtype} would invert "
-        f"{counts[0] - counts[1]} element(s)"]
