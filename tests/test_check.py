@@ -173,3 +173,19 @@ def test_worst_elements_name_the_files_own_node_numbers(run, tmp_path):
     assert code == 0
     (row,) = json.loads(out)["worst"]
     assert row["nodes"] == [1000 + int(n) for n in quads[row["element"]]]
+
+
+def test_limits_print_whole_and_apart_from_the_value():
+    """A count limit printed as 1.23457e+06, and a limit 1e-12 above the minimum as the minimum
+    itself ("min -0.840356, required >= -0.840356")."""
+    from meshsmooth_cli.commands.check import describe
+
+    count = {"metric": "inverted", "bound": "max", "value": 3, "limit": 1234567, "passed": True}
+    assert describe(count) == "inverted: 3 elements, at most 1234567 allowed"
+    close = {"metric": "scaled_jacobian", "bound": "min", "value": -0.8403564657756,
+             "limit": -0.8403564657746, "passed": False, "excess": 1e-12, "offending": 1}
+    text = describe(close)
+    shown, limit = text.split("min ")[1].split(", required >= ")
+    assert float(shown) < float(limit.split(" (")[0]) and "0.840356," not in text
+    plain = close | {"limit": 0.5, "value": 0.25, "passed": True}
+    assert describe(plain) == "scaled_jacobian: min 0.25, required >= 0.5"

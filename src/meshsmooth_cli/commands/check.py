@@ -88,14 +88,25 @@ def describe(result: dict) -> str:
     """One line for a person: what was measured against which limit."""
     name, value, limit = result["metric"], result["value"], result["limit"]
     if result["bound"] == "max" and name in ("inverted", "invalid"):
-        text = f"{name}: {value} elements, at most {limit:g} allowed"
+        text = f"{name}: {value} elements, at most {int(limit)} allowed"
     else:
         word = "min" if result["bound"] == "min" else "max"
         sign = ">=" if result["bound"] == "min" else "<="
-        text = f"{name}: {word} {value:.6g}, required {sign} {limit:g}"
+        shown, bound = _apart(value, limit)
+        text = f"{name}: {word} {shown}, required {sign} {bound}"
     if not result["passed"]:
         text += f" (off by {result['excess']:.6g}; {result['offending']} elements offend)"
     return text
+
+
+def _apart(value: float, limit: float) -> tuple[str, str]:
+    """``value`` and ``limit`` to 6 significant digits, or as many more as tell them apart (a
+    limit 1e-12 above the minimum printed as "min -0.840356, required >= -0.840356")."""
+    for digits in range(6, 18):
+        shown, bound = f"{value:.{digits}g}", f"{limit:.{digits}g}"
+        if shown != bound or value == limit:
+            return shown, bound
+    return repr(value), repr(limit)
 
 
 def _with_threshold_options(command):
