@@ -155,7 +155,7 @@ def build(directory: Path) -> list[Case]:
         add(f"scaled{scale:.0e}.vtu", _bytes(d, meshio.Mesh(points * scale, [("quad", quads)]),
                                              "vtu"), code, "rescale the mesh")
     # wrong or missing extension, case of the extension, line endings, byte-order marks
-    add("really_vtu.msh", vtu, 0, "holds vtu data")
+    add("really_vtu.msh", vtu, 0, "holds vtu data, not gmsh")  # .msh: not "ansys"
     add("noextension", ascii41, 0)
     add("gmsh_as_data.dat", ascii41, 0, args=("--format", "msh"))
     add("UPPER.VTU", vtu, 0)
