@@ -81,10 +81,11 @@ def _format(path: Path, data: bytes, override: str | None, warnings: list[str]) 
         fmt = formats.normalise(override)
         return "gmsh" if fmt == "gmsh22" else fmt
     by_name, by_content = formats.from_extension(path), formats.sniff(data[:512])
-    if by_name == "ansys" and path.suffix.lower() == ".msh" and by_content != "ansys":
-        by_name = "gmsh"  # .msh is both; Gmsh is what a user means (the content decides)
+    if by_name == "ansys" and by_content == "gmsh":  # .msh is both; the content decides
+        by_name = "gmsh"
     if by_content and by_name and by_content != by_name:
-        warnings.append(f"{path.name} holds {by_content} data, not {by_name} as its extension "
+        said = "gmsh" if path.suffix.lower() == ".msh" else by_name  # .msh is ANSYS's too
+        warnings.append(f"{path.name} holds {by_content} data, not {said} as its extension "
                         f"says; reading it as {by_content}")
     fmt = by_content or by_name
     if fmt == "ansys" and not data.lstrip()[:1] == b"(":  # ANSYS (Fluent) files open with "("
