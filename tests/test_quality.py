@@ -194,3 +194,15 @@ def test_orientation_and_inverted_count_do_not_depend_on_the_unit(scale):
         flags = quality.element_metrics(mesh * scale, quads, QUAD, orientation)["inverted"]
         reference = quality.element_metrics(mesh, quads, QUAD, unscaled)["inverted"]
         assert np.array_equal(flags, reference) and reference.any() != valid
+
+
+def test_a_mirrored_half_of_equal_area_is_found():
+    """With exactly half the area in each sense the summed area cancelled: every quad was judged
+    by its own normal, 0 counted inverted, and check passed. The largest quad's sense decides."""
+    points, quads = perturbed_grid(5, 5, amount=0.0)
+    left = points[quads].mean(axis=1)[:, 0] < 2.0
+    quads[left] = quads[left][:, ::-1]  # two of four columns wound the other way
+    orientation = quality.quad_orientation(points, quads)
+    assert orientation.normal is not None and orientation.sense == "mixed"
+    flags = quality.element_metrics(points, quads, QUAD, orientation)["inverted"]
+    assert flags.sum() == 8 and ((flags == left).all() or (flags == ~left).all())

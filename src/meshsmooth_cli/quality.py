@@ -90,10 +90,15 @@ def quad_orientation(points: np.ndarray, elements: np.ndarray | None = None) -> 
         points, elements = points.reshape(-1, 3), np.arange(points.shape[0] * 4).reshape(-1, 4)
     areas = np.concatenate(_chunks(_vector_areas, points, elements), axis=1)  # (3, n)
     total = areas.sum(axis=1)
+    sizes = np.sqrt((areas * areas).sum(axis=0))
     # relative to the areas, not 1e-30: at 1e-16 across a valid grid came out "mixed" and a folded
     # quad was no longer counted as inverted
-    if np.linalg.norm(total) <= MIXED_SHARE * np.sqrt((areas * areas).sum(axis=0)).sum():
-        return Orientation(None, "mixed")
+    if np.linalg.norm(total) <= MIXED_SHARE * sizes.sum():
+        if not sizes.any():
+            return Orientation(None, "mixed")
+        # the senses cancel (a part and its mirror image merged): the largest quad's decides,
+        # else each quad was judged by its own normal and none counted inverted
+        total = areas[:, int(np.argmax(sizes))]
     normal = total / np.linalg.norm(total)
     corner = np.zeros(len(points), dtype=bool)
     corner[elements.ravel()] = True
