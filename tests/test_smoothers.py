@@ -9,7 +9,7 @@ import scipy.sparse as sp
 from meshsmooth_cli import grids, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothers import parallelogram
-from meshsmooth_cli.smoothing import free_nodes, setup, smooth
+from meshsmooth_cli.smoothing import free_nodes, setup, smooth, smooth_mesh
 
 from .conftest import perturbed_box, perturbed_grid
 
@@ -312,3 +312,12 @@ def test_3d_exact_solve_leaves_pardiso_for_the_pcg_when_its_factor_would_not_fit
     np.testing.assert_allclose(too_large.points, fits.points, rtol=0, atol=1e-11)
     forced = driver.solve_exact(prepared.operator, points, solver="pardiso")
     assert forced.solver == "pardiso" and budgets[-1] is None  # a forced solver is not second-guessed
+
+
+def test_a_sweep_that_moves_nothing_has_converged_even_at_zero_tolerance():
+    """On a mesh of one point the tolerance (TOL times the mean edge length) is 0: -t ran all
+    1000 sweeps and reported not converged, though no node moved."""
+    points, quads = grids.rectangle(4, 4, (3.0, 3.0))
+    points[:] = 0.0
+    result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "laplace", 1000, 1e-3)
+    assert result.converged and result.sweeps == 1

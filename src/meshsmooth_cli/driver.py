@@ -247,8 +247,8 @@ def run_sweeps(
         move = _compiled_sweep(rows, coords) if rows is not None else colour_sweep(op, coords, limit)
         if progress is not None:
             progress(done, move)
-        if tolerance is not None and move < tolerance:
-            converged = True
+        if tolerance is not None and (move < tolerance or move == 0):  # 0: a fixed point, also
+            converged = True  # where the tolerance is 0 (a mesh whose edges have no length)
             break
     if rows is not None:
         renumbered, coords = coords, np.empty_like(coords)
