@@ -145,8 +145,9 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
 
 
 def deliver_report(data: dict, report_path: str | None, output_path: str, in_place: bool) -> None:
-    """The JSON report to stdout or its file. If that fails, OUT (written already) goes too: exit
-    2 means no output file (it stayed, with exit 2); a mesh written over the input is said to be."""
+    """The JSON report to stdout or its file. The mesh is written by then: if the report fails,
+    OUT is removed, as exit 2 promises no output file (it used to stay); a mesh written over the
+    input (``in_place``) cannot be, and the error line says so."""
     try:
         if report_path == "-":
             print_json(data)

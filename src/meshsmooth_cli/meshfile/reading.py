@@ -170,8 +170,8 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
 
 
 def _not_read(kind: str, names: list[str]) -> str:
-    return (f"{kind} array(s) {', '.join(names)} not read (meshio reads numbers only); the output "
-            "does not have them")
+    why = "meshio reads numbers only" if kind == "string" else "meshio's .vtu reader has no bit type"
+    return f"{kind} array(s) {', '.join(names)} not read ({why}); the output does not have them"
 
 
 def _reason(exc: Exception, data: bytes, fmt: str) -> str:
