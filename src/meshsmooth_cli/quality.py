@@ -22,7 +22,8 @@ from .formulas import face_parallelogram, nodes_first
 from .quad_metrics import DBL_MIN
 from .topology import orientation_groups
 
-# the summed vector area below this share of the areas' sum: no sense prevails ("mixed")
+# the summed vector area below this share of the areas' sum: the senses cancel (the largest
+# quad's is taken)
 MIXED_SHARE = 1e-12
 
 CHUNK = 8192  # quads per chunk of element_metrics: the temporaries stay in cache (1.4x faster than 65536)
