@@ -105,6 +105,72 @@ def test_abaqus_to_abaqus_changes_only_moved_node_lines(run, tmp_path):
     assert abs(x - 1.0) < 1e-6 and abs(y - 1.0) < 1e-6
 
 
+def _grid_inp(nodes: list[str], extra: str = "") -> str:
+    """A 3x3-quad Abaqus grid (nodes 1..16, 4 per row) with the node lines given."""
+    quads = [(r * 4 + c + 1, r * 4 + c + 2, r * 4 + c + 6, r * 4 + c + 5) for r in range(3)
+             for c in range(3)]
+    elements = "\n".join(f"{k + 1}, " + ", ".join(map(str, q)) for k, q in enumerate(quads))
+    return "*Node\n" + "\n".join(nodes) + f"\n*Element, type=CPS4\n{elements}\n{extra}"
+
+
+def _grid_nodes(z: float | None = None, moved: tuple[float, float] = (0.0, 0.0)) -> list[str]:
+    lines = []
+    for k in range(16):
+        x, y = float(k % 4), float(k // 4)
+        if k == 5:
+            x, y = x + moved[0], y + moved[1]
+        lines.append(f"{k + 1}, {x!r}, {y!r}" + ("" if z is None else f", {z!r}"))
+    return lines
+
+
+def test_abaqus_node_fields_as_abaqus_reads_them():
+    """An empty field is 0 ("2, , 0.2" was read as (0.2, 0): a valid grid had inverted quads),
+    and Fortran exponents (1.0D+00) were refused."""
+    from meshsmooth_cli.meshfile import abaqus
+
+    nodes = _grid_nodes()
+    nodes[1] = "2, 1.0D+00, "  # y left empty, then a trailing comma
+    nodes[4] = "5, , 1.0"
+    mesh = abaqus.read(_grid_inp(nodes).encode(), "t.inp")
+    np.testing.assert_array_equal(mesh.points[[1, 4], :2], [[1.0, 0.0], [0.0, 1.0]])
+
+
+def test_abaqus_sets_parts_and_springs_as_abaqus_reads_them():
+    """generate lines without an increment were refused; part and instance names are case-
+    insensitive and *EndPart is *End Part (both were refused); the element ids of a block of
+    unknown elements (springs) were held fixed as if they were nodes."""
+    from meshsmooth_cli.meshfile import abaqus
+
+    springs = "*Element, type=SPRINGA\n100, 1, 4\n6, 13, 16\n*Nset, nset=all, generate\n1, 16\n"
+    text = _grid_inp(_grid_nodes(), springs).replace("*Node", "*Part, name=Plate\n*Node")
+    text += ("*EndPart\n*Assembly, name=A\n*Instance, name=P-1, part=PLATE\n*EndInstance\n"
+             "*Nset, nset=corner, instance=p-1\n1\n*End Assembly\n")
+    mesh = abaqus.read(text.encode(), "t.inp")
+    assert len(mesh.points) == 16 and len(mesh.point_sets["Plate.all"]) == 16
+    np.testing.assert_array_equal(mesh.point_sets["corner"], [0])
+    pinned = mesh.info[meshfile.errors.PINNED_KEY]
+    assert sorted(pinned.tolist()) == [0, 3, 12, 15]  # node 6 (an element id) is free
+
+
+def test_abaqus_rewrite_keeps_a_new_z_and_refuses_generated_meshes(run, tmp_path):
+    """A node line without z (Abaqus's 0) lost its new z when the node moved in z; *ELGEN and
+    the like were skipped, so another mesh was measured (1 quad for 30)."""
+    from meshsmooth_cli.meshfile import abaqus
+
+    nodes = _grid_nodes()
+    text = _grid_inp(nodes)
+    (tmp_path / "in.inp").write_text(text)
+    mesh, _ = meshfile.read(tmp_path / "in.inp")
+    points = np.array(mesh.points)
+    points[5, 2] = 0.25
+    out = abaqus.rewrite(meshfile.source_of(mesh), points).decode().split("\n")
+    assert [float(v) for v in out[6].split(",")[1:]] == [1.0, 1.0, 0.25]
+    assert out[7] == nodes[6]  # unmoved lines stay as they were
+    (tmp_path / "gen.inp").write_text(text + "*ELGEN, elset=more\n1, 3, 1, 1\n")
+    code, _, err = run("quality", tmp_path / "gen.inp")
+    assert code == 2 and "*ELGEN is not supported" in err
+
+
 def test_abaqus_reading_types_parts_and_sets():
     from meshsmooth_cli.meshfile import abaqus
 

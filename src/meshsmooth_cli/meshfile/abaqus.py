@@ -57,6 +57,11 @@ WRITE_TYPE = {"quad": ("CPS4", "S4"), "triangle": ("CPS3", "S3"), "hexahedron": 
               "quad9": ("S9R5",) * 2}
 
 
+# keywords that make nodes or elements from others, or place them in another coordinate system:
+# read without them, the mesh was another one (*ELGEN's 30 quads were 1, exit 0)
+GENERATING = ("NGEN", "NFILL", "NCOPY", "NMAP", "NSPLINE", "ELGEN", "ELCOPY", "SYSTEM")
+
+
 def meshio_type(abaqus_type: str) -> str | None:
     name = abaqus_type.strip().upper()
     return next((t for pattern, t in _PATTERNS if pattern.match(name)), None)
@@ -75,7 +80,8 @@ class _Reader:
     cell_sets: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
     pinned: list[int] = field(default_factory=list)  # nodes of element types meshsmooth lacks
     skipped: dict[str, int] = field(default_factory=dict)
-    scope: str = ""
+    scope: str = ""  # the part (or instance) being read, upper case: the key of its labels
+    scope_name: str = ""  # the same as written, for its sets' names
     instance_part: dict[str, str] = field(default_factory=dict)
 
 
@@ -91,6 +97,15 @@ def _keyword(line: str) -> tuple[str, dict[str, str]]:
 
 def _numbers(line: str) -> list[str]:
     return [v.strip() for v in line.split(",") if v.strip()]
+
+
+def _coordinates(fields: list[str]) -> list[float]:
+    """A node line's coordinate fields as Abaqus reads them: an empty field is 0 (it was dropped,
+    shifting the others: "2, , 0.2" read as (0.2, 0)), and a Fortran exponent ``1.5D-3`` is one;
+    trailing empty fields (a trailing comma) give nothing."""
+    while fields and not fields[-1]:
+        fields = fields[:-1]
+    return [float(v.replace("D", "E").replace("d", "e")) if v else 0.0 for v in fields]
 
 
 def _int(text: str, where: str) -> int:
@@ -143,16 +158,22 @@ def _end(reader: _Reader, i: int) -> int:
 
 
 def _section(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) -> int:
+    word = word.replace(" ", "")  # Abaqus ignores blanks: *End Part is *EndPart
     if word == "PART":
-        reader.scope = params.get("NAME", "")
-    elif word in ("END PART", "END INSTANCE"):
-        reader.scope = ""
+        reader.scope_name = params.get("NAME", "")
+        reader.scope = reader.scope_name.upper()  # labels ignore case
+    elif word in ("ENDPART", "ENDINSTANCE"):
+        reader.scope = reader.scope_name = ""
     elif word == "INSTANCE":
-        reader.instance_part[params.get("NAME", "")] = params.get("PART", "")
+        reader.instance_part[params.get("NAME", "").upper()] = params.get("PART", "").upper()
         if not params.get("PART"):
-            reader.scope = params.get("NAME", "")
+            reader.scope_name = params.get("NAME", "")
+            reader.scope = reader.scope_name.upper()
     elif word == "INCLUDE":
         raise MeshFileError(f"{name}: *INCLUDE is not supported; put the included file inline")
+    elif word in GENERATING:
+        raise MeshFileError(f"{name}: *{word} is not supported (it makes or moves nodes or "
+                            "elements); write the mesh out from Abaqus/CAE or your mesher first")
     elif word == "NODE":
         _nodes(reader, params, i, name)
     elif word == "ELEMENT":
@@ -163,23 +184,23 @@ def _section(reader: _Reader, word: str, params: dict[str, str], i: int, name: s
 
 
 def _scope_of(reader: _Reader, params: dict[str, str]) -> str:
-    instance = params.get("INSTANCE")
+    instance = params.get("INSTANCE", "").upper()
     if instance:
         return reader.instance_part.get(instance) or instance
     return reader.scope
 
 
 def _set_name(reader: _Reader, name: str) -> str:
-    return f"{reader.scope}.{name}" if reader.scope else name
+    return f"{reader.scope_name}.{name}" if reader.scope_name else name
 
 
 def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
     first = len(reader.points)
     for j, text in _data_lines(reader, i):
-        values = _numbers(text)
+        values = [v.strip() for v in text.split(",")]
         node_id = _int(values[0], f"{name}: line {j + 1}")
         try:
-            coords = [float(v) for v in values[1:4]]
+            coords = _coordinates(values[1:4])
         except ValueError:
             raise MeshFileError(f"{name}: line {j + 1}: bad node coordinates") from None
         if not coords:
@@ -199,11 +220,17 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
     abaqus_type = params.get("TYPE", "")
     cell_type = meshio_type(abaqus_type)
     values: list[int] = []
+    records: list[list[int]] = [[]]  # an element per line, continued where a line ends in ","
     for j, text in _data_lines(reader, i):
-        values += [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
-    if cell_type is None:  # kept in the file, its nodes held fixed
+        numbers = [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
+        values += numbers
+        records[-1] += numbers
+        if not text.endswith(","):
+            records.append([])
+    if cell_type is None:  # kept in the file, the nodes of each element (not its id) held fixed
         reader.skipped[abaqus_type.upper() or "(no type)"] = 1
-        reader.pinned += [reader.node_index.get((reader.scope, v), -1) for v in values[1:]]
+        reader.pinned += [reader.node_index.get((reader.scope, v), -1)
+                          for record in records for v in record[1:]]
         return
     width = NODES_PER_CELL[cell_type] + 1
     if len(values) % width:
@@ -230,17 +257,19 @@ def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) 
     scope = _scope_of(reader, params)
     ids: list[int] = []
     names: list[str] = []
-    for _, text in _data_lines(reader, i):
+    for j, text in _data_lines(reader, i):
+        if "GENERATE" in params:  # a line each: start, end and an increment (default 1)
+            numbers = [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
+            if len(numbers) not in (2, 3):
+                raise MeshFileError(f"{name}: line {j + 1}: *{word}, generate needs start, end "
+                                    "and an optional increment")
+            ids += range(numbers[0], numbers[1] + 1, numbers[2] if len(numbers) == 3 and numbers[2] else 1)
+            continue
         for v in _numbers(text):
             if re.fullmatch(r"-?\d+", v):
                 ids.append(int(v))
             else:
                 names.append(v)
-    if "GENERATE" in params:
-        if len(ids) % 3:
-            raise MeshFileError(f"{name}: *{word}, generate needs start, end, step")
-        ids = [n for a, b, s in zip(ids[::3], ids[1::3], ids[2::3], strict=True)
-               for n in range(a, b + 1, s or 1)]
     table = reader.node_index if word == "NSET" else reader.element_index
     target = reader.point_sets if word == "NSET" else reader.cell_sets
     members = target.setdefault(_set_name(reader, key), [])
@@ -284,7 +313,9 @@ def rewrite(source: Source, points: np.ndarray) -> bytes:
         if np.array_equal(points[k], original[k]):
             continue
         values = [v.strip() for v in lines[j].split(",")]
-        n_coords = len([v for v in values[1:4] if v])
+        given = len(_coordinates(values[1:4]))  # empty fields in between count (they are 0)
+        # a z of 0 may be left out (Abaqus's default); a new z that is not 0 is written
+        n_coords = 3 if points[k, 2] != 0 else max(given, 2)
         coords = ", ".join(repr(float(x)) for x in points[k, :n_coords])
         lines[j] = f"{values[0]}, {coords}" + ("" if len(values) <= 4 else ", " + ", ".join(values[4:]))
     return "\n".join(lines).encode("utf-8", errors="surrogateescape")
