@@ -315,3 +315,34 @@ def test_a_write_that_fails_while_its_pieces_are_made_leaves_nothing(tmp_path):
     with pytest.raises(RuntimeError):
         writing._atomic(target, pieces())
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name", ["gmsh41_bin_renumbered.msh", "gmsh22_ascii_renumbered.msh"])
+def test_periodic_pairs_follow_the_renumbering_of_another_version(name, run, tmp_path):
+    """Written by meshio (another version, or --fields) the nodes are renumbered 1..n, but the
+    $Periodic pairs kept the file's sparse tags: every pair named nodes not in the output."""
+    from meshsmooth_cli.meshfile.gmsh_rewrite import node_tags
+
+    def pairs_by_coordinates(path):
+        mesh, tags = meshfile.read(path)[0], node_tags(path.read_bytes())
+        index = {int(t): k for k, t in enumerate(tags)}
+        found = set()
+        for link in mesh.gmsh_periodic:
+            for a, b in np.asarray(link[3]).reshape(-1, 2) + 1:
+                assert a in index and b in index
+                found.add((tuple(mesh.points[index[a]]), tuple(mesh.points[index[b]])))
+        return found
+
+    out = tmp_path / "out.msh"
+    extra = ("--out-format", "msh22") if name.startswith("gmsh41") else ("--fields",)
+    assert run("smooth", DATA / name, out, "-m", "laplace", "-q", *extra)[0] == 0
+    expected = pairs_by_coordinates(DATA / name)
+    assert expected and pairs_by_coordinates(out) == expected  # periodic nodes do not move
+
+
+def test_periodic_links_of_msh22_written_as_msh41_are_left_out_with_a_warning(run, tmp_path):
+    """msh 4.1 from msh 2.2 gets new entities, which the links cannot name: they were dropped
+    without a word."""
+    code, _, err = run("smooth", DATA / "gmsh22_ascii_renumbered.msh", tmp_path / "o.msh",
+                       "-m", "laplace", "--out-format", "msh41")
+    assert code == 0 and "$Periodic not written" in " ".join(err.split())

@@ -587,13 +587,33 @@ def periodic_nodes(periodic: list, data: bytes, n_points: int) -> np.ndarray:
 
     meshio gives the pairs as node tag - 1, which is the index only when the tags run 1..n;
     the tags of ``$Nodes`` map them back whatever the numbering."""
-    pairs = np.concatenate([np.asarray(p[3], dtype=np.int64).reshape(-1) for p in periodic]) + 1
+    pairs = np.concatenate([np.asarray(p[3], dtype=np.int64).reshape(-1) for p in periodic])
+    where, found = _tag_indices(pairs + 1, data, n_points)
+    return np.unique(where[found])
+
+
+def periodic_by_index(periodic: list, data: bytes, n_points: int) -> list:
+    """meshio's periodic links with their pairs as point index (what its writers add 1 to for the
+    nodes' new tags 1..n): written as they were read, with the file's tags, every pair of a file
+    whose tags do not run 1..n named nodes that were not in the output. Pairs of nodes not found
+    are left out."""
+    out = []
+    for dim, tags, affine, pairs in periodic:
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        where, found = _tag_indices(pairs.reshape(-1) + 1, data, n_points)
+        keep = found.reshape(-1, 2).all(axis=1)
+        out.append([dim, tags, affine, where.reshape(-1, 2)[keep]])
+    return out
+
+
+def _tag_indices(tags_wanted: np.ndarray, data: bytes, n_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per node tag wanted, its point index (by the tags of ``$Nodes``) and whether it is there."""
     try:
         tags = node_tags(data)
     except Unmappable:
         tags = np.arange(1, n_points + 1)
+    if not len(tags):
+        return np.zeros(len(tags_wanted), dtype=np.int64), np.zeros(len(tags_wanted), dtype=bool)
     order = np.argsort(tags)
-    where = np.searchsorted(tags[order], pairs)
-    where = np.clip(where, 0, max(len(tags) - 1, 0))
-    found = tags[order][where] == pairs if len(tags) else np.zeros(len(pairs), dtype=bool)
-    return np.unique(order[where[found]])
+    where = np.clip(np.searchsorted(tags[order], tags_wanted), 0, len(tags) - 1)
+    return order[where], tags[order][where] == tags_wanted

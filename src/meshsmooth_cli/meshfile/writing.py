@@ -108,7 +108,12 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
                             "written by meshio, which renumbers node and element tags from 1")
     warnings += _lost(mesh, fmt) + _lost_cells(mesh, fmt)
     mesh = _copy(mesh, fmt)
+    if mesh.gmsh_periodic and source is not None and source.file_format in ("gmsh", "gmsh22"):
+        mesh.gmsh_periodic = gmsh.periodic_by_index(mesh.gmsh_periodic, source.data, len(mesh.points))
     if fmt == "gmsh" and "gmsh:dim_tags" not in mesh.point_data:
+        if mesh.gmsh_periodic:
+            warnings.append("$Periodic not written: msh 4.1 from another format or version gets "
+                            "new entities, which its links cannot name")
         mesh = gmsh.with_entities(mesh)
     if fmt in ("vtk", "vtu"):
         mesh.cells = vtk.swap_wedges(mesh.cells)
