@@ -14,6 +14,8 @@ from meshsmooth_cli import meshfile
 from meshsmooth_cli.meshfile.errors import MeshFileError
 from meshsmooth_cli.meshfile.gmsh import tag_finder
 
+DATA = Path(__file__).resolve().parent / "data"
+
 # a 4 x 4 node grid: 9 quads, their inner nodes moved, and 3 lines along the bottom
 XY = np.array([(i / 3, j / 3) for j in range(4) for i in range(4)])
 XY[[5, 6, 9, 10]] += [(-0.04, 0.05), (0.04, 0.05), (-0.04, 0.05), (0.04, 0.05)]
@@ -199,3 +201,18 @@ def test_partitioned_msh41_is_read_smoothed_and_kept(run, tmp_path, binary, grou
     assert result[:result.index(b"$Nodes")] == data[:data.index(b"$Nodes")]
     assert _after_nodes(result) == _after_nodes(data)
     assert not np.array_equal(meshfile.read(out)[0].points, mesh.points)
+
+
+def test_sections_meshio_does_not_read_are_named_when_meshio_writes(run, tmp_path):
+    """$ElementNodeData views (and $InterpolationScheme) vanished from .vtu output, or Gmsh output
+    of another version, without a word."""
+    text = (DATA / "gmsh22_ascii_groups.msh").read_text()
+    first = int(text.split("$Elements\n", 1)[1].split("\n")[1].split()[0])
+    view = ('$ElementNodeData\n1\n"EN"\n1\n0.0\n3\n0\n1\n1\n'
+            f"{first} 2 1.0 2.0\n$EndElementNodeData\n")
+    (tmp_path / "in.msh").write_text(text + view)
+    code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.vtu", "-m", "laplace")
+    assert code == 0 and "$ElementNodeData not written" in " ".join(err.split())
+    code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.msh", "-m", "laplace")
+    assert code == 0 and "not written" not in err  # the rewrite keeps it
+    assert view in (tmp_path / "out.msh").read_text()

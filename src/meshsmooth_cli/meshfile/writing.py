@@ -106,7 +106,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         except gmsh_rewrite.Unmappable as exc:
             warnings.append(f"the input's $Nodes could not be rewritten in place ({exc}); "
                             "written by meshio, which renumbers node and element tags from 1")
-    warnings += _lost(mesh, fmt) + _lost_cells(mesh, fmt)
+    warnings += _lost(mesh, fmt) + _lost_cells(mesh, fmt) + _lost_sections(source)
     mesh = _copy(mesh, fmt)
     if mesh.gmsh_periodic and source is not None and source.file_format in ("gmsh", "gmsh22"):
         mesh.gmsh_periodic = gmsh.periodic_by_index(mesh.gmsh_periodic, source.data, len(mesh.points))
@@ -192,6 +192,16 @@ def _lost(mesh: meshio.Mesh, fmt: str) -> list[str]:
     lost = [f"{kind.replace('_', ' ')} {', '.join(map(str, keys))}"
             for kind, keys in present.items() if keys and kind not in holds]
     return [f"{fmt} cannot hold: {'; '.join(lost)}; not written"] if lost else []
+
+
+def _lost_sections(source: Source | None) -> list[str]:
+    """One line naming the Gmsh sections meshio does not read (so its writers cannot keep them),
+    for output that meshio writes from a Gmsh file: they were dropped without a word."""
+    if source is None or source.file_format not in ("gmsh", "gmsh22") or not source.data:
+        return []
+    lost = [name for name in ("$ElementNodeData", "$InterpolationScheme")
+            if source.data.find(b"\n" + name.encode()) >= 0]
+    return [f"{' and '.join(lost)} not written (meshio does not read them)"] if lost else []
 
 
 def _one_cell_each(mesh: meshio.Mesh) -> meshio.Mesh:
