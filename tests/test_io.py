@@ -362,3 +362,12 @@ def test_a_reader_that_needs_a_missing_package_says_which(tmp_path, monkeypatch)
     path.write_bytes(b"CDF\x01" + bytes(200))
     with pytest.raises(meshfile.MeshFileError, match=r"needs the netCDF4 package \(pip install netCDF4\)"):
         meshfile.load(path)
+
+
+@pytest.mark.parametrize("name, version, header", [("gmsh41_ascii_groups.msh", "msh22", b"2.2 0 8"),
+                                                   ("gmsh22_bin_groups.msh", "msh41", b"4.1 1 8")])
+def test_another_gmsh_version_keeps_the_encoding(run, tmp_path, name, version, header):
+    """--out-format msh22 of an ASCII 4.1 file wrote binary 2.2."""
+    out = tmp_path / "out.msh"
+    assert run("smooth", DATA / name, out, "-m", "laplace", "-q", "--out-format", version)[0] == 0
+    assert out.read_bytes().split(b"\n")[1].strip() == header

@@ -180,13 +180,16 @@ def guard_summary(data: dict) -> dict[str, str]:
 
 
 def output_format(em, output_path: str, out_format: str | None) -> tuple[str | None, bool | None]:
-    """Gmsh to Gmsh (and VTK to VTK) keeps the input's version and encoding; otherwise
-    ``--out-format`` or the extension decides."""
+    """Gmsh to Gmsh (and VTK to VTK) keeps the input's version and encoding (``--out-format``
+    may change the version); otherwise ``--out-format`` or the extension decides."""
     source = meshfile.source_of(em.source)
     wanted = out_format.lower() if out_format else None
     gmsh_out = wanted in ("msh", "gmsh") or (wanted is None and Path(output_path).suffix.lower() == ".msh")
-    if gmsh_out and source is not None and source.file_format in ("gmsh", "gmsh22"):
+    from_gmsh = source is not None and source.file_format in ("gmsh", "gmsh22")
+    if gmsh_out and from_gmsh:
         return source.file_format, source.binary
+    if from_gmsh and wanted is not None and meshfile.formats.normalise(wanted) in ("gmsh", "gmsh22"):
+        return wanted, source.binary  # another version, the same encoding (ASCII became binary)
     if source is not None and source.file_format == "vtk" and (
             wanted == "vtk" or (wanted is None and Path(output_path).suffix.lower() == ".vtk")):
         return "vtk", source.binary
