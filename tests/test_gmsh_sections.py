@@ -212,7 +212,7 @@ def test_sections_meshio_does_not_read_are_named_when_meshio_writes(run, tmp_pat
             f"{first} 2 1.0 2.0\n$EndElementNodeData\n")
     (tmp_path / "in.msh").write_text(text + view)
     code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.vtu", "-m", "laplace")
-    assert code == 0 and "$ElementNodeData not written" in " ".join(err.split())
+    assert code == 0 and "leaves out $ElementNodeData" in " ".join(err.split())
     code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.msh", "-m", "laplace")
     assert code == 0 and "not written" not in err  # the rewrite keeps it
     assert view in (tmp_path / "out.msh").read_text()

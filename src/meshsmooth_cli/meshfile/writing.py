@@ -106,7 +106,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         except gmsh_rewrite.Unmappable as exc:
             warnings.append(f"the input's $Nodes could not be rewritten in place ({exc}); "
                             "written by meshio, which renumbers node and element tags from 1")
-    warnings += _lost(mesh, fmt) + _lost_cells(mesh, fmt) + _lost_sections(source)
+    warnings += _lost(mesh, fmt, _lost_sections(source)) + _lost_cells(mesh, fmt)
     mesh = _copy(mesh, fmt)
     if mesh.gmsh_periodic and source is not None and source.file_format in ("gmsh", "gmsh22"):
         mesh.gmsh_periodic = gmsh.periodic_by_index(mesh.gmsh_periodic, source.data, len(mesh.points))
@@ -175,11 +175,13 @@ def _suffix(fmt: str) -> str:
     return {"gmsh": ".msh", "gmsh22": ".msh", "vtk": ".vtk", "vtu": ".vtu"}.get(fmt, "")
 
 
-def _lost(mesh: meshio.Mesh, fmt: str) -> list[str]:
-    """One line naming the kinds of data ``fmt`` cannot hold (for meshio's other writers: none)."""
+def _lost(mesh: meshio.Mesh, fmt: str, also: list[str] = ()) -> list[str]:
+    """One line naming the kinds of data ``fmt`` cannot hold (for meshio's other writers: none),
+    and ``also`` what else of the input is not written."""
     holds = _HOLDS.get(fmt)
+    left_out = [f"meshio's writer leaves out {', '.join(also)}"] if also else []
     if holds is None:
-        return []
+        return [f"{fmt} output: {left_out[0]}"] if also else []
     present = {"point_data": [k for k in mesh.point_data if k != "gmsh:dim_tags"],
                "cell_data": [k for k in mesh.cell_data
                              if not (fmt == "abaqus" and k == "gmsh:physical")],
@@ -191,17 +193,21 @@ def _lost(mesh: meshio.Mesh, fmt: str) -> list[str]:
         present["cell_sets"] = [k for k in present["cell_sets"] if k not in names]
     lost = [f"{kind.replace('_', ' ')} {', '.join(map(str, keys))}"
             for kind, keys in present.items() if keys and kind not in holds]
-    return [f"{fmt} cannot hold: {'; '.join(lost)}; not written"] if lost else []
+    if not lost:
+        return [f"{fmt} output: {left_out[0]}"] if also else []
+    return [f"{fmt} cannot hold: {'; '.join(lost)}; not written" + "".join(f"; {x}" for x in left_out)]
 
 
 def _lost_sections(source: Source | None) -> list[str]:
-    """One line naming the Gmsh sections meshio does not read (so its writers cannot keep them),
-    for output that meshio writes from a Gmsh file: they were dropped without a word."""
+    """What of a Gmsh or Abaqus input meshio's writers cannot keep (the Gmsh sections meshio does
+    not read, an .inp's numbers and keywords): it was dropped without a word."""
+    if source is not None and source.file_format == "abaqus":
+        return ["the .inp's node and element numbers and its other keywords (*Surface, *Material, "
+                "*Step, ...)"]
     if source is None or source.file_format not in ("gmsh", "gmsh22") or not source.data:
         return []
-    lost = [name for name in ("$ElementNodeData", "$InterpolationScheme")
+    return [name for name in ("$ElementNodeData", "$InterpolationScheme")
             if source.data.find(b"\n" + name.encode()) >= 0]
-    return [f"{' and '.join(lost)} not written (meshio does not read them)"] if lost else []
 
 
 def _one_cell_each(mesh: meshio.Mesh) -> meshio.Mesh:
