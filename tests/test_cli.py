@@ -715,11 +715,20 @@ def test_no_progress_bar_off_a_terminal_even_with_force_color(monkeypatch):
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
 def test_a_report_that_cannot_be_written_keeps_no_output(run, tmp_path, quad_file):
-    """The mesh was written before the report failed: exit 2 with OUT left behind."""
+    """The mesh was put in place before the report failed: exit 2 left OUT behind, and removing
+    it afterwards deleted a symlink named OUT and lost an old OUT."""
     out = tmp_path / "out.vtu"
     code, _, err = run("smooth", quad_file, out, "-m", "laplace", "-q", "--report", "/dev/full")
-    assert code == 2 and "not kept" in err and not out.exists()
+    assert code == 2 and "not written" in err and not out.exists()
     copy = tmp_path / "copy.vtu"
     copy.write_bytes(quad_file.read_bytes())
     code, _, err = run("smooth", copy, copy, "--in-place", "-m", "laplace", "-q", "--report", "/dev/full")
-    assert code == 2 and "written over" in err
+    assert code == 2 and copy.read_bytes() == quad_file.read_bytes()
+    (tmp_path / "real").mkdir()
+    target = tmp_path / "real" / "old.vtu"
+    target.write_bytes(b"the old OUT")
+    link = tmp_path / "link.vtu"
+    link.symlink_to(target)
+    code, _, err = run("smooth", quad_file, link, "-m", "laplace", "-q", "--report", "/dev/full")
+    assert code == 2 and link.is_symlink() and target.read_bytes() == b"the old OUT"
+    assert sorted(os.listdir(tmp_path / "real")) == ["old.vtu"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import click
@@ -116,14 +117,6 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
         if not fields:
             after_arrays = None  # 100 bytes an element, not to be held while the file is written
         release()
-    with timed(timings, "write"):
-        out_mesh = meshfile.with_points(em.source, points, dtype)
-        target, binary = output_format(em, output_path, out_format)
-        if fields:
-            out_mesh, binary = with_fields(out_mesh, em, after_arrays, output_path, target,
-                                           binary, quiet)
-        warn(meshfile.write(output_path, out_mesh, target, binary), quiet)
-
     elements, others = element_counts(em)
     data = {
         "input": input_path, "output": output_path, "method": method,
@@ -137,28 +130,38 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     } | result.details
     if orientation is not None:
         data["orientation"] = orientation.sense
-    deliver_report(data, report_path, output_path, same_file(output_path, input_path))
+    start = time.perf_counter()  # the write, timed up to the report (which comes first)
+    out_mesh = meshfile.with_points(em.source, points, dtype)
+    target, binary = output_format(em, output_path, out_format)
+    if fields:
+        out_mesh, binary = with_fields(out_mesh, em, after_arrays, output_path, target, binary,
+                                       quiet)
+
+    def deliver() -> None:  # the mesh is complete and not yet in place
+        timings["write"] = time.perf_counter() - start
+        deliver_report(data, report_path)
+
+    warn(meshfile.write(output_path, out_mesh, target, binary, before_commit=deliver), quiet)
     if not quiet:
         stderr.print(report.quality_table(
             f"meshsmooth {method}: {input_path} -> {output_path}",
             {"before": before, "after": after}, summary(data) | guard_summary(data)))
 
 
-def deliver_report(data: dict, report_path: str | None, output_path: str, in_place: bool) -> None:
-    """The JSON report to stdout or its file. The mesh is written by then: if the report fails,
-    OUT is removed, as exit 2 promises no output file (it used to stay); a mesh written over the
-    input (``in_place``) cannot be, and the error line says so."""
+def deliver_report(data: dict, report_path: str | None) -> None:
+    """The JSON report to stdout or its file, before OUT is renamed into place: a report that
+    fails leaves OUT (or the input, with --in-place) as it was, as exit 2 promises (OUT was
+    written first and then removed: a symlink named OUT was deleted, an old OUT lost)."""
     try:
         if report_path == "-":
             print_json(data)
         elif report_path:
             write_text_atomic(Path(report_path), dump_json(data))
     except Failure as exc:
-        if in_place:
-            raise Failure(f"{exc} (the smoothed mesh was written over {output_path})") from None
-        if Path(output_path).is_file():
-            Path(output_path).unlink()
-        raise Failure(f"{exc}; {output_path} was not kept") from None
+        output = data["output"]
+        if meshfile.written_directly(Path(output)):  # a device or pipe has the mesh already
+            raise Failure(f"{exc} (the mesh went to {output})") from None
+        raise Failure(f"{exc}; {output} was not written") from None
 
 
 def guard_summary(data: dict) -> dict[str, str]:

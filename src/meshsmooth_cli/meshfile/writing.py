@@ -80,12 +80,13 @@ def installed(package: str) -> bool:
 
 
 def write(path: str | os.PathLike, mesh: meshio.Mesh, file_format: str | None = None,
-          binary: bool | None = None) -> list[str]:
-    """Write ``mesh`` to ``path`` atomically; returns warnings about data the format cannot hold."""
+          binary: bool | None = None, before_commit: Callable[[], object] | None = None) -> list[str]:
+    """Write ``mesh`` to ``path`` atomically; returns warnings about data the format cannot hold.
+    ``before_commit``: see ``write_atomically``."""
     path = Path(path)
     fmt = formats.for_output(path, file_format)
     pieces, warnings = _encode(mesh, fmt, binary)
-    _atomic(path, pieces)
+    _atomic(path, pieces, before_commit)
     return warnings
 
 
@@ -270,13 +271,13 @@ def _numbers(values) -> np.ndarray:
     return values.astype(np.uint8) if values.dtype == bool else values
 
 
-def _atomic(path: Path, pieces: Iterable[bytes]) -> None:
+def _atomic(path: Path, pieces: Iterable[bytes], before_commit: Callable[[], object] | None) -> None:
     def put(f: BinaryIO) -> None:
         for piece in pieces:  # made while they are written: a failure leaves no part
             f.write(piece)
 
     try:
-        write_atomically(path, put)
+        write_atomically(path, put, before_commit)
     except OSError as exc:
         raise MeshFileError(f"{path}: cannot write: {exc.strerror or exc}") from None
 
@@ -294,14 +295,19 @@ def written_directly(path: Path) -> bool:
     return path.exists() and not path.is_file()
 
 
-def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
+def write_atomically(path: Path, write: Callable[[BinaryIO], object],
+                     before_commit: Callable[[], object] | None = None) -> None:
     """``write(file)`` into a temporary file beside ``path`` (beside the file a symlink points
     to), renamed into place only when complete, so no reader sees a part and a failure leaves
-    the old file. A path that is there but no regular file (``/dev/stdout``, ``/dev/null``, a
-    pipe) is written directly: renaming over it replaced the device with a file."""
+    the old file. ``before_commit`` runs once the file is complete, before the rename: if it
+    fails, nothing is renamed (smooth's report: a report that cannot be written keeps OUT as it
+    was). A path that is there but no regular file (``/dev/stdout``, ``/dev/null``, a pipe) is
+    written directly (renaming over it replaced the device with a file), ``before_commit`` after."""
     if written_directly(path):
         with open(path, "wb") as f:
             write(f)
+        if before_commit is not None:
+            before_commit()
         return
     target = Path(os.path.realpath(path))
     # a file replaced keeps its permissions (a private 0600 mesh must not come back 0644)
@@ -317,6 +323,8 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object]) -> None:
             with os.fdopen(fd, "wb") as f:
                 write(f)
             os.chmod(tmp, mode)
+            if before_commit is not None:
+                before_commit()
             os.replace(tmp, target)
         except BaseException:
             with contextlib.suppress(OSError):
