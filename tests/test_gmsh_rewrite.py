@@ -340,6 +340,22 @@ def test_periodic_pairs_follow_the_renumbering_of_another_version(name, run, tmp
     assert expected and pairs_by_coordinates(out) == expected  # periodic nodes do not move
 
 
+def test_periodic_links_are_mapped_with_one_read_of_the_nodes(monkeypatch):
+    """Each link parsed the whole $Nodes section again (a periodic model has dozens of links)."""
+    from meshsmooth_cli.meshfile import gmsh
+
+    data = (DATA / "gmsh41_bin_renumbered.msh").read_bytes()
+    mesh = meshfile.read(DATA / "gmsh41_bin_renumbered.msh")[0]
+    links = list(mesh.gmsh_periodic) * 3
+    calls = []
+    original = gmsh.node_tags
+    monkeypatch.setattr(gmsh, "node_tags", lambda d: calls.append(1) or original(d))
+    mapped = gmsh.periodic_by_index(links, data, len(mesh.points))
+    assert len(calls) == 1 and len(mapped) == len(links) > 1
+    one = gmsh.periodic_by_index(links[:1], data, len(mesh.points))[0]
+    assert all(np.array_equal(m[3], one[3]) for m in mapped[::len(mesh.gmsh_periodic)])
+
+
 def test_periodic_links_of_msh22_written_as_msh41_are_left_out_with_a_warning(run, tmp_path):
     """msh 4.1 from msh 2.2 gets new entities, which the links cannot name: they were dropped
     without a word."""

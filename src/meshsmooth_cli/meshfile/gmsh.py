@@ -596,13 +596,15 @@ def periodic_by_index(periodic: list, data: bytes, n_points: int) -> list:
     """meshio's periodic links with their pairs as point index (what its writers add 1 to for the
     nodes' new tags 1..n): written as they were read, with the file's tags, every pair of a file
     whose tags do not run 1..n named nodes that were not in the output. Pairs of nodes not found
-    are left out."""
+    are left out. ``$Nodes`` is read once for all links (a model has dozens)."""
+    pairs = [np.asarray(p, dtype=np.int64).reshape(-1, 2) for _, _, _, p in periodic]
+    wanted = np.concatenate([p.reshape(-1) for p in pairs]) + 1 if pairs else np.zeros(0, np.int64)
+    where, found = _tag_indices(wanted, data, n_points)
+    bounds = np.cumsum([0] + [2 * len(p) for p in pairs])
     out = []
-    for dim, tags, affine, pairs in periodic:
-        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-        where, found = _tag_indices(pairs.reshape(-1) + 1, data, n_points)
-        keep = found.reshape(-1, 2).all(axis=1)
-        out.append([dim, tags, affine, where.reshape(-1, 2)[keep]])
+    for (dim, tags, affine, _), start, stop in zip(periodic, bounds[:-1], bounds[1:], strict=True):
+        keep = found[start:stop].reshape(-1, 2).all(axis=1)
+        out.append([dim, tags, affine, where[start:stop].reshape(-1, 2)[keep]])
     return out
 
 

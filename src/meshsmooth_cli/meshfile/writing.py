@@ -109,13 +109,13 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
                             "written by meshio, which renumbers node and element tags from 1")
     warnings += _lost(mesh, fmt, _lost_sections(source)) + _lost_cells(mesh, fmt)
     mesh = _copy(mesh, fmt)
-    if mesh.gmsh_periodic and source is not None and source.file_format in ("gmsh", "gmsh22"):
-        mesh.gmsh_periodic = gmsh.periodic_by_index(mesh.gmsh_periodic, source.data, len(mesh.points))
     if fmt == "gmsh" and "gmsh:dim_tags" not in mesh.point_data:
         if mesh.gmsh_periodic:
             warnings.append("$Periodic not written: msh 4.1 from another format or version gets "
                             "new entities, which its links cannot name")
         mesh = gmsh.with_entities(mesh)
+    elif mesh.gmsh_periodic and source is not None and source.file_format in ("gmsh", "gmsh22"):
+        mesh.gmsh_periodic = gmsh.periodic_by_index(mesh.gmsh_periodic, source.data, len(mesh.points))
     if fmt in ("vtk", "vtu"):
         mesh.cells = vtk.swap_wedges(mesh.cells)
     kwargs = {} if binary is None or fmt not in ("gmsh", "gmsh22", "vtk", "vtu") else {"binary": binary}
@@ -271,7 +271,7 @@ def _numbers(values) -> np.ndarray:
     return values.astype(np.uint8) if values.dtype == bool else values
 
 
-def _atomic(path: Path, pieces: Iterable[bytes], before_commit: Callable[[], object] | None) -> None:
+def _atomic(path: Path, pieces: Iterable[bytes], before_commit: Callable[[], object] | None = None) -> None:
     def put(f: BinaryIO) -> None:
         for piece in pieces:  # made while they are written: a failure leaves no part
             f.write(piece)
