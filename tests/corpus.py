@@ -194,6 +194,13 @@ def build(directory: Path) -> list[Case]:
     cps4 = INP_QUADS.format(nodes=SIX_NODES, t1="CPS4", t2="CPS4")
     add("undefined_node.inp", cps4.replace("2, 2, 3, 6, 5", "2, 2, 3, 6, 50").encode(), 2, "node 50")
     add("wrong_count.inp", cps4.replace("1, 1, 2, 5, 4", "1, 1, 2, 5").encode(), 2, "nodes per element")
+    # a set named in another set's data must be defined before it (it was silently empty), and a
+    # generate range must run forward by a positive step (9, 1 and a step of 0 were empty or 1)
+    add("undefined_set.inp", (cps4 + "*Nset, nset=BOTH\nBOTTOM, NOSUCH\n").encode(), 2,
+        "the set NOSUCH, which is not defined")
+    add("backward_generate.inp", cps4.replace("1, 3, 1\n", "3, 1\n").encode(), 2, "start <= end")
+    add("zero_step_generate.inp", cps4.replace("1, 3, 1\n", "1, 3, 0\n").encode(), 2,
+        "positive increment")
     # element and node oddities
     quad9 = meshio.Mesh(np.random.default_rng(0).random((9, 3)), [("quad9", np.arange(9)[None])])
     add("quad9.vtu", _bytes(d, quad9, "vtu"), 2, "second-order")

@@ -187,6 +187,18 @@ def test_abaqus_reading_types_parts_and_sets():
         assert abaqus.meshio_type(name) == expected
 
 
+def test_abaqus_set_names_ignore_case_as_abaqus_does():
+    """A set named in another set's data in other letters (PLATE for Plate) came out empty, and
+    TOP and Top were two sets."""
+    from meshsmooth_cli.meshfile import abaqus
+
+    text = INP_PARTS.replace("*End Assembly", "*Nset, nset=fixed, instance=PLATE-1\n2\n"
+                             "*Nset, nset=Both\nFixed\n*End Assembly")
+    mesh = abaqus.read(text.encode(), "parts.inp")
+    assert list(mesh.point_sets["FIXED"]) == [0, 1, 3] and "fixed" not in mesh.point_sets
+    assert list(mesh.point_sets["Both"]) == [0, 1, 3]
+
+
 def test_abaqus_writer_uses_plain_types_and_physical_groups(run, tmp_path):
     out = tmp_path / "out.inp"
     assert run("smooth", SAMPLES / "plate_hole_quads.msh", out, "-q")[0] == 0

@@ -83,16 +83,19 @@ class _Reader:
     scope: str = ""  # the part (or instance) being read, upper case: the key of its labels
     scope_name: str = ""  # the same as written, for its sets' names
     instance_part: dict[str, str] = field(default_factory=dict)
+    set_names: dict[tuple[str, str], str] = field(default_factory=dict)  # (word, NAME) -> name
 
 
 def _keyword(line: str) -> tuple[str, dict[str, str]]:
+    """The keyword and its parameters, upper case and without blanks (Abaqus ignores both:
+    *End Part is *ENDPART); values as written."""
     parts = [p.strip() for p in line[1:].split(",")]
     params = {}
     for p in parts[1:]:
         key, _, value = p.partition("=")
-        if key:
-            params[key.strip().upper()] = value.strip()
-    return parts[0].upper(), params
+        if key.strip():
+            params[key.replace(" ", "").upper()] = value.strip()
+    return parts[0].replace(" ", "").upper(), params
 
 
 def _numbers(line: str) -> list[str]:
@@ -158,7 +161,6 @@ def _end(reader: _Reader, i: int) -> int:
 
 
 def _section(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) -> int:
-    word = word.replace(" ", "")  # Abaqus ignores blanks: *End Part is *EndPart
     if word == "PART":
         reader.scope_name = params.get("NAME", "")
         reader.scope = reader.scope_name.upper()  # labels ignore case
@@ -190,8 +192,22 @@ def _scope_of(reader: _Reader, params: dict[str, str]) -> str:
     return reader.scope
 
 
-def _set_name(reader: _Reader, name: str) -> str:
-    return f"{reader.scope_name}.{name}" if reader.scope_name else name
+def _set_name(reader: _Reader, word: str, name: str) -> str:
+    """The output's name of the ``word`` (NSET or ELSET) set ``name`` of the current scope: named
+    by its part or instance, spelled as first written (Abaqus ignores case: Top and TOP are one
+    set)."""
+    full = f"{reader.scope_name}.{name}" if reader.scope_name else name
+    return reader.set_names.setdefault((word, full.upper()), full)
+
+
+def _defined_set(reader: _Reader, word: str, name: str) -> str | None:
+    """The output's name of a set named in another set's data (of the current scope, else of
+    the model), or None if no such set was defined before."""
+    scoped = f"{reader.scope_name}.{name}" if reader.scope_name else name
+    for full in (scoped, name):
+        if (word, full.upper()) in reader.set_names:
+            return reader.set_names[(word, full.upper())]
+    return None
 
 
 def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
@@ -212,7 +228,7 @@ def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
         reader.node_lines.append(j)
         reader.node_ids.append(node_id)
     if "NSET" in params:
-        reader.point_sets.setdefault(_set_name(reader, params["NSET"]), []).extend(
+        reader.point_sets.setdefault(_set_name(reader, "NSET", params["NSET"]), []).extend(
             range(first, len(reader.points)))
 
 
@@ -248,7 +264,7 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
         reader.element_index[(reader.scope, element_id)] = (block, k)
     reader.blocks.append((cell_type, cells))
     if "ELSET" in params:
-        reader.cell_sets.setdefault(_set_name(reader, params["ELSET"]), []).extend(
+        reader.cell_sets.setdefault(_set_name(reader, "ELSET", params["ELSET"]), []).extend(
             (block, k) for k in range(len(cells)))
 
 
@@ -260,10 +276,11 @@ def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) 
     for j, text in _data_lines(reader, i):
         if "GENERATE" in params:  # a line each: start, end and an increment (default 1)
             numbers = [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
-            if len(numbers) not in (2, 3):
-                raise MeshFileError(f"{name}: line {j + 1}: *{word}, generate needs start, end "
-                                    "and an optional increment")
-            ids += range(numbers[0], numbers[1] + 1, numbers[2] if len(numbers) == 3 and numbers[2] else 1)
+            step = numbers[2] if len(numbers) == 3 else 1
+            if len(numbers) not in (2, 3) or step < 1 or numbers[1] < numbers[0]:
+                raise MeshFileError(f"{name}: line {j + 1}: *{word}, generate needs start <= end "
+                                    "and an optional positive increment")
+            ids += range(numbers[0], numbers[1] + 1, step)
             continue
         for v in _numbers(text):
             if re.fullmatch(r"-?\d+", v):
@@ -272,14 +289,18 @@ def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) 
                 names.append(v)
     table = reader.node_index if word == "NSET" else reader.element_index
     target = reader.point_sets if word == "NSET" else reader.cell_sets
-    members = target.setdefault(_set_name(reader, key), [])
+    members = target.setdefault(_set_name(reader, word, key), [])
     for n in ids:
         if (scope, n) not in table:
             raise MeshFileError(f"{name}: *{word} {key} refers to {'node' if word == 'NSET' else 'element'} "
                                 f"{n}, which is not defined")
         members.append(table[(scope, n)])
     for other in names:
-        members.extend(target.get(_set_name(reader, other), target.get(other, [])))
+        known = _defined_set(reader, word, other)
+        if known is None:
+            raise MeshFileError(f"{name}: *{word} {key} refers to the set {other}, which is not "
+                                "defined before it")
+        members.extend(target[known])
 
 
 def _to_mesh(reader: _Reader, data: bytes, name: str) -> meshio.Mesh:
