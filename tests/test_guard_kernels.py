@@ -188,6 +188,18 @@ def test_compiled_guarded_sweeps_in_file_order_keep_a_valid_mesh_valid(
     assert guard.stats.proposed > 0 and not np.array_equal(result.points, points)
 
 
+def test_compiled_guarded_sweeps_that_move_nothing_have_converged_even_at_tolerance_0():
+    """The numpy loop stopped at a sweep moving nothing; the compiled one ran every sweep."""
+    from meshsmooth_cli.grids import rectangle
+
+    points, elements = rectangle(6, 5, (5.0, 4.0))  # at (or a rounding from) its fixed point
+    free = np.flatnonzero(free_nodes(elements, QUAD, np.zeros(len(points), bool))[0])
+    op = prepare(METHODS["laplace"](elements, QUAD, len(points)), free, points, compiled=False)
+    guard, _ = _guards(points, elements, QUAD, op.columns, keep_min=True)
+    result = guard_kernels.guarded_sweeps(guard, op, points, 7, free, tolerance=0.0)
+    assert result.converged and result.sweeps < 7 and result.max_move == 0
+
+
 @pytest.mark.parametrize("name", ["quad grid", "hex box", "gear_quads.msh", "plate_hole_hexes.msh"])
 def test_greedy_colour_classes_share_no_element_and_cover_the_free_nodes(name):
     points, elements, kind, free = _case(name)

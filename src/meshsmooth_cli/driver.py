@@ -247,13 +247,20 @@ def run_sweeps(
         move = _compiled_sweep(rows, coords) if rows is not None else colour_sweep(op, coords, limit)
         if progress is not None:
             progress(done, move)
-        if tolerance is not None and (move < tolerance or move == 0):  # 0: a fixed point, also
-            converged = True  # where the tolerance is 0 (a mesh whose edges have no length)
+        if reached(move, tolerance):
+            converged = True
             break
     if rows is not None:
         renumbered, coords = coords, np.empty_like(coords)
         coords[rows.order] = renumbered
     return SmoothResult(_with_columns(points, op.columns, coords), done, converged, move)
+
+
+def reached(move: float, tolerance: float | None) -> bool:
+    """Whether a sweep of largest move ``move`` ends a run to ``tolerance`` (an absolute length):
+    below it, or no move at all (a fixed point, also where the tolerance is 0: a mesh whose
+    edges have no length)."""
+    return tolerance is not None and (move < tolerance or move == 0)
 
 
 def solve_exact(

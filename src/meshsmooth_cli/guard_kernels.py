@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .driver import Operator, Progress, SmoothResult, _with_columns
+from .driver import Operator, Progress, SmoothResult, _with_columns, reached
 from .guard import Guard
 from .parallel import pool
 from .parallel import threads as available_threads
@@ -416,7 +416,7 @@ def guarded_sweeps(guard: Guard, op: Operator, points: np.ndarray, max_sweeps: i
         move = _each(order, run)
         if progress is not None:
             progress(done, move)
-        if tolerance is not None and move < tolerance:
+        if reached(move, tolerance):
             converged = True
             break
     _count(guard, sum(tallies, np.zeros(3, dtype=np.int64)))
