@@ -392,3 +392,22 @@ def _hex_metrics(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarr
 def cell_fields(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The per-element arrays for a viewer: every metric as float64, flags as 0 / 1."""
     return {name: np.asarray(values, dtype=np.float64) for name, values in metrics.items()}
+
+
+def as_stored(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
+              orientation: Orientation | None, dtype: np.dtype) -> tuple[np.ndarray, np.dtype, list[str]]:
+    """The smoothed points as a file of coordinate type ``dtype`` holds them, the type to write
+    and warnings: rounded to float32 (VTK Float32 points) unless that rounding inverts more
+    elements than the float64 result has (an offset mesh's float32 steps can be a few percent
+    of an edge), then in float64; integer coordinates are written as float64 (``dtype`` is then
+    float64 already). The report measures these."""
+    if dtype == np.float64:
+        return points, dtype, []
+    rounded = points.astype(dtype).astype(np.float64)
+    counts = [int(inverted_and_scaled_jacobian(p, elements, kind, orientation)[0].sum())
+              for p in (rounded, points)]
+    if counts[0] <= counts[1]:
+        return rounded, dtype, []
+    return points, np.dtype(np.float64), [
+        f"written with float64 coordinates: rounding them to the input's {dtype} would invert "
+        f"{counts[0] - counts[1]} element(s)"]

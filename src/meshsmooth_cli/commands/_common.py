@@ -312,18 +312,6 @@ def max_sweeps(sweeps: int | None, tol: float | None, exact: bool) -> int:
 
 
 def stored_points(em, points, orientation) -> tuple[np.ndarray, np.dtype, list[str]]:
-    """The smoothed points as the output will hold them, their type and warnings: rounded to the
-    input's float32 (VTK Float32 points) unless that rounding inverts more elements than the
-    float64 result has (an offset mesh's float32 steps can be a few percent of an edge), then in
-    float64; integer input coordinates are written as float64. The report measures these."""
-    dtype = meshfile.point_dtype(em.source)
-    if dtype == np.float64:
-        return points, dtype, []
-    rounded = points.astype(dtype).astype(np.float64)
-    counts = [int(quality.inverted_and_scaled_jacobian(p, em.elements, em.kind, orientation)[0].sum())
-              for p in (rounded, points)]
-    if counts[0] <= counts[1]:
-        return rounded, dtype, []
-    return points, np.dtype(np.float64), [
-        f"written with float64 coordinates: rounding them to the input's {dtype} would invert "
-        f"{counts[0] - counts[1]} element(s)"]
+    """The smoothed points as OUT will hold them (``quality.as_stored`` in the input's type)."""
+    return quality.as_stored(points, em.elements, em.kind, orientation,
+                             meshfile.point_dtype(em.source))
