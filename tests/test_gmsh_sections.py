@@ -211,8 +211,14 @@ def test_sections_meshio_does_not_read_are_named_when_meshio_writes(run, tmp_pat
     view = ('$ElementNodeData\n1\n"EN"\n1\n0.0\n3\n0\n1\n1\n'
             f"{first} 2 1.0 2.0\n$EndElementNodeData\n")
     (tmp_path / "in.msh").write_text(text + view)
-    code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.vtu", "-m", "laplace")
-    assert code == 0 and "leaves out $ElementNodeData" in " ".join(err.split())
+    for out in ("out.vtu", "out.inp"):  # the Abaqus writer's warning did not name it
+        code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / out, "-m", "laplace")
+        assert code == 0 and "leaves out $ElementNodeData" in " ".join(err.split())
+    # the name inside another section's data is no section
+    comment = "$Comments\n\n$ElementNodeData\n$EndComments\n"
+    (tmp_path / "quoted.msh").write_text(text.replace("$PhysicalNames\n", comment + "$PhysicalNames\n", 1))
+    code, _, err = run("smooth", tmp_path / "quoted.msh", tmp_path / "q.vtu", "-m", "laplace")
+    assert code == 0 and "$ElementNodeData" not in err
     code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.msh", "-m", "laplace")
     assert code == 0 and "not written" not in err  # the rewrite keeps it
     assert view in (tmp_path / "out.msh").read_text()

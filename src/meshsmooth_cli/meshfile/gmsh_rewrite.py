@@ -149,6 +149,15 @@ def _section(data: bytes, names: tuple[bytes, ...]) -> tuple[int, int]:
         pos = _end_of(data, name[1:], end + 1)
 
 
+def has_section(data: bytes, name: bytes) -> bool:
+    """Whether the file has a section ``name`` (found as ``_section`` finds it)."""
+    try:
+        _section(data, (name,))
+    except Unmappable:
+        return False
+    return True
+
+
 def _end_of(data: bytes, name: bytes, pos: int) -> int:
     """The offset after the ``$End<name>`` line at or after ``pos``."""
     marker = b"$End" + name

@@ -99,7 +99,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         vertices = sum(len(b.data) for b in mesh.cells if b.type == "vertex")
         points = [f"Abaqus has no point element: {vertices} vertex cell(s) not written as elements; "
                   "the sets holding them are node sets"] if vertices else []
-        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt) + points
+        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt, _lost_sections(source)) + points
     warnings = []
     if _same_gmsh(mesh, source, fmt, binary):
         try:
@@ -176,27 +176,28 @@ def _suffix(fmt: str) -> str:
     return {"gmsh": ".msh", "gmsh22": ".msh", "vtk": ".vtk", "vtu": ".vtu"}.get(fmt, "")
 
 
-def _lost(mesh: meshio.Mesh, fmt: str, also: list[str] = ()) -> list[str]:
+def _lost(mesh: meshio.Mesh, fmt: str, also: list[str]) -> list[str]:
     """One line naming the kinds of data ``fmt`` cannot hold (for meshio's other writers: none),
-    and ``also`` what else of the input is not written."""
+    and ``also`` what else of the input is not written; none if nothing is lost."""
     holds = _HOLDS.get(fmt)
-    left_out = [f"meshio's writer leaves out {', '.join(also)}"] if also else []
-    if holds is None:
-        return [f"{fmt} output: {left_out[0]}"] if also else []
-    present = {"point_data": [k for k in mesh.point_data if k != "gmsh:dim_tags"],
-               "cell_data": [k for k in mesh.cell_data
-                             if not (fmt == "abaqus" and k == "gmsh:physical")],
-               "field_data": list(mesh.field_data),
-               "point_sets": list(mesh.point_sets),
-               "cell_sets": [k for k in mesh.cell_sets if not k.startswith("gmsh:")]}
-    if fmt.startswith("gmsh"):  # physical groups are cell sets that Gmsh holds as tags
-        names = set(mesh.field_data)
-        present["cell_sets"] = [k for k in present["cell_sets"] if k not in names]
-    lost = [f"{kind.replace('_', ' ')} {', '.join(map(str, keys))}"
-            for kind, keys in present.items() if keys and kind not in holds]
-    if not lost:
-        return [f"{fmt} output: {left_out[0]}"] if also else []
-    return [f"{fmt} cannot hold: {'; '.join(lost)}; not written" + "".join(f"; {x}" for x in left_out)]
+    lost = []
+    if holds is not None:
+        present = {"point_data": [k for k in mesh.point_data if k != "gmsh:dim_tags"],
+                   "cell_data": [k for k in mesh.cell_data
+                                 if not (fmt == "abaqus" and k == "gmsh:physical")],
+                   "field_data": list(mesh.field_data),
+                   "point_sets": list(mesh.point_sets),
+                   "cell_sets": [k for k in mesh.cell_sets if not k.startswith("gmsh:")]}
+        if fmt.startswith("gmsh"):  # physical groups are cell sets that Gmsh holds as tags
+            names = set(mesh.field_data)
+            present["cell_sets"] = [k for k in present["cell_sets"] if k not in names]
+        lost = [f"{kind.replace('_', ' ')} {', '.join(map(str, keys))}"
+                for kind, keys in present.items() if keys and kind not in holds]
+    cannot = f"{fmt} cannot hold: {'; '.join(lost)}; not written" if lost else ""
+    left_out = f"meshio's writer leaves out {', '.join(also)}" if also else ""
+    if cannot and left_out:
+        return [f"{cannot}; {left_out}"]
+    return [cannot] if cannot else [f"{fmt} output: {left_out}"] if left_out else []
 
 
 def _lost_sections(source: Source | None) -> list[str]:
@@ -207,8 +208,8 @@ def _lost_sections(source: Source | None) -> list[str]:
                 "*Step, ...)"]
     if source is None or source.file_format not in ("gmsh", "gmsh22") or not source.data:
         return []
-    return [name for name in ("$ElementNodeData", "$InterpolationScheme")
-            if source.data.find(b"\n" + name.encode()) >= 0]
+    return [f"${name}" for name in ("ElementNodeData", "InterpolationScheme")
+            if gmsh_rewrite.has_section(source.data, name.encode())]
 
 
 def _one_cell_each(mesh: meshio.Mesh) -> meshio.Mesh:
