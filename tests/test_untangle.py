@@ -254,8 +254,9 @@ def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
         expected = {"numpy": [], "file order": [np.ndarray] * 2, "classes": [guard_kernels.Batches] * 2}
         assert orders == expected[route]  # the route ran: both candidates' sweeps
         inverted, minimum[route] = _quality(result.points, em.elements, em.kind)
-        assert inverted == 0 and result.details["chain"][-1] in ("max-min", "shape", "laplace",
-                                                                  "parallelogram", "exact parallelogram")
+        chain = result.details["chain"]
+        assert inverted == 0 and (chain[-1] == "max-min") == result.details["auto"]["max-min"]["kept"]
+        assert chain[-1] == "max-min" or chain[-1] in result.details["auto"]["candidates"]
         assert np.array_equal(result.points[~free], em.points[~free])
     assert max(minimum.values()) - min(minimum.values()) < 0.05
 
