@@ -351,6 +351,14 @@ def test_vtk_bit_and_string_arrays(run, tmp_path, suffix, binary):
     np.testing.assert_array_equal(out.cell_data["mat"][0], np.arange(n))
     if suffix == ".vtk":
         np.testing.assert_array_equal(out.cell_data["flag"][0], np.arange(n) % 3 == 0)
+        assert b'type="UInt8" Name="flag"' in (tmp_path / "out.vtu").read_bytes()
+        for target, type_name in (("out.vtk", b" unsigned_char\n"), ("out.msh", None)):
+            code, _, err = run("smooth", tmp_path / f"bits{suffix}", tmp_path / target, "-m", "laplace")
+            assert code == 0 and "flag" not in err
+            flags = meshfile.read(tmp_path / target)[0].cell_data["flag"][0]  # meshio's reader
+            # fails on the unsigned_char its own writer writes; VTK's reads it
+            np.testing.assert_array_equal(np.ravel(flags), np.arange(n) % 3 == 0)
+            assert type_name is None or type_name in (tmp_path / target).read_bytes()
     else:
         assert "bit array(s) flag not read" in err and "flag" not in out.cell_data
     _vtk_grid_with(_strings, suffix, binary, tmp_path / f"strings{suffix}")
