@@ -115,7 +115,8 @@ def _check_scale(largest: float, extent: float, name: str) -> None:
     else:
         return
     raise MeshFileError(f"{name}: {what} is beyond what meshsmooth measures in double precision "
-                        "(coordinates up to 1e30 and extents from 1e-30, in any unit); rescale the mesh")
+                        f"(coordinates up to {COORDINATE_LIMIT:g} and extents from {1 / COORDINATE_LIMIT:g}, "
+                        "in any unit); rescale the mesh")
 
 
 def _block(block: meshio.CellBlock, n_points: int, name: str) -> np.ndarray:
