@@ -188,6 +188,34 @@ def test_compiled_guarded_sweeps_in_file_order_keep_a_valid_mesh_valid(
     assert guard.stats.proposed > 0 and not np.array_equal(result.points, points)
 
 
+def test_the_guard_keeps_the_minimum_next_to_a_collapsed_element():
+    """A collapsed element measures 0, and it was the floor of every node around it: a move that
+    lowered the other elements' minimum there passed, in numpy and compiled."""
+    from meshsmooth_cli.grids import rectangle
+
+    points, quads = rectangle(3, 3, (2.0, 2.0))  # 2 x 2 unit quads, node 4 in the middle
+    points[1] = points[0]  # quad 0 collapsed: a zero-length edge
+    columns = np.arange(2)
+    toward_corner = np.array([1.45, 1.45])  # squeezes quad 3, inverts nothing
+    for keep_min, allowed in ((True, False), (False, True)):
+        numpy_guard, compiled_guard = _guards(points, quads, QUAD, columns, keep_min=keep_min)
+        floor = numpy_guard.measure[1:].min()
+        assert numpy_guard.measure[0] == 0 and floor > 0.7
+        coords = points[:, :2].copy()
+        moved = numpy_guard.limit(coords, np.array([4]), toward_corner[None])
+        assert np.array_equal(moved[0], toward_corner) == allowed
+        x = points[:, :2].copy()
+        counts = np.zeros(3, dtype=np.int64)
+        guard_kernels.guarded_move(4, toward_corner, x, quads, compiled_guard.incidence_ptr,
+                                   compiled_guard.incidence_elements, compiled_guard.measure, False,
+                                   compiled_guard.plane_sign, keep_min, compiled_guard.halvings,
+                                   counts, np.empty(2), np.empty(4), np.empty((9, 3, 3)))
+        assert np.array_equal(x[4], toward_corner) == allowed
+        if not allowed:  # shortened: the other quads stay at or above their smallest measure
+            after = compiled_guard.measure_elements(x, np.arange(1, 4))
+            assert after.min() >= floor and x[4, 0] < 1.45
+
+
 def test_compiled_guarded_sweeps_that_move_nothing_have_converged_even_at_tolerance_0():
     """The numpy loop stopped at a sweep moving nothing; the compiled one ran every sweep."""
     from meshsmooth_cli.grids import rectangle

@@ -538,3 +538,5 @@ def test_auto_returns_no_less_than_its_best_candidate_next_to_collapsed_hexes():
     candidates = result.details["auto"]["candidates"]
     best = max(s["min_scaled_jacobian"] for s in candidates.values())
     assert _quality(result.points, hexes, HEXAHEDRON)[1] >= best > 0.9
+    # the guard leaves the collapsed hexes out of its local minimum: the ascent itself holds it
+    assert result.details["auto"]["max-min"]["kept"]

@@ -9,9 +9,10 @@ The chain, each step measured:
    guarded parallelogram sweeps, guarded Laplacian sweeps and, on meshes of at most
    ``EXACT_MAX_FREE`` free nodes, the exact parallelogram minimiser (``EXACT``: as it is, so it
    loses wherever it inverts an element); the best ``Score`` wins;
-3. the guarded max-min ascent (``shape.py``) on the winner, kept if it scores no worse (the
-   guard's own measure gives a collapsed element, a node twice, 0 where the report's gives 1e30:
-   next to collapsed hexes the ascent lowered the report's minimum from 0.92 to 0.64);
+3. the guarded max-min ascent (``shape.py``) on the winner, kept if it scores no worse (a safety
+   net: the guard's measure differs from the report's, which gives a collapsed hex 1e30; when the
+   guard took a collapsed element's 0 for the local minimum, the ascent lowered the report's
+   minimum next to collapsed hexes from 0.92 to 0.64);
 4. the result is returned only if it has no more inverted elements and no lower minimum scaled
    Jacobian than the input (as the report measures them) and a better ``Score``; otherwise the
    input's coordinates are kept, and the details say so.

@@ -242,7 +242,7 @@ class Guard:
         movers, start, step = nodes[moving], old[moving], step[moving]
         owner, around = self.around(movers)
         before = self.measure[around]
-        floor = group_min(before, owner, len(moving))
+        floor = group_min(np.where(before != 0, before, np.inf), owner, len(moving))
         coords[movers] = proposed[moving]
         after = self.measure_elements(coords, around)
         failed = self._failed(after, before, floor[owner], owner, len(moving))
@@ -298,10 +298,11 @@ class Guard:
 
     def _failed(self, after, before, floor, owner, n_owners) -> np.ndarray:
         """Per owner: does any of its elements become inverted (or, with ``keep_min``, fall below
-        the owner's smallest measure before the move)?"""
+        the owner's smallest measure before the move, ``floor``: of the elements that measure;
+        a collapsed element's 0 made the rule vacuous around it, which now may not fall below 0)?"""
         bad = (before > 0) & (after <= 0)
         if self.keep_min:
-            bad |= after < floor
+            bad |= after < np.where(before != 0, floor, 0.0)
         failed = np.zeros(n_owners, dtype=bool)
         failed[owner[bad]] = True
         return failed

@@ -134,7 +134,8 @@ def guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_he
                  halvings, counts, start, after, m):  # pragma: no cover - compiled
     """``Guard.limit`` for node ``i`` alone: move it toward ``proposal`` by the longest of the
     steps 1, 1/2, ..., 1/2^halvings that inverts no element around it (and with ``keep_min``
-    lowers none below their smallest measure before), updating ``measure`` and ``counts``.
+    lowers none below their smallest measure before, or a collapsed one, measured 0, below 0),
+    updating ``measure`` and ``counts``.
     ``start`` and ``after`` are scratch (d,) and (elements around a node,). Returns the squared
     length of the move taken."""
     d = x.shape[1]
@@ -147,9 +148,10 @@ def guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_he
         return 0.0
     counts[PROPOSED] += 1
     first, last = inc_ptr[i], inc_ptr[i + 1]
-    floor = np.inf
+    floor = np.inf  # over the elements that measure: a collapsed one's 0 would lower nothing
     for s in range(first, last):
-        floor = min(floor, measure[inc_elements[s]])
+        if measure[inc_elements[s]] != 0:
+            floor = min(floor, measure[inc_elements[s]])
     fraction = 1.0
     for trial in range(halvings + 1):
         for k in range(d):  # the whole step is the proposal itself, as in the numpy path
@@ -158,7 +160,7 @@ def guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_he
         for s in range(first, last):
             e = inc_elements[s]
             value = element_measure(x, elements, e, is_hex, sign, m)
-            if (measure[e] > 0 and value <= 0) or (keep_min and value < floor):
+            if (measure[e] > 0 and value <= 0) or (keep_min and value < (floor if measure[e] != 0 else 0.0)):
                 ok = False
                 break
             after[s - first] = value
