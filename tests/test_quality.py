@@ -179,6 +179,25 @@ def test_orientation_from_points_and_elements_matches_a_cross_product_reference(
     assert {ccw.sense, cw.sense} == {"counter-clockwise", "clockwise"}
 
 
+def test_a_mesh_of_mostly_near_collapsed_elements_is_measured_in_its_own_unit():
+    """The unit came from edge 0-1 alone: two triangles stored as quads with that edge 1e-16 long
+    set a unit of 2^-53, and the unit square beside them got area 0.0123 and the triangles a
+    scaled Jacobian of 0.707 (VTK: 0, as a collapsed edge gets), so a check passed."""
+    e = 1e-16
+    points = np.array([[0, 0, 0], [e, 0, 0], [1, 1, 0], [0, 1, 0], [0, 2, 0], [e, 2, 0], [1, 3, 0],
+                       [0, 3, 0], [4, 0, 0], [5, 0, 0], [5, 1, 0], [4, 1, 0]], dtype=float)
+    quads = np.arange(12).reshape(3, 4)
+    values = quality.element_metrics(points, quads, QUAD, quality.quad_orientation(points, quads))
+    np.testing.assert_allclose(values["area"], [0.5, 0.5, 1.0])
+    np.testing.assert_array_equal(values["scaled_jacobian"], [0.0, 0.0, 1.0])
+    corners = np.array([[0, 0, 0], [1e-11, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1],
+                        [1, 1, 1], [0, 1, 1]], dtype=float)
+    hexes = np.arange(8)[None]
+    hexes_and_a_cube = np.vstack([corners, corners + 2.0]), np.vstack([hexes, hexes + 8])
+    np.testing.assert_allclose(quality.element_metrics(*hexes_and_a_cube, HEXAHEDRON, None)["volume"],
+                               [0.75, 0.75], rtol=1e-9)
+
+
 @pytest.mark.parametrize("scale", [1.0, 1e-16, 1e-25])
 def test_orientation_and_inverted_count_do_not_depend_on_the_unit(scale):
     """The test for "no sense prevails" was an absolute 1e-30 on the summed area: at 1e-16

@@ -265,13 +265,17 @@ UNIT_RANGE = 2.0**20
 SIZE_POWERS = {"Q": 1, "area": 2, "volume": 3}  # lengths, areas, volumes; "jacobian": the dimension
 
 
-def measuring_unit(points: np.ndarray, elements: np.ndarray) -> float:
-    """1, or a power of two near the median length of edge 0-1 of about 1,000 elements when that
-    is outside [1 / ``UNIT_RANGE``, ``UNIT_RANGE``]."""
+def measuring_unit(points: np.ndarray, elements: np.ndarray, kind: ElementKind) -> float:
+    """1, or a power of two near the median length of the edges of about 1,000 elements when
+    that is outside [1 / ``UNIT_RANGE``, ``UNIT_RANGE``]. Every edge: with edge 0-1 alone, a
+    mesh of mostly near-collapsed elements (a triangle stored as a quad, its edge 0-1 1e-16 long)
+    was measured in units of 1e-16, and its other elements' areas overflowed (a unit square's
+    came out 0.0123)."""
     if len(elements) == 0:
         return 1.0
     sample = elements[:: max(1, len(elements) // 1024)]
-    lengths = np.linalg.norm(points[sample[:, 1]] - points[sample[:, 0]], axis=1)
+    ends = sample[:, np.asarray(kind.edges)]  # (m, edges, 2)
+    lengths = np.linalg.norm(points[ends[..., 1]] - points[ends[..., 0]], axis=-1).ravel()
     lengths = lengths[np.isfinite(lengths) & (lengths > 0)]
     typical = float(np.median(lengths)) if len(lengths) else 1.0
     return 1.0 if 1.0 / UNIT_RANGE <= typical <= UNIT_RANGE else power_of_two_near(typical)
@@ -296,7 +300,7 @@ def element_metrics(
     else in numpy chunks that stay in cache; quads the same way (``quad_metrics.all_metrics``).
     A mesh of very small or large elements is measured in its ``measuring_unit``.
     """
-    unit = measuring_unit(points, elements)
+    unit = measuring_unit(points, elements, kind)
     if unit != 1.0:
         values = element_metrics(points / unit, elements, kind, orientation)
         powers = SIZE_POWERS | {"jacobian": kind.dim}
@@ -316,7 +320,7 @@ def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind:
     ``hex_metrics`` and ``quad_metrics``), compiled where the report's pass would be or where
     ``compiled`` asks (a caller on numba's route: after its first call, 0.09 ms on 1,936 quads
     against 0.58 ms in numpy), else in numpy chunks; in the mesh's ``measuring_unit``."""
-    unit = measuring_unit(points, elements)
+    unit = measuring_unit(points, elements, kind)
     if unit != 1.0:
         points = points / unit
     normal = orientation.normal if orientation else None
