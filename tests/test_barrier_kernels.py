@@ -84,7 +84,7 @@ def test_minimise_compiled_untangles_like_numpy(name):
     em = meshfile.load(DATA / name)
     free = np.flatnonzero(free_nodes(em.elements, em.kind, em.constrained)[0])
     normal = quality.quad_orientation(em.points, em.elements).normal if em.kind is QUAD else None
-    local = frame(em.points, em.kind, normal).local(em.points)
+    local = frame(em.points, em.elements, em.kind, normal).local(em.points)
     reference = minimise(barrier(local, em.elements, em.kind, free), local)
     result = minimise(barrier(local, em.elements, em.kind, free, compiled=True), local)
     assert result.min_det > 0 and (result.rounds, result.evaluations) == (

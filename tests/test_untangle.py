@@ -268,7 +268,7 @@ def _untangle_inputs(name):
     em = meshfile.load(DATA / name)
     orientation = quality.quad_orientation(em.points, em.elements) if em.kind is QUAD else None
     flags, sj = quality.inverted_and_scaled_jacobian(em.points, em.elements, em.kind, orientation)
-    where = frame(em.points, em.kind, orientation.normal if orientation else None)
+    where = frame(em.points, em.elements, em.kind, orientation.normal if orientation else None)
     free = np.flatnonzero(free_nodes(em.elements, em.kind, em.constrained)[0])
     return em, where, free, flags | (sj <= 0)
 
@@ -372,7 +372,7 @@ def test_untangle_repairs_the_tangled_part_then_shapes_the_whole_mesh():
     worst_valid = sj[~seeds].min()
     assert inverted > 0 and 0 < worst_valid < 0.5
     free = np.flatnonzero(free_nodes(quads, QUAD, constrained)[0])
-    where = frame(points, QUAD, orientation.normal)
+    where = frame(points, quads, QUAD, orientation.normal)
     part = untangle_parts(where.local(points), quads, QUAD, free, False, seeds)
     moved = np.linalg.norm(where.place(points, part.local, free) - points, axis=1) > 0
     near = np.zeros(len(points), bool)  # the seeds' nodes and two rings of elements around them
@@ -540,3 +540,21 @@ def test_auto_returns_no_less_than_its_best_candidate_next_to_collapsed_hexes():
     assert _quality(result.points, hexes, HEXAHEDRON)[1] >= best > 0.9
     # the guard leaves the collapsed hexes out of its local minimum: the ascent itself holds it
     assert result.details["auto"]["max-min"]["kept"]
+
+
+@pytest.mark.parametrize("method, exact", [("parallelogram", True), ("untangle", False), ("auto", False)])
+def test_a_mesh_in_a_tilted_plane_stays_in_it(method, exact):
+    """The barrier's frame went through point 0, here no node of the quads and off their plane:
+    untangle and auto put the free nodes in a parallel plane 3.5 extents away. An exact solve
+    left them off the plane by its rounding (1e-7 of the extent on a larger tangled gear, where
+    meshsmooth refused its own output as not planar): they are put back into it."""
+    em = meshfile.load(DATA / "gear_quads.msh")
+    rotation = (np.array([[1, 0, 0], [0, np.cos(0.7), -np.sin(0.7)], [0, np.sin(0.7), np.cos(0.7)]])
+                @ np.array([[np.cos(0.3), 0, np.sin(0.3)], [0, 1, 0], [-np.sin(0.3), 0, np.cos(0.3)]]))
+    tilted = em.points @ rotation.T + 0.5
+    points = np.vstack([[5.0, -3.0, 7.0], tilted])  # a node of no element first
+    constrained = np.concatenate([[False], em.constrained])
+    result = smooth_mesh(points, em.elements + 1, QUAD, constrained, method, exact=exact)
+    off_plane = np.abs((result.points[1:] - tilted[0]) @ (rotation @ [0.0, 0.0, 1.0]))
+    assert off_plane.max() <= 1e-15 * np.ptp(tilted, axis=0).max()
+    assert np.array_equal(result.points[0], points[0]) and not np.array_equal(result.points, points)

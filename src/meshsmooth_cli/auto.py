@@ -115,7 +115,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     movable = free[elements].any(axis=1)
     start = _score_of(flags, sj, movable)
     free_idx = np.flatnonzero(free)
-    where = frame(points, kind, normal, length)
+    where = frame(points, elements, kind, normal, length)
     chain: list[str] = []
     details: dict = {"auto": {"input": start.as_dict()}}
     seconds: dict[str, float] = {}

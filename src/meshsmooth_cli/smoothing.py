@@ -20,6 +20,7 @@ from .guard import Guard, GuardedMoves
 from .numbering import Numbering, local_numbering
 from .smoothers import METHODS
 from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
+from .untangle import frame
 from .untangle_parts import untangle
 
 if TYPE_CHECKING:
@@ -247,7 +248,8 @@ def smooth_mesh(
         details["exact_solver"] = result.solver
     if n_mirrored:
         details["mirrored"] = n_mirrored
-    return Outcome(numbering.restore(result.points), method, result.sweeps, result.converged, result.max_move,
+    new_points = _in_plane(points, result.points, elements, kind, prepared.free)
+    return Outcome(numbering.restore(new_points), method, result.sweeps, result.converged, result.max_move,
                    int(prepared.free.sum()), prepared.n_fixed, prepared.length_scale,
                    setup_seconds, details)
 
@@ -257,6 +259,19 @@ def _orientation(points: np.ndarray, elements: np.ndarray, kind: ElementKind
     """The quad mesh's orientation, whose normal the guard measures inversion against (None for
     hexes)."""
     return quality.quad_orientation(points, elements) if kind is QUAD else None
+
+
+def _in_plane(points: np.ndarray, new: np.ndarray, elements: np.ndarray, kind: ElementKind,
+              free: np.ndarray) -> np.ndarray:
+    """``new`` with its free nodes put back into the plane of a quad mesh in a tilted plane
+    (every coordinate varies), where an exact solve of an ill-conditioned system leaves them off
+    it: 1e-7 of the extent on a tangled gear (-m parallelogram --exact), 100x the planarity the
+    reader asks for, so meshsmooth refused its own output. Other meshes: ``new`` itself."""
+    if kind is not QUAD or points.shape[1] != 3 or not all(np.ptp(c) > 0 for c in points.T):
+        return new
+    orientation = quality.quad_orientation(points, elements)
+    where = frame(points, elements, kind, orientation.normal if orientation else None)
+    return where.place(points, where.local(new), np.flatnonzero(free))
 
 
 def _largest_move(before: np.ndarray, after: np.ndarray) -> float:

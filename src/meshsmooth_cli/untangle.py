@@ -62,10 +62,12 @@ class Frame:
         return out
 
 
-def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
+def frame(points: np.ndarray, elements: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
           length: float = 1.0) -> Frame:
     """The working frame: ``normal`` is the quad mesh's (``quality.quad_orientation``), ``length``
-    the mesh's mean edge length (its unit is the nearest power of two)."""
+    the mesh's mean edge length (its unit is the nearest power of two). A tilted plane passes
+    through an element's node (point 0 may be no node of the mesh, off its plane: free nodes were
+    placed in a parallel plane)."""
     unit = power_of_two_near(length)
     if kind is not QUAD:
         return Frame(np.arange(3), None, np.zeros(3), unit)
@@ -78,7 +80,8 @@ def frame(points: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
         return Frame(axes if normal[axis] > 0 else axes[::-1], None, np.zeros(3), unit)
     u = np.cross(normal, np.eye(3)[np.argmin(np.abs(normal))])
     u /= np.linalg.norm(u)
-    return Frame(None, np.stack([u, np.cross(normal, u)]), points[0].copy(), unit)
+    origin = points[elements[0, 0] if len(elements) else 0].copy()
+    return Frame(None, np.stack([u, np.cross(normal, u)]), origin, unit)
 
 
 @dataclass(frozen=True)

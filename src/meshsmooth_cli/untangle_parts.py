@@ -119,7 +119,7 @@ def untangle(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: 
     tangled mesh untangles by parts (``untangle_parts``); once they are valid, the whole mesh
     improves its shape from there (``SHAPE_ITERATIONS`` in the first round; from a valid mesh the
     barrier cannot fold it). A valid input improves over the whole mesh."""
-    where = frame(points, kind, None if orientation is None else orientation.normal, length)
+    where = frame(points, elements, kind, None if orientation is None else orientation.normal, length)
     local = where.local(points)
     free_idx = np.flatnonzero(free)
     seeds = tangled(*quality.inverted_and_scaled_jacobian(points, elements, kind, orientation,
