@@ -26,7 +26,7 @@ def test_compiled_hex_values_equal_the_numpy_formulas():
     xyz = _hexes()
     points, elements = xyz.reshape(-1, 3), np.arange(8 * len(xyz)).reshape(-1, 8)
     compiled = kernels.hex_metrics_compiled(points, elements)
-    reference = hex_metrics.all_metrics(xyz)
+    reference = hex_metrics.all_metrics(xyz - xyz[:, :1])  # both measure from the first node
     assert (compiled["validity"] == hex_validity.UNDECIDED).any()  # the subdivision is reached
     for name in hex_metrics.VALUES:
         np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0,
@@ -78,7 +78,7 @@ def test_compiled_quad_values_equal_the_numpy_formulas(monkeypatch):
     xyz = _quads()
     points, elements = xyz.reshape(-1, 3), np.arange(4 * len(xyz)).reshape(-1, 4)
     compiled = kernels.quad_metrics_compiled(points, elements)
-    reference = quad_metrics.all_metrics(xyz)
+    reference = quad_metrics.all_metrics(xyz - xyz[:, :1])  # both measure from the first node
     for name in quad_metrics.VALUES:
         np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0, err_msg=name)
     _assert_both_paths_agree(monkeypatch, points, elements, QUAD)

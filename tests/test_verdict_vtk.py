@@ -47,3 +47,21 @@ def test_corners_closed_by_rounding_equal_vtk(scale):
                                    atol=1e-12, err_msg=metric)
         compiled = quad_metrics.all_metrics(xyz)[metric]
         np.testing.assert_allclose(compiled, reference, rtol=1e-6, atol=1e-12, err_msg=metric)
+
+
+@pytest.mark.parametrize("name", ["plate_hole_quads.msh", "plate_hole_hexes.vtu"])
+def test_metrics_far_from_the_origin_equal_vtk(name):
+    """Verdict's axes summed absolute coordinates: 1 cm elements at UTM coordinates (5e6 m) had a
+    skew 4e-5 (relative) off VTK's, whose values do not depend on where the mesh lies."""
+    from meshsmooth_cli import quality
+    from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+
+    xyz = sample_elements(name)
+    xyz = (xyz - xyz.min(axis=(0, 1))) * 0.01 / np.ptp(xyz[..., 0]) + [5.0e5, 5.4e6, 0.0]
+    kind, measures = (QUAD, QUAD_MEASURES) if xyz.shape[1] == 4 else (HEXAHEDRON, HEX_MEASURES)
+    points, elements = xyz.reshape(-1, 3), np.arange(xyz.shape[0] * xyz.shape[1]).reshape(xyz.shape[:2])
+    orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
+    ours = quality.element_metrics(points, elements, kind, orientation)
+    for metric in measures:
+        np.testing.assert_allclose(ours[metric], vtk_quality(xyz, metric), rtol=1e-6, atol=1e-12,
+                                   err_msg=metric)

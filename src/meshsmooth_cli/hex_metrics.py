@@ -231,9 +231,9 @@ def fill_score(points, elements, out):  # pragma: no cover - compiled by kernels
     """``_score`` of every hex: ``out[0, e]`` inverted (0 or 1), ``out[1, e]`` scaled Jacobian."""
     p = np.empty((8, 3))
     for e in range(len(elements)):
-        for k in range(8):
+        for k in range(8):  # relative to the first node, as ``quality.local_corners``
             for d in range(3):
-                p[k, d] = points[elements[e, k], d]
+                p[k, d] = points[elements[e, k], d] - points[elements[e, 0], d]
         out[0, e], out[1, e] = _score(p)
 
 
@@ -241,9 +241,9 @@ def fill(points, elements, out, p, coefficients):  # pragma: no cover - compiled
     """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of element
     ``e``; ``p`` (8, 3) and ``coefficients`` (27,) are scratch arrays."""
     for e in range(len(elements)):
-        for k in range(8):
+        for k in range(8):  # relative to the first node, as ``quality.local_corners``
             for d in range(3):
-                p[k, d] = points[elements[e, k], d]
+                p[k, d] = points[elements[e, k], d] - points[elements[e, 0], d]
         (out[0, e], out[1, e], out[2, e], out[3, e], out[4, e], out[5, e], out[6, e], out[7, e],
          out[8, e], out[9, e], out[10, e]) = _all(p, coefficients)
 

@@ -453,9 +453,9 @@ def fill(points, elements, out, p):  # pragma: no cover - compiled by kernels.py
     """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of quad ``e``;
     ``p`` (4, 3) is a scratch array."""
     for e in range(len(elements)):
-        for k in range(4):
+        for k in range(4):  # relative to the first node, as ``quality.local_corners``
             for d in range(3):
-                p[k, d] = points[elements[e, k], d]
+                p[k, d] = points[elements[e, k], d] - points[elements[e, 0], d]
         (out[0, e], out[1, e], out[2, e], out[3, e], out[4, e], out[5, e], out[6, e], out[7, e],
          out[8, e], out[9, e], out[10, e], out[11, e]) = _all(p)
 
@@ -464,9 +464,9 @@ def fill_score(points, elements, normal, out):  # pragma: no cover - compiled by
     """``_score`` of every quad: ``out[0, e]`` inverted (0 or 1), ``out[1, e]`` scaled Jacobian."""
     p = np.empty((4, 3))
     for e in range(len(elements)):
-        for k in range(4):
+        for k in range(4):  # relative to the first node, as ``quality.local_corners``
             for d in range(3):
-                p[k, d] = points[elements[e, k], d]
+                p[k, d] = points[elements[e, k], d] - points[elements[e, 0], d]
         out[0, e], out[1, e] = _score(p, normal[0], normal[1], normal[2])
 
 

@@ -355,10 +355,19 @@ def _quad_inverted(points: np.ndarray, elements: np.ndarray, orientation: Orient
 
 def _chunks(function, points: np.ndarray, elements: np.ndarray, size: int = CHUNK) -> list:
     """``function`` of the node coordinates of every block of ``size`` elements (one empty block
-    for no elements): the temporaries of a block stay in cache."""
-    # np.take gathers rows 3x faster than ``points[elements[...]]`` here (numpy 2.4)
-    return [function(np.take(points, elements[s : s + size], axis=0))
+    for no elements), each element's relative to its first node: the temporaries of a block stay
+    in cache, and the values do not depend on where the mesh lies (``local_corners``)."""
+    return [function(local_corners(points, elements[s : s + size]))
             for s in range(0, max(len(elements), 1), size)]
+
+
+def local_corners(points: np.ndarray, elements: np.ndarray) -> np.ndarray:
+    """``points[elements]`` (m, n, 3) less each element's first node, which is exact for nodes of
+    one element: the sums of absolute coordinates that Verdict's axes take lost digits far from
+    the origin (1 cm quads at UTM coordinates, 5e6 m: skew off VTK's by 4e-5 relative; a flat
+    quad at 1e7 skew 1 where VTK gives 0)."""
+    xyz = np.take(points, elements, axis=0)  # 3x faster than ``points[elements]`` (numpy 2.4)
+    return xyz - xyz[:, :1]
 
 
 def compiled_pass(n_elements: int) -> bool:
@@ -387,7 +396,7 @@ def _hex_metrics(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarr
     invalid = validity == hex_validity.INVALID
     undecided = np.flatnonzero(validity == hex_validity.UNDECIDED)
     if len(undecided):  # coefficients of both signs: subdivide these few
-        invalid[undecided] = hex_validity.invalid(points[elements[undecided]])
+        invalid[undecided] = hex_validity.invalid(local_corners(points, elements[undecided]))
     out = {"inverted": values.pop("inverted").astype(bool), "invalid": invalid}
     # the compiled pass's rows are float64 already: no copy of them
     return out | {name: np.asarray(values[name], dtype=np.float64) for name in metric_names(HEXAHEDRON)}
