@@ -362,3 +362,45 @@ def test_periodic_links_of_msh22_written_as_msh41_are_left_out_with_a_warning(ru
     code, _, err = run("smooth", DATA / "gmsh22_ascii_renumbered.msh", tmp_path / "o.msh",
                        "-m", "laplace", "--out-format", "msh41")
     assert code == 0 and "$Periodic not written" in " ".join(err.split())
+
+
+def _groups(session, path: Path) -> dict[str, set]:
+    """Per physical group, its distinct elements as Gmsh reads the file (each as the set of its
+    nodes' coordinates: msh 2.2 writes an element of two groups twice, msh 4.1 once)."""
+    session.open(str(path))
+    tags, xyz, _ = session.model.mesh.getNodes()
+    where = dict(zip(tags.tolist(), map(tuple, xyz.reshape(-1, 3).round(9).tolist()), strict=True))
+    groups = {}
+    for dim, tag in session.model.getPhysicalGroups():
+        members = set()
+        for entity in session.model.getEntitiesForPhysicalGroup(dim, tag):
+            for kind, _, nodes in zip(*session.model.mesh.getElements(dim, entity), strict=True):
+                per = session.model.mesh.getElementProperties(kind)[3]
+                rows = np.asarray(nodes).reshape(-1, per).tolist()
+                members |= {frozenset(where[n] for n in row) for row in rows}
+        groups[session.model.getPhysicalName(dim, tag)] = members
+    session.clear()
+    return groups
+
+
+@pytest.mark.parametrize("name", [n for n in FILES if "groups" in n])
+def test_physical_groups_keep_their_elements_in_another_version(gmsh_session, run, tmp_path, name):
+    """msh 4.1 written from msh 2.2 (or from .vtu) put each block in one entity with all its
+    physical tags: every boundary line came out in every line group; msh 2.2 from msh 4.1 kept a
+    curve in two groups in its first only."""
+    other = "msh22" if name.startswith("gmsh41") else "msh41"
+    out = tmp_path / "out.msh"
+    assert run("smooth", DATA / name, out, "-m", "laplace", "-q", "--out-format", other)[0] == 0
+    expected, got = _groups(gmsh_session, DATA / name), _groups(gmsh_session, out)
+    assert len(expected["plate"]) == len(got.pop("plate")) == 16  # its inner nodes moved
+    del expected["plate"]
+    assert got == expected and len(expected["bottom_and_right"]) > len(expected["bottom"]) > 0
+    assert run("smooth", DATA / name, tmp_path / "mid.vtu", "-m", "laplace", "-q")[0] == 0
+    assert run("smooth", tmp_path / "mid.vtu", tmp_path / "back.msh", "-m", "laplace", "-q")[0] == 0
+    lines = _groups(gmsh_session, tmp_path / "back.msh")
+    del lines["plate"]
+    if name.startswith("gmsh22"):  # the cells twice, each with its group, go through .vtu
+        assert lines == expected
+    else:  # .vtu holds one group per cell (its warning names the cell sets it cannot hold)
+        assert lines["bottom"] == expected["bottom"]
+        assert lines["bottom_and_right"] == expected["bottom_and_right"] - expected["bottom"]

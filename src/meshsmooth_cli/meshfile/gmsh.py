@@ -557,7 +557,10 @@ CELL_DIM = {"vertex": 0, "line": 1, "line3": 1, "triangle": 2, "triangle6": 2, "
 
 def with_entities(mesh: meshio.Mesh) -> meshio.Mesh:
     """A copy of a mesh that did not come from msh 4.1, with the entity information meshio's 4.1
-    writer needs: one entity per cell block (its ``gmsh:geometrical`` tag, or a new one)."""
+    writer needs: one entity per cell block (its ``gmsh:geometrical`` tag, or a new one), the
+    blocks split to one physical and geometrical tag each (an entity holds its physical tags for
+    all its elements: a msh 2.2 block of the lines of two groups put every line in both)."""
+    mesh = _one_tag_pair_per_block(mesh)
     cells = list(mesh.cells)
     dims = [CELL_DIM.get(b.type, 3) for b in cells]
     geometrical = mesh.cell_data.get("gmsh:geometrical")
@@ -580,6 +583,61 @@ def with_entities(mesh: meshio.Mesh) -> meshio.Mesh:
                        field_data=dict(mesh.field_data),
                        cell_sets={k: v for k, v in mesh.cell_sets.items()
                                   if k != "gmsh:bounding_entities"})
+
+
+def with_group_copies(mesh: meshio.Mesh) -> meshio.Mesh:
+    """A mesh for msh 2.2, which holds one physical tag per element: the elements of a physical
+    group (its cell set, as meshio reads msh 4.1) that carry another group's tag are added once
+    more with its tag, as Gmsh writes them (a curve in two groups lost the second one)."""
+    physical = mesh.cell_data.get("gmsh:physical")
+    if physical is None:
+        return mesh
+    cells, data = list(mesh.cells), {name: list(arrays) for name, arrays in mesh.cell_data.items()}
+    for name, (tag, _) in ((n, v) for n, v in mesh.field_data.items() if n in mesh.cell_sets):
+        for k, block in enumerate(mesh.cells):
+            members = np.asarray(mesh.cell_sets[name][k], dtype=np.int64)
+            others = members[np.asarray(physical[k])[members] != tag]
+            if len(others):
+                cells.append(meshio.CellBlock(block.type, np.asarray(block.data)[others]))
+                for key, arrays in mesh.cell_data.items():
+                    values = np.asarray(arrays[k])[others]
+                    data[key].append(np.full_like(values, tag) if key == "gmsh:physical" else values)
+    if len(cells) == len(mesh.cells):
+        return mesh
+    return meshio.Mesh(mesh.points, cells, point_data=dict(mesh.point_data), cell_data=data,
+                       field_data=dict(mesh.field_data), gmsh_periodic=mesh.gmsh_periodic)
+
+
+def _one_tag_pair_per_block(mesh: meshio.Mesh) -> meshio.Mesh:
+    """``mesh`` with each cell block split by its elements' (physical, geometrical) tags, the
+    parts in the order they first appear, each element's order kept; cell data and cell sets
+    follow their elements."""
+    tags = [mesh.cell_data[k] for k in ("gmsh:physical", "gmsh:geometrical") if k in mesh.cell_data]
+    if not tags:
+        return mesh
+    cells, data = [], {name: [] for name in mesh.cell_data}
+    sets = {name: [] for name in mesh.cell_sets if name != "gmsh:bounding_entities"}
+    for k, block in enumerate(mesh.cells):
+        keys = np.stack([np.asarray(t[k]).reshape(-1) for t in tags], axis=1)
+        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        rank = np.empty(len(first), dtype=np.int64)
+        rank[np.argsort(first)] = np.arange(len(first))
+        group = rank[group.reshape(-1)]
+        order = np.argsort(group, kind="stable")
+        bounds = np.cumsum(np.bincount(group, minlength=len(first)))[:-1]
+        position = np.empty(len(group), dtype=np.int64)  # each element's index in its part
+        position[order] = np.arange(len(group)) - np.concatenate([[0], bounds])[group[order]]
+        parts = np.split(order, bounds)
+        cells += [meshio.CellBlock(block.type, np.asarray(block.data)[part]) for part in parts]
+        for name, arrays in mesh.cell_data.items():
+            data[name] += [np.asarray(arrays[k])[part] for part in parts]
+        for name in sets:
+            members = np.asarray(mesh.cell_sets[name][k], dtype=np.int64)
+            by_part = members[np.argsort(group[members], kind="stable")]
+            counts = np.bincount(group[members], minlength=len(first))
+            sets[name] += [position[m] for m in np.split(by_part, np.cumsum(counts)[:-1])]
+    return meshio.Mesh(mesh.points, cells, point_data=dict(mesh.point_data), cell_data=data,
+                       field_data=dict(mesh.field_data), cell_sets=sets)
 
 
 def periodic_nodes(periodic: list, data: bytes, n_points: int) -> np.ndarray:

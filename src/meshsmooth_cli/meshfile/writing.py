@@ -108,6 +108,8 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
             warnings.append(f"the input's $Nodes could not be rewritten in place ({exc}); "
                             "written by meshio, which renumbers node and element tags from 1")
     warnings += _lost(mesh, fmt, _lost_sections(source)) + _lost_cells(mesh, fmt)
+    if fmt == "gmsh22":
+        mesh = gmsh.with_group_copies(mesh)
     mesh = _copy(mesh, fmt)
     if fmt == "gmsh" and "gmsh:dim_tags" not in mesh.point_data:
         if mesh.gmsh_periodic:
