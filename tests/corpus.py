@@ -135,6 +135,13 @@ def build(directory: Path) -> list[Case]:
         for stem, content in (("t41", ascii41), ("t22", ascii22), ("tvtk", vtk_ascii), ("tvtu", vtu)):
             suffix = ".vtk" if stem == "tvtk" else ".vtu" if stem == "tvtu" else ".msh"
             add(f"{stem}_{int(fraction * 100)}{suffix}", content[: int(len(content) * fraction)], 2)
+    # raw appended .vtu cut inside its data (what VTK writes unencoded): an internal error
+    for name in ("vtu_none_raw.vtu", "vtu_zlib_raw.vtu"):
+        raw = (DATA / name).read_bytes()
+        start = raw.index(b"<AppendedData")
+        for fraction in (0.3, 0.9):
+            cut = raw[: start + int((len(raw) - start) * fraction)]
+            add(f"cut{int(fraction * 100)}_{name}", cut, 2, "cut short")
     # bad indices and coordinates
     add("index_high.vtu", _bytes(d, meshio.Mesh(points, [("quad", quads + [[0, 0, 0, 90]])]), "vtu"),
         2, "outside")

@@ -29,7 +29,10 @@ def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshi
     data = _bytes(path)
     warnings: list[str] = []
     fmt = _format(path, data, file_format, warnings)
-    data = _clean(data, fmt)
+    try:
+        data = _clean(data, fmt)
+    except vtk.Truncated as exc:
+        raise MeshFileError(f"{path}: cannot read: {exc}") from None
     if fmt == "vtu":
         if vtk.pieces_differ(data):
             raise MeshFileError(f"{path}: cannot read: its pieces hold different point data "

@@ -222,12 +222,18 @@ def unpad_offsets(data: bytes) -> bytes:
 _APPENDED_ARRAY = re.compile(rb'<DataArray\b([^>]*?)format="appended"([^>]*?)offset="(\d+)"([^>]*?)(/?)>')
 
 
+class Truncated(ValueError):
+    """Raw appended data shorter than its headers say."""
+
+
 def raw_to_inline(data: bytes) -> bytes:
     """Raw appended ``.vtu`` data as inline base64 arrays, which meshio reads correctly (its own
     raw reader joins per-array base64 strings with padding inside and decodes garbage)."""
     head, sep, rest = data.partition(b"<AppendedData")
     if not sep or b'encoding="raw"' not in rest[:200]:
         return data
+    if b"_" not in rest:
+        raise Truncated("the appended data does not start (the file is cut short?)")
     raw = rest[rest.index(b"_") + 1:]
     size = 8 if b'header_type="UInt64"' in head else 4
     word = np.dtype("<u8" if size == 8 else "<u4")
@@ -235,17 +241,23 @@ def raw_to_inline(data: bytes) -> bytes:
         word = word.newbyteorder(">")
     compressed = b"compressor=" in head
 
+    def piece(start: int, stop: int) -> bytes:
+        if stop > len(raw):
+            raise Truncated(f"the appended data ends at byte {len(raw)} of it, inside an array "
+                            "(the file is cut short?)")
+        return raw[start:stop]
+
     def inline(match: re.Match) -> bytes:
         start = int(match.group(3))
         if compressed:
-            n_blocks = int(np.frombuffer(raw[start:start + size], word)[0])
-            header = np.frombuffer(raw[start:start + (3 + n_blocks) * size], word)
+            n_blocks = int(np.frombuffer(piece(start, start + size), word)[0])
             end = start + (3 + n_blocks) * size
+            header = np.frombuffer(piece(start, end), word)
             text = (base64.b64encode(raw[start:end])
-                    + base64.b64encode(raw[end:end + int(header[3:].sum())]))
+                    + base64.b64encode(piece(end, end + int(header[3:].sum()))))
         else:
-            n_bytes = int(np.frombuffer(raw[start:start + size], word)[0])
-            text = base64.b64encode(raw[start:start + size + n_bytes])
+            n_bytes = int(np.frombuffer(piece(start, start + size), word)[0])
+            text = base64.b64encode(piece(start, start + size + n_bytes))
         tag = b"<DataArray" + match.group(1) + b'format="binary"' + match.group(2) + match.group(4)
         return tag + b">" + text + (b"</DataArray>" if match.group(5) else b"")
 
