@@ -365,3 +365,28 @@ def test_vtk_bit_and_string_arrays(run, tmp_path, suffix, binary):
     code, _, err = run("smooth", tmp_path / f"strings{suffix}", tmp_path / "out.vtk", "-m", "laplace")
     assert code == 0 and "string array(s) label not read" in err
     np.testing.assert_array_equal(meshio.read(tmp_path / "out.vtk").cell_data["mat"][0], np.arange(n))
+
+
+def test_data_gmsh_and_abaqus_cannot_hold_is_named_or_fitted(run, tmp_path):
+    """Gmsh data arrays take 1, 3 or 9 components: a .vtu with a 2D velocity could not be written
+    as .msh at all (an error naming no file). A .vtu's TIME field data vanished from .msh and .inp
+    output without a word (they hold physical names only)."""
+    points, quads = perturbed_grid(5, amount=0.2, seed=1)
+    velocity = np.c_[points[:, 0], -points[:, 1]]
+    mesh = meshio.Mesh(points, [("quad", quads)], point_data={"velocity": velocity},
+                       cell_data={"rgba": [np.ones((len(quads), 4))], "mat": [np.arange(len(quads))]},
+                       field_data={"TIME": np.array([0.5])})
+    meshfile.write(tmp_path / "in.vtu", mesh)  # meshio's own writer leaves field data out
+    for out in ("out.msh", "out22.msh"):
+        extra = ("--out-format", "msh22") if out == "out22.msh" else ()
+        code, _, err = run("smooth", tmp_path / "in.vtu", tmp_path / out, "-m", "laplace", *extra)
+        warnings = [line for line in err.splitlines() if "warning" in line]
+        assert code == 0 and len(warnings) == 1
+        for name in ("TIME", "rgba with 4 components", "velocity written with a zero third"):
+            assert name in " ".join(err.split())
+        back = meshfile.read(tmp_path / out)[0]
+        np.testing.assert_array_equal(back.point_data["velocity"], np.c_[velocity, np.zeros(len(points))])
+        np.testing.assert_array_equal(back.cell_data["mat"][0], np.arange(len(quads)))
+        assert "rgba" not in back.cell_data
+    code, _, err = run("smooth", tmp_path / "in.vtu", tmp_path / "out.inp", "-m", "laplace")
+    assert code == 0 and "field data TIME" in " ".join(err.split())

@@ -99,7 +99,9 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         vertices = sum(len(b.data) for b in mesh.cells if b.type == "vertex")
         points = [f"Abaqus has no point element: {vertices} vertex cell(s) not written as elements; "
                   "the sets holding them are node sets"] if vertices else []
-        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt, _lost_sections(source)) + points
+        mesh, partly, _ = _fitted(mesh, fmt)
+        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt, _lost_sections(source),
+                                                         partly) + points
     warnings = []
     if _same_gmsh(mesh, source, fmt, binary):
         try:
@@ -107,7 +109,8 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         except gmsh_rewrite.Unmappable as exc:
             warnings.append(f"the input's $Nodes could not be rewritten in place ({exc}); "
                             "written by meshio, which renumbers node and element tags from 1")
-    warnings += _lost(mesh, fmt, _lost_sections(source)) + _lost_cells(mesh, fmt)
+    mesh, partly, padded = _fitted(mesh, fmt)
+    warnings += _lost(mesh, fmt, _lost_sections(source), partly, padded) + _lost_cells(mesh, fmt)
     if fmt == "gmsh22":
         mesh = gmsh.with_group_copies(mesh)
     mesh = _copy(mesh, fmt)
@@ -178,9 +181,53 @@ def _suffix(fmt: str) -> str:
     return {"gmsh": ".msh", "gmsh22": ".msh", "vtk": ".vtk", "vtu": ".vtu"}.get(fmt, "")
 
 
-def _lost(mesh: meshio.Mesh, fmt: str, also: list[str]) -> list[str]:
+GMSH_COMPONENTS = (1, 3, 9)  # what Gmsh's $NodeData and $ElementData take
+
+
+def _fitted(mesh: meshio.Mesh, fmt: str) -> tuple[meshio.Mesh, list[str], list[str]]:
+    """``mesh`` with what Gmsh and Abaqus files hold of its kinds of data, and what they do not:
+    field data other than physical names ([tag, dim]; a .vtu's TIME was dropped without a word);
+    for Gmsh, data arrays of 2 components get a zero third (a 2D velocity), of other counts
+    than 1, 3 or 9 none (meshio refused the whole file)."""
+    if not (fmt.startswith("gmsh") or fmt == "abaqus"):
+        return mesh, [], []
+    notes, padded_names = [], []
+    names = {k: v for k, v in mesh.field_data.items() if _physical_name(v)}
+    if len(names) < len(mesh.field_data):
+        notes.append(f"field data {', '.join(k for k in mesh.field_data if k not in names)}")
+    point_data, cell_data = dict(mesh.point_data), dict(mesh.cell_data)
+    if fmt.startswith("gmsh"):
+        for kind, data in (("point data", point_data), ("cell data", cell_data)):
+            for key, value in list(data.items()):
+                blocks = [value] if kind == "point data" else list(value)
+                width = {1 if np.ndim(b) == 1 else int(np.prod(np.shape(b)[1:])) for b in blocks}
+                if key.startswith("gmsh:") or width <= set(GMSH_COMPONENTS):
+                    continue
+                if width == {2}:
+                    padded = [np.pad(np.asarray(b), ((0, 0), (0, 1))) for b in blocks]
+                    data[key] = padded[0] if kind == "point data" else padded
+                    padded_names.append(f"{kind} {key}")
+                else:
+                    del data[key]
+                    notes.append(f"{kind} {key} with {'/'.join(map(str, sorted(width)))} components")
+    fitted = meshio.Mesh(mesh.points, mesh.cells, point_data=point_data, cell_data=cell_data,
+                         field_data=names, point_sets=mesh.point_sets, cell_sets=mesh.cell_sets,
+                         gmsh_periodic=getattr(mesh, "gmsh_periodic", None), info=mesh.info)
+    return (fitted, notes, padded_names) if notes or padded_names else (mesh, [], [])
+
+
+def _physical_name(value) -> bool:
+    """Whether field data is a Gmsh physical name: [tag, dimension] as integers."""
+    value = np.asarray(value)
+    return (value.shape == (2,) and np.issubdtype(value.dtype, np.integer)
+            and 0 <= int(value[1]) <= 3)
+
+
+def _lost(mesh: meshio.Mesh, fmt: str, also: list[str], partly: list[str] = (),
+          padded: list[str] = ()) -> list[str]:
     """One line naming the kinds of data ``fmt`` cannot hold (for meshio's other writers: none),
-    and ``also`` what else of the input is not written; none if nothing is lost."""
+    ``partly`` what of the others it cannot, ``padded`` the arrays given a zero third component,
+    and ``also`` what else of the input is not written; none if nothing is lost or changed."""
     holds = _HOLDS.get(fmt)
     lost = []
     if holds is not None:
@@ -195,11 +242,16 @@ def _lost(mesh: meshio.Mesh, fmt: str, also: list[str]) -> list[str]:
             present["cell_sets"] = [k for k in present["cell_sets"] if k not in names]
         lost = [f"{kind.replace('_', ' ')} {', '.join(map(str, keys))}"
                 for kind, keys in present.items() if keys and kind not in holds]
-    cannot = f"{fmt} cannot hold: {'; '.join(lost)}; not written" if lost else ""
-    left_out = f"meshio's writer leaves out {', '.join(also)}" if also else ""
-    if cannot and left_out:
-        return [f"{cannot}; {left_out}"]
-    return [cannot] if cannot else [f"{fmt} output: {left_out}"] if left_out else []
+    parts = [f"cannot hold: {'; '.join([*lost, *partly])}; not written"] if lost or partly else []
+    if padded:
+        parts.append(f"{', '.join(padded)} written with a zero third component (Gmsh holds 1, 3 "
+                     "or 9)")
+    if also:
+        parts.append(f"meshio's writer leaves out {', '.join(also)}")
+    if not parts:
+        return []
+    return [f"{fmt} {parts[0]}" + "".join(f"; {p}" for p in parts[1:]) if lost or partly
+            else f"{fmt} output: " + "; ".join(parts)]
 
 
 def _lost_sections(source: Source | None) -> list[str]:
