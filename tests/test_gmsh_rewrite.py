@@ -404,3 +404,12 @@ def test_physical_groups_keep_their_elements_in_another_version(gmsh_session, ru
     else:  # .vtu holds one group per cell (its warning names the cell sets it cannot hold)
         assert lines["bottom"] == expected["bottom"]
         assert lines["bottom_and_right"] == expected["bottom_and_right"] - expected["bottom"]
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".inp"])
+def test_periodic_links_left_out_of_other_formats_are_named(run, tmp_path, suffix):
+    """VTK and Abaqus files have no place for $Periodic: it vanished without a word."""
+    code, _, err = run("smooth", DATA / "gmsh41_bin_renumbered.msh", tmp_path / f"o{suffix}", "-m", "laplace")
+    assert code == 0 and "$Periodic" in " ".join(err.split())
+    code, _, err = run("smooth", DATA / "gmsh41_bin_renumbered.msh", tmp_path / "o.msh", "-m", "laplace")
+    assert code == 0 and "$Periodic" not in err

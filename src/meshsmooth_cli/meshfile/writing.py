@@ -100,7 +100,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
         points = [f"Abaqus has no point element: {vertices} vertex cell(s) not written as elements; "
                   "the sets holding them are node sets"] if vertices else []
         mesh, partly, _ = _fitted(mesh, fmt)
-        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt, _lost_sections(source),
+        return [abaqus.write_text(mesh).encode()], _lost(mesh, fmt, _lost_sections(mesh, fmt),
                                                          partly) + points
     warnings = []
     if _same_gmsh(mesh, source, fmt, binary):
@@ -110,7 +110,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
             warnings.append(f"the input's $Nodes could not be rewritten in place ({exc}); "
                             "written by meshio, which renumbers node and element tags from 1")
     mesh, partly, padded = _fitted(mesh, fmt)
-    warnings += _lost(mesh, fmt, _lost_sections(source), partly, padded) + _lost_cells(mesh, fmt)
+    warnings += _lost(mesh, fmt, _lost_sections(mesh, fmt), partly, padded) + _lost_cells(mesh, fmt)
     if fmt == "gmsh22":
         mesh = gmsh.with_group_copies(mesh)
     mesh = _copy(mesh, fmt)
@@ -254,16 +254,19 @@ def _lost(mesh: meshio.Mesh, fmt: str, also: list[str], partly: list[str] = (),
             else f"{fmt} output: " + "; ".join(parts)]
 
 
-def _lost_sections(source: Source | None) -> list[str]:
-    """What of a Gmsh or Abaqus input meshio's writers cannot keep (the Gmsh sections meshio does
-    not read, an .inp's numbers and keywords): it was dropped without a word."""
+def _lost_sections(mesh: meshio.Mesh, fmt: str) -> list[str]:
+    """What of a Gmsh or Abaqus input meshio's ``fmt`` writer cannot keep (the Gmsh sections
+    meshio does not read, $Periodic outside Gmsh files, an .inp's numbers and keywords): it was
+    dropped without a word."""
+    source = source_of(mesh)
     if source is not None and source.file_format == "abaqus":
         return ["the .inp's node and element numbers and its other keywords (*Surface, *Material, "
                 "*Step, ...)"]
     if source is None or source.file_format not in ("gmsh", "gmsh22") or not source.data:
         return []
+    periodic = ["$Periodic"] if mesh.gmsh_periodic and not fmt.startswith("gmsh") else []
     return [f"${name}" for name in ("ElementNodeData", "InterpolationScheme")
-            if gmsh_rewrite.has_section(source.data, name.encode())]
+            if gmsh_rewrite.has_section(source.data, name.encode())] + periodic
 
 
 def _one_cell_each(mesh: meshio.Mesh) -> meshio.Mesh:
