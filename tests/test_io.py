@@ -383,3 +383,13 @@ def test_another_gmsh_version_keeps_the_encoding(run, tmp_path, name, version, h
     out = tmp_path / "out.msh"
     assert run("smooth", DATA / name, out, "-m", "laplace", "-q", "--out-format", version)[0] == 0
     assert out.read_bytes().split(b"\n")[1].strip() == header
+
+
+def test_abaqus_elements_of_unknown_types_are_named_where_they_are_left_out(run, tmp_path):
+    """SPRING2 elements vanished from .vtu output while the warning said they were kept."""
+    (tmp_path / "in.inp").write_text(INP_HEX_TET)
+    code, _, err = run("smooth", tmp_path / "in.inp", tmp_path / "out.vtu", "-m", "laplace")
+    text = " ".join(err.split())
+    assert code == 0 and "its SPRING2 elements" in text and "were kept" not in text
+    code, _, err = run("smooth", tmp_path / "in.inp", tmp_path / "out.inp", "-m", "laplace")
+    assert code == 0 and "SPRING2" in (tmp_path / "out.inp").read_text()

@@ -317,8 +317,10 @@ def _to_mesh(reader: _Reader, data: bytes, name: str) -> meshio.Mesh:
     source = Source("abaqus", False, data, nodes=reader.node_lines,
                     node_ids=np.array(reader.node_ids, dtype=np.int64))
     if reader.skipped:
-        source.notes.append("element types meshsmooth does not know were kept in the file and "
-                            f"their nodes held fixed: {', '.join(sorted(reader.skipped))}")
+        source.unread_types = sorted(reader.skipped)
+        source.notes.append(f"elements of types meshsmooth does not know hold their nodes fixed: "
+                            f"{', '.join(source.unread_types)} (an .inp output keeps them; other "
+                            "formats do not)")
     mesh = meshio.Mesh(np.array(reader.points, dtype=np.float64), blocks, point_sets=point_sets,
                        cell_sets=cell_sets)
     mesh.info = {SOURCE_KEY: source, PINNED_KEY: np.array(reader.pinned)}

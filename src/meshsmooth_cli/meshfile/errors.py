@@ -25,6 +25,7 @@ class Source:
     nodes: object = None
     node_ids: object = None  # the file's own node numbers, where the reader keeps them (Abaqus)
     notes: list[str] = field(default_factory=list)  # facts to warn about when writing
+    unread_types: list[str] = field(default_factory=list)  # element types kept only in the file
 
 
 SOURCE_KEY = "meshsmooth:source"

@@ -260,8 +260,9 @@ def _lost_sections(mesh: meshio.Mesh, fmt: str) -> list[str]:
     dropped without a word."""
     source = source_of(mesh)
     if source is not None and source.file_format == "abaqus":
-        return ["the .inp's node and element numbers and its other keywords (*Surface, *Material, "
-                "*Step, ...)"]
+        unread = "".join(f", its {t} elements" for t in source.unread_types)
+        return [f"the .inp's node and element numbers{unread} and its other keywords (*Surface, "
+                "*Material, *Step, ...)"]
     if source is None or source.file_format not in ("gmsh", "gmsh22") or not source.data:
         return []
     periodic = ["$Periodic"] if mesh.gmsh_periodic and not fmt.startswith("gmsh") else []
