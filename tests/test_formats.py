@@ -295,8 +295,9 @@ def test_coordinates_beyond_double_precision_are_refused_and_within_measured(run
         assert not (tmp_path / "out.vtu").exists()
 
 
-def _vtk_grid_with(array_of, suffix: str, binary: bool, path):
-    """A 4x4 quad grid written by VTK itself with the cell array ``array_of(vtk, n_cells)``."""
+def _vtk_grid_with(array_of, suffix: str, binary: bool, path, version: int | None = None):
+    """A 4x4 quad grid written by VTK itself with the cell array ``array_of(vtk, n_cells)``
+    (legacy files in ``version``, e.g. 42, if given)."""
     vtk = pytest.importorskip("vtk")
     from vtk.util import numpy_support
 
@@ -315,6 +316,8 @@ def _vtk_grid_with(array_of, suffix: str, binary: bool, path):
     writer.SetInputData(grid)
     if suffix == ".vtk":
         writer.SetFileTypeToBinary() if binary else writer.SetFileTypeToASCII()
+        if version is not None:
+            writer.SetFileVersion(version)
     else:
         writer.SetDataModeToBinary() if binary else writer.SetDataModeToAscii()
     writer.Write()
@@ -390,3 +393,21 @@ def test_data_gmsh_and_abaqus_cannot_hold_is_named_or_fitted(run, tmp_path):
         assert "rgba" not in back.cell_data
     code, _, err = run("smooth", tmp_path / "in.vtu", tmp_path / "out.inp", "-m", "laplace")
     assert code == 0 and "field data TIME" in " ".join(err.split())
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_legacy_42_files_with_signed_char_arrays_are_read(run, tmp_path, binary):
+    """VTK writes int8 arrays as signed_char, which meshio's 4.2 reader did not know (5.1 did)."""
+    def signed(vtk, n):
+        values = vtk.vtkSignedCharArray()
+        values.SetName("material")
+        for i in range(n):
+            values.InsertNextValue(i % 5 - 2)
+        return values
+
+    n = _vtk_grid_with(signed, ".vtk", binary, tmp_path / "in.vtk", version=42)
+    assert b"signed_char" in (tmp_path / "in.vtk").read_bytes()
+    code, _, err = run("smooth", tmp_path / "in.vtk", tmp_path / "out.vtu", "-m", "laplace", "-q")
+    assert code == 0, err
+    np.testing.assert_array_equal(meshio.read(tmp_path / "out.vtu").cell_data["material"][0],
+                                  np.arange(n) % 5 - 2)

@@ -51,8 +51,9 @@ AS_QUADS_AND_HEXES = {("polygon", 4): ("quad", np.arange(4)),
                       ("pixel", 4): ("quad", np.array([0, 1, 3, 2])),
                       ("voxel", 8): ("hexahedron", np.array([0, 1, 3, 2, 4, 5, 7, 6]))}
 
-# the legacy type names as VTK defines them (int is 32 bit, long 64 bit)
-_LEGACY_51_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
+# the legacy type names as VTK defines them (int is 32 bit, long 64 bit), for both versions (4.2's
+# table lacked signed_char, which VTK writes for int8)
+_LEGACY_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
     "bit": "bool", "unsigned_char": "uint8", "char": "int8", "unsigned_short": "uint16",
     "short": "int16", "unsigned_int": "uint32", "int": "int32", "unsigned_long": "uint64",
     "long": "int64", "vtkidtype": "int64", "vtkIdType": "int64", "signed_char": "int8",
@@ -164,7 +165,8 @@ def reading_fixes() -> Iterator[list[str]]:
     read and string arrays left out (their names are put in the list given), pixels and voxels
     known, and every piece of a ``.vtu``; restored on exit."""
     skipped: list[str] = []
-    with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_51_TYPES), \
+    with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
+            mock.patch.dict(_vtk_42.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
             mock.patch.object(_vtk_51, "_read_fields", _legacy_fields(_vtk_51, skipped)), \
             mock.patch.object(_vtk_42, "_read_fields", _legacy_fields(_vtk_42, skipped)), \
             mock.patch.object(_vtu, "_organize_cells", _cells_of_every_piece), \
