@@ -247,6 +247,7 @@ def test_gmsh_physical_points_become_abaqus_node_sets(run, tmp_path):
                     "plate": np.array([3, 2])}), file_format="gmsh22", binary=False)
     code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.inp", "-m", "laplace")
     assert code == 0 and "2 vertex cell(s) not written as elements" in " ".join(err.split())
+    assert err.count("warning:") == 1  # one line for what the output lacks (it was two)
     out = meshio.read(tmp_path / "out.inp")
     np.testing.assert_array_equal(out.point_sets["corners"], [0, 3])
     assert [b.type for b in out.cells] == ["line", "quad"]

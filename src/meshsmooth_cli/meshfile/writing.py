@@ -81,13 +81,14 @@ def installed(package: str) -> bool:
 
 def write(path: str | os.PathLike, mesh: meshio.Mesh, file_format: str | None = None,
           binary: bool | None = None, before_commit: Callable[[], object] | None = None) -> list[str]:
-    """Write ``mesh`` to ``path`` atomically; returns warnings about data the format cannot hold.
+    """Write ``mesh`` to ``path`` atomically; returns one warning line naming the data the format
+    cannot hold (two lines came from one write: cell sets and field data of a .vtk).
     ``before_commit``: see ``write_atomically``."""
     path = Path(path)
     fmt = formats.for_output(path, file_format)
     pieces, warnings = _encode(mesh, fmt, binary)
     _atomic(path, pieces, before_commit)
-    return warnings
+    return ["; ".join(warnings)] if warnings else []  # one line for what the output lacks
 
 
 def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[bytes], list[str]]:
