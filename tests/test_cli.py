@@ -417,6 +417,32 @@ def test_json_that_cannot_reach_stdout_is_an_error(tmp_path, shell_redirect):
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "stdout" in result.stderr
 
 
+@pytest.mark.parametrize("command", ["quality --fields", "quality --plot", "compare --plot"])
+def test_json_that_cannot_reach_stdout_leaves_no_output_file(tmp_path, command):
+    """The fields or the picture were in place before the JSON failed: exit 2 left them."""
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full here")
+    pytest.importorskip("matplotlib")
+    name, option = command.split()
+    out = tmp_path / ("out.vtu" if option == "--fields" else "out.png")
+    extra = "-m laplace" if name == "compare" else ""
+    line = (f'"{sys.executable}" -m meshsmooth_cli {name} "{SAMPLES / "spike_tfi.msh"}" {option} '
+            f'"{out}" {extra} --json >/dev/full')
+    result = subprocess.run(line, shell=True, stderr=subprocess.PIPE, text=True, check=False)
+    assert result.returncode == 2 and "stdout" in result.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_json_output_keeps_the_warnings_on_stderr(run, tmp_path, quad_file):
+    """--json dropped every warning (only -q promises that): stdout holds the JSON alone."""
+    misnamed = tmp_path / "grid.msh"  # a .vtu by its content
+    misnamed.write_bytes(quad_file.read_bytes())
+    for command in (("quality",), ("check",), ("compare", "-m", "laplace")):
+        code, out, err = run(*command, misnamed, "--json")
+        assert code == 0 and "warning" in err and json.loads(out)
+        assert run(*command, misnamed, "--json", "-q")[2] == ""
+
+
 def test_default_method_is_auto_and_reports_its_chain(run, tmp_path):
     source = Path(__file__).resolve().parent / "data" / "tangled" / "gear_quads.msh"
     out, rep = tmp_path / "out.msh", tmp_path / "r.json"

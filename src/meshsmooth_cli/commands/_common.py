@@ -157,10 +157,11 @@ def write_text_atomic(path: Path, text: str) -> None:
     write_atomic(path, lambda f: f.write((text + "\n").encode()), "report")
 
 
-def write_atomic(path: Path, write: Callable[[BinaryIO], object], what: str) -> None:
+def write_atomic(path: Path, write: Callable[[BinaryIO], object], what: str,
+                 before_commit: Callable[[], object] | None = None) -> None:
     """``write(file)`` by ``meshfile.write_atomically``: whole or not at all."""
     try:
-        meshfile.write_atomically(path, write)
+        meshfile.write_atomically(path, write, before_commit)
     except OSError as exc:
         raise Failure(f"{path}: cannot write {what}: {exc.strerror or exc}") from None
 
@@ -180,10 +181,12 @@ def plot_format(path: str) -> str:
 
 
 def write_plot(path: str, fmt: str, em: ElementMesh, orientation: quality.Orientation | None,
-               panels: list[plot.Panel], title: str) -> None:
+               panels: list[plot.Panel], title: str, before_commit: Callable[[], object] | None = None
+               ) -> None:
+    """The picture to ``path``; ``before_commit`` as ``meshfile.write_atomically``'s."""
     normal = None if orientation is None else orientation.normal
     fig = plot.figure(em.elements, em.kind, normal, panels, title)
-    write_atomic(Path(path), lambda f: fig.savefig(f, format=fmt), "picture")
+    write_atomic(Path(path), lambda f: fig.savefig(f, format=fmt), "picture", before_commit)
 
 
 @contextmanager

@@ -133,7 +133,7 @@ def check_command(input_path, worst, as_json, bins, quiet, file_format, **limits
 
     Without options it fails on any inverted element (--max-inverted 0).
     """
-    em, orientation = load(input_path, quiet or as_json, file_format)
+    em, orientation = load(input_path, quiet, file_format)  # warnings also with --json
     arrays = metrics(em, em.points, orientation)
     ids = meshfile.node_ids(em.source)
     results = []

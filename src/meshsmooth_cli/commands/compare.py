@@ -58,9 +58,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     refuse_same("--plot", plot_path, {"the input file": input_path})
     if plot_path:
         check_writable(plot_path)
-    quiet = quiet or as_json
-
-    em, orientation = load(input_path, quiet, file_format)
+    em, orientation = load(input_path, quiet, file_format)  # warnings also with --json
     if orientation is not None and orientation.sense == "3d":
         raise Failure(f"{input_path}: the quads do not lie in one plane; "
                       "meshsmooth smooths planar quad meshes and hex meshes")
@@ -70,7 +68,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     runs = []
     for method in methods:
         start = time.perf_counter()
-        outcome = _run(em, input_path, method, budget, tol, exact, not quiet)
+        outcome = _run(em, input_path, method, budget, tol, exact, not (quiet or as_json))
         seconds = time.perf_counter() - start
         points = stored_points(em, outcome.points, orientation)[0]  # what smooth would write
         runs.append({"method": method, "sweeps": outcome.sweeps, "converged": outcome.converged,
@@ -90,11 +88,16 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
             "elements": elements, "other_cells": others, "nodes": node_counts(em)}
     if orientation is not None:
         data["orientation"] = orientation.sense
+    def deliver() -> None:  # before the picture is renamed into place: if stdout fails, no
+        if as_json:  # picture is left behind (exit 2 promises no output file)
+            print_json(data)
+
     if plot_path:
-        write_plot(plot_path, fmt, em, orientation, panels, f"meshsmooth compare: {input_path}")
-    if as_json:
-        print_json(data)
-    elif not quiet:
+        write_plot(plot_path, fmt, em, orientation, panels, f"meshsmooth compare: {input_path}",
+                   before_commit=deliver)
+    else:
+        deliver()
+    if not (quiet or as_json):
         stderr.print(report.comparison_table(
             f"meshsmooth compare: {input_path}",
             {"input": blocks[0]} | {r["method"]: b | r for r, b in zip(runs, blocks[1:], strict=True)},

@@ -47,22 +47,31 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
     if fields_path:
         check_writable(fields_path)
         meshfile.check_cell_data_format(fields_path)
-    em, orientation = load(input_path, quiet or as_json, file_format)
+    em, orientation = load(input_path, quiet, file_format)
     arrays = metrics(em, em.points, orientation)
     data = mesh_report(input_path, em, orientation, arrays, bins)
     if worst:
         data["worst"] = report.worst_elements(arrays, em.elements, "scaled_jacobian", worst,
                                               node_ids=meshfile.node_ids(em.source),
                                               file_index=em.file_index)
-    if fields_path:
-        out, binary = with_fields(em.source, em, arrays, fields_path, None, None, quiet or as_json)
-        warn(meshfile.write(fields_path, out, binary=binary), quiet or as_json)
-    if plot_path:
+
+    def deliver() -> None:  # before the files are renamed into place: if stdout fails, none is
+        if as_json:  # left behind (exit 2 promises no output file)
+            print_json(data)
+
+    def picture_then_json() -> None:
+        if not plot_path:
+            return deliver()
         panel = plot.Panel("mesh", "", em.points, arrays, outside_test(em, orientation)(em.points))
-        write_plot(plot_path, fmt, em, orientation, [panel], f"meshsmooth quality: {input_path}")
-    if as_json:
-        print_json(data)
-    elif not quiet:
+        write_plot(plot_path, fmt, em, orientation, [panel], f"meshsmooth quality: {input_path}",
+                   before_commit=deliver)
+
+    if fields_path:
+        out, binary = with_fields(em.source, em, arrays, fields_path, None, None, quiet)
+        warn(meshfile.write(fields_path, out, binary=binary, before_commit=picture_then_json), quiet)
+    else:
+        picture_then_json()
+    if not (quiet or as_json):
         block = {k: v for k, v in data.items() if k in arrays}
         stderr.print(report.quality_table(f"meshsmooth quality: {input_path}",
                                           {"mesh": block}, summary(data)))
