@@ -135,6 +135,12 @@ def build(directory: Path) -> list[Case]:
         for stem, content in (("t41", ascii41), ("t22", ascii22), ("tvtk", vtk_ascii), ("tvtu", vtu)):
             suffix = ".vtk" if stem == "tvtk" else ".vtu" if stem == "tvtu" else ".msh"
             add(f"{stem}_{int(fraction * 100)}{suffix}", content[: int(len(content) * fraction)], 2)
+    # points only: meshio failed in its own words ("Required section CELLS not found", "need at
+    # least one array to concatenate")
+    only_points = meshio.Mesh(points, [("quad", np.zeros((0, 4), dtype=int))])
+    add("points_only.vtu", _bytes(d, only_points, "vtu"), 2, "no cells at all")
+    add("points_only.vtk", b"# vtk DataFile Version 4.2\nx\nASCII\nDATASET UNSTRUCTURED_GRID\n"
+        b"POINTS 2 double\n0 0 0\n1 0 0\n", 2, "no cells at all")
     # raw appended .vtu cut inside its data (what VTK writes unencoded): an internal error
     for name in ("vtu_none_raw.vtu", "vtu_zlib_raw.vtu"):
         raw = (DATA / name).read_bytes()

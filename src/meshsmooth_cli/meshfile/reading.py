@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 from pathlib import Path
 from tempfile import gettempdir
 
@@ -142,6 +143,18 @@ def _crlf_header(data: bytes) -> bytes:
     return data[:end].replace(b"\r\n", b"\n") + data[end:]
 
 
+def _no_cells(data: bytes, fmt: str) -> bool:
+    """Whether a VTK file declares no cells (points only): every piece of a .vtu has
+    NumberOfCells 0, a legacy file has no CELL_TYPES (or CELL_TYPES 0)."""
+    if fmt == "vtu":
+        counts = re.findall(rb'NumberOfCells="\s*(\d+)', data)
+        return bool(counts) and not any(int(c) for c in counts)
+    if fmt == "vtk" and b"UNSTRUCTURED_GRID" in data[:1024]:  # other datasets type no cells
+        found = re.search(rb"^CELL_TYPES\s+(\d+)", data, re.MULTILINE)
+        return found is None or int(found.group(1)) == 0
+    return False
+
+
 def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[str]]:
     """meshio's reader on a copy of the (cleaned) bytes in a temporary directory; a copy that
     cannot be made (TMPDIR full, missing, read-only) is a file that cannot be read, exit 2."""
@@ -162,12 +175,16 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
                 vtk.reading_fixes() as skipped, gmsh.reading_fixes():
             mesh = meshio.read(clean, file_format=fmt)
-    except SystemExit:  # meshio exits by itself on some errors
-        said = _last_line(captured.getvalue()).replace(str(clean), path.name)
-        raise MeshFileError(f"{path}: cannot read as {fmt}: {said or 'not a valid file'}") from None
-    except MeshFileError as exc:
-        raise MeshFileError(f"{path}: cannot read: {exc}") from None
-    except Exception as exc:  # any parser failure of meshio is a failure to read the file
+    except (SystemExit, Exception) as exc:  # meshio exits by itself on some errors
+        if _no_cells(data, fmt):  # meshio fails on points-only files, each in its own words
+            raise MeshFileError(f"{path}: no quadrilateral or hexahedral elements (found: no "
+                                "cells at all)") from None
+        if isinstance(exc, SystemExit):
+            said = _last_line(captured.getvalue()).replace(str(clean), path.name)
+            raise MeshFileError(f"{path}: cannot read as {fmt}: {said or 'not a valid file'}") from None
+        if isinstance(exc, MeshFileError):
+            raise MeshFileError(f"{path}: cannot read: {exc}") from None
+        # any parser failure of meshio is a failure to read the file
         raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt)}") from None
     return mesh, ([_not_read("string", skipped)] if skipped else []) + _warning_lines(captured.getvalue())
 
