@@ -730,6 +730,18 @@ def test_messages_stay_on_one_line_in_a_log(run, tmp_path, quad_file):
     assert code == 0 and f"{path}: PASS" in err.splitlines()[0]
 
 
+def test_tables_in_a_log_keep_their_headers_and_node_lists_whole(tmp_path):
+    """Off a terminal rich laid tables out at 80 columns: check's worst-element table split
+    "scaled_jacobian" and the node ids of a hex over two lines."""
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", "check",
+                             str(SAMPLES / "plate_hole_hexes.msh"), "--max-skew", "0.4", "--worst", "2"],
+                            capture_output=True, text=True, env=env, check=False)
+    rows = [line for line in result.stderr.splitlines() if line.startswith("│")]
+    assert result.returncode == 1 and "scaled_jacobian" in result.stderr
+    assert len(rows) == 4 and all(len(row.split("│")[-2].split()) == 8 for row in rows)  # 2 tables
+
+
 def test_no_progress_bar_off_a_terminal_even_with_force_color(monkeypatch):
     """rich's is_terminal is true under FORCE_COLOR: the bar's redraws went into CI logs."""
     from meshsmooth_cli.commands import _common

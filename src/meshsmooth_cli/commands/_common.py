@@ -28,8 +28,11 @@ DEFAULT_SWEEPS = 10
 MAX_SWEEPS_WITH_TOL = 1000
 
 # soft wrap: a message or warning stays one line in a CI log (rich wrapped them at 80 columns
-# when stderr is not a terminal, splitting file names); tables still fit the width
-stderr = Console(stderr=True, soft_wrap=True)
+# when stderr is not a terminal, splitting file names); off a terminal, with no COLUMNS, tables
+# get LOG_WIDTH columns (at 80, check's worst-element table broke its headers and node ids)
+LOG_WIDTH = 200
+stderr = Console(stderr=True, soft_wrap=True,
+                 width=None if sys.stderr.isatty() or "COLUMNS" in os.environ else LOG_WIDTH)
 
 
 def on_terminal() -> bool:
