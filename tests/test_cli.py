@@ -443,6 +443,20 @@ def test_json_output_keeps_the_warnings_on_stderr(run, tmp_path, quad_file):
         assert run(*command, misnamed, "--json", "-q")[2] == ""
 
 
+@pytest.mark.parametrize("args, code", [(("check", "spike_tfi.msh"), 0), (("check", "missing.msh"), 2),
+                                        (("check", "spike_tfi.msh", "--min-scaled-jacobian", "0.99"), 1),
+                                        (("quality", "spike_tfi.msh"), 0)])
+def test_exit_codes_hold_when_stderr_cannot_be_written(args, code):
+    """A full stderr (a CI log on a full disk) made every run exit 1, a failed check's code: the
+    table's write failed, then the internal error's line, then Python's shutdown flush."""
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full here")
+    argv = " ".join(f'"{SAMPLES / a}"' if a.endswith(".msh") else a for a in args)
+    result = subprocess.run(f'"{sys.executable}" -m meshsmooth_cli {argv} 2>/dev/full', shell=True,
+                            check=False)
+    assert result.returncode == code
+
+
 def test_default_method_is_auto_and_reports_its_chain(run, tmp_path):
     source = Path(__file__).resolve().parent / "data" / "tangled" / "gear_quads.msh"
     out, rep = tmp_path / "out.msh", tmp_path / "r.json"

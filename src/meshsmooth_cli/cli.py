@@ -8,6 +8,7 @@ Each subcommand lives in ``commands/``; this module only maps failures to one li
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
@@ -137,4 +138,5 @@ def _failure(exc: BaseException) -> int:
 
 def _error(message: str) -> None:
     line = " ".join(message.split())
-    click.echo(f"meshsmooth: error: {line}", err=True)
+    with contextlib.suppress(OSError):  # a stderr that cannot be written: the exit code tells
+        click.echo(f"meshsmooth: error: {line}", err=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -31,7 +32,31 @@ MAX_SWEEPS_WITH_TOL = 1000
 # when stderr is not a terminal, splitting file names); off a terminal, with no COLUMNS, tables
 # get LOG_WIDTH columns (at 80, check's worst-element table broke its headers and node ids)
 LOG_WIDTH = 200
-stderr = Console(stderr=True, soft_wrap=True,
+
+
+class _Diagnostics:
+    """``sys.stderr`` (looked up at each call) for messages, tables and the progress bar: a write
+    that fails (a full disk under a CI log, ``2>/dev/full``) is dropped, not a failure of the run
+    (an internal error whose own line failed too, and exit 1 for any command)."""
+
+    def write(self, text: str) -> int:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            sys.stderr.write(text)
+        return len(text)
+
+    def flush(self) -> None:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            sys.stderr.flush()
+
+    def isatty(self) -> bool:
+        return bool(sys.stderr) and sys.stderr.isatty()
+
+    @property
+    def encoding(self) -> str:
+        return getattr(sys.stderr, "encoding", None) or "utf-8"
+
+
+stderr = Console(file=_Diagnostics(), soft_wrap=True,
                  width=None if sys.stderr.isatty() or "COLUMNS" in os.environ else LOG_WIDTH)
 
 
