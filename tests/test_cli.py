@@ -784,3 +784,16 @@ def test_a_report_that_cannot_be_written_keeps_no_output(run, tmp_path, quad_fil
     code, _, err = run("smooth", quad_file, link, "-m", "laplace", "-q", "--report", "/dev/full")
     assert code == 2 and link.is_symlink() and target.read_bytes() == b"the old OUT"
     assert sorted(os.listdir(tmp_path / "real")) == ["old.vtu"]
+
+
+def test_quality_json_counts_the_mirrored_elements(run, tmp_path):
+    """quality --json counted them inverted with no sign of a mirrored node order (smooth's
+    report had "mirrored")."""
+    mesh = meshio.read(SAMPLES / "plate_hole_hexes.vtu")
+    hexes = np.concatenate([c.data for c in mesh.cells if c.type == "hexahedron"])
+    mirrored = hexes[:, [4, 5, 6, 7, 0, 1, 2, 3]]  # every hex inside-out as a whole
+    meshio.write(tmp_path / "m.vtu", meshio.Mesh(mesh.points, [("hexahedron", mirrored)]))
+    code, out, _ = run("quality", tmp_path / "m.vtu", "--json")
+    data = json.loads(out)
+    assert code == 0 and data["mirrored"] >= len(hexes) - 10 and data["inverted"] == len(hexes)
+    assert "mirrored" not in json.loads(run("quality", SAMPLES / "plate_hole_hexes.vtu", "--json")[1])

@@ -119,6 +119,8 @@ def mesh_report(path: str, em: ElementMesh, orientation, metric_arrays: dict, bi
     data = {"input": path, "elements": elements, "other_cells": others, "nodes": node_counts(em)}
     if orientation is not None:
         data["orientation"] = orientation.sense
+    if em.mirrored is not None:  # inside-out as a whole: a mirrored node order, not a tangle
+        data["mirrored"] = int(np.count_nonzero(em.mirrored))
     return data | block
 
 
