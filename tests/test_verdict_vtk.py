@@ -65,3 +65,18 @@ def test_metrics_far_from_the_origin_equal_vtk(name):
     for metric in measures:
         np.testing.assert_allclose(ours[metric], vtk_quality(xyz, metric), rtol=1e-6, atol=1e-12,
                                    err_msg=metric)
+
+
+def test_collinear_quads_off_the_xy_plane_equal_vtk():
+    """A segment traversed twice (nodes a b a b) off the z = 0 plane rounds every corner cosine
+    past 1: meshsmooth gave min_angle 1e30 and max_angle -1e30, VTK 360 radians (in degrees) and
+    0, as Verdict starts its scan there."""
+    rotation = np.linalg.qr(np.random.default_rng(2).normal(size=(3, 3)))[0]
+    segments = [([1, 0, 1], [0, 2, 0]), ([2, 1, 1], [1, 0, 2])]
+    xyz = np.array([[a, b, a, b] for a, b in segments]
+                   + [[[0, 0, 0], [1, 0, 0], [0, 0, 0], [2, 0, 0]] @ rotation.T], dtype=float)
+    for metric in ("min_angle", "max_angle"):
+        reference = vtk_quality(xyz, metric)
+        np.testing.assert_allclose(quad_metrics.METRICS[metric](xyz), reference, rtol=1e-6, err_msg=metric)
+        np.testing.assert_allclose(quad_metrics.all_metrics(xyz)[metric], reference, rtol=1e-6,
+                                   err_msg=metric)

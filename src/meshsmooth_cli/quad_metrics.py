@@ -188,6 +188,12 @@ def condition(xyz: np.ndarray) -> np.ndarray:
     return _with_triangle(xyz, values, triangle_condition)
 
 
+# Verdict starts the smallest angle at 360 radians and the largest at 0, and skips a NaN angle
+# (a cosine rounded past 1: collinear nodes off the z = 0 plane): with every angle NaN, VTK gives
+# 360 radians in degrees and 0 (meshsmooth gave 1e30 and -1e30, outside the metrics' ranges)
+NO_SMALLEST_ANGLE = float(np.degrees(360.0))
+
+
 def _corner_angles(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The four interior angles in degrees (NaN where rounding pushes the cosine past 1) and a
     mask of quads with an edge of zero length."""
@@ -206,7 +212,7 @@ def min_angle(xyz: np.ndarray) -> np.ndarray:
     range [0, 90] for convex quads; 360 when an edge has zero length; a collapsed quad gets the
     triangle's smallest angle."""
     angles, degenerate = _corner_angles(xyz)
-    values = np.where(degenerate, 360.0, np.fmin.reduce(angles, axis=1))
+    values = np.where(degenerate, 360.0, np.fmin.reduce(angles, axis=1, initial=NO_SMALLEST_ANGLE))
     return _with_triangle(xyz, clamp(values), lambda t: triangle_angle(t, smallest=True))
 
 
@@ -216,7 +222,7 @@ def max_angle(xyz: np.ndarray) -> np.ndarray:
     [90, 360]; 0 when an edge has zero length; a collapsed quad gets the triangle's largest
     angle."""
     angles, degenerate = _corner_angles(xyz)
-    largest = np.fmax.reduce(angles, axis=1)
+    largest = np.fmax.reduce(angles, axis=1, initial=0.0)
     largest = np.where((signed_corner_areas(xyz) < 0).any(axis=1), 360.0 - largest, largest)
     values = np.where(degenerate, 0.0, largest)
     return _with_triangle(xyz, clamp(values), lambda t: triangle_angle(t, smallest=False))
@@ -397,7 +403,7 @@ def _all(p):
     negative = (areas[0] < 0) | (areas[1] < 0) | (areas[2] < 0) | (areas[3] < 0)
 
     smallest_area, worst = areas[0], -np.inf
-    smallest_angle, largest_angle = np.inf, -np.inf
+    smallest_angle, largest_angle = NO_SMALLEST_ANGLE, 0.0
     area_sum, length_sum = 0.0, 0.0
     for k in range(4):  # corner k: edges k - 1 and k; angle k: edges k and k + 1
         before, after = (k + 3) % 4, (k + 1) % 4
