@@ -235,12 +235,9 @@ def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
 def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
     abaqus_type = params.get("TYPE", "")
     cell_type = meshio_type(abaqus_type)
-    values: list[int] = []
     records: list[list[int]] = [[]]  # an element per line, continued where a line ends in ","
     for j, text in _data_lines(reader, i):
-        numbers = [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
-        values += numbers
-        records[-1] += numbers
+        records[-1] += [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
         if not text.endswith(","):
             records.append([])
     if cell_type is None:  # kept in the file, the nodes of each element (not its id) held fixed
@@ -249,6 +246,7 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
                           for record in records for v in record[1:]]
         return
     width = NODES_PER_CELL[cell_type] + 1
+    values = [v for record in records for v in record]
     if len(values) % width:
         raise MeshFileError(f"{name}: *Element, type={abaqus_type} needs {width - 1} nodes per "
                             f"element; the data does not divide into elements")
