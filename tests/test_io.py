@@ -394,3 +394,13 @@ def test_abaqus_elements_of_unknown_types_are_named_where_they_are_left_out(run,
     assert code == 0 and "its SPRING2 elements" in text and "were kept" not in text
     code, _, err = run("smooth", tmp_path / "in.inp", tmp_path / "out.inp", "-m", "laplace")
     assert code == 0 and "SPRING2" in (tmp_path / "out.inp").read_text()
+
+
+def test_a_non_finite_coordinate_is_named_by_the_file_node_number(run, tmp_path):
+    """The error named the node by its 0-based place, not the tag a Gmsh user looks for."""
+    text = (DATA / "gmsh22_ascii_renumbered.msh").read_text()
+    line = text.split("$Nodes\n")[1].split("\n")[3]
+    tag = line.split()[0]
+    (tmp_path / "nan.msh").write_text(text.replace(f"\n{line}\n", f"\n{tag} nan 0 0\n", 1))
+    code, _, err = run("quality", tmp_path / "nan.msh")
+    assert code == 2 and f"the first is node {tag})" in err

@@ -93,8 +93,13 @@ def _points(mesh: meshio.Mesh, name: str) -> np.ndarray:
     high = np.array([points[:, k].max() for k in range(points.shape[1])])
     if not (np.isfinite(low).all() and np.isfinite(high).all()):
         bad = ~np.isfinite(points).all(axis=1)
+        first = int(np.flatnonzero(bad)[0])
+        from . import node_ids  # local: the package imports this module
+
+        ids = node_ids(mesh)  # the file's own numbers (Gmsh tags, Abaqus numbers) where it has them
+        which = f"node {int(ids[first])}" if ids is not None else f"node {first}, counting from 0"
         raise MeshFileError(f"{name}: {int(bad.sum())} node(s) have NaN or infinite coordinates "
-                            f"(the first is node {int(np.flatnonzero(bad)[0])}, counting from 0)")
+                            f"(the first is {which})")
     _check_scale(np.maximum(np.abs(low), np.abs(high)).max(), (high - low).max(), name)
     if points.shape[1] == 3:  # the file's own array, not a copy (smoothers return new arrays)
         return points
