@@ -211,6 +211,7 @@ def build(directory: Path) -> list[Case]:
     # generate range must run forward by a positive step (9, 1 and a step of 0 were empty or 1)
     add("undefined_set.inp", (cps4 + "*Nset, nset=BOTH\nBOTTOM, NOSUCH\n").encode(), 2,
         "the set NOSUCH, which is not defined")
+    add("nameless_set.inp", (cps4 + "*Elset\n1, 2\n").encode(), 2, "without elset=NAME")
     add("backward_generate.inp", cps4.replace("1, 3, 1\n", "3, 1\n").encode(), 2, "start <= end")
     add("zero_step_generate.inp", cps4.replace("1, 3, 1\n", "1, 3, 0\n").encode(), 2,
         "positive increment")

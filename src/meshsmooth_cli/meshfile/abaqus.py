@@ -268,6 +268,8 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
 
 def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) -> None:
     key = params.get(word, "")
+    if not key:  # a file cut short inside the keyword line, or a set Abaqus would refuse
+        raise MeshFileError(f"{name}: *{word} without {word.lower()}=NAME")
     scope = _scope_of(reader, params)
     ids: list[int] = []
     names: list[str] = []
