@@ -27,11 +27,13 @@ def _hexes():
     return points[hexes]
 
 
-def test_hex_kernel_gives_the_report_values_bit_for_bit():
+def test_hex_kernel_gives_the_report_values():
+    """To rounding: the report measures each hex in units of its box diagonal, as VTK 9.7 does
+    (its guards then hold at any size), the guard's kernel in the file's units (faster)."""
     xyz = _hexes()
     values, corners, degenerate = hex_parts(xyz)
     sj = np.where(degenerate, quality.quad_metrics.DBL_MAX, quality.quad_metrics.clamp(values))
-    assert np.array_equal(sj, quality.hex_scaled_jacobian(xyz))
+    np.testing.assert_allclose(sj, quality.hex_scaled_jacobian(xyz), rtol=1e-12, atol=1e-15)
     assert np.array_equal(corners.T, quality.hex_corner_jacobians(xyz))
     assert (sj < 0).any() and sj[7] == quality.quad_metrics.DBL_MAX  # folded ones, Verdict's guard
     signed = signed_scaled_jacobian(xyz, HEXAHEDRON, None)

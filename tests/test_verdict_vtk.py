@@ -80,3 +80,40 @@ def test_collinear_quads_off_the_xy_plane_equal_vtk():
         np.testing.assert_allclose(quad_metrics.METRICS[metric](xyz), reference, rtol=1e-6, err_msg=metric)
         np.testing.assert_allclose(quad_metrics.all_metrics(xyz)[metric], reference, rtol=1e-6,
                                    err_msg=metric)
+
+
+def _box(a: float, t: float, turn: float = 0.0) -> np.ndarray:
+    """An a x a x t hex, turned about z."""
+    c, s = np.cos(turn), np.sin(turn)
+    base = np.array([[0, 0], [a, 0], [a, a], [0, a]]) @ np.array([[c, s], [-s, c]])
+    return np.array([[*xy, z] for z in (0.0, t) for xy in base])
+
+
+def test_guards_of_thin_and_flat_elements_equal_vtk():
+    """VTK 9.7's Verdict measures a hex (and a quad's scaled Jacobian) in units of its box
+    diagonal before its guards; plain Verdict's absolute ones gave a 1 x 1 x 5e-8 hex scaled
+    Jacobian 1 (VTK 1e30), a hex with a flat corner turned by rounding condition 1e16 (VTK 1e30)
+    and a quad with an edge of 2.5e-15 scaled Jacobian 0.707 (VTK 0)."""
+    from meshsmooth_cli import quality
+    from meshsmooth_cli.cells import HEXAHEDRON
+
+    hexes = [_box(1, 5e-8), _box(1000, 5e-5), _box(1, 5e-15), _box(1000, 1e-12), _box(1e-3, 1e-17),
+             _box(1, 5e-8, 0.7), _box(1, 1e-6), _box(1, 1.0, 0.3)]
+    flat = _box(1, 1.0)
+    flat[4] = flat[0] + [0.0, 1.0, 0.0]  # corner 0's three edges in one plane
+    rotation = np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))[0]
+    xyz = np.array(hexes + [flat, flat @ rotation.T])
+    points, elements = xyz.reshape(-1, 3), np.arange(8 * len(xyz)).reshape(-1, 8)
+    ours = quality.element_metrics(points, elements, HEXAHEDRON, None)
+    for metric in HEX_MEASURES:
+        # the skew and taper of the thin turned hex are rounding (an axis 1e-7 long): 1e-16 / 3e-11
+        atol = 1e-8 if metric in ("skew", "taper") else 1e-12
+        np.testing.assert_allclose(hex_metrics.METRICS[metric](xyz), vtk_quality(xyz, metric),
+                                   rtol=1e-6, atol=atol, err_msg=metric)
+        np.testing.assert_allclose(ours[metric], vtk_quality(xyz, metric), rtol=1e-6, atol=atol,
+                                   err_msg=metric)
+    quads = np.array([[[0, 0, 0], [e, 0, 0], [1, 1, 0], [0, 1, 0]] for e in (2.5e-15, 3e-15, 3.2e-15, 1e-3)])
+    np.testing.assert_allclose(quad_metrics.METRICS["scaled_jacobian"](quads),
+                               vtk_quality(quads, "scaled_jacobian"), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(quad_metrics.all_metrics(quads)["scaled_jacobian"],
+                               vtk_quality(quads, "scaled_jacobian"), rtol=1e-6, atol=1e-12)

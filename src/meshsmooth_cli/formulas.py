@@ -66,9 +66,29 @@ def face_parallelogram(p, a, b, c, d):
     return length, np.minimum(np.maximum(ratio, 0.0), 1.0)
 
 
+# VTK 9.7's Verdict measures a hex (and a quad's scaled Jacobian) in units of its bounding box
+# diagonal before its guards, where that diagonal is at least SCALE_MIN (found by disassembling its
+# library and bisecting each threshold: a 1 x 1 x 5e-8 hex has scaled Jacobian 1e30 there, at any
+# size; plain Verdict's guards are absolute, 1e-30)
+SCALE_MIN = 10 * np.finfo(float).eps
+
+
+def box_scale(p, n_nodes):
+    """The diagonal of the element's bounding box, or 1 where it is below ``SCALE_MIN``: the unit
+    the guards measure in."""
+    total = 0.0 * p[0, 0]
+    for d in range(3):
+        low, high = p[0, d], p[0, d]
+        for k in range(1, n_nodes):
+            low, high = np.minimum(low, p[k, d]), np.maximum(high, p[k, d])
+        total = total + (high - low) * (high - low)
+    diagonal = np.sqrt(total)
+    return select(diagonal >= SCALE_MIN, diagonal, 1.0)
+
+
 def nodes_first(xyz: np.ndarray) -> np.ndarray:
     """``(n, nodes, 3)`` element coordinates as the ``(nodes, 3, n)`` array the formulas index."""
     return np.ascontiguousarray(np.moveaxis(xyz, 0, -1))
 
 
-FORMULAS = (select, vec, sub, edge, dot, cross, norm, clamp, face_parallelogram)
+FORMULAS = (select, vec, sub, edge, dot, cross, norm, clamp, face_parallelogram, box_scale)

@@ -21,6 +21,8 @@ from .cells import HEXAHEDRON
 from .formulas import (
     DBL_MAX,
     DBL_MIN,
+    SCALE_MIN,
+    box_scale,
     clamp,
     cross,
     dot,
@@ -32,7 +34,7 @@ from .formulas import (
     sub,
     vec,
 )
-from .quad_metrics import LENGTH_MIN, NORMALIZE_MIN
+from .quad_metrics import NORMALIZE_MIN
 
 _CORNERS = HEXAHEDRON.corners
 # The principal axes and the three "cross" axes used by taper (Verdict's calc_hex_efg 1, 2, 3 and
@@ -89,39 +91,42 @@ def _principal_axes(p):
     return (_axis(p, _AXES[0]), _axis(p, _AXES[1]), _axis(p, _AXES[2]))
 
 
-def _inverted(corners):
-    """A corner Jacobian <= 0 (degenerate corners count)."""
-    bad = corners[0][0] <= 0
+def _inverted_dets(dets):
+    """A corner Jacobian <= 0 (degenerate corners count), of the 8 corner determinants."""
+    bad = dets[0] <= 0
     for i in range(1, 8):
-        bad = bad | (corners[i][0] <= 0)
+        bad = bad | (dets[i] <= 0)
     return bad
 
 
-def _jacobian(centre, corners):
+def _jacobian(centre_det, dets):
     """Smallest of the 8 corner determinants and the centre determinant / 64 (Verdict
     ``hex_jacobian``)."""
-    smallest = centre[0] / 64.0
+    smallest = centre_det / 64.0
     for i in range(8):
-        smallest = np.minimum(smallest, corners[i][0])
+        smallest = np.minimum(smallest, dets[i])
     return clamp(smallest)
 
 
 def _scaled_jacobian(centre, corners):
     """Smallest determinant over the product of its three edge lengths, over the centre axes and
-    the 8 corners; DBL_MAX when an edge or axis has zero length (Verdict's guard)."""
-    degenerate = (centre[1] <= DBL_MIN) | (centre[2] <= DBL_MIN) | (centre[3] <= DBL_MIN)
+    the 8 corners (of a ``_normalised`` hex); DBL_MAX when an edge or axis is about zero long
+    (Verdict's guard: a squared length up to SCALE_MIN)."""
+    zero = SCALE_MIN
+    degenerate = (centre[1] <= zero) | (centre[2] <= zero) | (centre[3] <= zero)
     smallest = centre[0] / np.sqrt(centre[1] * centre[2] * centre[3])
     for i in range(8):
         m = corners[i]
-        degenerate = degenerate | (m[1] <= DBL_MIN) | (m[2] <= DBL_MIN) | (m[3] <= DBL_MIN)
+        degenerate = degenerate | (m[1] <= zero) | (m[2] <= zero) | (m[3] <= zero)
         smallest = np.minimum(smallest, m[0] / np.sqrt(m[1] * m[2] * m[3]))
     return select(degenerate, DBL_MAX, clamp(smallest))
 
 
 def _skew(axes, lengths):
-    """Largest ``|cos|`` between two unit principal axes; DBL_MAX when an axis has zero length."""
-    degenerate = (lengths[0] <= NORMALIZE_MIN) | (lengths[1] <= NORMALIZE_MIN) | \
-        (lengths[2] <= NORMALIZE_MIN)
+    """Largest ``|cos|`` between two unit principal axes (of a ``_normalised`` hex); DBL_MAX when
+    an axis is about zero long (up to NORMALIZE_MIN)."""
+    zero = NORMALIZE_MIN
+    degenerate = (lengths[0] <= zero) | (lengths[1] <= zero) | (lengths[2] <= zero)
     u0 = _scaled(axes[0], select(degenerate, 1.0, lengths[0]))
     u1 = _scaled(axes[1], select(degenerate, 1.0, lengths[1]))
     u2 = _scaled(axes[2], select(degenerate, 1.0, lengths[2]))
@@ -134,12 +139,12 @@ def _scaled(a, length):
 
 
 def _taper(p, lengths):
-    """Largest ratio of a cross axis to the shorter of its two principal axes; a ratio whose
-    denominator is below LENGTH_MIN is DBL_MAX."""
+    """Largest ratio of a cross axis to the shorter of its two principal axes (of a
+    ``_normalised`` hex); a ratio whose denominator is below SCALE_MIN is DBL_MAX."""
     largest = -np.inf
     for k in range(3):  # cross axis 12, 13, 23: principal axes (0, 1), (0, 2), (1, 2)
         shorter = np.minimum(lengths[k // 2], lengths[(k + 3) // 2])
-        small = shorter < LENGTH_MIN
+        small = shorter < SCALE_MIN
         ratio = select(small, DBL_MAX, norm(_axis(p, _CROSS_AXES[k])) / select(small, 1.0, shorter))
         largest = np.maximum(largest, ratio)
     return clamp(largest)
@@ -147,24 +152,27 @@ def _taper(p, lengths):
 
 def _condition(corners):
     """Largest corner Frobenius condition number ``|A| |adj A| / (3 det A)`` (Verdict
-    ``hex_condition``); DBL_MAX when a corner determinant is below DBL_MIN."""
+    ``hex_condition``, of a ``_normalised`` hex); DBL_MAX when a corner determinant is up to
+    SCALE_MIN (a flat corner that rounding leaves at 1e-16)."""
     worst = -np.inf
+    zero = SCALE_MIN
     for i in range(8):
         det, frobenius, adjugate = corners[i][0], corners[i][4], corners[i][5]
-        bad = det <= DBL_MIN
+        bad = det <= zero
         worst = np.maximum(worst, select(bad, DBL_MAX, np.sqrt(frobenius * adjugate)
                                          / select(bad, 1.0, det)))
     return select(worst >= DBL_MAX, DBL_MAX, worst / 3.0)
 
 
 def _shape(corners):
-    """Smallest corner ``3 det^(2/3) / |A|^2`` (Verdict ``hex_shape``); 0 when a corner
-    determinant is not above DBL_MIN."""
-    bad = corners[0][0] <= DBL_MIN
+    """Smallest corner ``3 det^(2/3) / |A|^2`` (Verdict ``hex_shape``, of a ``_normalised`` hex);
+    0 when a corner determinant is not above SCALE_MIN."""
+    zero = SCALE_MIN
+    bad = corners[0][0] <= zero
     smallest = np.inf
     for i in range(8):
         det = corners[i][0]
-        bad = bad | (det <= DBL_MIN)
+        bad = bad | (det <= zero)
         root = np.cbrt(select(det > 0, det, 0.0))
         smallest = np.minimum(smallest, 3.0 * (root * root) / corners[i][4])
     smallest = np.minimum(smallest, 1.0)
@@ -206,38 +214,66 @@ def _parallelogram(p):
     return 0.5 * total, ratios / 6.0
 
 
-def _all(p, coefficients):
-    """Every value of ``VALUES`` for the element(s) ``p``; ``coefficients`` is scratch space for
-    the 27 Bernstein coefficients (``hex_validity``), computed only for elements not inverted."""
-    corners = _corners(p)
-    axes = _principal_axes(p)
-    centre = _matrix_terms(axes[0], axes[1], axes[2])
+def _normalised(p, out):
+    """``p`` as VTK 9.7's Verdict measures a hex: less its centroid, in units of its bounding
+    box diagonal (``box_scale``), into ``out``. The guards then hold at any size (plain Verdict's
+    are absolute: a 1 x 1 x 5e-8 hex had scaled Jacobian 1 where VTK gives 1e30), and rounding
+    runs as VTK's (a flat hex's axis came out 1e-15, not zero)."""
+    scale = box_scale(p, 8)
+    for d in range(3):
+        centre = (p[0, d] + p[1, d] + p[2, d] + p[3, d] + p[4, d] + p[5, d] + p[6, d] + p[7, d]) * 0.125
+        for k in range(8):
+            out[k, d] = (p[k, d] - centre) / scale
+    return out
+
+
+def _shape_terms(n):
+    """What the guarded metrics need of a ``_normalised`` hex ``n``."""
+    corners = _corners(n)
+    axes = _principal_axes(n)
     lengths = (norm(axes[0]), norm(axes[1]), norm(axes[2]))
-    inverted = _inverted(corners)
-    q_measure, q_ratio = _parallelogram(p)
-    return (inverted, hex_validity.validity(p, coefficients, inverted), q_measure, q_ratio,
-            _scaled_jacobian(centre, corners), _jacobian(centre, corners), _skew(axes, lengths),
-            _taper(p, lengths), _condition(corners), _shape(corners), _volume(p))
+    return corners, axes, _matrix_terms(axes[0], axes[1], axes[2]), lengths
 
 
-def _score(p):
-    """What ``auto`` compares: inverted and the scaled Jacobian, as ``_all`` computes them."""
-    corners = _corners(p)
+def _all(p, coefficients, scratch):
+    """Every value of ``VALUES`` for the element(s) ``p``; ``coefficients`` is scratch space for
+    the 27 Bernstein coefficients (``hex_validity``), computed only for elements not inverted,
+    ``scratch`` for the ``_normalised`` nodes (of ``p``'s shape)."""
+    # the signs and sizes in the file's units: the corner determinants alone
+    dets = (_corner_det(p, 0), _corner_det(p, 1), _corner_det(p, 2), _corner_det(p, 3),
+            _corner_det(p, 4), _corner_det(p, 5), _corner_det(p, 6), _corner_det(p, 7))
     axes = _principal_axes(p)
-    return _inverted(corners), _scaled_jacobian(_matrix_terms(axes[0], axes[1], axes[2]), corners)
+    inverted = _inverted_dets(dets)
+    q_measure, q_ratio = _parallelogram(p)
+    jacobian = _jacobian(dot(axes[0], cross(axes[1], axes[2])), dets)
+    n = _normalised(p, scratch)
+    n_corners, n_axes, n_centre, n_lengths = _shape_terms(n)
+    return (inverted, hex_validity.validity(p, coefficients, inverted), q_measure, q_ratio,
+            _scaled_jacobian(n_centre, n_corners), jacobian, _skew(n_axes, n_lengths),
+            _taper(n, n_lengths), _condition(n_corners), _shape(n_corners), _volume(p))
+
+
+def _score(p, scratch):
+    """What ``auto`` compares: inverted and the scaled Jacobian, as ``_all`` computes them."""
+    n = _normalised(p, scratch)
+    n_corners = _corners(n)
+    axes = _principal_axes(n)
+    dets = (_corner_det(p, 0), _corner_det(p, 1), _corner_det(p, 2), _corner_det(p, 3),
+            _corner_det(p, 4), _corner_det(p, 5), _corner_det(p, 6), _corner_det(p, 7))
+    return _inverted_dets(dets), _scaled_jacobian(_matrix_terms(axes[0], axes[1], axes[2]), n_corners)
 
 
 def fill_score(points, elements, out):  # pragma: no cover - compiled by kernels.py
     """``_score`` of every hex: ``out[0, e]`` inverted (0 or 1), ``out[1, e]`` scaled Jacobian."""
-    p = np.empty((8, 3))
+    p, scratch = np.empty((8, 3)), np.empty((8, 3))
     for e in range(len(elements)):
         for k in range(8):  # relative to the first node, as ``quality.local_corners``
             for d in range(3):
                 p[k, d] = points[elements[e, k], d] - points[elements[e, 0], d]
-        out[0, e], out[1, e] = _score(p)
+        out[0, e], out[1, e] = _score(p, scratch)
 
 
-def fill(points, elements, out, p, coefficients):  # pragma: no cover - compiled by kernels.py
+def fill(points, elements, out, p, coefficients, scratch):  # pragma: no cover - compiled by kernels.py
     """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of element
     ``e``; ``p`` (8, 3) and ``coefficients`` (27,) are scratch arrays."""
     for e in range(len(elements)):
@@ -245,10 +281,12 @@ def fill(points, elements, out, p, coefficients):  # pragma: no cover - compiled
             for d in range(3):
                 p[k, d] = points[elements[e, k], d] - points[elements[e, 0], d]
         (out[0, e], out[1, e], out[2, e], out[3, e], out[4, e], out[5, e], out[6, e], out[7, e],
-         out[8, e], out[9, e], out[10, e]) = _all(p, coefficients)
+         out[8, e], out[9, e], out[10, e]) = _all(p, coefficients, scratch)
 
 
-FORMULAS = (_signed_sum, _axis, _matrix_terms, _corner, _corner_det, _corners, _principal_axes, _inverted,
+FORMULAS = (_signed_sum, _axis, _matrix_terms, _corner, _corner_det, _corners, _principal_axes,
+            _inverted_dets,
+            _normalised, _shape_terms,
             _jacobian, _scaled_jacobian, _skew, _scaled, _taper, _condition, _shape, _volume,
             _mean8, _mean4, _parallelogram, _score, _all)
 
@@ -259,7 +297,7 @@ def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:
     p = nodes_first(xyz)
     coefficients = np.empty((27, len(xyz)))
     with np.errstate(all="ignore"):
-        values = _all(p, coefficients)
+        values = _all(p, coefficients, np.empty_like(p))
     return {name: np.broadcast_to(v, len(xyz)) for name, v in zip(VALUES, values, strict=True)}
 
 

@@ -116,7 +116,8 @@ def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, 
     elements = np.ascontiguousarray(elements)
 
     def block(start: int, stop: int) -> None:
-        _fill_hex(points, elements[start:stop], out[:, start:stop], np.empty((8, 3)), np.empty(27))
+        _fill_hex(points, elements[start:stop], out[:, start:stop], np.empty((8, 3)), np.empty(27),
+                  np.empty((8, 3)))
 
     over_blocks(block, len(elements), threads())
     return dict(zip(hex_metrics.VALUES, out, strict=True))

@@ -19,7 +19,18 @@ from __future__ import annotations
 import numpy as np
 
 from . import formulas
-from .formulas import DBL_MAX, DBL_MIN, dot, edge, face_parallelogram, nodes_first, norm, select, sub
+from .formulas import (
+    DBL_MAX,
+    DBL_MIN,
+    box_scale,
+    dot,
+    edge,
+    face_parallelogram,
+    nodes_first,
+    norm,
+    select,
+    sub,
+)
 from .formulas import clamp as vclamp
 from .formulas import cross as cross3
 
@@ -133,7 +144,10 @@ def scaled_jacobian(xyz: np.ndarray) -> np.ndarray:
     has zero length; a collapsed quad gets the triangle scaled Jacobian."""
     lengths = _norm(edges(xyz))
     products = lengths * lengths[:, _PREVIOUS]  # corner k: edges k and k-1
-    degenerate = (lengths < LENGTH_MIN).any(axis=1)
+    # an edge up to LENGTH_MIN in units of the quad's box diagonal is zero, as in VTK 9.7
+    diagonal = np.sqrt((np.ptp(xyz, axis=1) ** 2).sum(axis=1))
+    scale = np.where(diagonal >= formulas.SCALE_MIN, diagonal, 1.0)
+    degenerate = (lengths < LENGTH_MIN * scale[:, None]).any(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratios = signed_corner_areas(xyz) / np.where(degenerate[:, None], 1.0, products)
     values = np.where(degenerate, 0.0, clamp(np.fmin.reduce(ratios, axis=1)))
@@ -368,8 +382,8 @@ def _corner_terms(p):
     corner = (cross3(e[3], e[0]), cross3(e[0], e[1]), cross3(e[1], e[2]), cross3(e[2], e[3]))
     areas = (dot(corner[0], unit), dot(corner[1], unit), dot(corner[2], unit), dot(corner[3], unit))
     collapsed = (p[3, 0] == p[2, 0]) & (p[3, 1] == p[2, 1]) & (p[3, 2] == p[2, 2])
-    short = (lengths[0] < LENGTH_MIN) | (lengths[1] < LENGTH_MIN) | (lengths[2] < LENGTH_MIN) | \
-        (lengths[3] < LENGTH_MIN)
+    zero = LENGTH_MIN * box_scale(p, 4)  # VTK 9.7 measures the scaled Jacobian's edges so
+    short = (lengths[0] < zero) | (lengths[1] < zero) | (lengths[2] < zero) | (lengths[3] < zero)
     return e, lengths, corner, areas, collapsed, short
 
 

@@ -341,7 +341,7 @@ def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind:
 def _score_chunk(xyz: np.ndarray, kind: ElementKind, normal: np.ndarray | None) -> np.ndarray:
     p = nodes_first(xyz)
     if kind is HEXAHEDRON:
-        flags, sj = hex_metrics._score(p)
+        flags, sj = hex_metrics._score(p, np.empty_like(p))
     else:
         flags, sj = quad_metrics._score(p, *normal)
     return np.stack([np.broadcast_to(flags, len(xyz)), np.broadcast_to(sj, len(xyz))])

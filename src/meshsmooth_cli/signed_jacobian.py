@@ -2,8 +2,9 @@
 
 Quads: the smallest corner cross product along the mesh's normal over the product of the corner's
 two edge lengths (Verdict's per-element normal would make a flipped quad look valid). Hexes:
-Verdict's ``hex_scaled_jacobian`` (signed by construction), with the same arithmetic in the same
-order, so its values are identical, bit for bit, to ``hex_metrics.scaled_jacobian``'s.
+Verdict's ``hex_scaled_jacobian`` (signed by construction), in the file's units: the report's
+(``hex_metrics.scaled_jacobian``) measures each hex in units of its box diagonal, as VTK 9.7 does,
+so the two agree to rounding (1e-15 relative), not bit for bit.
 
 Why not the Verdict functions themselves: the guard measures a few hundred to a few thousand
 elements per colour-class step, thousands of times a run. Here the node coordinates are laid out
