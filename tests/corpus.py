@@ -154,6 +154,8 @@ def build(directory: Path) -> list[Case]:
     add("index_negative.vtk", _legacy42(points, quads, last=-1), 2, "outside")
     add("index_wraps.vtk", _legacy42(points, quads, last=2**32 + 1), 2, "outside")
     add("legacy42.vtk", _legacy42(points, quads, last=int(quads[-1, -1])), 0)
+    add("no_version.msh", b"$MeshFormat\n$EndMeshFormat\n" + ascii22.split(b"$EndMeshFormat\n", 1)[1], 2,
+        "$MeshFormat")
     add("tag_missing.msh", ascii22.replace(b" 1 2 6 5\n", b" 1 2 6 99\n", 1), 2, "does not exist")
     add("tag_zero.msh", ascii22.replace(b" 1 2 6 5\n", b" 1 2 6 0\n", 1), 2, "tag 0")
     add("tag_gap.msh", ascii22.replace(b"\n7 2.0", b"\n70 2.0"), 2, "outside")

@@ -33,6 +33,7 @@ def test_corpus_file_gets_its_documented_answer(run, corpus, name):
     if code == 2:
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("meshsmooth: error:") and "Traceback" not in err
+        assert name in lines[0]  # a batch run must tell which file failed
         assert case.fragment in err
         out_file = directory / f"{name}.out.vtu"
         assert run("smooth", directory / name, out_file, "-q", *case.args)[0] == 2

@@ -25,15 +25,24 @@ BOM = b"\xef\xbb\xbf"
 
 
 def read(path: str | os.PathLike, file_format: str | None = None) -> tuple[meshio.Mesh, list[str]]:
-    """Read a mesh file; the second value holds warnings (meshio's and meshsmooth's)."""
+    """Read a mesh file; the second value holds warnings (meshio's and meshsmooth's). Every
+    failure is a ``MeshFileError`` whose line starts with the file's name."""
     path = Path(path)
+    try:
+        return _read(path, file_format)
+    except vtk.Truncated as exc:
+        raise MeshFileError(f"{path}: cannot read: {exc}") from None
+    except MeshFileError as exc:  # some checks of the format's pieces know no file name
+        if str(exc).startswith(f"{path}:"):
+            raise
+        raise MeshFileError(f"{path}: {exc}") from None
+
+
+def _read(path: Path, file_format: str | None) -> tuple[meshio.Mesh, list[str]]:
     data = _bytes(path)
     warnings: list[str] = []
     fmt = _format(path, data, file_format, warnings)
-    try:
-        data = _clean(data, fmt)
-    except vtk.Truncated as exc:
-        raise MeshFileError(f"{path}: cannot read: {exc}") from None
+    data = _clean(data, fmt)
     if fmt == "vtu":
         if vtk.pieces_differ(data):
             raise MeshFileError(f"{path}: cannot read: its pieces hold different point data "
