@@ -7,6 +7,7 @@ $InterpolationScheme sections), read back by Gmsh itself and by meshio.
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -413,3 +414,41 @@ def test_periodic_links_left_out_of_other_formats_are_named(run, tmp_path, suffi
     assert code == 0 and "$Periodic" in " ".join(err.split())
     code, _, err = run("smooth", DATA / "gmsh41_bin_renumbered.msh", tmp_path / "o.msh", "-m", "laplace")
     assert code == 0 and "$Periodic" not in err
+
+
+@pytest.mark.parametrize("version", [4.1, 2.2])
+def test_a_file_holding_its_nodes_twice_is_not_left_unsmoothed(gmsh_session, run, tmp_path, version):
+    """Gmsh saves the mesh again before each view appended with PostProcessing.SaveMesh and reads
+    the last copy: only the first was rewritten (4.1: the output read back unsmoothed), or
+    meshio failed in its own words (2.2)."""
+    session, twice = gmsh_session, tmp_path / "twice.msh"
+    session.model.add("twice")
+    surface = session.model.occ.addRectangle(0, 0, 0, 1, 1)
+    session.model.occ.synchronize()
+    for curve in range(1, 5):
+        session.model.mesh.setTransfiniteCurve(curve, 6)
+    session.model.mesh.setTransfiniteSurface(surface)
+    session.model.mesh.setRecombine(2, surface)
+    session.model.mesh.generate(2)
+    tags, xyz, _ = session.model.mesh.getNodes(2, surface)  # interior nodes moved off the grid
+    for tag, p in zip(tags, xyz.reshape(-1, 3) + [0.04, -0.03, 0.0], strict=True):
+        session.model.mesh.setNode(tag, list(p), [])
+    tags = session.model.mesh.getNodes()[0]
+    view = session.view.add("temperature")
+    session.view.addModelData(view, 0, "twice", "NodeData", tags, [[float(t)] for t in tags], numComponents=1)
+    session.option.setNumber("Mesh.MshFileVersion", version)
+    session.write(str(twice))
+    session.view.write(view, str(twice), append=True)
+    session.clear()
+    session.option.setNumber("Mesh.MshFileVersion", 4.1)  # the session's default again
+    assert twice.read_bytes().count(b"$Nodes\n") == 2
+    out = tmp_path / "out.msh"
+    code, _, err = run("smooth", twice, out, "-m", "laplace", "--report", tmp_path / "r.json")
+    if version == 2.2:
+        assert code == 2 and "holds its nodes twice" in err and not out.exists()
+        return
+    assert code == 0 and "holds its nodes twice" in " ".join(err.split())
+    reported = json.loads((tmp_path / "r.json").read_text())["after"]["Q"]["mean"]
+    measured = json.loads(run("quality", out, "--json")[1])["Q"]["mean"]
+    assert measured == pytest.approx(reported) and measured < json.loads(
+        run("quality", twice, "--json")[1])["Q"]["mean"]

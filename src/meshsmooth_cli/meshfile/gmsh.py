@@ -49,7 +49,7 @@ from meshio._common import num_nodes_per_cell
 from meshio.gmsh import _gmsh22, _gmsh41
 
 from .errors import MeshFileError
-from .gmsh_rewrite import Unmappable, node_tags
+from .gmsh_rewrite import Unmappable, node_tags, sections
 
 _ORIGINAL_ENTITIES = _gmsh41._read_entities
 _ORIGINAL_READ_41 = _gmsh41.read_buffer
@@ -537,6 +537,16 @@ def parametric_22_to_plain(data: bytes) -> bytes:
 
 def is_parametric_22_binary(data: bytes) -> bool:
     return b"$ParametricNodes" in data[:4096] and header(data)[1]
+
+
+def nodes_twice(data: bytes) -> bool:
+    """Whether a Gmsh file has more than one nodes section (Gmsh saves the mesh again before each
+    view appended with ``PostProcessing.SaveMesh``)."""
+    try:
+        names = [name for name, _, _ in sections(data)]
+    except Unmappable:
+        return False
+    return names.count(b"Nodes") + names.count(b"ParametricNodes") > 1
 
 
 def header(data: bytes) -> tuple[str, bool]:

@@ -72,6 +72,7 @@ def rewrite(source: Source, points: np.ndarray) -> tuple[Iterable[bytes], list[s
     version, binary, order, nodes, span = _parse_nodes(data)
     if binary != source.binary:
         raise Unmappable("the file's encoding is not the one it was read with")
+    _one_mesh(data)
     original = np.asarray(source.nodes, dtype=np.float64)
     if nodes.coords.shape != original.shape or not np.array_equal(nodes.coords, original):
         raise Unmappable("the $Nodes section does not hold the nodes that were read")
@@ -92,6 +93,18 @@ def rewrite(source: Source, points: np.ndarray) -> tuple[Iterable[bytes], list[s
     else:
         out = _patch_ascii(data, span, nodes, new, moved, stale, to_plain)
     return out, _stale_warning(sorted(entities), version)
+
+
+def _one_mesh(data: bytes) -> None:
+    """Refuse a file that holds its nodes twice (Gmsh saves the mesh again before each view
+    appended with ``PostProcessing.SaveMesh``, and reads the last copy): only the first copy was
+    rewritten, so the output read back unsmoothed."""
+    names = (b"Nodes", b"ParametricNodes")
+    head, body = _section(data, names)
+    later = sections(data, _end_of(data, data[head:body].strip()[1:], body))
+    if any(name in names for name, _, _ in later):
+        raise Unmappable("the file holds its nodes twice (a mesh saved again with each appended "
+                         "view?)")
 
 
 def node_tags(data: bytes) -> np.ndarray:
@@ -131,22 +144,30 @@ def _mesh_format(data: bytes) -> tuple[bytes, bool, int, str]:
     return fields[0], binary, size, order
 
 
-def _section(data: bytes, names: tuple[bytes, ...]) -> tuple[int, int]:
-    """(offset of the header line, offset of the body) of the first section named one of
-    ``names``; other sections are skipped to their ``$End`` line, as meshio and Gmsh do."""
-    pos = 0
+def sections(data: bytes, pos: int = 0) -> Iterator[tuple[bytes, int, int]]:
+    """(name, offset of the header line, offset of the body) of every section in order from
+    ``pos``; each is skipped to its ``$End`` line, as meshio and Gmsh do (``Unmappable`` where
+    that fails)."""
     while True:
         found = _NON_SPACE.search(data, pos)
         start = found.start() if found else len(data)
         end = data.find(b"\n", start)
         if start >= len(data) or end < 0:
-            raise Unmappable(f"no ${names[0].decode()} section")
+            return
         name = data[start:end].strip()
         if not name.startswith(b"$"):
             raise Unmappable(f"unexpected line outside a section at byte {start}")
-        if name[1:] in names:
-            return start, end + 1
+        yield name[1:], start, end + 1
         pos = _end_of(data, name[1:], end + 1)
+
+
+def _section(data: bytes, names: tuple[bytes, ...]) -> tuple[int, int]:
+    """(offset of the header line, offset of the body) of the first section named one of
+    ``names``."""
+    for name, start, body in sections(data):
+        if name in names:
+            return start, body
+    raise Unmappable(f"no ${names[0].decode()} section")
 
 
 def has_section(data: bytes, name: bytes) -> bool:

@@ -188,6 +188,10 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
         if _no_cells(data, fmt):  # meshio fails on points-only files, each in its own words
             raise MeshFileError(f"{path}: no quadrilateral or hexahedral elements (found: no "
                                 "cells at all)") from None
+        if fmt == "gmsh" and gmsh.nodes_twice(data):  # msh 2.2: "'ndarray' has no 'append'"
+            raise MeshFileError(f"{path}: cannot read: the file holds its nodes twice (a mesh "
+                                "saved again with each appended view?); save the views without "
+                                "the mesh (PostProcessing.SaveMesh=0)") from None
         if isinstance(exc, SystemExit):
             said = _last_line(captured.getvalue()).replace(str(clean), path.name)
             raise MeshFileError(f"{path}: cannot read as {fmt}: {said or 'not a valid file'}") from None
