@@ -452,3 +452,20 @@ def test_a_file_holding_its_nodes_twice_is_not_left_unsmoothed(gmsh_session, run
     measured = json.loads(run("quality", out, "--json")[1])["Q"]["mean"]
     assert measured == pytest.approx(reported) and measured < json.loads(
         run("quality", twice, "--json")[1])["Q"]["mean"]
+
+
+def test_msh40_that_meshio_cannot_read_says_which_version_to_save(gmsh_session, run, tmp_path):
+    """meshio's reader fails on what Gmsh 4.15 writes as msh 4.0 ("unmatched data"), which gave
+    no hint that the version was the cause (the README said 4.0 was read)."""
+    session = gmsh_session
+    session.model.add("v40")
+    session.model.occ.addRectangle(0, 0, 0, 1, 1)
+    session.model.occ.synchronize()
+    session.model.mesh.setRecombine(2, 1)
+    session.model.mesh.generate(2)
+    session.option.setNumber("Mesh.MshFileVersion", 4.0)
+    session.write(str(tmp_path / "v40.msh"))
+    session.option.setNumber("Mesh.MshFileVersion", 4.1)
+    session.clear()
+    code, _, err = run("quality", tmp_path / "v40.msh")
+    assert code == 2 and "cannot read msh 4.0" in err and "msh 4.1 or 2.2" in err

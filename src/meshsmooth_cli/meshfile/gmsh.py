@@ -551,12 +551,25 @@ def nodes_twice(data: bytes) -> bool:
 
 def header(data: bytes) -> tuple[str, bool]:
     """(meshio writer name, binary) from ``$MeshFormat`` (after any ``$Comments`` sections)."""
+    fields = _format_fields(data)
+    return ("gmsh22" if fields[0].startswith(b"2") else "gmsh"), fields[1] == b"1"
+
+
+def is_msh40(data: bytes) -> bool:
+    """Whether the file is msh 4.0 (Gmsh writes its version as ``4``)."""
+    try:
+        return float(_format_fields(data)[0]) == 4.0
+    except (MeshFileError, ValueError):
+        return False
+
+
+def _format_fields(data: bytes) -> list[bytes]:
     start = data.find(b"$MeshFormat") if data.lstrip().startswith(b"$Comments") else 0
     lines = data[max(start, 0) : max(start, 0) + 256].split(b"\n")
     fields = lines[1].split() if len(lines) > 1 else []
     if not lines[0].strip().startswith(b"$MeshFormat") or len(fields) < 2:
         raise MeshFileError("no valid $MeshFormat header")
-    return ("gmsh22" if fields[0].startswith(b"2") else "gmsh"), fields[1] == b"1"
+    return fields
 
 
 CELL_DIM = {"vertex": 0, "line": 1, "line3": 1, "triangle": 2, "triangle6": 2, "quad": 2,

@@ -188,6 +188,10 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
         if _no_cells(data, fmt):  # meshio fails on points-only files, each in its own words
             raise MeshFileError(f"{path}: no quadrilateral or hexahedral elements (found: no "
                                 "cells at all)") from None
+        if fmt == "gmsh" and gmsh.is_msh40(data):  # what Gmsh 4.15 writes as 4.0 fails
+            raise MeshFileError(f"{path}: cannot read msh 4.0 (meshio's reader failed: "
+                                f"{_reason(exc, data, fmt)}); save the mesh as msh 4.1 or 2.2 "
+                                "(Mesh.MshFileVersion)") from None
         if fmt == "gmsh" and gmsh.nodes_twice(data):  # msh 2.2: "'ndarray' has no 'append'"
             raise MeshFileError(f"{path}: cannot read: the file holds its nodes twice (a mesh "
                                 "saved again with each appended view?); save the views without "
