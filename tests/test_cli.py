@@ -797,3 +797,15 @@ def test_quality_json_counts_the_mirrored_elements(run, tmp_path):
     data = json.loads(out)
     assert code == 0 and data["mirrored"] >= len(hexes) - 10 and data["inverted"] == len(hexes)
     assert "mirrored" not in json.loads(run("quality", SAMPLES / "plate_hole_hexes.vtu", "--json")[1])
+
+
+def test_fields_say_which_arrays_of_the_input_they_replace(run, tmp_path, quad_file):
+    """An input array named like a metric (the user's own "q") was replaced without a word."""
+    mesh = meshio.read(quad_file)
+    n = sum(len(c.data) for c in mesh.cells)
+    mesh.cell_data = {"q": [np.full(len(c.data), 7.0) for c in mesh.cells], "mine": [np.zeros(n)]}
+    mesh.write(tmp_path / "in.vtu")
+    code, _, err = run("quality", tmp_path / "in.vtu", "--fields", tmp_path / "out.vtu")
+    assert code == 0 and "replaces the input's cell data q with" in " ".join(err.split())
+    out = meshio.read(tmp_path / "out.vtu")
+    assert (out.cell_data["q"][0] != 7.0).all() and "mine" in out.cell_data

@@ -138,6 +138,10 @@ def with_fields(mesh: meshio.Mesh, em: ElementMesh, metric_arrays: dict, output_
     fields = quality.cell_fields(metric_arrays)
     if em.file_rows is not None:  # a value for every element of the file, repeats too
         fields = {name: values[em.file_rows] for name, values in fields.items()}
+    replaced = sorted(set(fields) & set(mesh.cell_data))
+    if replaced:  # the input's own arrays of these names were replaced without a word
+        warn([f"{output_path}: --fields replaces the input's cell data {', '.join(replaced)} "
+              "with this run's values"], quiet)
     return meshfile.with_cell_data(mesh, em.kind.name, fields), binary
 
 
