@@ -222,3 +222,21 @@ def test_sections_meshio_does_not_read_are_named_when_meshio_writes(run, tmp_pat
     code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "out.msh", "-m", "laplace")
     assert code == 0 and "not written" not in err  # the rewrite keeps it
     assert view in (tmp_path / "out.msh").read_text()
+
+
+def test_sections_and_view_steps_meshio_drops_are_named(run, tmp_path):
+    """$Comments, a program's own sections and every step of a view but the last vanished from
+    output that meshio writes (another version, --fields, .vtu) without a word."""
+    text = (DATA / "gmsh22_ascii_groups.msh").read_text()
+    nodes = int(text.split("$Nodes\n")[1].split("\n")[0])
+    view = "".join(f'$NodeData\n1\n"T"\n1\n{t}.0\n3\n{t}\n1\n{nodes}\n'
+                   + "".join(f"{k} {t}.5\n" for k in range(1, nodes + 1)) + "$EndNodeData\n"
+                   for t in (0, 1, 2))
+    own = "$Comments\nmade by hand\n$EndComments\n$SolverSettings\ndt 0.1\n$EndSolverSettings\n"
+    (tmp_path / "in.msh").write_text(text + own + view)
+    for out, extra in (("o.vtu", ()), ("o.msh", ("--out-format", "msh41")), ("f.msh", ("--fields",))):
+        code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / out, "-m", "laplace", *extra)
+        said = " ".join(err.split())
+        assert code == 0 and "$Comments, $SolverSettings" in said and "views named T" in said
+    code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "same.msh", "-m", "laplace")
+    assert code == 0 and "warning" not in err and own in (tmp_path / "same.msh").read_text()

@@ -539,6 +539,28 @@ def is_parametric_22_binary(data: bytes) -> bool:
     return b"$ParametricNodes" in data[:4096] and header(data)[1]
 
 
+# the sections meshio's Gmsh readers turn into the mesh; what else a file holds its writers leave out
+MESHIO_READS = {b"MeshFormat", b"PhysicalNames", b"Entities", b"Nodes", b"ParametricNodes",
+                b"Elements", b"Periodic", b"NodeData", b"ElementData"}
+
+
+def unread_sections(data: bytes) -> tuple[list[str], list[str]]:
+    """The names of the file's sections meshio does not read ($Comments, $ElementNodeData, a
+    program's own), in order, and of its $NodeData/$ElementData views that come more than once
+    (time steps, or two views of one name: meshio keeps the last)."""
+    unread, views = [], []
+    try:
+        for name, _, body in sections(data):
+            if name not in MESHIO_READS and name.decode(errors="replace") not in unread:
+                unread.append(name.decode(errors="replace"))
+            elif name in (b"NodeData", b"ElementData"):
+                lines = data[body : body + 512].split(b"\n", 2)
+                views.append(lines[1].strip().strip(b'"').decode(errors="replace") if len(lines) > 1 else "")
+    except Unmappable:
+        pass
+    return unread, sorted({v for v in views if views.count(v) > 1})
+
+
 def nodes_twice(data: bytes) -> bool:
     """Whether a Gmsh file has more than one nodes section (Gmsh saves the mesh again before each
     view appended with ``PostProcessing.SaveMesh``)."""

@@ -267,8 +267,10 @@ def _lost_sections(mesh: meshio.Mesh, fmt: str) -> list[str]:
     if source is None or source.file_format not in ("gmsh", "gmsh22") or not source.data:
         return []
     periodic = ["$Periodic"] if mesh.gmsh_periodic and not fmt.startswith("gmsh") else []
-    return [f"${name}" for name in ("ElementNodeData", "InterpolationScheme")
-            if gmsh_rewrite.has_section(source.data, name.encode())] + periodic
+    unread, repeated = gmsh.unread_sections(source.data)
+    steps = [f"all but the last of the views named {', '.join(repeated)} (time steps, or views of "
+             "one name)"] if repeated else []
+    return [f"${name}" for name in unread] + periodic + steps
 
 
 def _one_cell_each(mesh: meshio.Mesh) -> meshio.Mesh:
