@@ -58,6 +58,10 @@ def test_guarded_exact_parallelogram_on_an_unstructured_mesh_adds_no_inversion(s
                               exact=True, guard=True, keep_min=keep_min)
         assert _inverted(guarded.points, em.elements, em.kind) <= before
         assert guarded.sweeps > 1  # guarded passes toward the target
+        # max_move is a move, not the distance left to the target (it was: twice any node's move)
+        moved = np.linalg.norm(guarded.points - em.points, axis=1).max()
+        gap = np.linalg.norm(guarded.points - plain.points, axis=1).max()
+        assert guarded.max_move <= moved and gap == pytest.approx(guarded.details["target_gap"])
 
 
 @pytest.mark.parametrize("method", ["laplace", "parallelogram"])

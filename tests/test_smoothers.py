@@ -295,12 +295,12 @@ def test_3d_exact_solve_leaves_pardiso_for_the_pcg_when_its_factor_would_not_fit
     monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
     budgets = []
 
-    def pardiso(upper, rhs, budget=None):
+    def pardiso(upper, rhs, budget=None, pull=None, eps=0.0):
         budgets.append(budget)
         if budget is not None and budget < 1e6:
             raise driver.PardisoTooLarge(1e6)
         full = upper + sp.triu(upper, 1).T  # PARDISO is given the upper triangle
-        return driver._splu_solve(full, rhs)  # stands in for PARDISO, which may not be installed
+        return driver._splu_solve(full, rhs, pull, eps)  # stands in for PARDISO (maybe not installed)
 
     monkeypatch.setattr(driver, "_pardiso_solve", pardiso)
     monkeypatch.setattr(driver, "available_memory", lambda: 1e12)
@@ -321,3 +321,18 @@ def test_a_sweep_that_moves_nothing_has_converged_even_at_zero_tolerance():
     points[:] = 0.0
     result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "laplace", 1000, 1e-3)
     assert result.converged and result.sweeps == 1
+
+
+@pytest.mark.parametrize("n", [100, 150])  # SuperLU; PARDISO where installed from 20,000 free nodes
+def test_exact_solves_reach_the_exact_minimiser_of_a_large_grid(n):
+    """The pull toward the input that keeps A_II invertible dragged the parallelogram operator's
+    slow modes along: a perturbed 150 x 150 grid came back 6e-6 edge lengths off the uniform grid
+    (3 edge lengths at 450 x 450), the Laplacian's 2e-9. Iterative refinement takes it out."""
+    points, quads = grids.rectangle(n, n, (1.0, 1.0))
+    uniform = points.copy()
+    i, j = np.arange(n * n) % n, np.arange(n * n) // n
+    inner = (i > 0) & (i < n - 1) & (j > 0) & (j < n - 1)
+    points[inner, :2] += np.random.default_rng(0).uniform(-0.3, 0.3, (int(inner.sum()), 2)) / (n - 1)
+    for method, limit in (("laplace", 1e-10), ("parallelogram", 1e-7)):
+        result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), method, exact=True)
+        assert np.abs(result.points - uniform).max() * (n - 1) < limit, method

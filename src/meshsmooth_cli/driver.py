@@ -21,7 +21,7 @@ import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 import scipy.sparse as sp
@@ -29,8 +29,12 @@ import scipy.sparse.linalg as spla
 
 from .topology import colour_classes
 
-# Relative weight of the pull toward the current positions that keeps A_II invertible on odd meshes.
+# Relative weight of the pull toward the current positions that keeps A_II invertible on odd meshes;
+# the direct solves take it out again by iterative refinement with their factor (``_refined``), at
+# most REFINE_STEPS back-substitutions, until a step is below REFINE_TOLERANCE of the coordinates
 TIKHONOV = 1e-10
+REFINE_STEPS = 30
+REFINE_TOLERANCE = 1e-14
 
 Progress = Callable[[int, float], None]
 # A hook on every class update: (coords, class nodes, proposed positions) -> the positions to take
@@ -109,6 +113,7 @@ class SmoothResult:
     converged: bool
     max_move: float  # largest node move of the last sweep (for --exact: of one more sweep)
     solver: str | None = None  # which of EXACT_SOLVERS made an exact solve
+    gap: float | None = None  # guarded moves toward a target: the largest distance left to it
 
 
 def prepare(
@@ -276,6 +281,7 @@ def solve_exact(
     if len(op.free):
         system, rhs, eps = _interior_system(op, coords)
         chosen = solver or exact_solver(op, system)
+        pull = eps * coords[op.free]  # in ``rhs``: what the refinement takes out again
         if chosen == "pardiso":
             # PARDISO reads the upper triangle only: the full matrix would add to its peak
             upper, system = sp.triu(system, format="csr"), None
@@ -283,16 +289,17 @@ def solve_exact(
             can_fall_back = solver is None and _pcg_possible(op)
             budget = PARDISO_MEMORY_SHARE * available_memory() if can_fall_back else None
             try:
-                solution = _pardiso_solve(upper, rhs, budget)
+                solution = _pardiso_solve(upper, rhs, budget, pull, eps)
             except PardisoTooLarge:
                 chosen = "pcg"
             upper = None
         if chosen == "pcg":
             system = None  # the compiled PCG reads the operator's own rows
-            solution = _pcg_solve(op, eps, rhs)
-        elif chosen != "pardiso":
-            solve = {"amg": _amg_solve, "splu": _splu_solve}[chosen]
-            solution = solve(system, rhs)
+            solution = _unpulled(lambda shift, b: _pcg_solve(op, eps + shift, b), rhs, pull, eps)
+        elif chosen == "splu":
+            solution = _splu_solve(system, rhs, pull, eps)
+        elif chosen == "amg":
+            solution = _unpulled(partial(_amg_solve, system), rhs, pull, eps)
         if not np.all(np.isfinite(solution)):
             raise SingularSystemError("the exact solve produced non-finite coordinates")
         coords[op.free] = solution
@@ -380,13 +387,47 @@ def pardiso_available() -> bool:
     return importlib.util.find_spec("pypardiso") is not None
 
 
-def _splu_solve(system: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+def _splu_solve(system: sp.spmatrix, rhs: np.ndarray, pull: np.ndarray, eps: float) -> np.ndarray:
     try:
         lu = spla.splu(system.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
     except RuntimeError as exc:  # scipy reports an exactly singular factor this way
         raise SingularSystemError(str(exc)) from exc
-    return lu.solve(rhs)
+    return _refined(lu.solve, lambda x: system @ x, rhs, pull, eps)
+
+
+def _unpulled(solve: Callable[[float, np.ndarray], np.ndarray], rhs: np.ndarray, pull: np.ndarray,
+              eps: float) -> np.ndarray:
+    """An iterative solve (``solve(shift, rhs)`` of the system with ``shift`` added to its
+    diagonal) of ``A_II x = rhs - pull``, without the pull: conjugate gradients need none where
+    the system is consistent, and a refinement would cost whole solves. The pulled system is
+    the fallback where that does not converge."""
+    try:
+        return solve(-eps, rhs - pull)
+    except SingularSystemError:
+        return solve(0.0, rhs)
+
+
+def _refined(solve: Callable[[np.ndarray], np.ndarray], product: Callable[[np.ndarray], np.ndarray],
+             rhs: np.ndarray, pull: np.ndarray, eps: float) -> np.ndarray:
+    """The solution of ``A_II x = rhs - pull`` from the factor of ``A_II + eps I`` (``solve``;
+    ``product`` multiplies by that matrix): its solution, corrected by iterative refinement
+    until a step moves no coordinate by ``REFINE_TOLERANCE`` of the largest or stops shrinking
+    (5-7 steps on 200k quads, each a back-substitution of the factor). The pull alone
+    dragged the slow modes toward the input: on a 450 x 450 grid the parallelogram solution was
+    3 edge lengths off (the smallest eigenvalue below 1e-8 of the diagonal). A mode of a
+    singular A_II (what the pull is for) keeps the pull's value: its residual has no part there."""
+    x = solve(rhs)
+    target, previous = rhs - pull, np.inf
+    for _ in range(REFINE_STEPS):
+        step = solve(target - (product(x) - eps * x))
+        x += step
+        size = np.abs(step).max(initial=0.0)
+        # done, or down to the rounding the conditioning leaves (a step no smaller than half the last)
+        if size <= REFINE_TOLERANCE * np.abs(x).max(initial=0.0) or size > 0.5 * previous:
+            break
+        previous = size
+    return x
 
 
 class PardisoTooLarge(RuntimeError):
@@ -428,7 +469,8 @@ def _meminfo_available() -> float:
         return float("inf")
 
 
-def _pardiso_solve(upper: sp.csr_matrix, rhs: np.ndarray, budget: float | None = None) -> np.ndarray:
+def _pardiso_solve(upper: sp.csr_matrix, rhs: np.ndarray, budget: float | None = None,
+                   pull: np.ndarray | None = None, eps: float = 0.0) -> np.ndarray:
     """PARDISO on the SPD system given by its upper triangle (what PARDISO reads of a symmetric
     type): its analysis, then (if its estimate of the peak memory is within ``budget`` bytes) the
     factorisation and solve. Above the budget it raises ``PardisoTooLarge``: a 3D factor's fill
@@ -445,8 +487,17 @@ def _pardiso_solve(upper: sp.csr_matrix, rhs: np.ndarray, budget: float | None =
         peak = 1024.0 * max(solver.iparm[14], solver.iparm[15] + solver.iparm[16])
         if budget is not None and peak > budget:
             raise PardisoTooLarge(peak)
-        solver.set_phase(23)  # factorisation and solve
-        return solver._call_pardiso(upper, b)
+        solver.set_phase(22)  # factorisation
+        solver._call_pardiso(upper, b)
+
+        def solve(right: np.ndarray) -> np.ndarray:
+            solver.set_phase(33)  # a solve with the factor
+            return solver._call_pardiso(upper, np.asfortranarray(right, dtype=np.float64))
+
+        diagonal = upper.diagonal()[:, None]
+        if pull is None:
+            return solve(b)
+        return _refined(solve, lambda x: upper @ x + upper.T @ x - diagonal * x, b, pull, eps)
     except pypardiso.pardiso_wrapper.PyPardisoError as exc:
         raise SingularSystemError(str(exc)) from exc
     finally:
@@ -458,7 +509,7 @@ def amg_available() -> bool:
     return importlib.util.find_spec("pyamg") is not None
 
 
-def _amg_solve(system: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
+def _amg_solve(system: sp.csr_matrix, shift: float, rhs: np.ndarray) -> np.ndarray:
     """CG preconditioned by an aggregation V-cycle (pyamg; symmetric strength, symmetric
     Gauss-Seidel smoothing), one column at a time, to a relative residual of
     ``ITERATIVE_TOLERANCE`` per column; the hierarchy is built once for all columns. Unsmoothed
@@ -467,13 +518,19 @@ def _amg_solve(system: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
     which put a whole run at 1.6 KB per element instead of 1.3."""
     import pyamg
 
-    hierarchy = pyamg.smoothed_aggregation_solver(system, **AMG_OPTIONS)
-    solution = np.empty_like(rhs)
-    for column in range(rhs.shape[1]):
-        solution[:, column], info = hierarchy.solve(rhs[:, column], tol=ITERATIVE_TOLERANCE, accel="cg",
-                                                    maxiter=AMG_MAX_STEPS, return_info=True)
-        if info != 0:
-            raise SingularSystemError(f"AMG-preconditioned CG did not converge in {AMG_MAX_STEPS} steps")
+    system.setdiag(system.diagonal() + shift)  # in place (no copy at the peak); the hierarchy
+    try:  # holds this matrix, so it is restored only after the solves
+        hierarchy = pyamg.smoothed_aggregation_solver(system, **AMG_OPTIONS)
+        solution = np.empty_like(rhs)
+        for column in range(rhs.shape[1]):
+            solution[:, column], info = hierarchy.solve(rhs[:, column], tol=ITERATIVE_TOLERANCE,
+                                                        accel="cg", maxiter=AMG_MAX_STEPS,
+                                                        return_info=True)
+            if info != 0:
+                raise SingularSystemError(f"AMG-preconditioned CG did not converge in "
+                                          f"{AMG_MAX_STEPS} steps")
+    finally:
+        system.setdiag(system.diagonal() - shift)
     return solution
 
 

@@ -161,12 +161,15 @@ def approach(prepared: Setup, guard: Guard, points: np.ndarray, target: np.ndarr
     op = prepared.operator
     coords = points[:, op.columns].copy()
     goal = target[:, op.columns]
-    passes, _ = prepared.moves.approach(guard, op, coords, goal, APPROACH_PASSES,
-                                        APPROACH_TOL * prepared.length_scale)
+    passes, last_move = prepared.moves.approach(guard, op, coords, goal, APPROACH_PASSES,
+                                                APPROACH_TOL * prepared.length_scale)
     out = points.copy()
     out[:, op.columns] = coords
     gap = float(np.linalg.norm(coords - goal, axis=1).max(initial=0.0))
-    return SmoothResult(out, passes, gap <= APPROACH_TOL * prepared.length_scale, gap)
+    # max_move is a move (the last pass's largest), as for sweeps: it was the gap, 30 edge
+    # lengths where no node had moved 2 from the input
+    return SmoothResult(out, passes, gap <= APPROACH_TOL * prepared.length_scale, float(last_move),
+                        gap=gap)
 
 
 def smooth_mesh(
@@ -246,6 +249,8 @@ def smooth_mesh(
         details["guard"] = checker.stats.as_dict()
     if result.solver is not None:
         details["exact_solver"] = result.solver
+    if result.gap is not None:
+        details["target_gap"] = result.gap
     if n_mirrored:
         details["mirrored"] = n_mirrored
     new_points = _in_plane(points, result.points, elements, kind, prepared.free)
