@@ -406,6 +406,60 @@ def test_a_signal_during_the_imports_is_one_line(signal_name, code, word):
     assert result.returncode == code and result.stderr == f"meshsmooth: error: {word}\n"
 
 
+@pytest.mark.parametrize("swallowed", [False, True])
+@pytest.mark.parametrize("where", ["imports", "run"])
+def test_a_signal_is_one_line_and_its_exit_code_even_if_swallowed(where, swallowed):
+    """Ctrl-C during a run printed an empty line first (click's, for a KeyboardInterrupt); a
+    signal whose exception a callback swallowed ("Exception ignored in ...") let the run go on
+    to exit 0, so `timeout` could not stop it."""
+    kill = "os.kill(os.getpid(), signal.SIGINT)"
+    if swallowed:
+        kill = f"exec('try:\\n    {kill}\\nexcept BaseException:\\n    pass')"
+    if where == "imports":  # the relative import of meshsmooth_cli.cli
+        hook = ["import builtins", "real = builtins.__import__",
+                f"builtins.__import__ = lambda name, *a: ({kill} if name == 'cli' else None) "
+                "or real(name, *a)"]
+    else:
+        hook = ["import meshsmooth_cli.commands.quality as q", "real = q.metrics",
+                f"q.metrics = lambda *a: {kill} or real(*a)"]
+    program = "\n".join(["import os, signal, sys", *hook, "from meshsmooth_cli.__main__ import main",
+                         f"sys.argv = ['meshsmooth', 'quality', {str(SAMPLES / 'spike_tfi.msh')!r}, '-q']",
+                         "sys.exit(main())"])
+    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, check=False)
+    assert result.returncode == 130 and result.stderr == "meshsmooth: error: interrupted\n"
+
+
+def test_exit_codes_hold_when_stderr_is_closed():
+    """With 2>&- every run exited 1 (a failed check's code): sys.stderr is None then."""
+    for args, code in (("check", 0), ("quality", 0)):
+        line = f'"{sys.executable}" -m meshsmooth_cli {args} "{SAMPLES / "spike_tfi.msh"}" 2>&-'
+        assert subprocess.run(line, shell=True, check=False).returncode == code
+    missing = f'"{sys.executable}" -m meshsmooth_cli check missing.msh 2>&-'
+    assert subprocess.run(missing, shell=True, check=False).returncode == 2
+
+
+def test_out_as_dev_stdout_writes_into_the_shells_file(tmp_path):
+    """/dev/stdout led to the file of `>> log`: the mesh was renamed over it (a new inode: what the
+    log held was lost), or opened again and truncated."""
+    log = tmp_path / "log.txt"
+    log.write_text("earlier lines\n")
+    line = (f'"{sys.executable}" -m meshsmooth_cli smooth "{SAMPLES / "spike_tfi.msh"}" /dev/stdout '
+            f'--out-format vtu -q >> "{log}"')
+    inode = log.stat().st_ino
+    assert subprocess.run(line, shell=True, check=False).returncode == 0
+    text = log.read_text()
+    assert text.startswith("earlier lines\n<?xml") and log.stat().st_ino == inode
+
+
+def test_a_picture_of_a_file_whose_name_is_not_utf8(run, tmp_path, quad_file):
+    """matplotlib refused the title (an internal error after all the work)."""
+    pytest.importorskip("matplotlib")
+    name = tmp_path / os.fsdecode(b"in_\xe9.vtu")
+    name.write_bytes(quad_file.read_bytes())
+    code, _, err = run("quality", name, "--plot", tmp_path / "q.png", "-q")
+    assert code == 0 and (tmp_path / "q.png").stat().st_size > 0, err
+
+
 @pytest.mark.parametrize("shell_redirect", [">&-", ">/dev/full"])
 def test_json_that_cannot_reach_stdout_is_an_error(tmp_path, shell_redirect):
     """A closed stdout lost the JSON with exit 0; a full one was an internal error (exit 3)."""

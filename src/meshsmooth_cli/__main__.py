@@ -11,21 +11,39 @@ class _Terminated(BaseException):
     """SIGTERM during the imports (``cli`` installs its own handler for the run)."""
 
 
+# the signal that came during the imports: Python swallows an exception raised in some of the
+# imports' callbacks ("Exception ignored in ..."), and the run went on to write OUT with exit 0
+_SIGNALLED: list[tuple[str, int]] = []
+
+
 def _terminate(signum, frame):
+    _SIGNALLED.append(("terminated", 128 + signal.SIGTERM))
     raise _Terminated
+
+
+def _interrupt(signum, frame):
+    _SIGNALLED.append(("interrupted", 130))
+    raise KeyboardInterrupt
 
 
 def main() -> int:
     signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGINT, _interrupt)
     try:
         from .cli import main as run
-    except KeyboardInterrupt:
-        sys.stderr.write("meshsmooth: error: interrupted\n")
-        return 130
-    except _Terminated:
-        sys.stderr.write("meshsmooth: error: terminated\n")
-        return 128 + signal.SIGTERM
-    return run()
+
+        if not _SIGNALLED:
+            return run()
+    except (KeyboardInterrupt, _Terminated):  # before ``cli`` put its own handlers in place
+        pass
+    if _SIGNALLED:
+        try:  # a stderr that cannot be written: the exit code tells
+            sys.stderr.write(f"meshsmooth: error: {_SIGNALLED[0][0]}\n")
+            sys.stderr.flush()
+        except (OSError, AttributeError, ValueError):
+            pass
+        return _SIGNALLED[0][1]
+    return 130  # a KeyboardInterrupt of no signal of ours
 
 
 if __name__ == "__main__":

@@ -62,10 +62,15 @@ def _terminate(signum, frame) -> None:
         interrupt(Terminated())
 
 
+class Interrupted(BaseException):
+    """SIGINT (Ctrl-C), raised as ``Terminated`` is: click catches a ``KeyboardInterrupt`` and
+    prints an empty line before its own ``Abort``, a second line on stderr."""
+
+
 def _interrupt(signum, frame) -> None:
     if not _SIGNALLED:
         _SIGNALLED.extend(["interrupted", 130])
-        interrupt(KeyboardInterrupt())
+        interrupt(Interrupted())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,6 +97,9 @@ def _run(argv: list[str] | None) -> int:
         return EXIT_USAGE
     try:
         code = cli.main(args=argv, prog_name="meshsmooth", standalone_mode=False)
+        if _SIGNALLED:  # its exception was swallowed on the way (raised in a C callback)
+            _error(_SIGNALLED[0])
+            return _SIGNALLED[1]
         return int(code or 0)
     except BaseException as exc:
         if _SIGNALLED:

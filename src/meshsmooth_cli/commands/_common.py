@@ -57,13 +57,13 @@ class _Diagnostics:
 
 
 stderr = Console(file=_Diagnostics(), soft_wrap=True,
-                 width=None if sys.stderr.isatty() or "COLUMNS" in os.environ else LOG_WIDTH)
+                 width=None if _Diagnostics().isatty() or "COLUMNS" in os.environ else LOG_WIDTH)
 
 
 def on_terminal() -> bool:
     """Whether stderr is a terminal, for the progress bar (rich's ``is_terminal`` is true under
     ``FORCE_COLOR``, which wrote the bar's redraws into CI logs)."""
-    return sys.stderr.isatty()
+    return _Diagnostics().isatty()  # False where stderr is closed (``2>&-``: sys.stderr is None)
 
 
 class Failure(Exception):
@@ -219,6 +219,8 @@ def write_plot(path: str, fmt: str, em: ElementMesh, orientation: quality.Orient
                ) -> None:
     """The picture to ``path``; ``before_commit`` as ``meshfile.write_atomically``'s."""
     normal = None if orientation is None else orientation.normal
+    # a file name that is not UTF-8 (a legal Linux name) made matplotlib refuse the title
+    title = title.encode("utf-8", "backslashreplace").decode("utf-8")
     fig = plot.figure(em.elements, em.kind, normal, panels, title)
     write_atomic(Path(path), lambda f: fig.savefig(f, format=fmt), "picture", before_commit)
 

@@ -347,9 +347,27 @@ def _atomic(path: Path, pieces: Iterable[bytes], before_commit: Callable[[], obj
 TEMP_NAME_BYTES = 200  # of an output's name in its temporary file's name (NAME_MAX is 255)
 
 
+# names of a process's own open files: whatever they lead to (a shell's ``> log``), they are
+# written into; renaming over the file they lead to replaced a log and lost what it held
+OPEN_FILE_NAMES = ("/dev/stdout", "/dev/stderr", "/dev/fd/", "/proc/self/fd/")
+
+
+def _open_directly(path: Path) -> BinaryIO:
+    """``path`` opened for writing in place: a name of an open file by its descriptor (opening
+    ``/dev/stdout`` again truncated the file a shell's ``>> log`` had opened for appending)."""
+    name = str(path)
+    fd = {"/dev/stdout": 1, "/dev/stderr": 2}.get(name)
+    if fd is None and name.startswith(OPEN_FILE_NAMES[2:]) and name.rsplit("/", 1)[-1].isdigit():
+        fd = int(name.rsplit("/", 1)[-1])
+    return os.fdopen(os.dup(fd), "wb") if fd is not None else open(path, "wb")  # noqa: SIM115
+
+
 def written_directly(path: Path) -> bool:
-    """Whether ``path`` is there but no regular file (a device, a pipe; symlinks followed): it is
-    written into, not replaced. A symlink loop cannot be written (``OSError``)."""
+    """Whether ``path`` is there but no regular file (a device, a pipe; symlinks followed), or
+    names one of the process's open files (``OPEN_FILE_NAMES``): it is written into, not
+    replaced. A symlink loop cannot be written (``OSError``)."""
+    if str(path) in OPEN_FILE_NAMES[:2] or str(path).startswith(OPEN_FILE_NAMES[2:]):
+        return True
     try:
         os.stat(path)
     except FileNotFoundError:
@@ -366,7 +384,7 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object],
     was). A path that is there but no regular file (``/dev/stdout``, ``/dev/null``, a pipe) is
     written directly (renaming over it replaced the device with a file), ``before_commit`` after."""
     if written_directly(path):
-        with open(path, "wb") as f:
+        with _open_directly(path) as f:
             write(f)
         if before_commit is not None:
             before_commit()
