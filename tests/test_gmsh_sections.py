@@ -240,3 +240,13 @@ def test_sections_and_view_steps_meshio_drops_are_named(run, tmp_path):
         assert code == 0 and "$Comments, $SolverSettings" in said and "views named T" in said
     code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / "same.msh", "-m", "laplace")
     assert code == 0 and "warning" not in err and own in (tmp_path / "same.msh").read_text()
+
+
+def test_a_physical_name_of_two_groups_is_named_on_reading(run, tmp_path):
+    """Gmsh allows a curve group and a surface group "wall"; meshio keeps one group per name, so
+    outputs other than the same version lost one (the curve came out unnamed) without a word."""
+    text = (DATA / "gmsh22_ascii_groups.msh").read_text().replace('"plate"', '"bottom"')
+    (tmp_path / "shared.msh").write_text(text)
+    code, _, err = run("quality", tmp_path / "shared.msh")
+    assert code == 0 and "physical name(s) bottom name more than one group" in " ".join(err.split())
+    assert "more than one group" not in run("quality", DATA / "gmsh22_ascii_groups.msh")[2]

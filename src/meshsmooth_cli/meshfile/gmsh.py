@@ -49,7 +49,7 @@ from meshio._common import num_nodes_per_cell
 from meshio.gmsh import _gmsh22, _gmsh41
 
 from .errors import MeshFileError
-from .gmsh_rewrite import Unmappable, node_tags, sections
+from .gmsh_rewrite import Unmappable, node_tags, section_body, sections
 
 _ORIGINAL_ENTITIES = _gmsh41._read_entities
 _ORIGINAL_READ_41 = _gmsh41.read_buffer
@@ -559,6 +559,21 @@ def unread_sections(data: bytes) -> tuple[list[str], list[str]]:
     except Unmappable:
         pass
     return unread, sorted({v for v in views if views.count(v) > 1})
+
+
+def shared_names(data: bytes) -> list[str]:
+    """A note on the physical names that name two groups (Gmsh allows a curve and a surface group
+    "wall"): meshio keeps one group per name, so only the same Gmsh version keeps both."""
+    body = section_body(data, b"PhysicalNames")
+    if body is None:
+        return []
+    lines = data[body : data.find(b"$EndPhysicalNames", body)].decode(errors="replace").splitlines()
+    names = [line.split(None, 2)[2].strip().strip('"') for line in lines[1:] if len(line.split(None, 2)) == 3]
+    shared = sorted({name for name in names if names.count(name) > 1})
+    if not shared:
+        return []
+    return [f"the physical name(s) {', '.join(shared)} name more than one group: outputs other than "
+            "this Gmsh version keep one group per name"]
 
 
 def nodes_twice(data: bytes) -> bool:

@@ -170,13 +170,13 @@ def _section(data: bytes, names: tuple[bytes, ...]) -> tuple[int, int]:
     raise Unmappable(f"no ${names[0].decode()} section")
 
 
-def has_section(data: bytes, name: bytes) -> bool:
-    """Whether the file has a section ``name`` (found as ``_section`` finds it)."""
+def section_body(data: bytes, name: bytes) -> int | None:
+    """The offset of the body of the file's first section ``name`` (found as ``_section`` finds
+    it), or None."""
     try:
-        _section(data, (name,))
+        return _section(data, (name,))[1]
     except Unmappable:
-        return False
-    return True
+        return None
 
 
 def _end_of(data: bytes, name: bytes, pos: int) -> int:

@@ -67,6 +67,7 @@ def _read(path: Path, file_format: str | None) -> tuple[meshio.Mesh, list[str]]:
         # new arrays), and read-only arrays would make numba compile its kernels once more
         mesh.points = np.ascontiguousarray(mesh.points, dtype=np.float64)  # msh 2.2 text: a view
         source.data, source.nodes = data, mesh.points
+        source.notes += gmsh.shared_names(data)
     mesh.info = {SOURCE_KEY: source}
     if fmt == "gmsh" and getattr(mesh, "gmsh_periodic", None):
         # held fixed: moving one side of a periodic pair would break the copy
