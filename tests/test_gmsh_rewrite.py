@@ -469,3 +469,23 @@ def test_msh40_that_meshio_cannot_read_says_which_version_to_save(gmsh_session, 
     session.clear()
     code, _, err = run("quality", tmp_path / "v40.msh")
     assert code == 2 and "cannot read msh 4.0" in err and "msh 4.1 or 2.2" in err
+
+
+def test_node_tags_beyond_doubles_are_listed_as_written(gmsh_session, run, tmp_path):
+    """msh 4.1 tags are size_t: parsed as doubles, tags from 2^53 on collapsed into one another
+    in --worst and check's lists."""
+    session = gmsh_session
+    session.model.add("big_tags")
+    session.model.occ.addRectangle(0, 0, 0, 1, 1)
+    session.model.occ.synchronize()
+    session.model.mesh.setRecombine(2, 1)
+    session.model.mesh.generate(2)
+    tags = session.model.mesh.getNodes()[0]
+    session.model.mesh.renumberNodes(list(tags), [int(t) + 2**53 for t in tags])
+    session.option.setNumber("Mesh.Binary", 0)
+    session.write(str(tmp_path / "big.msh"))
+    session.clear()
+    code, out, _ = run("quality", tmp_path / "big.msh", "--json", "--worst", "3")
+    nodes = [n for element in json.loads(out)["worst"] for n in element["nodes"]]
+    assert code == 0 and min(nodes) > 2**53
+    assert all(len(set(element["nodes"])) == 4 for element in json.loads(out)["worst"])

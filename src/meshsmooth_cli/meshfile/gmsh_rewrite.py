@@ -225,6 +225,21 @@ def _chunk_tokens(data: bytes, start: int, stop: int) -> tuple[np.ndarray, np.nd
     return starts + start, ends + start, values
 
 
+def _tags(data: bytes, starts: np.ndarray, ends: np.ndarray, values: np.ndarray,
+          which: np.ndarray) -> np.ndarray:
+    """The node tags at token positions ``which``: from the parsed doubles, or where one is 2^53
+    or more (msh 4.1 tags are size_t) from the text, which doubles cannot hold (neighbouring tags
+    became one; from 2^63 negative); uint64 from 2^63."""
+    approx = values[which]
+    if not len(approx) or np.abs(approx).max() < 2.0**53:
+        return approx.astype(np.int64)
+    try:
+        exact = [int(data[starts[k]:ends[k]]) for k in which]
+    except ValueError:
+        raise Unmappable("$Nodes holds a node tag that is no whole number") from None
+    return np.array(exact, dtype=np.uint64 if max(exact) >= 2**63 else np.int64)
+
+
 def _ascii_body(data: bytes, body: int, name: bytes) -> int:
     stop = data.find(b"\n$End" + name, body - 1)
     if stop < 0:
@@ -240,7 +255,7 @@ def _ascii_22(data: bytes, body: int, parametric: bool):
         if n < 0 or len(values) != 1 + 4 * n:
             raise Unmappable("the $Nodes count does not match its data")
         at = 1 + 4 * np.arange(n)[:, None] + np.arange(1, 4)
-        return _Nodes(values[at], at, values[at[:, 0] - 1].astype(np.int64)), (starts, ends)
+        return _Nodes(values[at], at, _tags(data, starts, ends, values, at[:, 0] - 1)), (starts, ends)
     fields = values.tolist()
     first, classified, t = np.empty(n, dtype=np.int64), np.full((n, 2), -1, dtype=np.int64), 1
     for k in range(n):  # records have 6 + (dim if dim is 1 or 2) numbers
@@ -254,7 +269,8 @@ def _ascii_22(data: bytes, body: int, parametric: bool):
     if t != len(fields):
         raise Unmappable("the $ParametricNodes count does not match its data")
     at = first[:, None] + np.arange(1, 4)
-    return _Nodes(values[at], at, values[first].astype(np.int64), classified=classified), (starts, ends)
+    return (_Nodes(values[at], at, _tags(data, starts, ends, values, first), classified=classified),
+            (starts, ends))
 
 
 def _ascii_41(data: bytes, body: int):
@@ -269,7 +285,7 @@ def _ascii_41(data: bytes, body: int):
         dim, entity, parametric, count = (int(v) for v in values[t:t + 4])
         width = 3 + (dim if parametric else 0)
         rows = t + 4 + count + width * np.arange(count)
-        tags.append(values[t + 4:t + 4 + count].astype(np.int64))
+        tags.append(_tags(data, starts, ends, values, np.arange(t + 4, t + 4 + count)))
         at.append(rows[:, None] + np.arange(3))
         if parametric and dim > 0:
             blocks.append(_Block((dim, entity), node, node + count, t + 2,
