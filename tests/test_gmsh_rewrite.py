@@ -489,3 +489,23 @@ def test_node_tags_beyond_doubles_are_listed_as_written(gmsh_session, run, tmp_p
     nodes = [n for element in json.loads(out)["worst"] for n in element["nodes"]]
     assert code == 0 and min(nodes) > 2**53
     assert all(len(set(element["nodes"])) == 4 for element in json.loads(out)["worst"])
+
+
+def test_partition_tags_of_msh22_are_named_only_where_they_are_lost(gmsh_session, run, tmp_path):
+    """meshio's "tag data that couldn't be processed" came on every run of a partitioned msh 2.2,
+    also where the same version keeps the tags, and said nothing of what was lost."""
+    session = gmsh_session
+    session.model.add("parts")
+    session.model.occ.addRectangle(0, 0, 0, 1, 1)
+    session.model.occ.synchronize()
+    session.model.mesh.setRecombine(2, 1)
+    session.model.mesh.generate(2)
+    session.model.mesh.partition(3)
+    session.option.setNumber("Mesh.MshFileVersion", 2.2)
+    session.write(str(tmp_path / "parts.msh"))
+    session.option.setNumber("Mesh.MshFileVersion", 4.1)
+    session.clear()
+    code, _, err = run("smooth", tmp_path / "parts.msh", tmp_path / "same.msh", "-m", "laplace")
+    assert code == 0 and "warning" not in err
+    code, _, err = run("smooth", tmp_path / "parts.msh", tmp_path / "o.vtu", "-m", "laplace")
+    assert code == 0 and "partition tags" in " ".join(err.split()) and "tag data" not in err

@@ -26,6 +26,7 @@ class Source:
     node_ids: object = None  # the file's own node numbers, where the reader keeps them (Abaqus)
     notes: list[str] = field(default_factory=list)  # facts to warn about when writing
     unread_types: list[str] = field(default_factory=list)  # element types kept only in the file
+    extra_tags: bool = False  # msh 2.2 elements with tags beyond physical and geometrical (partitions)
 
 
 SOURCE_KEY = "meshsmooth:source"

@@ -61,6 +61,10 @@ def _read(path: Path, file_format: str | None) -> tuple[meshio.Mesh, list[str]]:
             warnings.append(f"{renamed.get('pixel', 0) + renamed.get('voxel', 0)} VTK pixel or "
                             "voxel cell(s) read as quads or hexahedra (and written as such)")
     source = Source(fmt, _is_binary(data, fmt))
+    # meshio's line for msh 2.2 partition tags (which only output of the same version keeps, and
+    # the writer's warning names): it came on every run, also where the tags were kept
+    source.extra_tags = EXTRA_TAGS in meshio_warnings
+    meshio_warnings = [w for w in meshio_warnings if w != EXTRA_TAGS]
     if fmt == "gmsh":  # kept so that Gmsh to Gmsh changes only the coordinates (gmsh_rewrite)
         source.file_format = gmsh.header(data)[0]
         # the points themselves, not a copy: nothing writes to a mesh's points (smoothers return
@@ -73,6 +77,9 @@ def _read(path: Path, file_format: str | None) -> tuple[meshio.Mesh, list[str]]:
         # held fixed: moving one side of a periodic pair would break the copy
         mesh.info[PINNED_KEY] = gmsh.periodic_nodes(mesh.gmsh_periodic, data, len(mesh.points))
     return mesh, warnings + meshio_warnings
+
+
+EXTRA_TAGS = "The file contains tag data that couldn't be processed."  # meshio's words
 
 
 def _bytes(path: Path) -> bytes:

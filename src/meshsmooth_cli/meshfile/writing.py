@@ -268,9 +268,10 @@ def _lost_sections(mesh: meshio.Mesh, fmt: str) -> list[str]:
         return []
     periodic = ["$Periodic"] if mesh.gmsh_periodic and not fmt.startswith("gmsh") else []
     unread, repeated = gmsh.unread_sections(source.data)
+    partitions = ["the elements' partition tags"] if source.extra_tags else []
     steps = [f"all but the last of the views named {', '.join(repeated)} (time steps, or views of "
              "one name)"] if repeated else []
-    return [f"${name}" for name in unread] + periodic + steps
+    return [f"${name}" for name in unread] + periodic + steps + partitions
 
 
 def _one_cell_each(mesh: meshio.Mesh) -> meshio.Mesh:
