@@ -49,7 +49,7 @@ from meshio._common import num_nodes_per_cell
 from meshio.gmsh import _gmsh22, _gmsh41
 
 from .errors import MeshFileError
-from .gmsh_rewrite import Unmappable, node_tags, section_body, sections
+from .gmsh_rewrite import Unmappable, node_tags, sections
 
 _ORIGINAL_ENTITIES = _gmsh41._read_entities
 _ORIGINAL_READ_41 = _gmsh41.read_buffer
@@ -564,7 +564,15 @@ def unread_sections(data: bytes) -> tuple[list[str], list[str]]:
 def shared_names(data: bytes) -> list[str]:
     """A note on the physical names that name two groups (Gmsh allows a curve and a surface group
     "wall"): meshio keeps one group per name, so only the same Gmsh version keeps both."""
-    body = section_body(data, b"PhysicalNames")
+    body = None
+    try:  # Gmsh writes the names before the nodes: no walk through the rest of a large file
+        for name, _, start in sections(data):
+            if name == b"PhysicalNames":
+                body = start
+            if name in (b"PhysicalNames", b"Nodes", b"ParametricNodes", b"Elements"):
+                break
+    except Unmappable:
+        pass
     if body is None:
         return []
     lines = data[body : data.find(b"$EndPhysicalNames", body)].decode(errors="replace").splitlines()

@@ -170,15 +170,6 @@ def _section(data: bytes, names: tuple[bytes, ...]) -> tuple[int, int]:
     raise Unmappable(f"no ${names[0].decode()} section")
 
 
-def section_body(data: bytes, name: bytes) -> int | None:
-    """The offset of the body of the file's first section ``name`` (found as ``_section`` finds
-    it), or None."""
-    try:
-        return _section(data, (name,))[1]
-    except Unmappable:
-        return None
-
-
 def _end_of(data: bytes, name: bytes, pos: int) -> int:
     """The offset after the ``$End<name>`` line at or after ``pos``."""
     marker = b"$End" + name
