@@ -216,15 +216,17 @@ def _parallelogram(p):
 
 def _normalised(p, out):
     """``p`` as VTK 9.7's Verdict measures a hex: less its centroid, in units of its bounding
-    box diagonal (``box_scale``), into ``out``. The guards then hold at any size (plain Verdict's
-    are absolute: a 1 x 1 x 5e-8 hex had scaled Jacobian 1 where VTK gives 1e30), and rounding
-    runs as VTK's (a flat hex's axis came out 1e-15, not zero)."""
+    box diagonal (``box_scale``), into ``out``; returns ``out`` and that unit. The guards then
+    hold at any size (plain Verdict's are absolute: a 1 x 1 x 5e-8 hex had scaled Jacobian 1
+    where VTK gives 1e30), and rounding runs as VTK's (a flat hex's axis came out 1e-15, not
+    zero)."""
     scale = box_scale(p, 8)
+    inverse = 1.0 / scale  # one division, not 24
     for d in range(3):
         centre = (p[0, d] + p[1, d] + p[2, d] + p[3, d] + p[4, d] + p[5, d] + p[6, d] + p[7, d]) * 0.125
         for k in range(8):
-            out[k, d] = (p[k, d] - centre) / scale
-    return out
+            out[k, d] = (p[k, d] - centre) * inverse
+    return out, scale
 
 
 def _shape_terms(n):
@@ -242,12 +244,11 @@ def _all(p, coefficients, scratch):
     # the signs and sizes in the file's units: the corner determinants alone
     dets = (_corner_det(p, 0), _corner_det(p, 1), _corner_det(p, 2), _corner_det(p, 3),
             _corner_det(p, 4), _corner_det(p, 5), _corner_det(p, 6), _corner_det(p, 7))
-    axes = _principal_axes(p)
     inverted = _inverted_dets(dets)
     q_measure, q_ratio = _parallelogram(p)
-    jacobian = _jacobian(dot(axes[0], cross(axes[1], axes[2])), dets)
-    n = _normalised(p, scratch)
+    n, scale = _normalised(p, scratch)
     n_corners, n_axes, n_centre, n_lengths = _shape_terms(n)
+    jacobian = _jacobian(n_centre[0] * (scale * scale * scale), dets)  # in the file's units
     return (inverted, hex_validity.validity(p, coefficients, inverted), q_measure, q_ratio,
             _scaled_jacobian(n_centre, n_corners), jacobian, _skew(n_axes, n_lengths),
             _taper(n, n_lengths), _condition(n_corners), _shape(n_corners), _volume(p))
@@ -255,7 +256,7 @@ def _all(p, coefficients, scratch):
 
 def _score(p, scratch):
     """What ``auto`` compares: inverted and the scaled Jacobian, as ``_all`` computes them."""
-    n = _normalised(p, scratch)
+    n, _ = _normalised(p, scratch)
     n_corners = _corners(n)
     axes = _principal_axes(n)
     dets = (_corner_det(p, 0), _corner_det(p, 1), _corner_det(p, 2), _corner_det(p, 3),
