@@ -454,15 +454,20 @@ def test_a_file_holding_its_nodes_twice_is_not_left_unsmoothed(gmsh_session, run
         run("quality", twice, "--json")[1])["Q"]["mean"]
 
 
-def test_msh40_that_meshio_cannot_read_says_which_version_to_save(gmsh_session, run, tmp_path):
-    """meshio's reader fails on what Gmsh 4.15 writes as msh 4.0 ("unmatched data"), which gave
-    no hint that the version was the cause (the README said 4.0 was read)."""
-    session = gmsh_session
-    session.model.add("v40")
+def _square_of_quads(session, name: str):
+    """The session with a new model ``name``: a unit square meshed in quads."""
+    session.model.add(name)
     session.model.occ.addRectangle(0, 0, 0, 1, 1)
     session.model.occ.synchronize()
     session.model.mesh.setRecombine(2, 1)
     session.model.mesh.generate(2)
+    return session
+
+
+def test_msh40_that_meshio_cannot_read_says_which_version_to_save(gmsh_session, run, tmp_path):
+    """meshio's reader fails on what Gmsh 4.15 writes as msh 4.0 ("unmatched data"), which gave
+    no hint that the version was the cause (the README said 4.0 was read)."""
+    session = _square_of_quads(gmsh_session, "v40")
     session.option.setNumber("Mesh.MshFileVersion", 4.0)
     session.write(str(tmp_path / "v40.msh"))
     session.option.setNumber("Mesh.MshFileVersion", 4.1)
@@ -474,12 +479,7 @@ def test_msh40_that_meshio_cannot_read_says_which_version_to_save(gmsh_session, 
 def test_node_tags_beyond_doubles_are_listed_as_written(gmsh_session, run, tmp_path):
     """msh 4.1 tags are size_t: parsed as doubles, tags from 2^53 on collapsed into one another
     in --worst and check's lists."""
-    session = gmsh_session
-    session.model.add("big_tags")
-    session.model.occ.addRectangle(0, 0, 0, 1, 1)
-    session.model.occ.synchronize()
-    session.model.mesh.setRecombine(2, 1)
-    session.model.mesh.generate(2)
+    session = _square_of_quads(gmsh_session, "big_tags")
     tags = session.model.mesh.getNodes()[0]
     session.model.mesh.renumberNodes(list(tags), [int(t) + 2**53 for t in tags])
     session.option.setNumber("Mesh.Binary", 0)
@@ -494,12 +494,7 @@ def test_node_tags_beyond_doubles_are_listed_as_written(gmsh_session, run, tmp_p
 def test_partition_tags_of_msh22_are_named_only_where_they_are_lost(gmsh_session, run, tmp_path):
     """meshio's "tag data that couldn't be processed" came on every run of a partitioned msh 2.2,
     also where the same version keeps the tags, and said nothing of what was lost."""
-    session = gmsh_session
-    session.model.add("parts")
-    session.model.occ.addRectangle(0, 0, 0, 1, 1)
-    session.model.occ.synchronize()
-    session.model.mesh.setRecombine(2, 1)
-    session.model.mesh.generate(2)
+    session = _square_of_quads(gmsh_session, "parts")
     session.model.mesh.partition(3)
     session.option.setNumber("Mesh.MshFileVersion", 2.2)
     session.write(str(tmp_path / "parts.msh"))
