@@ -38,3 +38,33 @@ def test_no_progress_bar_when_quiet_or_piped(run, monkeypatch, tmp_path, quad_fi
     code, _, _ = run("smooth", quad_file, tmp_path / "out.vtu", "-n", "30", *(["-q"] if quiet else []))
     assert code == 0
     assert HIDE_CURSOR not in stream.getvalue() and "30/30" not in stream.getvalue()
+
+
+def test_a_run_on_a_real_terminal_finishes(tmp_path):
+    """Under a pseudo-terminal the bar's proxy of sys.stderr fed the console's own writes back
+    into it: every run a person watched hung (the fake consoles above did not show it)."""
+    import os
+    import pty
+    import select
+    import subprocess
+    import sys
+    import time
+
+    from .conftest import SAMPLES
+
+    command = [sys.executable, "-m", "meshsmooth_cli", "smooth", str(SAMPLES / "spike_tfi.msh"),
+               str(tmp_path / "out.vtu"), "-m", "laplace", "-n", "3"]
+    leader, follower = pty.openpty()
+    process = subprocess.Popen(command, stdin=follower, stdout=follower, stderr=follower)
+    os.close(follower)
+    shown, deadline = b"", time.monotonic() + 60
+    while process.poll() is None and time.monotonic() < deadline:
+        if select.select([leader], [], [], 0.2)[0]:
+            try:
+                shown += os.read(leader, 65536)
+            except OSError:
+                break
+    if process.poll() is None:
+        process.kill()
+    os.close(leader)
+    assert process.wait() == 0 and b"inverted" in shown and (tmp_path / "out.vtu").exists()

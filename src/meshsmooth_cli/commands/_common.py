@@ -34,6 +34,13 @@ MAX_SWEEPS_WITH_TOL = 1000
 LOG_WIDTH = 200
 
 
+def _real_stderr():
+    """``sys.stderr`` as it is now, past the proxy rich puts there while a progress bar runs
+    (writing into the proxy printed into this console again: every terminal run hung)."""
+    stream = sys.stderr
+    return getattr(stream, "rich_proxied_file", stream)
+
+
 class _Diagnostics:
     """``sys.stderr`` (looked up at each call) for messages, tables and the progress bar: a write
     that fails (a full disk under a CI log, ``2>/dev/full``) is dropped, not a failure of the run
@@ -41,19 +48,22 @@ class _Diagnostics:
 
     def write(self, text: str) -> int:
         with contextlib.suppress(OSError, ValueError, AttributeError):
-            sys.stderr.write(text)
+            _real_stderr().write(text)
         return len(text)
 
     def flush(self) -> None:
         with contextlib.suppress(OSError, ValueError, AttributeError):
-            sys.stderr.flush()
+            _real_stderr().flush()
 
     def isatty(self) -> bool:
-        return bool(sys.stderr) and sys.stderr.isatty()
+        try:
+            return bool(_real_stderr()) and _real_stderr().isatty()
+        except (OSError, ValueError, AttributeError):  # closed
+            return False
 
     @property
     def encoding(self) -> str:
-        return getattr(sys.stderr, "encoding", None) or "utf-8"
+        return getattr(_real_stderr(), "encoding", None) or "utf-8"
 
 
 stderr = Console(file=_Diagnostics(), soft_wrap=True,
