@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import json
 import os
@@ -863,3 +864,20 @@ def test_fields_say_which_arrays_of_the_input_they_replace(run, tmp_path, quad_f
     assert code == 0 and "replaces the input's cell data q with" in " ".join(err.split())
     out = meshio.read(tmp_path / "out.vtu")
     assert (out.cell_data["q"][0] != 7.0).all() and "mine" in out.cell_data
+
+
+def test_a_json_reader_that_goes_away_stops_no_output_and_no_verdict(tmp_path):
+    """`| true`: click turned the broken pipe into exit 1 (a failed check's code), and a write
+    around the JSON into "cannot write OUT: Broken pipe" (exit 2)."""
+    sample = SAMPLES / "spike_tfi.msh"
+    runs = [(f'smooth "{sample}" "{tmp_path / "o.vtu"}" --report - -q', 0, tmp_path / "o.vtu"),
+            (f'quality "{sample}" --json --plot "{tmp_path / "q.png"}"', 0, tmp_path / "q.png"),
+            (f'check "{sample}" --json', 0, None),
+            (f'check "{sample}" --json --min-scaled-jacobian 0.99', 1, None)]
+    if importlib.util.find_spec("matplotlib") is None:
+        runs = [r for r in runs if "--plot" not in r[0]]
+    for args, code, made in runs:
+        line = f'"{sys.executable}" -m meshsmooth_cli {args} | true; exit "${{PIPESTATUS[0]}}"'
+        result = subprocess.run(["bash", "-c", line], capture_output=True, text=True, check=False)
+        assert result.returncode == code and result.stderr == "", args
+        assert made is None or made.stat().st_size > 0

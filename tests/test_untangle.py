@@ -558,3 +558,20 @@ def test_a_mesh_in_a_tilted_plane_stays_in_it(method, exact):
     off_plane = np.abs((result.points[1:] - tilted[0]) @ (rotation @ [0.0, 0.0, 1.0]))
     assert off_plane.max() <= 1e-15 * np.ptp(tilted, axis=0).max()
     assert np.array_equal(result.points[0], points[0]) and not np.array_equal(result.points, points)
+
+
+def test_nodes_that_did_not_move_in_a_tilted_plane_stay_bit_for_bit():
+    """Putting moved nodes back into the plane re-projected every free node: a mesh auto kept
+    as it was came out 1e-15 off its input."""
+    from meshsmooth_cli.smoothing import _in_plane
+
+    em = meshfile.load(DATA / "gear_quads.msh")
+    rotation = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))[0]
+    points = em.points @ rotation.T
+    free = free_nodes(em.elements, em.kind, em.constrained)[0]
+    assert np.array_equal(_in_plane(points, points.copy(), em.elements, em.kind, free), points)
+    moved = points.copy()
+    moved[np.flatnonzero(free)[0]] += 1e-3  # off the plane too
+    back = _in_plane(points, moved, em.elements, em.kind, free)
+    assert np.array_equal(np.delete(back, np.flatnonzero(free)[0], axis=0),
+                          np.delete(points, np.flatnonzero(free)[0], axis=0))

@@ -17,13 +17,15 @@ _SIGNALLED: list[tuple[str, int]] = []
 
 
 def _terminate(signum, frame):
-    _SIGNALLED.append(("terminated", 128 + signal.SIGTERM))
-    raise _Terminated
+    if not _SIGNALLED:  # a second signal must not break off the way out (a traceback)
+        _SIGNALLED.append(("terminated", 128 + signal.SIGTERM))
+        raise _Terminated
 
 
 def _interrupt(signum, frame):
-    _SIGNALLED.append(("interrupted", 130))
-    raise KeyboardInterrupt
+    if not _SIGNALLED:
+        _SIGNALLED.append(("interrupted", 130))
+        raise KeyboardInterrupt
 
 
 def main() -> int:
@@ -33,7 +35,10 @@ def main() -> int:
         from .cli import main as run
 
         if not _SIGNALLED:
-            return run()
+            code = run()
+            for number in (signal.SIGTERM, signal.SIGINT):  # the run is over: its code stands
+                signal.signal(number, signal.SIG_IGN)
+            return code
     except (KeyboardInterrupt, _Terminated):  # before ``cli`` put its own handlers in place
         pass
     if _SIGNALLED:

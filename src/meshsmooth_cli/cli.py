@@ -22,7 +22,7 @@ from .commands import check as check_command
 from .commands import compare as compare_command
 from .commands import quality as quality_command
 from .commands import smooth as smooth_command
-from .commands._common import EXIT_INTERNAL, EXIT_USAGE, Failure
+from .commands._common import EXIT_INTERNAL, EXIT_USAGE, Failure, StdoutGone
 from .meshfile import MeshFileError
 from .meshfile.scratch import interrupt
 from .parallel import threads_setting
@@ -127,8 +127,9 @@ def _failure(exc: BaseException) -> int:
     except (MeshFileError, Failure) as exc:
         _error(str(exc))
         return EXIT_USAGE
-    except BrokenPipeError:
-        sys.stderr.close()  # the reader went away (e.g. `| head`): not an error
+    except (BrokenPipeError, StdoutGone):  # the reader went away (e.g. `| head`): not an error
+        with contextlib.suppress(OSError, ValueError):  # nothing more for stdout at the exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except KeyboardInterrupt:
         _error("interrupted")

@@ -274,9 +274,14 @@ def _in_plane(points: np.ndarray, new: np.ndarray, elements: np.ndarray, kind: E
     reader asks for, so meshsmooth refused its own output. Other meshes: ``new`` itself."""
     if kind is not QUAD or points.shape[1] != 3 or not all(np.ptp(c) > 0 for c in points.T):
         return new
-    orientation = quality.quad_orientation(points, elements)
-    where = frame(points, elements, kind, orientation.normal if orientation else None)
-    return where.place(points, where.local(new), np.flatnonzero(free))
+    moved = np.flatnonzero(free & (new != points).any(axis=1))  # the others stay bit for bit
+    normal = quality.quad_orientation(points, elements).normal
+    if not len(moved) or normal is None:
+        return new
+    where = frame(points, elements, kind, normal)
+    out = new.copy()
+    out[moved] = where.place(points, where.local(new), moved)[moved]
+    return out
 
 
 def _largest_move(before: np.ndarray, after: np.ndarray) -> float:

@@ -80,6 +80,12 @@ class Failure(Exception):
     """A problem the user can fix; printed as one line, exit code 2."""
 
 
+class StdoutGone(Exception):
+    """The reader of stdout went away (``| head``, ``| true``): not an error, exit 0. Not an
+    ``OSError``: click turned the broken pipe into exit 1 (a failed check's code), and a file
+    write around the JSON (``before_commit``) into a failure to write that file."""
+
+
 def bins_option(command):
     """``--bins K``: the number of histogram bins of every metric, one option for every command."""
     return click.option("--bins", type=click.IntRange(1, 1000), default=10, show_default=True,
@@ -192,9 +198,19 @@ def print_json(data: dict) -> None:
         click.echo(dump_json(data))
         sys.stdout.flush()
     except BrokenPipeError:
-        raise
+        raise StdoutGone from None
     except OSError as exc:
         raise Failure(f"cannot write the JSON to stdout: {exc.strerror or exc}") from None
+
+
+def json_reached(data: dict) -> bool:
+    """``print_json`` before files are renamed into place: False if the reader went away, which
+    stops no file (it ends the run, exit 0, once they are in place: ``StdoutGone``)."""
+    try:
+        print_json(data)
+    except StdoutGone:
+        return False
+    return True
 
 
 def write_text_atomic(path: Path, text: str) -> None:

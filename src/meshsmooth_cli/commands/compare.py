@@ -13,10 +13,12 @@ from ..smoothers import METHODS
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
+    StdoutGone,
     bins_option,
     check_writable,
     element_counts,
     format_option,
+    json_reached,
     load,
     max_sweeps,
     metrics,
@@ -24,7 +26,6 @@ from ._common import (
     on_terminal,
     outside_test,
     plot_format,
-    print_json,
     progress,
     refuse_same,
     stderr,
@@ -88,15 +89,19 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
             "elements": elements, "other_cells": others, "nodes": node_counts(em)}
     if orientation is not None:
         data["orientation"] = orientation.sense
+    reached = []
+
     def deliver() -> None:  # before the picture is renamed into place: if stdout fails, no
         if as_json:  # picture is left behind (exit 2 promises no output file)
-            print_json(data)
+            reached.append(json_reached(data))
 
     if plot_path:
         write_plot(plot_path, fmt, em, orientation, panels, f"meshsmooth compare: {input_path}",
                    before_commit=deliver)
     else:
         deliver()
+    if False in reached:
+        raise StdoutGone
     if not (quiet or as_json):
         stderr.print(report.comparison_table(
             f"meshsmooth compare: {input_path}",

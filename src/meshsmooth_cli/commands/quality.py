@@ -6,15 +6,16 @@ import click
 
 from .. import meshfile, plot, report
 from ._common import (
+    StdoutGone,
     bins_option,
     check_writable,
     format_option,
+    json_reached,
     load,
     mesh_report,
     metrics,
     outside_test,
     plot_format,
-    print_json,
     refuse_same,
     stderr,
     summary,
@@ -55,9 +56,11 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
                                               node_ids=meshfile.node_ids(em.source),
                                               file_index=em.file_index)
 
+    reached = []
+
     def deliver() -> None:  # before the files are renamed into place: if stdout fails, none is
         if as_json:  # left behind (exit 2 promises no output file)
-            print_json(data)
+            reached.append(json_reached(data))
 
     def picture_then_json() -> None:
         if not plot_path:
@@ -71,6 +74,8 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
         warn(meshfile.write(fields_path, out, binary=binary, before_commit=picture_then_json), quiet)
     else:
         picture_then_json()
+    if False in reached:
+        raise StdoutGone
     if not (quiet or as_json):
         block = {k: v for k, v in data.items() if k in arrays}
         stderr.print(report.quality_table(f"meshsmooth quality: {input_path}",
