@@ -106,3 +106,20 @@ def test_compiled_histogram_counts_equal_numpys(seed, monkeypatch):
         monkeypatch.setattr(report, "compiled_pass", lambda n, c=compiled: c)
         stats[compiled] = report.stats(values, edges)
     assert stats[True] == stats[False]
+
+
+def test_compiled_hex_guards_of_thin_and_flat_hexes_equal_the_numpy_ones():
+    """The box-diagonal guards (VTK 9.7's) in both paths and in auto's score."""
+    def box(a, t):
+        return np.array([[x, y, z] for z in (0.0, t) for x, y in ((0, 0), (a, 0), (a, a), (0, a))])
+
+    flat = box(1.0, 1.0)
+    flat[4] = flat[0] + [0.0, 1.0, 0.0]
+    xyz = np.array([box(1, 5e-8), box(1000, 5e-5), box(1, 5e-15), box(1e-3, 1e-17), box(1, 1e-6), flat])
+    points, elements = xyz.reshape(-1, 3), np.arange(8 * len(xyz)).reshape(-1, 8)
+    compiled, reference = kernels.hex_metrics_compiled(points, elements), hex_metrics.all_metrics(xyz)
+    for name in hex_metrics.VALUES:
+        np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=1e-15, err_msg=name)
+    assert compiled["scaled_jacobian"][0] == 1e30 and compiled["condition"][5] == 1e30
+    np.testing.assert_array_equal(kernels.score_compiled(points, elements, None)[1],
+                                  compiled["scaled_jacobian"])

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cells import HEXAHEDRON, QUAD, ElementKind
-from .driver import Operator, Progress, SmoothResult, compiled_available, run_sweeps
+from .driver import Operator, Progress, SmoothResult, compiled_available, reached, run_sweeps
 from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
 
 if TYPE_CHECKING:
@@ -321,7 +321,7 @@ class Guard:
                 start = coords[nodes].copy()
                 coords[nodes] = self.limit(coords, nodes, target[nodes])
                 largest = max(largest, float(np.linalg.norm(coords[nodes] - start, axis=1).max(initial=0)))
-            if largest < tolerance:
+            if reached(largest, tolerance):
                 break
         return done, largest
 

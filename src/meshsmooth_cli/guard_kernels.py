@@ -444,7 +444,7 @@ def approach(guard: Guard, coords: np.ndarray, target: np.ndarray, order: np.nda
     while done < passes:
         done += 1
         largest = _each(order, run)
-        if largest < tolerance:
+        if reached(largest, tolerance):
             break
     _count(guard, sum(tallies, np.zeros(3, dtype=np.int64)))
     if work is not coords:

@@ -276,7 +276,7 @@ def fill_score(points, elements, out):  # pragma: no cover - compiled by kernels
 
 def fill(points, elements, out, p, coefficients, scratch):  # pragma: no cover - compiled by kernels.py
     """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of element
-    ``e``; ``p`` (8, 3) and ``coefficients`` (27,) are scratch arrays."""
+    ``e``; ``p`` (8, 3), ``coefficients`` (27,) and ``scratch`` (8, 3) are scratch arrays."""
     for e in range(len(elements)):
         for k in range(8):  # relative to the first node, as ``quality.local_corners``
             for d in range(3):

@@ -584,16 +584,6 @@ def shared_names(data: bytes) -> list[str]:
             "this Gmsh version keep one group per name"]
 
 
-def nodes_twice(data: bytes) -> bool:
-    """Whether a Gmsh file has more than one nodes section (Gmsh saves the mesh again before each
-    view appended with ``PostProcessing.SaveMesh``)."""
-    try:
-        names = [name for name, _, _ in sections(data)]
-    except Unmappable:
-        return False
-    return names.count(b"Nodes") + names.count(b"ParametricNodes") > 1
-
-
 def header(data: bytes) -> tuple[str, bool]:
     """(meshio writer name, binary) from ``$MeshFormat`` (after any ``$Comments`` sections)."""
     fields = _format_fields(data)

@@ -95,14 +95,20 @@ def rewrite(source: Source, points: np.ndarray) -> tuple[Iterable[bytes], list[s
     return out, _stale_warning(sorted(entities), version)
 
 
+def nodes_twice(data: bytes) -> bool:
+    """Whether a Gmsh file has more than one nodes section (Gmsh saves the mesh again before each
+    view appended with ``PostProcessing.SaveMesh``, and reads the last copy)."""
+    try:
+        names = [name for name, _, _ in sections(data)]
+    except Unmappable:
+        return False
+    return names.count(b"Nodes") + names.count(b"ParametricNodes") > 1
+
+
 def _one_mesh(data: bytes) -> None:
-    """Refuse a file that holds its nodes twice (Gmsh saves the mesh again before each view
-    appended with ``PostProcessing.SaveMesh``, and reads the last copy): only the first copy was
-    rewritten, so the output read back unsmoothed."""
-    names = (b"Nodes", b"ParametricNodes")
-    head, body = _section(data, names)
-    later = sections(data, _end_of(data, data[head:body].strip()[1:], body))
-    if any(name in names for name, _, _ in later):
+    """Refuse to rewrite a file that holds its nodes twice: only the first copy was rewritten,
+    so the output read back unsmoothed."""
+    if nodes_twice(data):
         raise Unmappable("the file holds its nodes twice (a mesh saved again with each appended "
                          "view?)")
 
@@ -285,7 +291,9 @@ def _ascii_41(data: bytes, body: int):
     if t != len(values) or node != n_nodes:
         raise Unmappable("the $Nodes counts do not match its data")
     at = np.concatenate(at) if at else np.empty((0, 3), dtype=np.int64)
-    tags = np.concatenate(tags) if tags else np.empty(0, dtype=np.int64)
+    wide = any(t.dtype == np.uint64 for t in tags)  # one type for all: mixed, they became floats
+    tags = (np.concatenate([t.astype(np.uint64) if wide else t for t in tags]) if tags
+            else np.empty(0, dtype=np.int64))
     return _Nodes(values[at], at, tags, blocks), (starts, ends)
 
 

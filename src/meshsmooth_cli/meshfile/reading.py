@@ -17,7 +17,7 @@ from tempfile import gettempdir
 import meshio
 import numpy as np
 
-from . import abaqus, formats, gmsh, vtk
+from . import abaqus, formats, gmsh, gmsh_rewrite, vtk
 from .errors import PINNED_KEY, SOURCE_KEY, MeshFileError, Source
 from .scratch import scratch_directory
 
@@ -200,7 +200,7 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
             raise MeshFileError(f"{path}: cannot read msh 4.0 (meshio's reader failed: "
                                 f"{_reason(exc, data, fmt)}); save the mesh as msh 4.1 or 2.2 "
                                 "(Mesh.MshFileVersion)") from None
-        if fmt == "gmsh" and gmsh.nodes_twice(data):  # msh 2.2: "'ndarray' has no 'append'"
+        if fmt == "gmsh" and gmsh_rewrite.nodes_twice(data):  # msh 2.2: "'ndarray' has no 'append'"
             raise MeshFileError(f"{path}: cannot read: the file holds its nodes twice (a mesh "
                                 "saved again with each appended view?); save the views without "
                                 "the mesh (PostProcessing.SaveMesh=0)") from None

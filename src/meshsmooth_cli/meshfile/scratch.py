@@ -1,6 +1,6 @@
 """Temporary files and directories that a signal cannot leave behind.
 
-A Ctrl-C or SIGTERM unwinds the run (``cli.py`` raises ``KeyboardInterrupt`` or ``Terminated``
+A Ctrl-C or SIGTERM unwinds the run (``cli.py`` raises ``Interrupted`` or ``Terminated``
 from the signal), and every temporary file goes on the way out, except one made in the instant
 between its creation and the code that removes it: the directory of ``TemporaryDirectory`` before
 its finaliser is set, a ``mkstemp`` file before its ``try``. Those are made in ``signals_held``:
