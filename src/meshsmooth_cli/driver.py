@@ -279,9 +279,8 @@ def solve_exact(
     False skips the sweep that measures ``max_move`` (0 then)."""
     coords = points[:, op.columns].copy()
     if len(op.free):
-        system, rhs, eps = _interior_system(op, coords)
+        system, rhs, pull, eps = _interior_system(op, coords)
         chosen = solver or exact_solver(op, system)
-        pull = eps * coords[op.free]  # in ``rhs``: what the refinement takes out again
         if chosen == "pardiso":
             # PARDISO reads the upper triangle only: the full matrix would add to its peak
             upper, system = sp.triu(system, format="csr"), None
@@ -310,19 +309,22 @@ def solve_exact(
                         chosen if len(op.free) else None)
 
 
-def _interior_system(op: Operator, coords: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray, float]:
-    """``A_II + eps I``, its right-hand sides and ``eps``; the row and column slices of ``A`` die
-    here, so they do not add to the peak memory of the solve."""
+def _interior_system(op: Operator, coords: np.ndarray
+                     ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, float]:
+    """``A_II + eps I``, its right-hand sides, the pull toward ``coords`` in them (what the solves
+    take out again) and ``eps``; the row and column slices of ``A`` die here, so they do not add
+    to the peak memory of the solve."""
     free = op.free
     a_rows = op.matrix[free]
     fixed_part = coords.copy()
     fixed_part[free] = 0.0
     a_ii = a_rows[:, free].tocsr()
     eps = TIKHONOV * float(a_ii.diagonal().mean())
-    rhs = np.asarray(-(a_rows @ fixed_part) + eps * coords[free])
+    pull = eps * coords[free]
+    rhs = np.asarray(-(a_rows @ fixed_part) + pull)
     del a_rows, fixed_part
     a_ii.setdiag(a_ii.diagonal() + eps)  # in place: every free node has its diagonal entry
-    return a_ii, rhs, eps
+    return a_ii, rhs, pull, eps
 
 
 def exact_solver(op: Operator, a_ii: sp.csr_matrix) -> str:
@@ -469,8 +471,8 @@ def _meminfo_available() -> float:
         return float("inf")
 
 
-def _pardiso_solve(upper: sp.csr_matrix, rhs: np.ndarray, budget: float | None = None,
-                   pull: np.ndarray | None = None, eps: float = 0.0) -> np.ndarray:
+def _pardiso_solve(upper: sp.csr_matrix, rhs: np.ndarray, budget: float | None, pull: np.ndarray,
+                   eps: float) -> np.ndarray:
     """PARDISO on the SPD system given by its upper triangle (what PARDISO reads of a symmetric
     type): its analysis, then (if its estimate of the peak memory is within ``budget`` bytes) the
     factorisation and solve. Above the budget it raises ``PardisoTooLarge``: a 3D factor's fill
@@ -495,8 +497,6 @@ def _pardiso_solve(upper: sp.csr_matrix, rhs: np.ndarray, budget: float | None =
             return solver._call_pardiso(upper, np.asfortranarray(right, dtype=np.float64))
 
         diagonal = upper.diagonal()[:, None]
-        if pull is None:
-            return solve(b)
         return _refined(solve, lambda x: upper @ x + upper.T @ x - diagonal * x, b, pull, eps)
     except pypardiso.pardiso_wrapper.PyPardisoError as exc:
         raise SingularSystemError(str(exc)) from exc

@@ -66,14 +66,15 @@ class _Diagnostics:
         return getattr(_real_stderr(), "encoding", None) or "utf-8"
 
 
-stderr = Console(file=_Diagnostics(), soft_wrap=True,
-                 width=None if _Diagnostics().isatty() or "COLUMNS" in os.environ else LOG_WIDTH)
+_DIAGNOSTICS = _Diagnostics()
+stderr = Console(file=_DIAGNOSTICS, soft_wrap=True,
+                 width=None if _DIAGNOSTICS.isatty() or "COLUMNS" in os.environ else LOG_WIDTH)
 
 
 def on_terminal() -> bool:
     """Whether stderr is a terminal, for the progress bar (rich's ``is_terminal`` is true under
     ``FORCE_COLOR``, which wrote the bar's redraws into CI logs)."""
-    return _Diagnostics().isatty()  # False where stderr is closed (``2>&-``: sys.stderr is None)
+    return _DIAGNOSTICS.isatty()  # False where stderr is closed (``2>&-``: sys.stderr is None)
 
 
 class Failure(Exception):
@@ -203,14 +204,25 @@ def print_json(data: dict) -> None:
         raise Failure(f"cannot write the JSON to stdout: {exc.strerror or exc}") from None
 
 
-def json_reached(data: dict) -> bool:
-    """``print_json`` before files are renamed into place: False if the reader went away, which
-    stops no file (it ends the run, exit 0, once they are in place: ``StdoutGone``)."""
-    try:
-        print_json(data)
-    except StdoutGone:
-        return False
-    return True
+class JsonBeforeCommit:
+    """``data`` as JSON on stdout (if ``wanted``) when called: the ``before_commit`` of the files
+    a command writes, so a stdout that fails leaves none of them (exit 2). A reader that went
+    away stops no file; ``settle`` ends the run then, once the files are in place (``StdoutGone``,
+    exit 0), and a check's verdict is not lost to it."""
+
+    def __init__(self, data: dict, wanted: bool = True) -> None:
+        self.data, self.wanted, self.gone = data, wanted, False
+
+    def __call__(self) -> None:
+        if self.wanted and not self.gone:
+            try:
+                print_json(self.data)
+            except StdoutGone:
+                self.gone = True
+
+    def settle(self) -> None:
+        if self.gone:
+            raise StdoutGone
 
 
 def write_text_atomic(path: Path, text: str) -> None:

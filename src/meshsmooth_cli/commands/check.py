@@ -6,6 +6,7 @@ every command). ``--json`` prints ``{"passed", "failed", "checked", "quality"}``
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import click
@@ -14,12 +15,13 @@ import numpy as np
 from .. import meshfile, report
 from ._common import (
     FiniteFloat,
+    StdoutGone,
     bins_option,
     format_option,
-    json_reached,
     load,
     mesh_report,
     metrics,
+    print_json,
     stderr,
 )
 
@@ -146,10 +148,11 @@ def check_command(input_path, worst, as_json, bins, quiet, file_format, **limits
                                    f"{threshold.metric} (it is a quad metric)")
         results.append(evaluate(threshold, limit, arrays, em.elements, worst, ids, em.file_index))
     passed = all(r["passed"] for r in results)
-    if as_json:  # a reader that went away changes no verdict: the exit code still tells
-        json_reached({"input": input_path, "passed": passed,
-                      "failed": [r for r in results if not r["passed"]], "checked": results,
-                      "quality": mesh_report(input_path, em, orientation, arrays, bins)})
+    if as_json:
+        with contextlib.suppress(StdoutGone):  # a reader that went away changes no verdict
+            print_json({"input": input_path, "passed": passed,
+                        "failed": [r for r in results if not r["passed"]], "checked": results,
+                        "quality": mesh_report(input_path, em, orientation, arrays, bins)})
     elif not quiet:
         _print_verdict(input_path, passed, results)
     return 0 if passed else EXIT_FAILED

@@ -13,12 +13,11 @@ from ..smoothers import METHODS
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
-    StdoutGone,
+    JsonBeforeCommit,
     bins_option,
     check_writable,
     element_counts,
     format_option,
-    json_reached,
     load,
     max_sweeps,
     metrics,
@@ -89,19 +88,13 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
             "elements": elements, "other_cells": others, "nodes": node_counts(em)}
     if orientation is not None:
         data["orientation"] = orientation.sense
-    reached = []
-
-    def deliver() -> None:  # before the picture is renamed into place: if stdout fails, no
-        if as_json:  # picture is left behind (exit 2 promises no output file)
-            reached.append(json_reached(data))
-
+    deliver = JsonBeforeCommit(data, as_json)
     if plot_path:
         write_plot(plot_path, fmt, em, orientation, panels, f"meshsmooth compare: {input_path}",
                    before_commit=deliver)
     else:
         deliver()
-    if False in reached:
-        raise StdoutGone
+    deliver.settle()
     if not (quiet or as_json):
         stderr.print(report.comparison_table(
             f"meshsmooth compare: {input_path}",

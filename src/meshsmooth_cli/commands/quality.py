@@ -6,11 +6,10 @@ import click
 
 from .. import meshfile, plot, report
 from ._common import (
-    StdoutGone,
+    JsonBeforeCommit,
     bins_option,
     check_writable,
     format_option,
-    json_reached,
     load,
     mesh_report,
     metrics,
@@ -56,11 +55,7 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
                                               node_ids=meshfile.node_ids(em.source),
                                               file_index=em.file_index)
 
-    reached = []
-
-    def deliver() -> None:  # before the files are renamed into place: if stdout fails, none is
-        if as_json:  # left behind (exit 2 promises no output file)
-            reached.append(json_reached(data))
+    deliver = JsonBeforeCommit(data, as_json)
 
     def picture_then_json() -> None:
         if not plot_path:
@@ -74,8 +69,7 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
         warn(meshfile.write(fields_path, out, binary=binary, before_commit=picture_then_json), quiet)
     else:
         picture_then_json()
-    if False in reached:
-        raise StdoutGone
+    deliver.settle()
     if not (quiet or as_json):
         block = {k: v for k, v in data.items() if k in arrays}
         stderr.print(report.quality_table(f"meshsmooth quality: {input_path}",

@@ -14,13 +14,12 @@ from ..memory import release
 from ..smoothing import ALL_METHODS, DEFAULT_METHOD, smooth_mesh
 from ._common import (
     Failure,
-    StdoutGone,
+    JsonBeforeCommit,
     bins_option,
     check_writable,
     dump_json,
     element_counts,
     format_option,
-    json_reached,
     load,
     max_sweeps,
     metrics,
@@ -138,31 +137,29 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
         out_mesh, binary = with_fields(out_mesh, em, after_arrays, output_path, target, binary,
                                        quiet)
 
-    reached = []
+    to_stdout = JsonBeforeCommit(data, report_path == "-")
 
     def deliver() -> None:  # the mesh is complete and not yet in place
         timings["write"] = time.perf_counter() - start
-        reached.append(deliver_report(data, report_path))
+        deliver_report(data, report_path, to_stdout)
 
     warn(meshfile.write(output_path, out_mesh, target, binary, before_commit=deliver), quiet)
-    if False in reached:  # the report's reader went away; the mesh is in place
-        raise StdoutGone
+    to_stdout.settle()  # the report's reader went away: the mesh is in place
     if not quiet:
         stderr.print(report.quality_table(
             f"meshsmooth {method}: {input_path} -> {output_path}",
             {"before": before, "after": after}, summary(data) | guard_summary(data)))
 
 
-def deliver_report(data: dict, report_path: str | None) -> bool:
+def deliver_report(data: dict, report_path: str | None, to_stdout: JsonBeforeCommit) -> None:
     """The JSON report to stdout or its file, before OUT is renamed into place: a report that
     fails leaves OUT (or the input, with --in-place) as it was, as exit 2 promises (OUT was
     written first and then removed: a symlink named OUT was deleted, an old OUT lost)."""
     try:
         if report_path == "-":
-            return json_reached(data)  # False: its reader went away (not an error)
-        if report_path:
+            to_stdout()
+        elif report_path:
             write_text_atomic(Path(report_path), dump_json(data))
-        return True
     except Failure as exc:
         output = data["output"]
         if meshfile.written_directly(Path(output)):  # a device or pipe has the mesh already
