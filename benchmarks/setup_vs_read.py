@@ -21,7 +21,7 @@ from pathlib import Path
 
 from bench import best, numbered_setup, structured
 
-from meshsmooth_cli import driver, guard, smoothing
+from meshsmooth_cli import driver, guard, preload, smoothing
 from meshsmooth_cli.commands._common import load
 
 MESHES = (("quad", 1_000_000), ("hex", 500_000), ("hex", 1_000_000))
@@ -70,6 +70,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.numpy:
         driver.compiled_available = guard.compiled_available = lambda: False
+        preload.compiled_available = lambda: False
     else:
         import meshsmooth_cli.setup_kernels  # noqa: F401  (numba loaded, as smooth loads it)
     with tempfile.TemporaryDirectory() as tmp:

@@ -56,10 +56,10 @@ def quad_file(tmp_path) -> Path:
 def sweep_kernel(request, monkeypatch):
     """Run a test with the numpy colour sweep and setup and again with the compiled (numba) ones,
     whatever the mesh size."""
-    from meshsmooth_cli import driver
+    from meshsmooth_cli import preload
 
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0 if request.param == "compiled" else 10**18)
-    monkeypatch.setattr(driver, "COMPILED_SETUP_MIN", 0 if request.param == "compiled" else 10**18)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0 if request.param == "compiled" else 10**18)
+    monkeypatch.setattr(preload, "COMPILED_SETUP_MIN", 0 if request.param == "compiled" else 10**18)
     return request.param
 
 

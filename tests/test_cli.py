@@ -343,6 +343,22 @@ def test_console_script_end_to_end(tmp_path):
     assert result.returncode == 2 and result.stderr.count("\n") == 1
 
 
+@pytest.mark.parametrize("command", [["check"], ["quality", "--json"]])
+def test_check_and_quality_import_no_scipy(tmp_path, command):
+    """A check imports neither scipy (0.2-0.4 s, which ``find ... -exec meshsmooth check`` pays
+    per file) nor unittest.mock; only the subcommand run is imported."""
+    probe = ("import sys; from meshsmooth_cli.cli import main; code = main(sys.argv[1:]); "
+             "loaded = [m for m in sys.modules if m.split('.')[0] == 'scipy' or m == 'unittest.mock' "
+             "or m.startswith('meshsmooth_cli.commands.') and m != 'meshsmooth_cli.commands._common' "
+             "and m != 'meshsmooth_cli.commands.' + sys.argv[1]]; "
+             "print(code, loaded, file=sys.stderr)")
+    for sample in ("spike_tfi.msh", "plate_hole_hexes.vtu", "notch_tfi.inp"):
+        result = subprocess.run([sys.executable, "-c", probe, *command, str(SAMPLES / sample)],
+                                capture_output=True, text=True, check=False)
+        code, loaded = result.stderr.splitlines()[-1].split(" ", 1)
+        assert code in ("0", "1") and loaded == "[]", result.stderr  # a verdict, no scipy
+
+
 def test_a_signal_is_reported_whatever_its_exception_became(run, quad_file, monkeypatch):
     """numpy's C code can put its own error in place of a signal's exception: a SIGTERM during a
     read came out as "cannot read as gmsh: expected str, ..." (exit 2), or as exit 1."""

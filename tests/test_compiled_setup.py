@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from meshsmooth_cli import driver, grids
+from meshsmooth_cli import driver, grids, preload
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothers import METHODS
 from meshsmooth_cli.topology import boundary_nodes, laplacian_edges, mean_edge_length, unique_edges
@@ -22,7 +22,7 @@ def _scrambled(kind, seed):
 
 
 def _build(method, elements, kind, n_points, threshold, monkeypatch):
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", threshold)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", threshold)
     matrix = METHODS[method](elements, kind, n_points)
     matrix.sort_indices()
     return matrix
@@ -44,9 +44,9 @@ def test_compiled_matrices_equal_the_numpy_ones(method, kind, seed, monkeypatch)
 def test_compiled_boundary_equals_the_numpy_one(kind, seed, monkeypatch):
     elements, n_points = _scrambled(kind, seed)
     elements = np.concatenate([elements, elements[:2]])  # facets of three or four elements
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 10**18)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 10**18)
     expected = boundary_nodes(elements, kind, n_points)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
     np.testing.assert_array_equal(boundary_nodes(elements, kind, n_points), expected)
     assert expected.any() and not expected.all()
 
@@ -72,10 +72,10 @@ def test_one_pass_quad_boundary_and_length_equal_the_two_passes(seed):
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
 def test_compiled_edges_equal_the_numpy_ones(kind, monkeypatch):
     elements, n_points = _scrambled(kind, 0)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 10**18)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 10**18)
     expected = unique_edges(elements, kind)
     assert np.array_equal(laplacian_edges(METHODS["laplace"](elements, kind, n_points)), expected)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
     assert np.array_equal(unique_edges(elements, kind), expected)
     assert np.array_equal(laplacian_edges(METHODS["laplace"](elements, kind, n_points)), expected)
 
@@ -168,8 +168,8 @@ def test_setup_keeps_the_corner_table_for_guards_only(guarded, monkeypatch):
     from meshsmooth_cli import smoothing
     from meshsmooth_cli.setup_kernels import Corners
 
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
-    monkeypatch.setattr(driver, "COMPILED_SETUP_MIN", 0)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(preload, "COMPILED_SETUP_MIN", 0)
     points, quads = grids.rectangle(9, 7, (1.0, 1.0))
     prepared = smoothing.setup(points, quads, QUAD, np.zeros(len(points), bool), "laplace",
                                guarded=guarded)
@@ -188,8 +188,8 @@ def test_a_run_makes_the_corner_table_once_per_stage(method, monkeypatch):
     from meshsmooth_cli import setup_kernels
     from meshsmooth_cli.smoothing import smooth_mesh
 
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
-    monkeypatch.setattr(driver, "COMPILED_SETUP_MIN", 0)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(preload, "COMPILED_SETUP_MIN", 0)
     made = []
     real = setup_kernels.Corners.of.__func__
     monkeypatch.setattr(setup_kernels.Corners, "of",
@@ -235,7 +235,7 @@ def test_a_sweeps_only_setup_keeps_the_compiled_rows_not_the_matrix(threshold, m
     goes; the numpy sweep keeps it (its classes are made from it). The sweeps are the same."""
     from meshsmooth_cli.smoothing import setup, smooth
 
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", threshold)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", threshold)
     points, quads = grids.rectangle(30, 20, (3.0, 2.0))
     points[:, :2] += np.random.default_rng(0).uniform(-0.02, 0.02, (len(points), 2))
     constrained = np.zeros(len(points), dtype=bool)

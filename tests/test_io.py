@@ -404,3 +404,17 @@ def test_a_non_finite_coordinate_is_named_by_the_file_node_number(run, tmp_path)
     (tmp_path / "nan.msh").write_text(text.replace(f"\n{line}\n", f"\n{tag} nan 0 0\n", 1))
     code, _, err = run("quality", tmp_path / "nan.msh")
     assert code == 2 and f"the first is node {tag})" in err
+
+
+def test_patching_restores_meshio_after_an_error():
+    """The read/write fixes of meshio's attributes and tables last for one call, even one that fails."""
+    from types import SimpleNamespace
+
+    from meshsmooth_cli.meshfile import patching
+
+    owner, table = SimpleNamespace(f=len), {"a": 1}
+    with pytest.raises(RuntimeError), patching.attribute(owner, "f", max), \
+            patching.entries(table, {"a": 2, "b": 3}):
+        assert owner.f is max and table == {"a": 2, "b": 3}
+        raise RuntimeError
+    assert owner.f is len and table == {"a": 1}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth_cli import driver, numbering
+from meshsmooth_cli import numbering, preload
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import smooth_mesh
 
@@ -17,8 +17,8 @@ pytest.importorskip("numba")
 
 @pytest.fixture
 def compiled_setup(monkeypatch):
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
-    monkeypatch.setattr(driver, "COMPILED_SETUP_MIN", 0)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(preload, "COMPILED_SETUP_MIN", 0)
 
 
 def _scrambled(kind, seed=0):
@@ -62,7 +62,7 @@ def test_a_local_file_numbering_is_kept_with_its_corner_table(compiled_setup):
 
 
 def test_no_numbering_where_the_setup_runs_in_numpy(monkeypatch):
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 10**18)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 10**18)
     points, elements, _ = _scrambled(QUAD)
     order, corners = numbering.local_numbering(elements, QUAD, len(points))
     assert order == numbering.Numbering(local=False) and corners is None

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from meshsmooth_cli import grids, quality
+from meshsmooth_cli import grids, preload, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothers import parallelogram
 from meshsmooth_cli.smoothing import free_nodes, setup, smooth, smooth_mesh
@@ -211,15 +211,32 @@ def test_colour_classes_are_independent_and_cover_the_free_nodes():
         assert not block.any()
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_connected_components_in_numpy_equal_scipys(seed, monkeypatch):
+    """The numpy components (small graphs) number nodes as scipy's do (large graphs): random
+    graphs with isolated nodes, repeated edges and loops, in any node order."""
+    from scipy.sparse.csgraph import connected_components
+
+    from meshsmooth_cli import topology
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 400))
+    a, b = rng.integers(0, n, (2, int(rng.integers(0, 2 * n))))
+    expected = connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)),
+                                    directed=False)[1]
+    np.testing.assert_array_equal(topology.components(n, a, b), expected)
+    monkeypatch.setattr(topology, "NUMPY_COMPONENTS_MAX", 0)  # scipy's own path
+    np.testing.assert_array_equal(topology.components(n, a, b), expected)
+
+
 @pytest.mark.parametrize("method", ["laplace", "parallelogram"])
 def test_compiled_sweep_is_chosen_by_size_and_stores_integer_coefficients(method, monkeypatch):
-    from meshsmooth_cli import driver
 
     points, hexes = perturbed_box(5)
     constrained = np.zeros(len(points), bool)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 28)  # this box has 27 free nodes
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 28)  # this box has 27 free nodes
     assert setup(points, hexes, HEXAHEDRON, constrained, method).operator.compiled is None
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 27)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 27)
     rows = setup(points, hexes, HEXAHEDRON, constrained, method).operator.compiled
     assert rows is not None and rows.coef.dtype == np.int8
     free = np.flatnonzero(free_nodes(hexes, HEXAHEDRON, constrained)[0])
@@ -250,7 +267,7 @@ def _compiled_box_setups(monkeypatch, n: int, seed: int, pardiso: bool, *methods
 
     points, hexes = perturbed_box(n, amount=0.3, seed=seed)
     constrained = np.zeros(len(points), bool)
-    monkeypatch.setattr(driver, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
     monkeypatch.setattr(driver, "pardiso_available", lambda: pardiso)
     return points, [setup(points, hexes, HEXAHEDRON, constrained, m) for m in methods]
 

@@ -9,6 +9,7 @@ Each subcommand lives in ``commands/``; this module only maps failures to one li
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import signal
 import sys
@@ -18,26 +19,46 @@ import traceback
 
 import click
 
-from .commands import check as check_command
-from .commands import compare as compare_command
-from .commands import quality as quality_command
-from .commands import smooth as smooth_command
-from .commands._common import EXIT_INTERNAL, EXIT_USAGE, Failure, StdoutGone
-from .meshfile import MeshFileError
 from .meshfile.scratch import interrupt
 from .parallel import threads_setting
 
+EXIT_USAGE = 2
+EXIT_INTERNAL = 3
+# the subcommands, each ``commands/NAME.py``'s ``NAME_command``, imported when it runs: scipy
+# takes 0.2-0.4 s to import, which ``check`` and ``quality`` do not need
+COMMANDS = ("check", "compare", "quality", "smooth")
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+class _Subcommands(click.Group):
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name not in COMMANDS:
+            return None
+        module = importlib.import_module(f".commands.{name}", __package__)
+        return getattr(module, f"{name}_command")
+
+
+@click.group(cls=_Subcommands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="meshsmooth", prog_name="meshsmooth")
 def cli() -> None:
     """Smooth quadrilateral and hexahedral meshes and report their quality."""
 
 
-cli.add_command(smooth_command.smooth_command)
-cli.add_command(quality_command.quality_command)
-cli.add_command(compare_command.compare_command)
-cli.add_command(check_command.check_command)
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The errors a user can fix (one line, exit 2), from the modules that raise them: loaded by
+    then, as an ``except`` clause asks for them only when the clauses before it did not match."""
+    from .commands._common import Failure
+    from .meshfile import MeshFileError
+
+    return (MeshFileError, Failure)
+
+
+def _stdout_gone() -> tuple[type[BaseException], ...]:
+    from .commands._common import StdoutGone
+
+    return (BrokenPipeError, StdoutGone)
 
 
 # click 8.2 raises this for a group called without a command (8.1 printed the help itself)
@@ -124,10 +145,10 @@ def _failure(exc: BaseException) -> int:
     except click.ClickException as exc:
         _error(exc.format_message())
         return EXIT_USAGE
-    except (MeshFileError, Failure) as exc:
+    except _user_errors() as exc:
         _error(str(exc))
         return EXIT_USAGE
-    except (BrokenPipeError, StdoutGone):  # the reader went away (e.g. `| head`): not an error
+    except _stdout_gone():  # the reader went away (e.g. `| head`): not an error
         with contextlib.suppress(OSError, ValueError):  # nothing more for stdout at the exit
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

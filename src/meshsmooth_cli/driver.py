@@ -6,8 +6,8 @@ diverge for the parallelogram energy, so the free nodes are split into colour cl
 coupling in ``A`` and one class is updated at a time: exactly Gauss-Seidel, one sparse product per
 class, always convergent because the energy is convex.
 
-On meshes with at least ``COMPILED_MIN_FREE`` free nodes and numba installed (the ``fast`` extra),
-the sweep is a compiled kernel instead (``kernels.py``): plain Gauss-Seidel in a node order
+On meshes with at least ``preload.COMPILED_MIN_FREE`` free nodes and numba installed (the ``fast``
+extra), the sweep is a compiled kernel instead (``kernels.py``): plain Gauss-Seidel in a node order
 renumbered by reverse Cuthill-McKee for memory locality, over the free rows of ``-A`` stored once
 as int8/int32 CSR. Both orders are Gauss-Seidel on the same energy and converge to the same
 minimiser; their intermediate sweeps differ. Below the threshold the numpy sweep costs
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property, partial
@@ -27,6 +26,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from . import preload
+from .preload import compiled_available
 from .topology import colour_classes
 
 # Relative weight of the pull toward the current positions that keeps A_II invertible on odd meshes;
@@ -41,11 +42,6 @@ Progress = Callable[[int, float], None]
 # (the move guard of guard.py); it may change ``coords`` of the class nodes only.
 Limit = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
-# Free nodes from which the compiled sweep pays for numba's import (about 0.3 s when cached).
-COMPILED_MIN_FREE = 20_000
-# Nodes from which the compiled setup pays for importing numba by itself, where nothing loaded it
-# (``smooth`` loads it beside the read of a large file, ``preload.py``): the import costs about 0.3 s.
-COMPILED_SETUP_MIN = 250_000
 # the file's node order is kept for the sweep when its coupled nodes lie at most this many times as
 # far apart (mean index distance, over this many sampled matrix entries) as in RCM order
 LOCAL_ENOUGH = 1.5
@@ -135,7 +131,7 @@ def prepare(
                else np.zeros(points.shape[1], dtype=bool))
     columns = np.flatnonzero(varying)
     if compiled is None:
-        compiled = colours is None and compiled_available() and len(free) >= COMPILED_MIN_FREE
+        compiled = colours is None and compiled_available() and len(free) >= preload.COMPILED_MIN_FREE
     rows = _compiled_rows(matrix, free, diag, local) if compiled and len(columns) in (2, 3) else None
     if colours is not None:  # drop what the diagonal test removed from ``free``
         kept = np.zeros(matrix.shape[0], dtype=bool)
@@ -143,21 +139,6 @@ def prepare(
         colours = tuple(c for c in (c[kept[c]] for c in colours) if len(c))
     return Operator(None if sweeps_only and rows is not None else matrix, free, columns, rows,
                     colours)
-
-
-def compiled_available() -> bool:
-    """Whether numba is installed (looked up without importing it: the import takes a while)."""
-    return importlib.util.find_spec("numba") is not None
-
-
-def compiled_wanted(n_nodes: int) -> bool:
-    """Whether the setup of a mesh of ``n_nodes`` nodes runs in compiled kernels: when numba is
-    loaded already (by ``preload``, a compiled sweep or a report) or the mesh is large enough to
-    pay for loading it, at least ``COMPILED_MIN_FREE`` nodes either way. Both paths build the same
-    matrices."""
-    loaded = "numba" in sys.modules
-    return (n_nodes >= COMPILED_MIN_FREE and (loaded or n_nodes >= COMPILED_SETUP_MIN)
-            and compiled_available())
 
 
 def sweep_order(matrix: sp.csr_matrix) -> np.ndarray:
@@ -332,7 +313,7 @@ def exact_solver(op: Operator, a_ii: sp.csr_matrix) -> str:
     ``ITERATIVE_MIN_FREE`` free nodes, CG preconditioned by aggregation AMG (pyamg, the ``amg``
     extra) when ``A_II`` is an M-matrix (no positive off-diagonal entry: the Laplacian), else
     PARDISO when installed, else the compiled PCG (with numba); 2D and small systems take PARDISO
-    or SuperLU (PARDISO from ``COMPILED_MIN_FREE`` free nodes: 3x faster than SuperLU on a
+    or SuperLU (PARDISO from ``preload.COMPILED_MIN_FREE`` free nodes: 3x faster than SuperLU on a
     200k-node 2D system; SuperLU with a symmetric minimum degree ordering and no pivoting, as
     default SuperLU options took over 100x longer). Measured on 475k free nodes (493k hexes, 2
     cores): the Laplacian by AMG-CG in 20 s (52 steps a column) against PARDISO's 44 s, and a whole ``smooth
@@ -346,7 +327,7 @@ def exact_solver(op: Operator, a_ii: sp.csr_matrix) -> str:
         return "amg"
     if large_3d and op.compiled is not None and not pardiso_available():
         return "pcg"
-    return "pardiso" if pardiso_available() and len(op.free) >= COMPILED_MIN_FREE else "splu"
+    return "pardiso" if pardiso_available() and len(op.free) >= preload.COMPILED_MIN_FREE else "splu"
 
 
 def _m_matrix(a: sp.csr_matrix) -> bool:

@@ -23,7 +23,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cells import HEXAHEDRON, QUAD, ElementKind
-from .driver import Operator, Progress, SmoothResult, compiled_available, reached, run_sweeps
+from .driver import Operator, Progress, SmoothResult, reached, run_sweeps
+from .preload import compiled_available
 from .signed_jacobian import quad_plane_scaled_jacobian, signed_scaled_jacobian
 
 if TYPE_CHECKING:

@@ -1,30 +1,51 @@
-"""numba, loaded on a second thread while the main thread reads the input file.
+"""numba: whether it is installed, and loaded on a second thread while the main thread reads the
+input file.
 
 In a fresh process the compiled route first pays for numba's import (about 0.25 s) and for loading
 each kernel's machine code from numba's disk cache on its first call (about 0.15 s for the setup
 kernels). A file large enough to take that route is read for about as long, on one core, so the
 other core does the loading meanwhile: on a 200k-quad Gmsh file a whole run then takes about 0.3 s
 less and its setup runs compiled. Only files large enough to hold well over
-``driver.COMPILED_MIN_FREE`` nodes start it (by their size, as the node count is not known before
+``COMPILED_MIN_FREE`` nodes start it (by their size, as the node count is not known before
 the read): the main thread waits for the loading before the setup, which a smaller mesh would not
 gain from, and numba adds about 100 MB to the process.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 import threading
 
 import numpy as np
 
-from .driver import compiled_available
-
 # Bytes of input from which the mesh takes the compiled route: a binary Gmsh file holds about 72
 # bytes an element (nodes included), so 3 MiB are about 44,000 elements; text formats hold about
 # 100 bytes a node, so about 30,000 nodes (with 1 MiB, a 15,600-node file of 1.1 MB waited
 # 0.25-0.43 s for a numba its run did not use).
 PRELOAD_MIN_BYTES = 3 << 20
+# Free nodes from which the compiled sweep pays for numba's import (about 0.3 s when cached).
+COMPILED_MIN_FREE = 20_000
+# Nodes from which the compiled setup pays for importing numba by itself, where nothing loaded it
+# (``smooth`` loads it beside the read of a large file, ``start``): the import costs about 0.3 s.
+COMPILED_SETUP_MIN = 250_000
+
+
+def compiled_available() -> bool:
+    """Whether numba is installed (looked up without importing it: the import takes a while).
+    Here, not in ``driver``: ``check`` and ``quality`` ask it without importing scipy."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def compiled_wanted(n_nodes: int) -> bool:
+    """Whether the setup of a mesh of ``n_nodes`` nodes runs in compiled kernels: when numba is
+    loaded already (by ``preload``, a compiled sweep or a report) or the mesh is large enough to
+    pay for loading it, at least ``COMPILED_MIN_FREE`` nodes either way. Both paths build the same
+    matrices."""
+    loaded = "numba" in sys.modules
+    return (n_nodes >= COMPILED_MIN_FREE and (loaded or n_nodes >= COMPILED_SETUP_MIN)
+            and compiled_available())
 
 
 def start(path: str) -> threading.Thread | None:

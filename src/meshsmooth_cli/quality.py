@@ -17,8 +17,8 @@ import numpy as np
 
 from . import hex_metrics, hex_validity, quad_metrics
 from .cells import HEXAHEDRON, QUAD, ElementKind
-from .driver import compiled_available
 from .formulas import face_parallelogram, nodes_first
+from .preload import compiled_available
 from .quad_metrics import DBL_MIN
 from .topology import orientation_groups
 

@@ -15,11 +15,12 @@ import scipy.sparse as sp
 
 from . import auto, quality
 from .cells import QUAD, ElementKind
-from .driver import Operator, Progress, SmoothResult, compiled_wanted, prepare, run_sweeps, solve_exact
+from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
 from .guard import Guard, GuardedMoves
 from .numbering import Numbering, local_numbering
+from .preload import compiled_wanted
 from .smoothers import METHODS
-from .topology import boundary_nodes, compiled_corners, laplacian_edges, mean_edge_length, unique_edges
+from .topology import compiled_corners, free_nodes, laplacian_edges, mean_edge_length, unique_edges
 from .untangle import frame
 from .untangle_parts import untangle
 
@@ -60,21 +61,6 @@ class Setup:
     length_scale: float  # mean edge length of the input mesh
     operator: Operator | None  # None for ``auto``
     moves: GuardedMoves  # how guarded moves run on this mesh
-
-
-def free_nodes(
-    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray, corners: Corners | None = None,
-    boundary: np.ndarray | None = None,
-) -> tuple[np.ndarray, int]:
-    """Nodes of the elements that are neither on the boundary nor used by other cell types
-    (``corners``: the compiled setup's, if made; ``boundary``: the boundary mask, if found)."""
-    n_points = len(constrained)
-    in_elements = np.zeros(n_points, dtype=bool)
-    in_elements[elements.ravel()] = True
-    if boundary is None:
-        boundary = boundary_nodes(elements, kind, n_points, corners)
-    fixed = in_elements & (boundary | constrained)
-    return in_elements & ~fixed, int(fixed.sum())
 
 
 def setup(

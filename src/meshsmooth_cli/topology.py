@@ -11,13 +11,16 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .cells import ElementKind
+from .preload import compiled_wanted
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # scipy is imported where a function needs it: ``check`` and ``quality`` do not
+    import scipy.sparse as sp
+
     from .setup_kernels import Corners
+
+NUMPY_COMPONENTS_MAX = 200_000  # graph nodes: orientation groups of 100k elements
 
 # An odd 64-bit constant that mixes two sorted-node keys of a quad face into one sort key.
 _MIX = np.uint64(0x9E3779B97F4A7C15)
@@ -138,9 +141,38 @@ def orientation_groups(elements: np.ndarray, kind: ElementKind, n_points: int
     # same sense: (e, f) and (e + n, f + n); opposite (a mirrored order): (e, f + n), (e + n, f)
     rows = np.concatenate([ea, ea + n])
     cols = np.concatenate([np.where(agree, eb + n, eb), np.where(agree, eb, eb + n)])
-    graph = sp.coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(2 * n, 2 * n))
-    _, labels = connected_components(graph, directed=False)
+    labels = components(2 * n, rows, cols)
     return labels[:n], labels[:n] == labels[n:]
+
+
+def components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The connected components of the graph of ``n`` nodes and edges ``(a[k], b[k])``: per node,
+    its component's number, numbered in the order of their smallest nodes (as scipy's
+    ``connected_components`` numbers them). Up to ``NUMPY_COMPONENTS_MAX`` nodes in numpy (scipy's
+    import costs a ``check`` of a small mesh 0.2-0.3 s), above by scipy (2x faster at 2M nodes)."""
+    if n > NUMPY_COMPONENTS_MAX:
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import connected_components
+
+        graph = sp.coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+        return connected_components(graph, directed=False)[1]
+    # each node points toward a smaller node of its component; an edge between two trees hooks
+    # the larger root under the smaller one, and pointer jumping flattens the trees to their roots
+    labels = np.arange(n)
+    while True:
+        la, lb = labels[a], labels[b]
+        differ = la != lb
+        if not differ.any():
+            break
+        a, b, la, lb = a[differ], b[differ], la[differ], lb[differ]  # joined edges stay joined
+        np.minimum.at(labels, np.maximum(la, lb), np.minimum(la, lb))
+        while True:
+            up = labels[labels]
+            if np.array_equal(up, labels):
+                break
+            labels = up
+    roots = labels == np.arange(n)  # each component's smallest node
+    return (np.cumsum(roots) - 1)[labels]
 
 
 def _same_direction(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -181,11 +213,24 @@ def boundary_nodes(elements: np.ndarray, kind: ElementKind, n_points: int,
     return mask
 
 
+def free_nodes(
+    elements: np.ndarray, kind: ElementKind, constrained: np.ndarray, corners: Corners | None = None,
+    boundary: np.ndarray | None = None,
+) -> tuple[np.ndarray, int]:
+    """Nodes of the elements that are neither on the boundary nor used by other cell types
+    (``corners``: the compiled setup's, if made; ``boundary``: the boundary mask, if found)."""
+    n_points = len(constrained)
+    in_elements = np.zeros(n_points, dtype=bool)
+    in_elements[elements.ravel()] = True
+    if boundary is None:
+        boundary = boundary_nodes(elements, kind, n_points, corners)
+    fixed = in_elements & (boundary | constrained)
+    return in_elements & ~fixed, int(fixed.sum())
+
+
 def compiled_corners(elements: np.ndarray, n_points: int) -> Corners | None:
     """The compiled setup's ``setup_kernels.Corners`` of the mesh, or None where the setup runs
     in numpy (small meshes, or no numba)."""
-    from .driver import compiled_wanted  # the driver imports this module
-
     if not compiled_wanted(n_points):
         return None
     from .setup_kernels import Corners

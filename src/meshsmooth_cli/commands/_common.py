@@ -21,10 +21,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from .. import domain, meshfile, plot, quality, report
 from ..cells import QUAD
 from ..meshfile import ElementMesh
-from ..smoothing import free_nodes
+from ..topology import free_nodes
 
-EXIT_USAGE = 2
-EXIT_INTERNAL = 3
 DEFAULT_SWEEPS = 10
 MAX_SWEEPS_WITH_TOL = 1000
 

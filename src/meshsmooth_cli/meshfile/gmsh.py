@@ -40,7 +40,6 @@ import sys
 from collections.abc import Callable, Iterator
 from functools import partial
 from typing import NamedTuple
-from unittest import mock
 
 import meshio
 import numpy as np
@@ -48,6 +47,7 @@ from meshio import CellBlock
 from meshio._common import num_nodes_per_cell
 from meshio.gmsh import _gmsh22, _gmsh41
 
+from . import patching
 from .errors import MeshFileError
 from .gmsh_rewrite import Unmappable, node_tags, sections
 
@@ -443,7 +443,7 @@ def reading_fixes() -> Iterator[None]:
     token = _STATE.set(_Read())
     with _reset(_STATE, token), contextlib.ExitStack() as stack:
         for module, name, fix in _READING_FIXES:
-            stack.enter_context(mock.patch.object(module, name, fix))
+            stack.enter_context(patching.attribute(module, name, fix))
         yield
 
 
@@ -514,9 +514,9 @@ def _write_data_as_floats(fh, tag, name, data, binary):
 def writing_fixes(mesh: meshio.Mesh) -> Iterator[None]:
     token = _PHYSICAL_SETS.set(physical_sets(mesh))
     try:
-        with mock.patch.object(_gmsh41, "_write_entities", _write_entities), \
-                mock.patch.object(_gmsh41, "_write_data", _write_data_as_floats), \
-                mock.patch.object(_gmsh22, "_write_data", _write_data_as_floats):
+        with patching.attribute(_gmsh41, "_write_entities", _write_entities), \
+                patching.attribute(_gmsh41, "_write_data", _write_data_as_floats), \
+                patching.attribute(_gmsh22, "_write_data", _write_data_as_floats):
             yield
     finally:
         _PHYSICAL_SETS.reset(token)

@@ -33,7 +33,6 @@ import base64
 import contextlib
 import re
 from collections.abc import Iterator
-from unittest import mock
 
 import meshio
 import numpy as np
@@ -41,6 +40,8 @@ from meshio import _common, _mesh, _vtk_common
 from meshio._exceptions import ReadError
 from meshio.vtk import _vtk_42, _vtk_51
 from meshio.vtu import _vtu
+
+from . import patching
 
 WEDGE_SWAP = np.array([0, 2, 1, 3, 5, 4])
 VTK_VOXEL = 11
@@ -165,18 +166,18 @@ def reading_fixes() -> Iterator[list[str]]:
     read and string arrays left out (their names are put in the list given), pixels and voxels
     known, and every piece of a ``.vtu``; restored on exit."""
     skipped: list[str] = []
-    with mock.patch.dict(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
-            mock.patch.dict(_vtk_42.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
-            mock.patch.object(_vtk_51, "_read_fields", _legacy_fields(_vtk_51, skipped)), \
-            mock.patch.object(_vtk_42, "_read_fields", _legacy_fields(_vtk_42, skipped)), \
-            mock.patch.object(_vtu, "_organize_cells", _cells_of_every_piece), \
-            mock.patch.object(_vtk_51, "_read_subsection", _dataset_field_data(_vtk_51._read_subsection)), \
-            mock.patch.object(_vtk_42, "_read_subsection", _dataset_field_data(_vtk_42._read_subsection)), \
-            mock.patch.object(_vtk_42, "_read_int_data", _read_int_data_wide), \
-            mock.patch.object(_vtk_42, "vtk_type_to_numnodes", _NUMNODES), \
-            mock.patch.dict(_vtk_common.vtk_to_meshio_type, {VTK_VOXEL: "voxel"}), \
-            mock.patch.dict(_common.num_nodes_per_cell, {"pixel": 4, "voxel": 8}), \
-            mock.patch.dict(_mesh.topological_dimension, {"pixel": 2, "voxel": 3}):
+    with patching.entries(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
+            patching.entries(_vtk_42.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
+            patching.attribute(_vtk_51, "_read_fields", _legacy_fields(_vtk_51, skipped)), \
+            patching.attribute(_vtk_42, "_read_fields", _legacy_fields(_vtk_42, skipped)), \
+            patching.attribute(_vtu, "_organize_cells", _cells_of_every_piece), \
+            patching.attribute(_vtk_51, "_read_subsection", _dataset_field_data(_vtk_51._read_subsection)), \
+            patching.attribute(_vtk_42, "_read_subsection", _dataset_field_data(_vtk_42._read_subsection)), \
+            patching.attribute(_vtk_42, "_read_int_data", _read_int_data_wide), \
+            patching.attribute(_vtk_42, "vtk_type_to_numnodes", _NUMNODES), \
+            patching.entries(_vtk_common.vtk_to_meshio_type, {VTK_VOXEL: "voxel"}), \
+            patching.entries(_common.num_nodes_per_cell, {"pixel": 4, "voxel": 8}), \
+            patching.entries(_mesh.topological_dimension, {"pixel": 2, "voxel": 3}):
         yield skipped
 
 
@@ -284,8 +285,8 @@ def writing_fixes(mesh: meshio.Mesh) -> Iterator[None]:
     def points_only(array: np.ndarray) -> np.ndarray:
         return pad(array) if array is mesh.points else array
 
-    with mock.patch.dict(_vtk_51.numpy_to_vtk_dtype, _LEGACY_WRITE_TYPES), \
-            mock.patch.object(_vtk_51, "_pad", points_only):
+    with patching.entries(_vtk_51.numpy_to_vtk_dtype, _LEGACY_WRITE_TYPES), \
+            patching.attribute(_vtk_51, "_pad", points_only):
         yield
 
 

@@ -19,13 +19,12 @@ import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import BinaryIO
-from unittest import mock
 
 import meshio
 import numpy as np
 from meshio.nastran import _nastran
 
-from . import abaqus, formats, gmsh, gmsh_rewrite, vtk
+from . import abaqus, formats, gmsh, gmsh_rewrite, patching, vtk
 from .errors import ADDED_KEY, MeshFileError, Source, source_of
 from .scratch import scratch_directory, signals_held
 
@@ -145,7 +144,7 @@ def _meshio_write(target: Path, mesh: meshio.Mesh, fmt: str, kwargs: dict) -> No
     try:
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
                 gmsh.writing_fixes(mesh), vtk.writing_fixes(mesh), \
-                mock.patch.object(_nastran, "_float_to_nastran_string", nastran_real):
+                patching.attribute(_nastran, "_float_to_nastran_string", nastran_real):
             meshio.write(target, mesh, file_format=fmt, **kwargs)
     except SystemExit:
         raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
