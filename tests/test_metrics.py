@@ -7,6 +7,7 @@ import pytest
 
 from meshsmooth_cli import hex_metrics, hex_validity, quad_metrics, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
+from meshsmooth_cli.formulas import nodes_first
 
 SQUARE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
 CUBE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
@@ -137,6 +138,20 @@ def test_twisted_hex_has_positive_corners_and_a_negative_jacobian_inside():
     assert _sampled_determinants(TWISTED[None], 21).min() < -0.05
     assert hex_validity.invalid(np.array([CUBE, TWISTED, SHEARED_HEX])).tolist() == [False, True,
                                                                                       False]
+
+
+@pytest.mark.parametrize("spread", [0.15, 0.3, 0.45])
+def test_the_quick_validity_proof_holds_only_for_valid_hexes(spread):
+    """``_surely_valid`` (J within its bound of the centre Jacobian) never passes a hex that the
+    Bernstein subdivision or dense sampling finds invalid; it passes most mildly distorted hexes
+    and leaves the others to the coefficients."""
+    hexes = CUBE + np.random.default_rng(7).uniform(-spread, spread, (3000, 8, 3))
+    sure = hex_validity._surely_valid(nodes_first(hexes))
+    bad = hex_validity.invalid(hexes)
+    assert not bad[sure].any() and (_sampled_determinants(hexes[sure], 9) > 0).all()
+    assert (~sure & ~bad).any()
+    assert sure.mean() > 0.8 if spread < 0.2 else bad.any()
+    assert not hex_validity._surely_valid(nodes_first(TWISTED[None])).any()
 
 
 def test_bernstein_coefficients_of_a_cube_and_their_corner_values():

@@ -23,6 +23,11 @@ def select(condition, if_true, if_false):
     return np.where(condition, if_true, if_false)
 
 
+def every(condition) -> bool:
+    """Whether ``condition`` holds for every element (numpy; compiled, for the one element)."""
+    return bool(np.all(condition))
+
+
 def vec(p, k):
     """Node ``k`` as a 3-vector."""
     return (p[k, 0], p[k, 1], p[k, 2])
@@ -91,4 +96,4 @@ def nodes_first(xyz: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.moveaxis(xyz, 0, -1))
 
 
-FORMULAS = (select, vec, sub, edge, dot, cross, norm, clamp, face_parallelogram, box_scale)
+FORMULAS = (select, every, vec, sub, edge, dot, cross, norm, clamp, face_parallelogram, box_scale)

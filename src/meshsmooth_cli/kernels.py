@@ -83,9 +83,14 @@ def _select_scalar(condition, if_true, if_false):  # pragma: no cover - compiled
     return lambda condition, if_true, if_false: if_true if condition else if_false
 
 
+@numba.extending.overload(formulas.every)
+def _every_scalar(condition):  # pragma: no cover - compiled
+    return lambda condition: condition
+
+
 for _formula in (*formulas.FORMULAS, *hex_metrics.FORMULAS, *hex_validity.FORMULAS,
                  *quad_metrics.FORMULAS):
-    if _formula is not formulas.select:
+    if _formula not in (formulas.select, formulas.every):
         numba.extending.register_jitable(error_model="numpy")(_formula)
 
 _fill_hex = numba.njit(cache=True, nogil=True, error_model="numpy")(hex_metrics.fill)
