@@ -205,8 +205,11 @@ def build(directory: Path) -> list[Case]:
     add("cps4r_lower.inp", INP_QUADS.format(nodes=SIX_NODES, t1="cps4r", t2="s4r").encode(), 0)
     add("parts.inp", INP_PARTS.encode(), 0, inverted=0)
     add("hex_tet_spring.inp", INP_HEX_TET.encode(), 0, "SPRING2", inverted=0)
-    add("no_content.inp", b"*Heading\njust a heading\n*Material, name=X\n", 2, "no *Node")
     cps4 = INP_QUADS.format(nodes=SIX_NODES, t1="CPS4", t2="CPS4")
+    # data in another file (*Node, input=...) was skipped: "element 1 refers to node 1"
+    add("node_input.inp", cps4.replace("*Node", "*Node, input=nodes.inp").encode(), 2,
+        "input=nodes.inp is not supported")
+    add("no_content.inp", b"*Heading\njust a heading\n*Material, name=X\n", 2, "no *Node")
     add("undefined_node.inp", cps4.replace("2, 2, 3, 6, 5", "2, 2, 3, 6, 50").encode(), 2, "node 50")
     add("wrong_count.inp", cps4.replace("1, 1, 2, 5, 4", "1, 1, 2, 5").encode(), 2, "nodes per element")
     # a set named in another set's data must be defined before it (it was silently empty), and a
@@ -269,6 +272,16 @@ def build(directory: Path) -> list[Case]:
         inverted=0)  # VTK_PIXEL and VTK_VOXEL: nodes in x, y, z order (meshio failed on both)
     add("polygon_quads.vtu", _bytes(d, meshio.Mesh(points, [("polygon", quads)]), "vtu"), 0,
         "four-node polygon(s) read as quads", inverted=0)  # VTK_POLYGON cells of four nodes
+    # cells of VTK types meshio does not read (a poly-line, type 4; an empty cell, type 0): they
+    # were dropped from the output without a word and their nodes moved
+    for name, extra_type, fragment in (("poly_line.vtu", 4, "VTK type 4"),
+                                       ("empty_cell.vtu", 0, "empty cells")):
+        add(name, _ascii_vtu(points, [*quads.tolist(), [0, 1]], [9] * len(quads) + [extra_type]), 2,
+            fragment)
+    # VTK's legacy writer stores vtkIdType arrays (vtkOriginalPointIds) as 4-byte integers
+    ids = b"".join(np.arange(len(points), dtype=">i4").tobytes() for _ in [0])
+    add("vtkidtype.vtk", _bytes(d, plain, "vtk", binary=True) + f"POINT_DATA {len(points)}\nFIELD "
+        f"FieldData 1\nvtkOriginalPointIds 1 {len(points)} vtkIdType\n".encode() + ids + b"\n", 0)
     cube_points, cube = _cube()
     mirrored = meshio.Mesh(cube_points, [("hexahedron", cube[:, [4, 5, 6, 7, 0, 1, 2, 3]])])
     add("inside_out_hex.vtu", _bytes(d, mirrored, "vtu"), 0, "the hexahedra are inside-out",
@@ -282,6 +295,21 @@ def build(directory: Path) -> list[Case]:
     add("inside_out_tangled_hexes.vtu", _bytes(d, tangled, "vtu"), 0, "inside-out (26 wholly",
         inverted=27)
     return cases
+
+
+def _ascii_vtu(points, cells: list, types: list) -> bytes:
+    """An ASCII ``.vtu`` by hand, with any VTK cell types."""
+    def array(name, values, kind="Int64"):
+        text = " ".join(map(str, values))
+        return f'<DataArray type="{kind}" Name="{name}" format="ascii">{text}</DataArray>'
+
+    coords = " ".join(repr(float(x)) for x in np.ravel(points))
+    return ('<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="0.1">\n'
+            f'<UnstructuredGrid><Piece NumberOfPoints="{len(points)}" NumberOfCells="{len(cells)}">'
+            f'<Points><DataArray type="Float64" NumberOfComponents="3" format="ascii">{coords}'
+            '</DataArray></Points><Cells>' + array("connectivity", [n for c in cells for n in c])
+            + array("offsets", np.cumsum([len(c) for c in cells]).tolist())
+            + array("types", types, "UInt8") + '</Cells></Piece></UnstructuredGrid></VTKFile>\n').encode()
 
 
 def _legacy42(points, quads, last: int) -> bytes:

@@ -152,6 +152,33 @@ def test_abaqus_sets_parts_and_springs_as_abaqus_reads_them():
     assert sorted(pinned.tolist()) == [0, 3, 12, 15]  # node 6 (an element id) is free
 
 
+def test_abaqus_beams_connectors_and_instance_labels_as_abaqus_reads_them():
+    """Element data is cut per line (a B31's optional orientation node made 3 beams 4 made-up
+    lines, its node moved); assembly-level connectors and sets name instance members as
+    ``INSTANCE.LABEL`` ("'P-1.43' is not an integer"); an empty *Element block adds nothing
+    (it was refused)."""
+    from meshsmooth_cli.meshfile import abaqus
+
+    beams = "*Element, type=B31, elset=STIFF\n20, 5, 6, 16\n21, 6, 7, 16\n22, 9, 10\n"
+    text = _grid_inp(_grid_nodes(), beams + "*Element, type=S4R\n").replace(
+        "*Node", "*Part, name=Plate\n*Node")
+    text += ("*EndPart\n*Assembly, name=A\n*Instance, name=P-1, part=Plate\n*EndInstance\n"
+             "*Element, type=CONN3D2, elset=Wire\n1, P-1.6, P-1.11\n"
+             "*Nset, nset=Tip\nP-1.6, P-1.11\n*Elset, elset=Beams\nP-1.STIFF\n*End Assembly\n")
+    mesh = abaqus.read(text.encode(), "t.inp")
+    lines = [b.data.tolist() for b in mesh.cells if b.type == "line"]
+    assert lines == [[[4, 5], [5, 6], [8, 9]]] and [b.type for b in mesh.cells] == ["quad", "line"]
+    pinned = mesh.info[meshfile.errors.PINNED_KEY].tolist()
+    assert 15 in pinned and {5, 10} <= set(pinned)  # orientation node, connector's nodes
+    assert sorted(mesh.point_sets["Tip"].tolist()) == [5, 10]
+    assert [len(v) for v in mesh.cell_sets["Beams"]] == [0, 3]
+    for bad, message in (("20, 5, 6, 16, 17", "has 4 nodes; the type takes 2"),
+                         ("22, 9", "the data ends inside an element")):
+        with pytest.raises(meshfile.MeshFileError, match=message):
+            abaqus.read(text.replace("20, 5, 6, 16" if "17" in bad else "22, 9, 10", bad).encode(),
+                        "t.inp")
+
+
 def test_abaqus_rewrite_keeps_a_new_z_and_refuses_generated_meshes(run, tmp_path):
     """A node line without z (Abaqus's 0) lost its new z when the node moved in z; *ELGEN and
     the like were skipped, so another mesh was measured (1 quad for 30)."""

@@ -173,6 +173,9 @@ def _section(reader: _Reader, word: str, params: dict[str, str], i: int, name: s
             reader.scope = reader.scope_name.upper()
     elif word == "INCLUDE":
         raise MeshFileError(f"{name}: *INCLUDE is not supported; put the included file inline")
+    elif "INPUT" in params and word in ("NODE", "ELEMENT", "NSET", "ELSET"):
+        raise MeshFileError(f"{name}: *{word}, input={params['INPUT']} is not supported (its "
+                            "data is in another file); put the data inline")
     elif word in GENERATING:
         raise MeshFileError(f"{name}: *{word} is not supported (it makes or moves nodes or "
                             "elements); write the mesh out from Abaqus/CAE or your mesher first")
@@ -202,9 +205,12 @@ def _set_name(reader: _Reader, word: str, name: str) -> str:
 
 def _defined_set(reader: _Reader, word: str, name: str) -> str | None:
     """The output's name of a set named in another set's data (of the current scope, else of
-    the model), or None if no such set was defined before."""
+    the model, else ``INSTANCE.SET`` of an instance's part), or None if no such set was defined
+    before."""
     scoped = f"{reader.scope_name}.{name}" if reader.scope_name else name
-    for full in (scoped, name):
+    instance, _, inner = name.partition(".")
+    part = reader.instance_part.get(instance.upper())
+    for full in (scoped, name, *([f"{part}.{inner}"] if part and inner else [])):
         if (word, full.upper()) in reader.set_names:
             return reader.set_names[(word, full.upper())]
     return None
@@ -235,35 +241,68 @@ def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
 def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
     abaqus_type = params.get("TYPE", "")
     cell_type = meshio_type(abaqus_type)
-    records: list[list[int]] = [[]]  # an element per line, continued where a line ends in ","
+    records: list[list[tuple[str, int]]] = [[]]  # an element per line, continued after a ","
     for j, text in _data_lines(reader, i):
-        records[-1] += [_int(v, f"{name}: line {j + 1}") for v in _numbers(text)]
+        records[-1] += [(v, j) for v in _numbers(text)]
         if not text.endswith(","):
             records.append([])
+    records = [r for r in records if r]
     if cell_type is None:  # kept in the file, the nodes of each element (not its id) held fixed
         reader.skipped[abaqus_type.upper() or "(no type)"] = 1
-        reader.pinned += [reader.node_index.get((reader.scope, v), -1)
-                          for record in records for v in record[1:]]
+        reader.pinned += [reader.node_index.get(_node_key(reader, v, j, name), -1)
+                          for record in records for v, j in record[1:]]
         return
-    width = NODES_PER_CELL[cell_type] + 1
-    values = [v for record in records for v in record]
-    if len(values) % width:
-        raise MeshFileError(f"{name}: *Element, type={abaqus_type} needs {width - 1} nodes per "
-                            f"element; the data does not divide into elements")
-    rows = np.array(values, dtype=np.int64).reshape(-1, width)
+    rows, extra = _element_rows(records, NODES_PER_CELL[cell_type], abaqus_type, name)
+    if not rows:  # an empty block adds nothing
+        return
     block = len(reader.blocks)
     cells = []
-    for k, (element_id, *nodes) in enumerate(rows.tolist()):
+    for k, ((element_id, j), *nodes) in enumerate(rows):
+        element_id = _int(element_id, f"{name}: line {j + 1}")
         try:
-            cells.append([reader.node_index[(reader.scope, n)] for n in nodes])
+            cells.append([reader.node_index[_node_key(reader, v, j, name)] for v, j in nodes])
         except KeyError as exc:
             raise MeshFileError(f"{name}: element {element_id} refers to node {exc.args[0][1]}, "
                                 "which is not defined") from None
         reader.element_index[(reader.scope, element_id)] = (block, k)
+    # a beam's orientation node: held fixed, as moving it would turn the beam's section
+    reader.pinned += [reader.node_index.get(_node_key(reader, v, j, name), -1) for v, j in extra]
     reader.blocks.append((cell_type, cells))
     if "ELSET" in params:
         reader.cell_sets.setdefault(_set_name(reader, "ELSET", params["ELSET"]), []).extend(
             (block, k) for k in range(len(cells)))
+
+
+def _element_rows(records: list, nodes: int, abaqus_type: str, name: str) -> tuple[list, list]:
+    """The records cut into elements of an id and ``nodes`` nodes: one a record (a line, and the
+    lines after it where it ends in a comma), or several records where one line was split without
+    a comma; a beam (B.., PIPE..) may have an extra, orientation node (returned apart)."""
+    rows, extra, pending = [], [], []
+    oriented = re.match(r"B|PIPE", abaqus_type.upper()) is not None
+    for record in records:
+        pending += record
+        if len(pending) == nodes + 1 or (oriented and len(pending) == nodes + 2):
+            rows.append(pending[: nodes + 1])
+            extra += pending[nodes + 1:]
+            pending = []
+        elif len(pending) > nodes + 1:
+            value, j = pending[0]
+            raise MeshFileError(f"{name}: line {j + 1}: element {value} of type {abaqus_type} has "
+                                f"{len(pending) - 1} nodes; the type takes {nodes}")
+    if pending:
+        raise MeshFileError(f"{name}: *Element, type={abaqus_type} needs {nodes} nodes per "
+                            "element; the data ends inside an element")
+    return rows, extra
+
+
+def _node_key(reader: _Reader, text: str, j: int, name: str) -> tuple[str, int]:
+    """The ``node_index`` key of a node label of the current scope, or ``INSTANCE.LABEL`` (a
+    node of an instance's part, as assembly-level connectors refer to them)."""
+    instance, dot, label = text.rpartition(".")
+    if dot and instance:
+        return reader.instance_part.get(instance.upper()) or instance.upper(), \
+            _int(label, f"{name}: line {j + 1}")
+    return reader.scope, _int(text, f"{name}: line {j + 1}")
 
 
 def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) -> None:
@@ -271,7 +310,7 @@ def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) 
     if not key:  # a file cut short inside the keyword line, or a set Abaqus would refuse
         raise MeshFileError(f"{name}: *{word} without {word.lower()}=NAME")
     scope = _scope_of(reader, params)
-    ids: list[int] = []
+    ids: list[tuple[str, int]] = []  # node_index or element_index keys
     names: list[str] = []
     for j, text in _data_lines(reader, i):
         if "GENERATE" in params:  # a line each: start, end and an increment (default 1)
@@ -280,21 +319,23 @@ def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) 
             if len(numbers) not in (2, 3) or step < 1 or numbers[1] < numbers[0]:
                 raise MeshFileError(f"{name}: line {j + 1}: *{word}, generate needs start <= end "
                                     "and an optional positive increment")
-            ids += range(numbers[0], numbers[1] + 1, step)
+            ids += [(scope, n) for n in range(numbers[0], numbers[1] + 1, step)]
             continue
         for v in _numbers(text):
             if re.fullmatch(r"-?\d+", v):
-                ids.append(int(v))
+                ids.append((scope, int(v)))
+            elif re.fullmatch(r".+\.-?\d+", v):  # INSTANCE.LABEL: a member of an instance's part
+                ids.append(_node_key(reader, v, j, name))
             else:
                 names.append(v)
     table = reader.node_index if word == "NSET" else reader.element_index
     target = reader.point_sets if word == "NSET" else reader.cell_sets
     members = target.setdefault(_set_name(reader, word, key), [])
-    for n in ids:
-        if (scope, n) not in table:
+    for label in ids:
+        if label not in table:
             raise MeshFileError(f"{name}: *{word} {key} refers to {'node' if word == 'NSET' else 'element'} "
-                                f"{n}, which is not defined")
-        members.append(table[(scope, n)])
+                                f"{label[1]}, which is not defined")
+        members.append(table[label])
     for other in names:
         known = _defined_set(reader, word, other)
         if known is None:

@@ -52,6 +52,10 @@ def _read(path: Path, file_format: str | None) -> tuple[meshio.Mesh, list[str]]:
     if fmt == "abaqus":
         return abaqus.read(data, str(path)), warnings
     mesh, meshio_warnings = _meshio_read(path, _for_meshio(data, fmt), fmt)
+    unknown = sorted({m.group(1) for w in meshio_warnings if (m := UNKNOWN_CELLS.match(w))})
+    if unknown:  # meshio drops them: lost from the output, and their nodes free to move
+        raise MeshFileError(f"{path}: holds cells of VTK type {', '.join(unknown)}, which meshio "
+                            "cannot read (they would be lost, and their nodes moved)")
     if fmt in ("vtk", "vtu"):
         mesh.cells, renamed = vtk.as_quads_and_hexes(vtk.swap_wedges(mesh.cells))
         if renamed.get("polygon"):
@@ -80,6 +84,7 @@ def _read(path: Path, file_format: str | None) -> tuple[meshio.Mesh, list[str]]:
 
 
 EXTRA_TAGS = "The file contains tag data that couldn't be processed."  # meshio's words
+UNKNOWN_CELLS = re.compile(r"File contains cells that meshio cannot handle \(type (\d+)\)")
 
 
 def _bytes(path: Path) -> bytes:
@@ -204,6 +209,9 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
             raise MeshFileError(f"{path}: cannot read: the file holds its nodes twice (a mesh "
                                 "saved again with each appended view?); save the views without "
                                 "the mesh (PostProcessing.SaveMesh=0)") from None
+        if isinstance(exc, KeyError) and exc.args == ("empty",) and fmt in ("vtk", "vtu"):
+            raise MeshFileError(f"{path}: holds VTK empty cells (type 0), which meshio cannot "
+                                "read") from None
         if isinstance(exc, SystemExit):
             said = _last_line(captured.getvalue()).replace(str(clean), path.name)
             raise MeshFileError(f"{path}: cannot read as {fmt}: {said or 'not a valid file'}") from None

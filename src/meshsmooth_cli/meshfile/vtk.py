@@ -57,7 +57,10 @@ AS_QUADS_AND_HEXES = {("polygon", 4): ("quad", np.arange(4)),
 _LEGACY_TYPES = dict(_vtk_51.vtk_to_numpy_dtype_name) | {
     "bit": "bool", "unsigned_char": "uint8", "char": "int8", "unsigned_short": "uint16",
     "short": "int16", "unsigned_int": "uint32", "int": "int32", "unsigned_long": "uint64",
-    "long": "int64", "vtkidtype": "int64", "vtkIdType": "int64", "signed_char": "int8",
+    "long": "int64", "signed_char": "int8",
+    # VTK's legacy writer stores vtkIdType as 4-byte ints (8 bytes read past the array's end:
+    # ParaView's vtkOriginalPointIds made the file unreadable)
+    "vtkidtype": "int32", "vtkIdType": "int32",
 }
 
 
