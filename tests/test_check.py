@@ -189,3 +189,15 @@ def test_limits_print_whole_and_apart_from_the_value():
     assert float(shown) < float(limit.split(" (")[0]) and "0.840356," not in text
     plain = close | {"limit": 0.5, "value": 0.25, "passed": True}
     assert describe(plain) == "scaled_jacobian: min 0.25, required >= 0.5"
+
+
+def test_thresholds_that_hold_list_no_offending_elements(run):
+    """``--worst`` lists elements of failed thresholds only: 4 inverted hexes within
+    ``--max-inverted 10`` were listed (and counted as offending), a skew within its limit not."""
+    code, out, _ = run("check", SAMPLES / "plate_hole_hexes.msh", "--max-inverted", "10",
+                       "--min-scaled-jacobian", "0.5", "--json")
+    results = {r["threshold"]: r for r in json.loads(out)["checked"]}
+    inverted, jacobian = results["max_inverted"], results["min_scaled_jacobian"]
+    assert code == 1 and inverted["passed"] and inverted["value"] == 4
+    assert inverted["offending"] == 0 and inverted["worst"] == []
+    assert not jacobian["passed"] and jacobian["offending"] > 0 and jacobian["worst"]

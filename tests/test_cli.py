@@ -897,3 +897,47 @@ def test_a_json_reader_that_goes_away_stops_no_output_and_no_verdict(tmp_path):
         result = subprocess.run(["bash", "-c", line], capture_output=True, text=True, check=False)
         assert result.returncode == code and result.stderr == "", args
         assert made is None or made.stat().st_size > 0
+
+
+def test_a_file_and_the_json_are_never_both_sent_to_stdout(tmp_path, quad_file):
+    """``smooth IN /dev/stdout --report -`` wrote the mesh and then the JSON into one stream;
+    with stdout sent to a file or a pipe it is refused before any work, as --report is OUT."""
+    cases = [["smooth", quad_file, "/dev/stdout", "--out-format", "vtk", "--report", "-", "-q"],
+             ["quality", quad_file, "--json", "--fields", "/dev/stdout"]]
+    for argv in cases:
+        with open(tmp_path / "log", "w") as log:
+            result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", *map(str, argv)],
+                                    stdout=log, stderr=subprocess.PIPE, text=True, check=False)
+        assert result.returncode == 2 and "is stdout, where" in result.stderr, argv
+        assert (tmp_path / "log").read_text() == ""
+
+
+def test_options_a_method_would_ignore_are_usage_errors(run, quad_file, tmp_path):
+    """``-m untangle -n 5`` did nothing with its -n, and ``compare -m untangle --exact`` reported
+    an "exact solve" that no method made."""
+    code, _, err = run("smooth", quad_file, tmp_path / "o.vtu", "-m", "untangle", "-n", "5")
+    assert code == 2 and "-n for untangle" in err and not (tmp_path / "o.vtu").exists()
+    code, _, err = run("compare", quad_file, "-m", "untangle", "--exact")
+    assert code == 2 and "no method compared" in err
+    assert run("compare", quad_file, "-m", "untangle", "-m", "laplace", "--exact", "-q")[0] == 0
+
+
+def test_untangle_guard_reports_the_largest_displacement(run, tmp_path):
+    """``max_move`` of ``untangle --guard`` was its last pass's move, 0.0 where nodes had moved
+    0.043 (the README: for untangle, the largest node displacement from the input)."""
+    source = SAMPLES / "plate_hole_quads.msh"
+    out = tmp_path / "o.msh"
+    code, text, _ = run("smooth", source, out, "-m", "untangle", "--guard", "--report", "-", "-q")
+    moved = np.linalg.norm(meshio.read(out).points - meshio.read(source).points, axis=1).max()
+    assert code == 0 and moved > 0 and json.loads(text)["max_move"] == pytest.approx(moved, rel=1e-12)
+
+
+def test_quality_fields_keep_the_gmsh_version_and_say_the_encoding(run, tmp_path):
+    """``quality --fields`` from ASCII msh 4.1 wrote binary without the warning ``smooth
+    --fields`` gives; an unknown extension suggested --out-format, which quality lacks."""
+    out = tmp_path / "f.msh"
+    code, _, err = run("quality", SAMPLES / "plate_hole_quads.msh", "--fields", out)
+    assert code == 0 and "written as binary Gmsh" in err
+    assert out.read_bytes().split(b"\n")[1] == b"4.1 1 8"
+    code, _, err = run("quality", SAMPLES / "spike_tfi.msh", "--fields", tmp_path / "fields")
+    assert code == 2 and ".vtu, .vtk or .msh" in err and "--out-format" not in err

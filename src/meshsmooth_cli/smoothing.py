@@ -227,8 +227,9 @@ def smooth_mesh(
                                 "moved_nodes": run.moved}}
         if checker is None:
             result = SmoothResult(new, run.rounds, run.min_det > 0, _largest_move(points, new))
-        else:
+        else:  # max_move: the largest displacement, as unguarded (not the last pass's move)
             result = approach(prepared, checker, points, new)
+            result = replace(result, max_move=_largest_move(points, result.points))
     else:
         result = smooth(prepared, points, sweeps, tolerance, exact, progress, checker)
     if checker is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import stat
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -137,6 +138,24 @@ def mesh_report(path: str, em: ElementMesh, orientation, metric_arrays: dict, bi
     if em.mirrored is not None:  # inside-out as a whole: a mirrored node order, not a tangle
         data["mirrored"] = int(np.count_nonzero(em.mirrored))
     return data | block
+
+
+def output_format(em, output_path: str, out_format: str | None) -> tuple[str | None, bool | None]:
+    """Gmsh to Gmsh (and VTK to VTK) keeps the input's version and encoding (``--out-format``
+    may change the version); otherwise ``--out-format`` or the extension decides."""
+    source = meshfile.source_of(em.source)
+    wanted = out_format.lower() if out_format else None
+    gmsh_out = wanted in ("msh", "gmsh") or (wanted is None and Path(output_path).suffix.lower() == ".msh")
+    from_gmsh = source is not None and source.file_format in ("gmsh", "gmsh22")
+    if gmsh_out and from_gmsh:
+        return source.file_format, source.binary
+    if from_gmsh and wanted is not None and meshfile.formats.normalise(wanted) in ("gmsh", "gmsh22"):
+        return wanted, source.binary  # another version, the same encoding (ASCII became binary)
+    if source is not None and source.file_format == "vtk" and (
+            wanted == "vtk" or (wanted is None and Path(output_path).suffix.lower() == ".vtk")):
+        return "vtk", source.binary
+    return wanted, None
+
 
 
 def with_fields(mesh: meshio.Mesh, em: ElementMesh, metric_arrays: dict, output_path: str,
@@ -280,12 +299,23 @@ def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
 
 
 def refuse_same(option: str, path: str | None, others: dict[str, str | None]) -> None:
-    """A usage error if the file ``option`` writes is one of ``others`` (what -> path)."""
+    """A usage error if the file ``option`` writes is one of ``others`` (what -> path; "-" for
+    stdout, where the JSON goes: a mesh written to /dev/stdout there came out mixed with it)."""
     if not path or path == "-":
         return
     for what, other in others.items():
-        if other and other != "-" and same_file(path, other):
+        if other == "-" and _is_stdout(path) or other and other != "-" and same_file(path, other):
             raise click.UsageError(f"{option} is {what}; write it elsewhere")
+
+
+def _is_stdout(path: str) -> bool:
+    """Whether ``path`` is the file or pipe stdout writes to (/dev/stdout, /dev/fd/1, or the
+    file it was sent to); a terminal or /dev/null takes both."""
+    try:
+        target, out = os.stat(path), os.fstat(sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        return False
+    return (target.st_dev, target.st_ino) == (out.st_dev, out.st_ino) and not stat.S_ISCHR(out.st_mode)
 
 
 def check_writable(name: str | os.PathLike) -> None:

@@ -77,12 +77,15 @@ def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndar
     n_offending = int(offending.sum())
     passed = value <= limit if threshold.count else n_offending == 0
     excess = (limit - value) if threshold.bound == "min" else (value - limit)
+    # a threshold that holds has no offending elements: 4 inverted within --max-inverted 10
+    # were listed (and counted) while a metric threshold that held listed none
     return {
         "threshold": threshold.name,
         "metric": threshold.metric, "bound": threshold.bound, "limit": limit, "value": value,
-        "passed": bool(passed), "excess": 0 if passed else excess, "offending": n_offending,
-        "worst": report.worst_elements(arrays, elements, by, worst, among=offending,
-                                       node_ids=node_ids, file_index=file_index),
+        "passed": bool(passed), "excess": 0 if passed else excess,
+        "offending": 0 if passed else n_offending,
+        "worst": [] if passed else report.worst_elements(
+            arrays, elements, by, worst, among=offending, node_ids=node_ids, file_index=file_index),
     }
 
 

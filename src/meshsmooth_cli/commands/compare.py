@@ -54,8 +54,12 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     """Smooth IN with each method (same options) and compare the results; IN is not changed."""
     budget = max_sweeps(sweeps, tol, exact)
     methods = tuple(dict.fromkeys(methods)) or DEFAULT_METHODS
+    if (exact or tol is not None) and not set(methods) & set(METHODS):  # it reported "exact solve"
+        raise click.UsageError("--exact and -t are for -m laplace and -m parallelogram, and no "
+                               "method compared is one of them")
     fmt = plot_format(plot_path) if plot_path else None
-    refuse_same("--plot", plot_path, {"the input file": input_path})
+    refuse_same("--plot", plot_path, {"the input file": input_path,
+                                      "stdout, where --json prints": "-" if as_json else None})
     if plot_path:
         check_writable(plot_path)
     em, orientation = load(input_path, quiet, file_format)  # warnings also with --json

@@ -13,6 +13,7 @@ from ._common import (
     load,
     mesh_report,
     metrics,
+    output_format,
     outside_test,
     plot_format,
     refuse_same,
@@ -40,8 +41,10 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
                     file_format) -> None:
     """Report the quality of the quads or hexes of IN."""
     fmt = plot_format(plot_path) if plot_path else None
-    refuse_same("--fields OUT", fields_path, {"the input file": input_path})
-    refuse_same("--plot", plot_path, {"the input file": input_path, "--fields OUT": fields_path})
+    stdout = {"stdout, where --json prints": "-" if as_json else None}
+    refuse_same("--fields OUT", fields_path, {"the input file": input_path} | stdout)
+    refuse_same("--plot", plot_path, {"the input file": input_path, "--fields OUT": fields_path}
+                | stdout)
     if plot_path:
         check_writable(plot_path)
     if fields_path:
@@ -65,8 +68,10 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
                    before_commit=deliver)
 
     if fields_path:
-        out, binary = with_fields(em.source, em, arrays, fields_path, None, None, quiet)
-        warn(meshfile.write(fields_path, out, binary=binary, before_commit=picture_then_json), quiet)
+        target, binary = output_format(em, fields_path, None)
+        out, binary = with_fields(em.source, em, arrays, fields_path, target, binary, quiet)
+        warn(meshfile.write(fields_path, out, target, binary, before_commit=picture_then_json),
+             quiet)
     else:
         picture_then_json()
     deliver.settle()

@@ -24,6 +24,7 @@ from ._common import (
     max_sweeps,
     metrics,
     on_terminal,
+    output_format,
     progress,
     refuse_same,
     same_file,
@@ -65,14 +66,16 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
                    report_path, bins, in_place, fields, quiet, file_format, out_format) -> None:
     """Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension)."""
     budget = max_sweeps(sweeps, tol, exact)
-    if method in ("auto", "untangle") and (exact or tol is not None):
-        raise click.UsageError(f"-m {method} chooses its own steps; --exact and -t are for "
-                               "-m laplace and -m parallelogram")
+    if method in ("auto", "untangle") and (exact or tol is not None) or (
+            method == "untangle" and sweeps is not None):  # it sweeps nothing: -n was ignored
+        raise click.UsageError(f"-m {method} chooses its own steps; --exact, -t (and -n for "
+                               "untangle) are for -m laplace and -m parallelogram")
     if guard and guard_validity_only:
         raise click.UsageError("--guard and --guard-validity-only are alternatives; pass one")
     if same_file(output_path, input_path) and not in_place:
         raise click.UsageError("OUT is the input file; pass --in-place to overwrite it")
     refuse_same("--report", report_path, {"the input file": input_path, "OUT": output_path})
+    refuse_same("OUT", output_path, {"stdout, where --report - prints": report_path})
     if report_path == "-" and sys.stdout is None:
         raise click.UsageError("--report -: stdout is closed")
     for path in (output_path, report_path):
@@ -184,19 +187,3 @@ def guard_summary(data: dict) -> dict[str, str]:
         lines["guard"] = f"{rejected} moves rejected, {shortened} shortened"
     return lines
 
-
-def output_format(em, output_path: str, out_format: str | None) -> tuple[str | None, bool | None]:
-    """Gmsh to Gmsh (and VTK to VTK) keeps the input's version and encoding (``--out-format``
-    may change the version); otherwise ``--out-format`` or the extension decides."""
-    source = meshfile.source_of(em.source)
-    wanted = out_format.lower() if out_format else None
-    gmsh_out = wanted in ("msh", "gmsh") or (wanted is None and Path(output_path).suffix.lower() == ".msh")
-    from_gmsh = source is not None and source.file_format in ("gmsh", "gmsh22")
-    if gmsh_out and from_gmsh:
-        return source.file_format, source.binary
-    if from_gmsh and wanted is not None and meshfile.formats.normalise(wanted) in ("gmsh", "gmsh22"):
-        return wanted, source.binary  # another version, the same encoding (ASCII became binary)
-    if source is not None and source.file_format == "vtk" and (
-            wanted == "vtk" or (wanted is None and Path(output_path).suffix.lower() == ".vtk")):
-        return "vtk", source.binary
-    return wanted, None

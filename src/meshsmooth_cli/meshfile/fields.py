@@ -9,7 +9,7 @@ import meshio
 import numpy as np
 
 from .errors import ADDED_KEY, MeshFileError
-from .formats import for_output
+from .formats import for_output, from_extension
 
 # meshio formats that store per-cell arrays (the others drop them without a word)
 CELL_DATA_FORMATS = {"vtu", "vtk", "gmsh", "gmsh22", "xdmf"}
@@ -18,6 +18,9 @@ CELL_DATA_FORMATS = {"vtu", "vtk", "gmsh", "gmsh22", "xdmf"}
 def check_cell_data_format(path: str | os.PathLike, file_format: str | None = None) -> str:
     """The format ``path`` is written in; fails if it cannot hold per-cell arrays."""
     path = Path(path)
+    if file_format is None and from_extension(path, writing=True) is None:  # (no --out-format hint)
+        raise MeshFileError(f"{path}: unknown output format '{path.suffix or path.name}'; "
+                            "per-cell fields are written to .vtu, .vtk or .msh")
     file_format = for_output(path, file_format)
     if file_format not in CELL_DATA_FORMATS:
         raise MeshFileError(f"{path}: the {file_format} format cannot store per-cell fields; "
