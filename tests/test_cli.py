@@ -941,3 +941,15 @@ def test_quality_fields_keep_the_gmsh_version_and_say_the_encoding(run, tmp_path
     assert out.read_bytes().split(b"\n")[1] == b"4.1 1 8"
     code, _, err = run("quality", SAMPLES / "spike_tfi.msh", "--fields", tmp_path / "fields")
     assert code == 2 and ".vtu, .vtk or .msh" in err and "--out-format" not in err
+
+
+def test_sweeps_import_no_sparse_solver(tmp_path):
+    """``smooth -m laplace`` (sweeps, no solve) leaves scipy.sparse.linalg and scipy.linalg out:
+    0.1-0.2 s of every run."""
+    probe = ("import sys; from meshsmooth_cli.cli import main; code = main(sys.argv[1:]); "
+             "print(code, [m for m in ('scipy.sparse.linalg', 'scipy.linalg') if m in sys.modules], "
+             "file=sys.stderr)")
+    result = subprocess.run([sys.executable, "-c", probe, "smooth", str(SAMPLES / "spike_tfi.msh"),
+                             str(tmp_path / "o.msh"), "-m", "laplace", "-q"],
+                            capture_output=True, text=True, check=False)
+    assert result.stderr.splitlines()[-1] == "0 []", result.stderr

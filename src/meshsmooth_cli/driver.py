@@ -24,7 +24,6 @@ from functools import cached_property, partial
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from . import preload
 from .preload import compiled_available
@@ -371,6 +370,8 @@ def pardiso_available() -> bool:
 
 
 def _splu_solve(system: sp.spmatrix, rhs: np.ndarray, pull: np.ndarray, eps: float) -> np.ndarray:
+    import scipy.sparse.linalg as spla  # 0.1-0.2 s to import, which a run of sweeps does not need
+
     try:
         lu = spla.splu(system.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
