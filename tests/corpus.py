@@ -169,6 +169,8 @@ def build(directory: Path) -> list[Case]:
     for scale, code in ((1e100, 2), (1e-100, 2)):
         add(f"scaled{scale:.0e}.vtu", _bytes(d, meshio.Mesh(points * scale, [("quad", quads)]),
                                              "vtu"), code, "rescale the mesh")
+    add("one_point.vtu", _bytes(d, meshio.Mesh(points * 0, [("quad", quads)]), "vtu"), 2,
+        "every node lies at one point")
     # wrong or missing extension, case of the extension, line endings, byte-order marks
     add("really_vtu.msh", vtu, 0, "holds vtu data, not gmsh")  # .msh: not "ansys"
     add("noextension", ascii41, 0)

@@ -953,3 +953,26 @@ def test_sweeps_import_no_sparse_solver(tmp_path):
                              str(tmp_path / "o.msh"), "-m", "laplace", "-q"],
                             capture_output=True, text=True, check=False)
     assert result.stderr.splitlines()[-1] == "0 []", result.stderr
+
+
+def test_a_bug_in_the_read_fixes_is_an_internal_error(run, quad_file, monkeypatch):
+    """A NameError in meshsmooth's own fixes of meshio's reader (met in a half-edited tree) came
+    out as "cannot read as gmsh" (exit 2: the user's file) instead of exit 3 (meshsmooth's bug)."""
+    import contextlib
+
+    from meshsmooth_cli.meshfile import vtk
+
+    @contextlib.contextmanager
+    def broken():
+        raise NameError("name 'patching' is not defined")
+        yield
+
+    monkeypatch.setattr(vtk, "reading_fixes", broken)
+    code, _, err = run("quality", quad_file)
+    assert code == 3 and "internal error: NameError" in err
+
+
+def test_a_mistyped_command_gets_a_suggestion(run):
+    """The lazily imported subcommands are still suggested (click's own list was empty)."""
+    code, _, err = run("smoth", "a.msh", "b.msh")
+    assert code == 2 and err.strip().endswith("No such command 'smoth'. Did you mean 'smooth'?")

@@ -172,6 +172,13 @@ def test_abaqus_beams_connectors_and_instance_labels_as_abaqus_reads_them():
     assert 15 in pinned and {5, 10} <= set(pinned)  # orientation node, connector's nodes
     assert sorted(mesh.point_sets["Tip"].tolist()) == [5, 10]
     assert [len(v) for v in mesh.cell_sets["Beams"]] == [0, 3]
+    # lines ending in a comma after a whole element each, and an empty block's set named later
+    trailing = text.replace("20, 5, 6, 16\n21, 6, 7, 16\n22, 9, 10", "20, 5, 6,\n21, 6, 7,\n22, 9, 10")
+    trailing = trailing.replace("*Element, type=S4R\n", "*Element, type=S4R, elset=None\n"
+                                "*Elset, elset=Later\nNONE, STIFF\n")
+    mesh = abaqus.read(trailing.encode(), "t.inp")
+    assert [b.data.tolist() for b in mesh.cells if b.type == "line"] == [[[4, 5], [5, 6], [8, 9]]]
+    assert [len(v) for v in mesh.cell_sets["Plate.Later"]] == [0, 3]
     for bad, message in (("20, 5, 6, 16, 17", "has 4 nodes; the type takes 2"),
                          ("22, 9", "the data ends inside an element")):
         with pytest.raises(meshfile.MeshFileError, match=message):

@@ -225,3 +225,24 @@ def test_a_mirrored_half_of_equal_area_is_found():
     assert orientation.normal is not None and orientation.sense == "mixed"
     flags = quality.element_metrics(points, quads, QUAD, orientation)["inverted"]
     assert flags.sum() == 8 and ((flags == left).all() or (flags == ~left).all())
+
+
+@pytest.mark.parametrize("flipped", [[], [17], [3, 40, 77], list(range(48))])
+def test_quads_flipped_on_a_curved_surface_count_as_inverted(flipped):
+    """On a curved surface each quad was judged by its own normal, which a reversed node order
+    turns with it: a cylinder patch with flipped quads had 0 inverted and passed ``check``. Now
+    the quads whose order runs against most of their part's count (as the minority sense does in
+    a planar mesh); half and half: the half without the first quad."""
+    points, quads = grids.rectangle(13, 9, (1.0, 1.0))
+    angle, height = points[:, 0] * 2.0, points[:, 1]
+    surface = np.column_stack([np.cos(angle), np.sin(angle), height])
+    quads = quads.copy()
+    quads[flipped] = quads[flipped][:, ::-1]
+    orientation = quality.quad_orientation(surface, quads)
+    assert orientation.sense == "3d"
+    flags = quality.element_metrics(surface, quads, QUAD, orientation)["inverted"]
+    expected = np.zeros(len(quads), bool)
+    expected[flipped] = True
+    if len(flipped) == len(quads) // 2:
+        expected = expected if 0 not in flipped else ~expected
+    np.testing.assert_array_equal(flags, expected)

@@ -9,6 +9,7 @@ Each subcommand lives in ``commands/``; this module only maps failures to one li
 from __future__ import annotations
 
 import contextlib
+import difflib
 import importlib
 import os
 import signal
@@ -38,6 +39,15 @@ class _Subcommands(click.Group):
             return None
         module = importlib.import_module(f".commands.{name}", __package__)
         return getattr(module, f"{name}_command")
+
+    def resolve_command(self, ctx: click.Context, args: list[str]):
+        name = args[0]
+        if name in COMMANDS or name.startswith("-") or ctx.resilient_parsing:
+            return super().resolve_command(ctx, args)
+        # click suggests from the commands it holds, which are not imported yet
+        close = difflib.get_close_matches(name, COMMANDS, n=1)
+        raise click.UsageError(f"No such command {name!r}."
+                               + (f" Did you mean {close[0]!r}?" if close else ""), ctx)
 
 
 @click.group(cls=_Subcommands, context_settings={"help_option_names": ["-h", "--help"]})

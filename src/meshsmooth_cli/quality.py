@@ -20,7 +20,7 @@ from .cells import HEXAHEDRON, QUAD, ElementKind
 from .formulas import face_parallelogram, nodes_first
 from .preload import compiled_available
 from .quad_metrics import DBL_MIN
-from .topology import orientation_groups
+from .topology import against_neighbours, orientation_groups
 
 # the summed vector area below this share of the areas' sum: the senses cancel (the largest
 # quad's is taken)
@@ -348,9 +348,15 @@ def _score_chunk(xyz: np.ndarray, kind: ElementKind, normal: np.ndarray | None) 
 
 
 def _quad_inverted(points: np.ndarray, elements: np.ndarray, orientation: Orientation | None) -> np.ndarray:
+    """Inverted quads: a corner Jacobian <= 0 along the mesh's normal; on a curved surface
+    (no normal) along each quad's own, or a node order running against most of its part's (a
+    flipped quad faces its own way: a cylinder patch with one passed ``check``)."""
     normal = orientation.normal if orientation else None
-    return np.concatenate(_chunks(lambda xyz: inverted(quad_corner_jacobians(xyz, normal)), points,
-                                  elements))
+    flags = np.concatenate(_chunks(lambda xyz: inverted(quad_corner_jacobians(xyz, normal)), points,
+                                   elements))
+    if normal is None:
+        flags |= against_neighbours(elements, QUAD, len(points))
+    return flags
 
 
 def _chunks(function, points: np.ndarray, elements: np.ndarray, size: int = CHUNK) -> list:

@@ -127,6 +127,13 @@ def orientation_groups(elements: np.ndarray, kind: ElementKind, n_points: int
     are in the two groups of a pair. Groups are the components of a graph on two copies of the
     elements (each element in both senses); an element whose two copies meet (a facet order no
     sense satisfies) has no group; collapsed facets join nothing. Returns (group ids, none)."""
+    n = len(elements)
+    labels = _orientation_labels(elements, kind, n_points)
+    return labels[:n], labels[:n] == labels[n:]
+
+
+def _orientation_labels(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
+    """The component of each of the 2 n copies (element e in its own sense, e + n mirrored)."""
     n, per = len(elements), (kind.edges if kind.dim == 2 else kind.faces).shape[0]
     all_facets = facets(elements, kind)
     order, starts = _facet_groups(all_facets, max(n_points, 1))
@@ -141,8 +148,21 @@ def orientation_groups(elements: np.ndarray, kind: ElementKind, n_points: int
     # same sense: (e, f) and (e + n, f + n); opposite (a mirrored order): (e, f + n), (e + n, f)
     rows = np.concatenate([ea, ea + n])
     cols = np.concatenate([np.where(agree, eb + n, eb), np.where(agree, eb, eb + n)])
-    labels = components(2 * n, rows, cols)
-    return labels[:n], labels[:n] == labels[n:]
+    return components(2 * n, rows, cols)
+
+
+def against_neighbours(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
+    """Per element, whether its node order runs against most of its connected part's: it is in
+    the smaller of the part's two orientation groups (``orientation_groups``; of two equal ones,
+    in the group without the part's first element). Elements without a group: False."""
+    n = len(elements)
+    labels = _orientation_labels(elements, kind, n_points)
+    mine, other = labels[:n], labels[n:]  # other: the group of the element's mirror copy
+    sizes = np.bincount(mine, minlength=2 * n)
+    first = np.full(2 * n, n)
+    np.minimum.at(first, mine, np.arange(n))
+    smaller = (sizes[mine] < sizes[other]) | ((sizes[mine] == sizes[other]) & (first[mine] > first[other]))
+    return (mine != other) & smaller
 
 
 def components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:

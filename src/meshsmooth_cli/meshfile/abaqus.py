@@ -247,14 +247,16 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
         if not text.endswith(","):
             records.append([])
     records = [r for r in records if r]
+    if "ELSET" in params:  # also for an empty block: its set may be named later
+        reader.cell_sets.setdefault(_set_name(reader, "ELSET", params["ELSET"]), [])
+    if not records:  # an empty block adds nothing
+        return
     if cell_type is None:  # kept in the file, the nodes of each element (not its id) held fixed
         reader.skipped[abaqus_type.upper() or "(no type)"] = 1
         reader.pinned += [reader.node_index.get(_node_key(reader, v, j, name), -1)
                           for record in records for v, j in record[1:]]
         return
     rows, extra = _element_rows(records, NODES_PER_CELL[cell_type], abaqus_type, name)
-    if not rows:  # an empty block adds nothing
-        return
     block = len(reader.blocks)
     cells = []
     for k, ((element_id, j), *nodes) in enumerate(rows):
@@ -269,7 +271,7 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
     reader.pinned += [reader.node_index.get(_node_key(reader, v, j, name), -1) for v, j in extra]
     reader.blocks.append((cell_type, cells))
     if "ELSET" in params:
-        reader.cell_sets.setdefault(_set_name(reader, "ELSET", params["ELSET"]), []).extend(
+        reader.cell_sets[_set_name(reader, "ELSET", params["ELSET"])].extend(
             (block, k) for k in range(len(cells)))
 
 
@@ -279,13 +281,17 @@ def _element_rows(records: list, nodes: int, abaqus_type: str, name: str) -> tup
     a comma; a beam (B.., PIPE..) may have an extra, orientation node (returned apart)."""
     rows, extra, pending = [], [], []
     oriented = re.match(r"B|PIPE", abaqus_type.upper()) is not None
+    width = nodes + 1
     for record in records:
         pending += record
-        if len(pending) == nodes + 1 or (oriented and len(pending) == nodes + 2):
-            rows.append(pending[: nodes + 1])
-            extra += pending[nodes + 1:]
+        if len(pending) == width or (oriented and len(pending) == width + 1):
+            rows.append(pending[:width])
+            extra += pending[width:]
             pending = []
-        elif len(pending) > nodes + 1:
+        elif len(pending) > width and len(pending) % width == 0:  # whole elements, each line
+            rows += [pending[k : k + width] for k in range(0, len(pending), width)]  # ending in ","
+            pending = []
+        elif len(pending) > width:
             value, j = pending[0]
             raise MeshFileError(f"{name}: line {j + 1}: element {value} of type {abaqus_type} has "
                                 f"{len(pending) - 1} nodes; the type takes {nodes}")

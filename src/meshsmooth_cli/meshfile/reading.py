@@ -197,6 +197,8 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
                 vtk.reading_fixes() as skipped, gmsh.reading_fixes():
             mesh = meshio.read(clean, file_format=fmt)
+    except (NameError, ImportError):  # a bug or a broken install, not the file: exit 3
+        raise
     except (SystemExit, Exception) as exc:  # meshio exits by itself on some errors
         if _no_cells(data, fmt):  # meshio fails on points-only files, each in its own words
             raise MeshFileError(f"{path}: no quadrilateral or hexahedral elements (found: no "

@@ -115,7 +115,9 @@ def _check_scale(largest: float, extent: float, name: str) -> None:
     at 1e150, warnings again at 1e-300; the limits keep a wide margin."""
     if largest > COORDINATE_LIMIT:
         what = f"the largest coordinate, {largest:.3g},"
-    elif 0 < extent < 1 / COORDINATE_LIMIT:
+    elif extent == 0:  # every element collapsed to one point (its report was all 1e30s)
+        raise MeshFileError(f"{name}: every node lies at one point; there is no mesh to measure")
+    elif extent < 1 / COORDINATE_LIMIT:
         what = f"the mesh's extent, {extent:.3g},"
     else:
         return
