@@ -226,13 +226,14 @@ def test_a_failed_write_leaves_no_picture(run, tmp_path, monkeypatch):
     assert "No space left on device" in err and list(tmp_path.iterdir()) == []
 
 
-def test_a_mesh_of_no_extent_plots_without_a_warning(run, tmp_path):
-    """Its magnified view had identical limits: matplotlib's UserWarning, with -q too."""
+def test_a_mesh_of_no_extent_is_refused_before_any_picture(run, tmp_path):
+    """Its magnified view had identical limits (matplotlib's UserWarning, with -q too), and its
+    report was all 1e30s: a mesh whose nodes all lie at one point is refused, one line, exit 2."""
     meshio.write(tmp_path / "point.vtu", meshio.Mesh(np.zeros((4, 3)), [("quad", np.array([[0, 1, 2, 3]]))]))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         code, _, err = run("quality", tmp_path / "point.vtu", "--plot", tmp_path / "q.png", "-q")
-    assert code == 0 and err == "" and (tmp_path / "q.png").stat().st_size > 0
+    assert code == 2 and "every node lies at one point" in err and not (tmp_path / "q.png").exists()
 
 
 def test_compare_measures_what_smooth_writes_for_float32_points(run, tmp_path):

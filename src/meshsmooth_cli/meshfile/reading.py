@@ -190,6 +190,14 @@ def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[s
                             f"failed: {exc.strerror or exc}") from None
 
 
+def _own_bug(exc: BaseException) -> bool:
+    """A NameError, or an import of meshsmooth's own that failed (a bug or a broken install):
+    not a file meshio cannot read. A package a reader needs (netCDF4) is the user's to install."""
+    if isinstance(exc, ModuleNotFoundError):
+        return (exc.name or "").split(".")[0] == __package__.split(".")[0]
+    return isinstance(exc, (NameError, ImportError))
+
+
 def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[str]]:
     """meshio's reader on ``clean``, every failure of it one ``MeshFileError`` line."""
     captured = io.StringIO()
@@ -197,9 +205,9 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
                 vtk.reading_fixes() as skipped, gmsh.reading_fixes():
             mesh = meshio.read(clean, file_format=fmt)
-    except (NameError, ImportError):  # a bug or a broken install, not the file: exit 3
-        raise
     except (SystemExit, Exception) as exc:  # meshio exits by itself on some errors
+        if _own_bug(exc):  # not the file: exit 3
+            raise
         if _no_cells(data, fmt):  # meshio fails on points-only files, each in its own words
             raise MeshFileError(f"{path}: no quadrilateral or hexahedral elements (found: no "
                                 "cells at all)") from None
