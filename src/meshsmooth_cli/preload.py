@@ -40,7 +40,7 @@ def compiled_available() -> bool:
 
 def compiled_wanted(n_nodes: int) -> bool:
     """Whether the setup of a mesh of ``n_nodes`` nodes runs in compiled kernels: when numba is
-    loaded already (by ``preload``, a compiled sweep or a report) or the mesh is large enough to
+    loaded already (by ``start``, a compiled sweep or a report) or the mesh is large enough to
     pay for loading it, at least ``COMPILED_MIN_FREE`` nodes either way. Both paths build the same
     matrices."""
     loaded = "numba" in sys.modules

@@ -253,7 +253,7 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
         return
     if cell_type is None:  # kept in the file, the nodes of each element (not its id) held fixed
         reader.skipped[abaqus_type.upper() or "(no type)"] = 1
-        reader.pinned += [reader.node_index.get(_node_key(reader, v, j, name), -1)
+        reader.pinned += [reader.node_index.get(_label_key(reader, v, j, name), -1)
                           for record in records for v, j in record[1:]]
         return
     rows, extra = _element_rows(records, NODES_PER_CELL[cell_type], abaqus_type, name)
@@ -262,13 +262,13 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
     for k, ((element_id, j), *nodes) in enumerate(rows):
         element_id = _int(element_id, f"{name}: line {j + 1}")
         try:
-            cells.append([reader.node_index[_node_key(reader, v, j, name)] for v, j in nodes])
+            cells.append([reader.node_index[_label_key(reader, v, j, name)] for v, j in nodes])
         except KeyError as exc:
             raise MeshFileError(f"{name}: element {element_id} refers to node {exc.args[0][1]}, "
                                 "which is not defined") from None
         reader.element_index[(reader.scope, element_id)] = (block, k)
     # a beam's orientation node: held fixed, as moving it would turn the beam's section
-    reader.pinned += [reader.node_index.get(_node_key(reader, v, j, name), -1) for v, j in extra]
+    reader.pinned += [reader.node_index.get(_label_key(reader, v, j, name), -1) for v, j in extra]
     reader.blocks.append((cell_type, cells))
     if "ELSET" in params:
         reader.cell_sets[_set_name(reader, "ELSET", params["ELSET"])].extend(
@@ -288,8 +288,8 @@ def _element_rows(records: list, nodes: int, abaqus_type: str, name: str) -> tup
             rows.append(pending[:width])
             extra += pending[width:]
             pending = []
-        elif len(pending) > width and len(pending) % width == 0:  # whole elements, each line
-            rows += [pending[k : k + width] for k in range(0, len(pending), width)]  # ending in ","
+        elif len(pending) > width and len(pending) % width == 0:  # lines of whole elements,
+            rows += [pending[k : k + width] for k in range(0, len(pending), width)]  # each ending in ","
             pending = []
         elif len(pending) > width:
             value, j = pending[0]
@@ -301,12 +301,13 @@ def _element_rows(records: list, nodes: int, abaqus_type: str, name: str) -> tup
     return rows, extra
 
 
-def _node_key(reader: _Reader, text: str, j: int, name: str) -> tuple[str, int]:
-    """The ``node_index`` key of a node label of the current scope, or ``INSTANCE.LABEL`` (a
-    node of an instance's part, as assembly-level connectors refer to them)."""
-    instance, dot, label = text.rpartition(".")
-    if dot and instance:
-        return reader.instance_part.get(instance.upper()) or instance.upper(), \
+def _label_key(reader: _Reader, text: str, j: int, name: str) -> tuple[str, int]:
+    """The ``node_index`` (or ``element_index``) key of a label of the current scope, or of
+    ``INSTANCE.LABEL``: a member of an instance's part, as assembly-level connectors and sets
+    name them."""
+    instance, _, label = text.rpartition(".")
+    if instance and instance.upper() in reader.instance_part:
+        return reader.instance_part[instance.upper()] or instance.upper(), \
             _int(label, f"{name}: line {j + 1}")
     return reader.scope, _int(text, f"{name}: line {j + 1}")
 
@@ -331,7 +332,7 @@ def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) 
             if re.fullmatch(r"-?\d+", v):
                 ids.append((scope, int(v)))
             elif re.fullmatch(r".+\.-?\d+", v):  # INSTANCE.LABEL: a member of an instance's part
-                ids.append(_node_key(reader, v, j, name))
+                ids.append(_label_key(reader, v, j, name))
             else:
                 names.append(v)
     table = reader.node_index if word == "NSET" else reader.element_index
