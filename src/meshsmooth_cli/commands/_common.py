@@ -157,7 +157,6 @@ def output_format(em, output_path: str, out_format: str | None) -> tuple[str | N
     return wanted, None
 
 
-
 def with_fields(mesh: meshio.Mesh, em: ElementMesh, metric_arrays: dict, output_path: str,
                 file_format: str | None, binary: bool | None, quiet: bool
                 ) -> tuple[meshio.Mesh, bool | None]:
