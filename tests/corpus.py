@@ -245,6 +245,16 @@ def build(directory: Path) -> list[Case]:
         inverted=1)
     twice = meshio.Mesh(points, [("quad", quads), ("quad", quads[:2])])
     add("repeated_quads.vtu", _bytes(d, twice, "vtu"), 0, "repeat another", inverted=0)
+    turned = meshio.Mesh(points, [("quad", quads), ("quad", np.roll(quads[:2], 1, axis=1))])
+    add("turned_repeat.vtu", _bytes(d, turned, "vtu"), 0, "repeat another", inverted=0)
+    # on the same nodes but no repeat: a mirror image and a bow-tie (they were dropped as repeats,
+    # and check passed)
+    for name, copy in (("mirrored_copy.vtu", quads[:1, ::-1]), ("bowtie_copy.vtu", quads[:1, [0, 2, 1, 3]])):
+        add(name, _bytes(d, meshio.Mesh(points, [("quad", quads), ("quad", copy)]), "vtu"), 0,
+            inverted=1)
+    cube_points, cube = _cube()
+    add("mirrored_hex_copy.vtu", _bytes(d, meshio.Mesh(cube_points, [("hexahedron", np.vstack(
+        [cube, cube[:, [4, 5, 6, 7, 0, 1, 2, 3]]]))]), "vtu"), 0, inverted=1)
     flat = points.copy()
     flat[5] = flat[4]  # zero-area elements around a merged corner
     add("zero_area.vtu", _bytes(d, meshio.Mesh(flat, [("quad", quads)]), "vtu"), 0, "repeat the coordinates",

@@ -11,7 +11,8 @@ Everything else (edge lists, face lists, corner triples) is derived from these t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import itertools
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,6 +28,28 @@ class ElementKind:
     faces: np.ndarray  # (n_faces, 4) local quad faces, outward, cyclic
     corners: np.ndarray  # (n_nodes, dim + 1): corner node followed by its dim neighbours, right-handed
     mirror: np.ndarray  # the node order of the same element with the opposite orientation
+    reference: np.ndarray  # (n_nodes, dim) the reference element's node coordinates, 0 or 1
+    # (rotations, n_nodes): the node orders of the same element, turned (mirror images excluded)
+    rotations: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rotations", _rotations(self.reference))
+
+
+def _rotations(reference: np.ndarray) -> np.ndarray:
+    """The node permutations of the reference element's rotations (signed axis permutations of
+    determinant 1 about its centre): 4 for a quad, 24 for a hexahedron."""
+    centred = 2 * reference - 1
+    dim = reference.shape[1]
+    found = []
+    for axes in itertools.permutations(range(dim)):
+        for signs in itertools.product((1, -1), repeat=dim):
+            turn = np.zeros((dim, dim))
+            turn[range(dim), axes] = signs
+            if np.linalg.det(turn) > 0:
+                moved = centred @ turn.T
+                found.append([int(np.flatnonzero((centred == row).all(axis=1))[0]) for row in moved])
+    return np.array(sorted(found))
 
 
 QUAD = ElementKind(
@@ -38,6 +61,7 @@ QUAD = ElementKind(
     # corner i: (v_i, v_{i+1}, v_{i-1}); cross(v_{i+1}-v_i, v_{i-1}-v_i) > 0 for a ccw quad
     corners=np.array([[0, 1, 3], [1, 2, 0], [2, 3, 1], [3, 0, 2]]),
     mirror=np.array([0, 3, 2, 1]),
+    reference=np.array([[0, 0], [1, 0], [1, 1], [0, 1]]),
 )
 
 HEXAHEDRON = ElementKind(
@@ -64,6 +88,8 @@ HEXAHEDRON = ElementKind(
         ]
     ),
     mirror=np.array([4, 5, 6, 7, 0, 1, 2, 3]),
+    reference=np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                        [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]]),
 )
 
 

@@ -164,10 +164,14 @@ def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple:
     file_rows = file_index = None
     if len(elements):
         node_sets = np.sort(elements, axis=1)
-        if _has_repeated_rows(node_sets):
-            _, first, group = np.unique(node_sets, axis=0, return_index=True, return_inverse=True)
+        # a repeat is the same element: its node order turned, not mirrored (a mirror image or a
+        # bow-tie on the same nodes was dropped as a repeat, and its inversion went unseen)
+        keys = _turned_to_first(elements, kind) if _has_repeated_rows(node_sets) else None
+        if keys is not None and _has_repeated_rows(keys):
+            _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
             warnings.append(f"{len(elements) - len(first)} {kind.name} element(s) repeat another "
-                            "one (same nodes); the file keeps them, smoothing counts each once")
+                            "one (same nodes, same order up to a turn); the file keeps them, "
+                            "smoothing counts each once")
             file_index = np.sort(first)
             row_of_group = np.empty(len(first), dtype=np.int64)
             row_of_group[np.argsort(first)] = np.arange(len(first))
@@ -179,6 +183,18 @@ def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple:
             warnings.append(f"{int(collapsed.sum())} collapsed {kind.name} element(s) (a node "
                             "used twice); they are degenerate and count as inverted")
     return elements, warnings, file_rows, file_index
+
+
+def _turned_to_first(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
+    """Each element's node order under the rotation of ``kind.rotations`` that brings its
+    smallest node to slot 0 and the smallest node next to it to slot 1: one row for every turn
+    of an element, another for its mirror image."""
+    rows = np.arange(len(elements))[:, None]
+    turns = kind.rotations[np.argsort(kind.rotations[:, 0], kind="stable")]
+    by_first = turns.reshape(kind.n_nodes, -1, kind.n_nodes)  # [slot 0's node][choice][slot]
+    choices = by_first[elements.argmin(axis=1)]  # (n, turns per first node, n_nodes)
+    best = elements[rows, choices[:, :, 1]].argmin(axis=1)
+    return elements[rows, choices[np.arange(len(elements)), best]]
 
 
 def _has_repeated_rows(rows: np.ndarray) -> bool:
