@@ -976,3 +976,36 @@ def test_a_mistyped_command_gets_a_suggestion(run):
     """The lazily imported subcommands are still suggested (click's own list was empty)."""
     code, _, err = run("smoth", "a.msh", "b.msh")
     assert code == 2 and err.strip().endswith("No such command 'smoth'. Did you mean 'smooth'?")
+
+
+def test_odd_environments_keep_their_codes_and_lines(tmp_path):
+    """COLUMNS=0 made rich print nothing (no verdict, no warning); --help into a full stdout and
+    a name too long for the system were internal errors (exit 3)."""
+    def meshsmooth(*argv, **kw):
+        return subprocess.run([sys.executable, "-m", "meshsmooth_cli", *map(str, argv)],
+                              capture_output=True, text=True, check=False, **kw)
+
+    for columns in ("0", "3", "-5"):
+        result = meshsmooth("check", SAMPLES / "plate_hole_hexes.msh",
+                            env=dict(os.environ, COLUMNS=columns))
+        assert result.returncode == 1 and "FAIL inverted: 4 elements" in result.stderr, columns
+    with open("/dev/full", "w") as full:
+        result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", "--help"], stdout=full,
+                                stderr=subprocess.PIPE, text=True, check=False)
+    assert result.returncode == 2 and result.stderr.strip() == "meshsmooth: error: No space left on device"
+    result = meshsmooth("quality", tmp_path / ("a" * 300 + ".msh"))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "File name too long" in result.stderr
+
+
+def test_a_full_disk_under_meshio_s_writer_names_the_output_and_the_cause(run, quad_file,
+                                                                          tmp_path, monkeypatch):
+    """``cannot write vtk: 3200 requested and 1715 written`` named neither OUT nor where the
+    temporary file was (numpy's words for a full TMPDIR, or ``ulimit -f``)."""
+    def full(*args, **kwargs):
+        raise OSError("3200 requested and 1715 written")
+
+    monkeypatch.setattr(meshio, "write", full)
+    out = tmp_path / "o.vtk"
+    code, _, err = run("smooth", quad_file, out, "-m", "laplace", "-q")
+    assert code == 2 and err.startswith(f"meshsmooth: error: {out}: cannot write vtk: its temporary file in")
+    assert "3200 requested" in err and not out.exists()

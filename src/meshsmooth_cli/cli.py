@@ -168,6 +168,10 @@ def _failure(exc: BaseException) -> int:
     except MemoryError:  # the machine's limit, not a bug
         _error("out of memory: the mesh needs more than this machine (or its limit) allows")
         return EXIT_USAGE
+    except OSError as exc:  # the system's refusal (a name too long, a full stdout for --help)
+        where = f"{os.fsdecode(exc.filename)}: " if exc.filename else ""
+        _error(f"{where}{exc.strerror or exc}")
+        return EXIT_USAGE
     except Exception as exc:  # the last guard: a bug must still not print a traceback
         if os.environ.get("MESHSMOOTH_DEBUG", "") not in ("", "0"):
             traceback.print_exc()  # and still exit 3: Python's own exit 1 is check's "fails"

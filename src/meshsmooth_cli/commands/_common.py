@@ -31,6 +31,7 @@ MAX_SWEEPS_WITH_TOL = 1000
 # when stderr is not a terminal, splitting file names); off a terminal, with no COLUMNS, tables
 # get LOG_WIDTH columns (at 80, check's worst-element table broke its headers and node ids)
 LOG_WIDTH = 200
+MIN_WIDTH = 40  # a narrower COLUMNS is taken for none
 
 
 def _real_stderr():
@@ -65,9 +66,24 @@ class _Diagnostics:
         return getattr(_real_stderr(), "encoding", None) or "utf-8"
 
 
+def _width() -> int | None:
+    """The tables' width: ``COLUMNS`` if it is a usable one (rich printed nothing at all for
+    COLUMNS=0, and empty boxes below 20), else the terminal's, or ``LOG_WIDTH`` off one."""
+    columns = os.environ.get("COLUMNS")
+    if columns is not None and columns.strip().isdigit() and int(columns) >= MIN_WIDTH:
+        return int(columns)
+    if not _DIAGNOSTICS.isatty():
+        return LOG_WIDTH
+    if columns is None:
+        return None  # rich asks the terminal
+    try:  # rich would read the unusable COLUMNS itself
+        return max(os.get_terminal_size(sys.stderr.fileno()).columns, MIN_WIDTH)
+    except (OSError, ValueError, AttributeError):
+        return 80
+
+
 _DIAGNOSTICS = _Diagnostics()
-stderr = Console(file=_DIAGNOSTICS, soft_wrap=True,
-                 width=None if _DIAGNOSTICS.isatty() or "COLUMNS" in os.environ else LOG_WIDTH)
+stderr = Console(file=_DIAGNOSTICS, soft_wrap=True, width=_width())
 
 
 def on_terminal() -> bool:

@@ -85,7 +85,10 @@ def write(path: str | os.PathLike, mesh: meshio.Mesh, file_format: str | None = 
     ``before_commit``: see ``write_atomically``."""
     path = Path(path)
     fmt = formats.for_output(path, file_format)
-    pieces, warnings = _encode(mesh, fmt, binary)
+    try:
+        pieces, warnings = _encode(mesh, fmt, binary)
+    except MeshFileError as exc:  # which output failed: a run may write two
+        raise MeshFileError(f"{path}: {exc}") from None
     _atomic(path, pieces, before_commit)
     return ["; ".join(warnings)] if warnings else []  # one line for what the output lacks
 
@@ -148,6 +151,8 @@ def _meshio_write(target: Path, mesh: meshio.Mesh, fmt: str, kwargs: dict) -> No
             meshio.write(target, mesh, file_format=fmt, **kwargs)
     except SystemExit:
         raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
+    except OSError:  # the temporary file's disk (TMPDIR full, ulimit -f): the caller names it
+        raise
     except Exception as exc:
         said = str(exc).strip() or f"{type(exc).__name__} in meshio's writer"
         raise MeshFileError(f"cannot write {fmt}: {said}") from None
@@ -403,9 +408,12 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object],
             with os.fdopen(fd, "wb") as f:
                 write(f)
             os.chmod(tmp, mode)
-            if before_commit is not None:
-                before_commit()
-            os.replace(tmp, target)
+            # no signal between the renames of the files written before this one (the report)
+            # and this one's: a SIGTERM there left a report of an OUT never written
+            with signals_held():
+                if before_commit is not None:
+                    before_commit()
+                os.replace(tmp, target)
         except BaseException:
             with contextlib.suppress(OSError):
                 os.remove(tmp)
