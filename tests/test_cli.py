@@ -1009,3 +1009,16 @@ def test_a_full_disk_under_meshio_s_writer_names_the_output_and_the_cause(run, q
     code, _, err = run("smooth", quad_file, out, "-m", "laplace", "-q")
     assert code == 2 and err.startswith(f"meshsmooth: error: {out}: cannot write vtk: its temporary file in")
     assert "3200 requested" in err and not out.exists()
+
+
+def test_names_with_line_breaks_and_double_blanks_stay_one_exact_line(run, tmp_path):
+    """Messages were folded on blanks: "bad<newline>name.msh" came out "bad name.msh" (another
+    file's name) and a warning about it took two lines; "a  b" came out "a b"."""
+    bad = tmp_path / "bad\nname.msh"
+    bad.write_text("x")
+    code, _, err = run("quality", bad)
+    assert code == 2 and err.count("\n") == 1 and "bad\\nname.msh: cannot read" in err
+    spaced = tmp_path / "a  b.msh"
+    spaced.write_bytes((SAMPLES / "spike_tfi.vtk").read_bytes())
+    code, _, err = run("quality", spaced, "--json")
+    assert code == 0 and err.count("\n") == 1 and "a  b.msh holds vtk data" in err

@@ -180,7 +180,13 @@ def _failure(exc: BaseException) -> int:
         return EXIT_INTERNAL
 
 
+def one_line(text: str) -> str:
+    """``text`` as one line, its line breaks and tabs written as escapes (folding them into
+    blanks named another file: "bad\nfile.msh" came out "bad file.msh", "a  b.msh" "a b.msh")."""
+    return text.strip().replace("\r", "\\r").replace("\n", "\\n").replace("\t", "\\t")
+
+
 def _error(message: str) -> None:
-    line = " ".join(message.split())
+    line = one_line(message)
     with contextlib.suppress(OSError):  # a stderr that cannot be written: the exit code tells
         click.echo(f"meshsmooth: error: {line}", err=True)

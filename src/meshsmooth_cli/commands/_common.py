@@ -135,9 +135,11 @@ def load(path: str, quiet: bool, file_format: str | None = None
 
 
 def warn(lines: list[str], quiet: bool) -> None:
+    from ..cli import one_line  # (cli imports the commands when they run)
+
     if not quiet:
         for line in lines:
-            stderr.print(f"meshsmooth: warning: {line}", highlight=False, markup=False)
+            stderr.print(f"meshsmooth: warning: {one_line(line)}", highlight=False, markup=False)
 
 
 def metrics(em: ElementMesh, points: np.ndarray, orientation) -> dict[str, np.ndarray]:
