@@ -85,7 +85,17 @@ def test_auto_keeps_the_input_when_it_cannot_improve():
     points, quads = grids.rectangle(6, 5, (5.0, 4.0))  # squares: scaled Jacobian 1 everywhere
     result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "auto")
     assert result.details["chain"][-1] == "kept input" and result.details["auto"]["improved"] is False
-    assert np.array_equal(result.points, points)
+    assert np.array_equal(result.points, points) and result.converged
+
+
+def test_auto_is_not_converged_while_elements_stay_inverted():
+    """A fold with no free node (a bow-tie in a strip of boundary quads) stays: ``converged`` was
+    true, as it was with 7 of 124 inverted quads left on a graded mesh; it now says whether no
+    element is left inverted, as untangle's does."""
+    points, quads = grids.rectangle(6, 2, (5.0, 1.0))
+    quads[2] = quads[2][[0, 2, 1, 3]]
+    result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "auto")
+    assert result.details["auto"]["result"]["inverted"] == 1 and not result.converged
 
 
 @pytest.mark.parametrize("compiled", [False, True])

@@ -189,6 +189,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     details["chain"] = chain
     details["auto"]["seconds"] = seconds
     details["auto"]["improved"] = improved
+    details["auto"]["result"] = (final if improved else start).as_dict()
     return current, details
 
 

@@ -219,7 +219,10 @@ def smooth_mesh(
         operators = {name: partial(operator, name) for name in auto.SWEEP_CANDIDATES}
         new, details = auto.run(points, elements, kind, prepared.free, operators, sweeps,
                                 prepared.moves, prepared.length_scale)
-        result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), True, _largest_move(points, new))
+        # converged: no element left inverted, as for untangle (it was true with 7 of 124 left)
+        untangled = details["auto"]["result"]["inverted"] == 0
+        result = SmoothResult(new, min(sweeps, auto.CANDIDATE_SWEEPS), untangled,
+                              _largest_move(points, new))
     elif method == "untangle":
         new, run = untangle(points, elements, kind, prepared.free, orientation,
                             prepared.moves.compiled, prepared.length_scale)
