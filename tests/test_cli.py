@@ -1022,3 +1022,16 @@ def test_names_with_line_breaks_and_double_blanks_stay_one_exact_line(run, tmp_p
     spaced.write_bytes((SAMPLES / "spike_tfi.vtk").read_bytes())
     code, _, err = run("quality", spaced, "--json")
     assert code == 0 and err.count("\n") == 1 and "a  b.msh holds vtk data" in err
+
+
+def test_an_oserror_of_no_refusal_is_still_an_internal_error(run, quad_file, monkeypatch):
+    """Only the system's refusals (a name too long, no space, no permission) are exit 2: another
+    OSError is a bug (it printed "meshsmooth: error: " and nothing else, exit 2)."""
+    from meshsmooth_cli import meshfile
+
+    def broken(*args, **kwargs):
+        raise OSError(9, None)
+
+    monkeypatch.setattr(meshfile, "load", broken)
+    code, _, err = run("quality", quad_file)
+    assert code == 3 and "internal error: OSError" in err

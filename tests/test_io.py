@@ -179,6 +179,13 @@ def test_abaqus_beams_connectors_and_instance_labels_as_abaqus_reads_them():
     mesh = abaqus.read(trailing.encode(), "t.inp")
     assert [b.data.tolist() for b in mesh.cells if b.type == "line"] == [[[4, 5], [5, 6], [8, 9]]]
     assert [len(v) for v in mesh.cell_sets["Plate.Later"]] == [0, 3]
+    # orientation nodes on lines ending in a comma (cut by 3 values: four made-up beams), and an
+    # orientation node on the next line
+    for beam_lines in ("20, 5, 6, 16,\n21, 6, 7, 16,\n22, 9, 10", "20, 5, 6,\n16\n21, 6, 7, 16\n22, 9, 10"):
+        mesh = abaqus.read(text.replace("20, 5, 6, 16\n21, 6, 7, 16\n22, 9, 10", beam_lines).encode(),
+                           "t.inp")
+        assert [b.data.tolist() for b in mesh.cells if b.type == "line"] == [[[4, 5], [5, 6], [8, 9]]]
+        assert 15 in mesh.info[meshfile.errors.PINNED_KEY].tolist()
     for bad, message in (("20, 5, 6, 16, 17", "has 4 nodes; the type takes 2"),
                          ("22, 9", "the data ends inside an element")):
         with pytest.raises(meshfile.MeshFileError, match=message):
@@ -452,3 +459,34 @@ def test_patching_restores_meshio_after_an_error():
         assert owner.f is max and table == {"a": 2, "b": 3}
         raise RuntimeError
     assert owner.f is len and table == {"a": 1}
+
+
+def test_a_signal_between_a_report_and_its_output_waits_for_both_renames(tmp_path, monkeypatch):
+    """A SIGTERM after the report's rename and before OUT's left a report of an OUT never
+    written; holding signals through the whole before_commit held them while a picture was
+    drawn. Now only the renames hold them: a signal during the picture ends the run at once."""
+    import os
+
+    from meshsmooth_cli.meshfile import scratch, writing
+
+    real_replace = os.replace
+
+    def replace(source, target):
+        real_replace(source, target)
+        if str(target).endswith("report.json"):
+            scratch.interrupt(KeyboardInterrupt())  # the signal, with the report in place
+
+    monkeypatch.setattr(os, "replace", replace)
+    out, report = tmp_path / "out.msh", tmp_path / "report.json"
+    with pytest.raises(KeyboardInterrupt):
+        writing.write_atomically(out, lambda f: f.write(b"mesh"), before_commit=lambda: (
+            writing.write_atomically(report, lambda f: f.write(b"{}"))))
+    assert out.read_bytes() == b"mesh" and report.read_bytes() == b"{}"
+
+    def picture():
+        scratch.interrupt(KeyboardInterrupt())  # nothing renamed yet: raised here and now
+
+    late = tmp_path / "late.msh"
+    with pytest.raises(KeyboardInterrupt):
+        writing.write_atomically(late, lambda f: f.write(b"mesh"), before_commit=picture)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.msh", "report.json"]

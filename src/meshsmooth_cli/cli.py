@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import errno
 import importlib
 import os
 import signal
@@ -63,6 +64,19 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from .meshfile import MeshFileError
 
     return (MeshFileError, Failure)
+
+
+# errno values of a system's refusal (a name, a space or a permission), not of a bug: exit 2
+_REFUSED = {errno.ENAMETOOLONG, errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EACCES, errno.EPERM,
+            errno.EROFS, errno.ELOOP, errno.EMFILE, errno.ENFILE, errno.EIO}
+
+
+def _refusals(exc: BaseException) -> tuple[type[BaseException], ...]:
+    """``OSError`` where ``exc`` is one the system raised for a refusal (``_REFUSED``, with its
+    words), else nothing: another OSError is a bug (exit 3, with its traceback under
+    MESHSMOOTH_DEBUG)."""
+    refused = isinstance(exc, OSError) and exc.errno in _REFUSED and bool(exc.strerror)
+    return (OSError,) if refused else ()
 
 
 def _stdout_gone() -> tuple[type[BaseException], ...]:
@@ -168,9 +182,9 @@ def _failure(exc: BaseException) -> int:
     except MemoryError:  # the machine's limit, not a bug
         _error("out of memory: the mesh needs more than this machine (or its limit) allows")
         return EXIT_USAGE
-    except OSError as exc:  # the system's refusal (a name too long, a full stdout for --help)
-        where = f"{os.fsdecode(exc.filename)}: " if exc.filename else ""
-        _error(f"{where}{exc.strerror or exc}")
+    except _refusals(exc):  # what the system refused: a name too long, a full stdout for --help
+        names = [os.fsdecode(n) for n in (exc.filename, exc.filename2) if n is not None]
+        _error(": ".join([*names, exc.strerror]))
         return EXIT_USAGE
     except Exception as exc:  # the last guard: a bug must still not print a traceback
         if os.environ.get("MESHSMOOTH_DEBUG", "") not in ("", "0"):
@@ -180,10 +194,15 @@ def _failure(exc: BaseException) -> int:
         return EXIT_INTERNAL
 
 
+# what str.splitlines breaks at, and tabs: written as escapes
+_BREAKS = {ord("\n"): "\\n", ord("\r"): "\\r", ord("\t"): "\\t"} | {
+    c: f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}" for c in map(ord, "\v\f\x1c\x1d\x1e\x85\u2028\u2029")}
+
+
 def one_line(text: str) -> str:
     """``text`` as one line, its line breaks and tabs written as escapes (folding them into
     blanks named another file: "bad\nfile.msh" came out "bad file.msh", "a  b.msh" "a b.msh")."""
-    return text.strip().replace("\r", "\\r").replace("\n", "\\n").replace("\t", "\\t")
+    return text.strip().translate(_BREAKS)
 
 
 def _error(message: str) -> None:

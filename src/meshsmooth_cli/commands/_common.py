@@ -70,7 +70,8 @@ def _width() -> int | None:
     """The tables' width: ``COLUMNS`` if it is a usable one (rich printed nothing at all for
     COLUMNS=0, and empty boxes below 20), else the terminal's, or ``LOG_WIDTH`` off one."""
     columns = os.environ.get("COLUMNS")
-    if columns is not None and columns.strip().isdigit() and int(columns) >= MIN_WIDTH:
+    if columns is not None and columns.strip().isdecimal() and columns.strip().isascii() \
+            and int(columns) >= MIN_WIDTH:
         return int(columns)
     if not _DIAGNOSTICS.isatty():
         return LOG_WIDTH

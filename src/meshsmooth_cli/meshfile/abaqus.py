@@ -241,22 +241,19 @@ def _nodes(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
 def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> None:
     abaqus_type = params.get("TYPE", "")
     cell_type = meshio_type(abaqus_type)
-    records: list[list[tuple[str, int]]] = [[]]  # an element per line, continued after a ","
-    for j, text in _data_lines(reader, i):
-        records[-1] += [(v, j) for v in _numbers(text)]
-        if not text.endswith(","):
-            records.append([])
-    records = [r for r in records if r]
+    lines = [([(v, j) for v in _numbers(text)], text.endswith(","))
+             for j, text in _data_lines(reader, i)]
+    lines = [(values, comma) for values, comma in lines if values]
     if "ELSET" in params:  # also for an empty block: its set may be named later
         reader.cell_sets.setdefault(_set_name(reader, "ELSET", params["ELSET"]), [])
-    if not records:  # an empty block adds nothing
+    if not lines:  # an empty block adds nothing
         return
     if cell_type is None:  # kept in the file, the nodes of each element (not its id) held fixed
         reader.skipped[abaqus_type.upper() or "(no type)"] = 1
         reader.pinned += [reader.node_index.get(_label_key(reader, v, j, name), -1)
-                          for record in records for v, j in record[1:]]
+                          for values, _ in lines for v, j in values[1:]]
         return
-    rows, extra = _element_rows(records, NODES_PER_CELL[cell_type], abaqus_type, name)
+    rows, extra = _element_rows(lines, NODES_PER_CELL[cell_type], abaqus_type, name)
     block = len(reader.blocks)
     cells = []
     for k, ((element_id, j), *nodes) in enumerate(rows):
@@ -275,26 +272,32 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
             (block, k) for k in range(len(cells)))
 
 
-def _element_rows(records: list, nodes: int, abaqus_type: str, name: str) -> tuple[list, list]:
-    """The records cut into elements of an id and ``nodes`` nodes: one a record (a line, and the
-    lines after it where it ends in a comma), or several records where one line was split without
-    a comma; a beam (B.., PIPE..) may have an extra, orientation node (returned apart)."""
-    rows, extra, pending = [], [], []
-    oriented = re.match(r"B|PIPE", abaqus_type.upper()) is not None
+def _element_rows(lines: list, nodes: int, abaqus_type: str, name: str) -> tuple[list, list]:
+    """The data lines (their values, and whether they end in a comma) cut into elements of an id
+    and ``nodes`` nodes, and the orientation nodes of beams (B.., PIPE..: an optional node after
+    the others). An element goes on on the next line while it lacks values (with or without a
+    comma), or after a comma while it may still take its orientation node; a line that was a
+    whole element before a comma is one (a writer's trailing commas)."""
     width = nodes + 1
-    for record in records:
-        pending += record
-        if len(pending) == width or (oriented and len(pending) == width + 1):
-            rows.append(pending[:width])
-            extra += pending[width:]
-            pending = []
-        elif len(pending) > width and len(pending) % width == 0:  # lines of whole elements,
-            rows += [pending[k : k + width] for k in range(0, len(pending), width)]  # each ending in ","
-            pending = []
-        elif len(pending) > width:
+    most = width + 1 if re.match(r"B|PIPE", abaqus_type.upper()) else width
+    rows, extra, pending, sizes = [], [], [], []
+
+    def take(values: list) -> None:
+        rows.append(values[:width])
+        extra.extend(values[width:])
+
+    for values, comma in lines:
+        pending, sizes = pending + values, sizes + [len(values)]
+        if len(pending) > most and sizes[0] in (width, most):  # the first line was whole
+            take(pending[: sizes[0]])
+            pending, sizes = pending[sizes[0]:], sizes[1:]
+        if len(pending) > most:
             value, j = pending[0]
             raise MeshFileError(f"{name}: line {j + 1}: element {value} of type {abaqus_type} has "
                                 f"{len(pending) - 1} nodes; the type takes {nodes}")
+        if len(pending) >= width and (not comma or len(pending) == most):
+            take(pending)
+            pending, sizes = [], []
     if pending:
         raise MeshFileError(f"{name}: *Element, type={abaqus_type} needs {nodes} nodes per "
                             "element; the data ends inside an element")

@@ -193,9 +193,9 @@ def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[s
 def _own_bug(exc: BaseException) -> bool:
     """A NameError, or an import of meshsmooth's own that failed (a bug or a broken install):
     not a file meshio cannot read. A package a reader needs (netCDF4) is the user's to install."""
-    if isinstance(exc, ModuleNotFoundError):
+    if isinstance(exc, ImportError):  # of meshsmooth's modules only (a reader's own: exit 2)
         return (exc.name or "").split(".")[0] == __package__.split(".")[0]
-    return isinstance(exc, (NameError, ImportError))
+    return isinstance(exc, NameError)
 
 
 def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[str]]:

@@ -30,16 +30,27 @@ def interrupt(exception: BaseException) -> None:
 @contextlib.contextmanager
 def signals_held() -> Iterator[None]:
     """A block in which a signal's exception waits for the block's end."""
-    global _held
-    _held += 1
+    hold()
     try:
         yield
     finally:
-        _held -= 1
-        if not _held and _pending:
-            exception = _pending[0]
-            _pending.clear()
-            raise exception
+        release()
+
+
+def hold() -> None:
+    """Hold signals back until a matching ``release`` (for holds that span calls)."""
+    global _held
+    _held += 1
+
+
+def release(count: int = 1) -> None:
+    """End ``count`` holds; once none is left, a signal that came meanwhile raises here."""
+    global _held
+    _held -= count
+    if not _held and _pending:
+        exception = _pending[0]
+        _pending.clear()
+        raise exception
 
 
 @contextlib.contextmanager

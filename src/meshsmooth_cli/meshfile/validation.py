@@ -194,7 +194,17 @@ def _turned_to_first(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
     by_first = turns.reshape(kind.n_nodes, -1, kind.n_nodes)  # [slot 0's node][choice][slot]
     choices = by_first[elements.argmin(axis=1)]  # (n, turns per first node, n_nodes)
     best = elements[rows, choices[:, :, 1]].argmin(axis=1)
-    return elements[rows, choices[np.arange(len(elements)), best]]
+    keys = elements[rows, choices[np.arange(len(elements)), best]]
+    ordered = np.sort(elements, axis=1)
+    tied = np.flatnonzero((ordered[:, 1:] == ordered[:, :-1]).any(axis=1))  # a node used twice
+    if len(tied):  # the smallest node is not one slot: the lexicographically first turn
+        turns = elements[tied][:, kind.rotations]  # (m, rotations, n_nodes)
+        alive = np.ones(turns.shape[:2], dtype=bool)
+        for k in range(kind.n_nodes):
+            column = np.where(alive, turns[:, :, k], np.iinfo(turns.dtype).max)
+            alive &= turns[:, :, k] == column.min(axis=1, keepdims=True)
+        keys[tied] = turns[np.arange(len(tied)), alive.argmax(axis=1)]
+    return keys
 
 
 def _has_repeated_rows(rows: np.ndarray) -> bool:

@@ -26,7 +26,7 @@ from meshio.nastran import _nastran
 
 from . import abaqus, formats, gmsh, gmsh_rewrite, patching, vtk
 from .errors import ADDED_KEY, MeshFileError, Source, source_of
-from .scratch import scratch_directory, signals_held
+from .scratch import hold, release, scratch_directory, signals_held
 
 _HOLDS = {  # what each writer keeps, of the kinds of data a meshio mesh has
     "gmsh": {"point_data", "cell_data", "field_data"},
@@ -408,16 +408,36 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object],
             with os.fdopen(fd, "wb") as f:
                 write(f)
             os.chmod(tmp, mode)
-            # no signal between the renames of the files written before this one (the report)
-            # and this one's: a SIGTERM there left a report of an OUT never written
-            with signals_held():
+            _COMMITS.append(0)  # holds of the renames made in before_commit, ended by this one's
+            try:
                 if before_commit is not None:
                     before_commit()
-                os.replace(tmp, target)
+                _rename(tmp, target)
+            finally:
+                holds = _COMMITS.pop()
+                if _COMMITS:
+                    _COMMITS[-1] += holds  # until the rename of the file this one came before
+                else:
+                    release(holds)  # a signal since the first of the renames arrives here
         except BaseException:
             with contextlib.suppress(OSError):
                 os.remove(tmp)
             raise
+
+
+# per write_atomically in progress, the signal holds its companions' renames began: a SIGTERM
+# between the report's rename and OUT's left a report of an OUT never written, and holding
+# signals through before_commit held them while a picture was drawn
+_COMMITS: list[int] = []
+
+
+def _rename(tmp: str, target: Path) -> None:
+    """``os.replace``; inside another file's ``before_commit`` (a report before its OUT), with
+    signals held until the outermost of those files is renamed."""
+    if len(_COMMITS) > 1:
+        hold()
+        _COMMITS[-2] += 1
+    os.replace(tmp, target)
 
 
 def _umask() -> int:
