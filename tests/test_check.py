@@ -201,3 +201,19 @@ def test_thresholds_that_hold_list_no_offending_elements(run):
     assert code == 1 and inverted["passed"] and inverted["value"] == 4
     assert inverted["offending"] == 0 and inverted["worst"] == []
     assert not jacobian["passed"] and jacobian["offending"] > 0 and jacobian["worst"]
+
+
+def test_an_element_verdict_cannot_measure_offends_every_bound(run, tmp_path):
+    """A quad of four coinciding nodes has aspect ratio -1e30 (VTK's value too), below every
+    --max-aspect-ratio: it passed. Verdict's +-1e30 offends either bound now. Its zero area no
+    longer makes the mesh's orientation "mixed"."""
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [5, 5, 0]], float)
+    quads = np.array([[0, 1, 2, 3], [4, 4, 4, 4]])
+    meshio.write(tmp_path / "pt.vtu", meshio.Mesh(points, [("quad", quads)]))
+    code, out, _ = run("check", tmp_path / "pt.vtu", "--max-inverted", "5", "--max-aspect-ratio",
+                       "1.5", "--json")
+    aspect = {r["threshold"]: r for r in json.loads(out)["checked"]}["max_aspect_ratio"]
+    assert code == 1 and not aspect["passed"] and aspect["offending"] == 1 and aspect["value"] == -1e30
+    assert [w["element"] for w in aspect["worst"]] == [1]
+    code, out, _ = run("quality", tmp_path / "pt.vtu", "--json")
+    assert code == 0 and json.loads(out)["orientation"] == "counter-clockwise"

@@ -113,6 +113,7 @@ def quad_orientation(points: np.ndarray, elements: np.ndarray | None = None) -> 
     reference = np.zeros(3)
     reference[axis] = np.sign(normal[axis])
     signed = normal @ areas
+    signed = signed[signed != 0]  # a quad of no area has no sense (one made a valid mesh "mixed")
     if (signed > 0).all() or (signed < 0).all():
         sense = "counter-clockwise" if reference[axis] > 0 else "clockwise"
     else:

@@ -13,6 +13,7 @@ import click
 import numpy as np
 
 from .. import meshfile, report
+from ..formulas import DBL_MAX
 from ._common import (
     FiniteFloat,
     StdoutGone,
@@ -73,10 +74,16 @@ def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndar
         offending = ~(values >= limit if threshold.bound == "min" else values <= limit)  # NaN fails
         value = float(np.nanmin(values) if threshold.bound == "min" else np.nanmax(values)) \
             if len(values) else float("nan")
+        # Verdict's +-1e30 for an element it cannot measure offends either bound: a quad of four
+        # coinciding nodes (aspect ratio -1e30) passed any --max-aspect-ratio
+        unmeasured = np.abs(values) >= DBL_MAX
+        if unmeasured.any():
+            offending |= unmeasured
+            value = float(values[unmeasured][0]) if not offending[~unmeasured].any() else value
         by = threshold.metric
     n_offending = int(offending.sum())
     passed = value <= limit if threshold.count else n_offending == 0
-    excess = (limit - value) if threshold.bound == "min" else (value - limit)
+    excess = abs((limit - value) if threshold.bound == "min" else (value - limit))
     # a threshold that holds has no offending elements: 4 inverted within --max-inverted 10
     # were listed (and counted) while a metric threshold that held listed none
     return {
