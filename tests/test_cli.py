@@ -993,6 +993,10 @@ def test_odd_environments_keep_their_codes_and_lines(tmp_path):
         result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", "--help"], stdout=full,
                                 stderr=subprocess.PIPE, text=True, check=False)
     assert result.returncode == 2 and result.stderr.strip() == "meshsmooth: error: No space left on device"
+    with open(os.devnull) as read_only:  # a stdout that cannot be written (EBADF)
+        result = subprocess.run([sys.executable, "-m", "meshsmooth_cli", "--help"], stdout=read_only,
+                                stderr=subprocess.PIPE, text=True, check=False)
+    assert result.returncode == 2 and result.stderr.strip() == "meshsmooth: error: Bad file descriptor"
     result = meshsmooth("quality", tmp_path / ("a" * 300 + ".msh"))
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "File name too long" in result.stderr
 

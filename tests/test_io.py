@@ -181,7 +181,8 @@ def test_abaqus_beams_connectors_and_instance_labels_as_abaqus_reads_them():
     assert [len(v) for v in mesh.cell_sets["Plate.Later"]] == [0, 3]
     # orientation nodes on lines ending in a comma (cut by 3 values: four made-up beams), and an
     # orientation node on the next line
-    for beam_lines in ("20, 5, 6, 16,\n21, 6, 7, 16,\n22, 9, 10", "20, 5, 6,\n16\n21, 6, 7, 16\n22, 9, 10"):
+    for beam_lines in ("20, 5, 6, 16,\n21, 6, 7, 16,\n22, 9, 10", "20, 5, 6,\n16\n21, 6, 7, 16\n22, 9, 10",
+                       "20, 5, 6, 16\n21, 6, 7, 16\n22, 9, 10,"):  # the last: no orientation node
         mesh = abaqus.read(text.replace("20, 5, 6, 16\n21, 6, 7, 16\n22, 9, 10", beam_lines).encode(),
                            "t.inp")
         assert [b.data.tolist() for b in mesh.cells if b.type == "line"] == [[[4, 5], [5, 6], [8, 9]]]

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import difflib
-import errno
 import importlib
 import os
 import signal
@@ -66,16 +65,11 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (MeshFileError, Failure)
 
 
-# errno values of a system's refusal (a name, a space or a permission), not of a bug: exit 2
-_REFUSED = {errno.ENAMETOOLONG, errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EACCES, errno.EPERM,
-            errno.EROFS, errno.ELOOP, errno.EMFILE, errno.ENFILE, errno.EIO}
-
-
 def _refusals(exc: BaseException) -> tuple[type[BaseException], ...]:
-    """``OSError`` where ``exc`` is one the system raised for a refusal (``_REFUSED``, with its
-    words), else nothing: another OSError is a bug (exit 3, with its traceback under
-    MESHSMOOTH_DEBUG)."""
-    refused = isinstance(exc, OSError) and exc.errno in _REFUSED and bool(exc.strerror)
+    """``OSError`` where ``exc`` is one a system call raised (an errno and its words: a name too
+    long, no space, a stdout that cannot be written), else nothing: an OSError made otherwise is
+    a bug (exit 3, with its traceback under MESHSMOOTH_DEBUG)."""
+    refused = isinstance(exc, OSError) and exc.errno is not None and bool(exc.strerror)
     return (OSError,) if refused else ()
 
 

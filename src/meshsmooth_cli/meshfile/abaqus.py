@@ -298,7 +298,9 @@ def _element_rows(lines: list, nodes: int, abaqus_type: str, name: str) -> tuple
         if len(pending) >= width and (not comma or len(pending) == most):
             take(pending)
             pending, sizes = [], []
-    if pending:
+    if len(pending) == width:  # a beam's last line, its comma not followed by an orientation node
+        take(pending)
+    elif pending:
         raise MeshFileError(f"{name}: *Element, type={abaqus_type} needs {nodes} nodes per "
                             "element; the data ends inside an element")
     return rows, extra

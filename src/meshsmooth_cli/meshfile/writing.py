@@ -408,13 +408,15 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object],
             with os.fdopen(fd, "wb") as f:
                 write(f)
             os.chmod(tmp, mode)
-            _COMMITS.append(0)  # holds of the renames made in before_commit, ended by this one's
+            depth = len(_COMMITS)  # (not what a signal in these lines might leave behind)
             try:
+                _COMMITS.append(0)  # holds of the renames made in before_commit, ended by this one's
                 if before_commit is not None:
                     before_commit()
                 _rename(tmp, target)
             finally:
-                holds = _COMMITS.pop()
+                holds = sum(_COMMITS[depth:])
+                del _COMMITS[depth:]
                 if _COMMITS:
                     _COMMITS[-1] += holds  # until the rename of the file this one came before
                 else:
