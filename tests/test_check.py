@@ -217,3 +217,19 @@ def test_an_element_verdict_cannot_measure_offends_every_bound(run, tmp_path):
     assert [w["element"] for w in aspect["worst"]] == [1]
     code, out, _ = run("quality", tmp_path / "pt.vtu", "--json")
     assert code == 0 and json.loads(out)["orientation"] == "counter-clockwise"
+
+
+def test_elements_verdict_cannot_measure_come_first_among_the_worst(run, tmp_path):
+    """Hexes of coinciding nodes (scaled Jacobian 1e30) were listed last by --max-inverted, so a
+    small --worst left them out."""
+    grid = np.stack(np.meshgrid(*[np.arange(3.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    index = np.arange(27).reshape(3, 3, 3)
+    corner = index[:-1, :-1, :-1].ravel()
+    hexes = np.stack([corner + o for o in (0, 9, 12, 3, 1, 10, 13, 4)], axis=1)
+    points = np.vstack([grid, np.full((1, 3), 9.0)])
+    hexes = np.vstack([hexes, np.full((1, 8), len(grid))])  # a hex of one point
+    points[13] += [0.9, 0.9, 0.9]  # the centre node: the hexes around it fold
+    meshio.write(tmp_path / "h.vtu", meshio.Mesh(points, [("hexahedron", hexes)]))
+    code, out, _ = run("check", tmp_path / "h.vtu", "--worst", "1", "--json")
+    inverted = {r["threshold"]: r for r in json.loads(out)["checked"]}["max_inverted"]
+    assert code == 1 and inverted["offending"] > 1 and inverted["worst"][0]["element"] == 8
