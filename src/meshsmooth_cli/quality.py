@@ -17,7 +17,7 @@ import numpy as np
 
 from . import hex_metrics, hex_validity, quad_metrics
 from .cells import HEXAHEDRON, QUAD, ElementKind
-from .formulas import face_parallelogram, nodes_first
+from .formulas import DBL_MAX, face_parallelogram, nodes_first
 from .preload import compiled_available
 from .quad_metrics import DBL_MIN
 from .topology import against_neighbours, orientation_groups
@@ -217,6 +217,12 @@ def _corner_function(kind: ElementKind, orientation: Orientation | None):
 def hex_corner_jacobians(xyz: np.ndarray) -> np.ndarray:
     """The 8 corner determinants ``det[e1, e2, e3]``, right-handed edges at each corner (n, 8)."""
     return hex_metrics.corner_jacobians(xyz)
+
+
+def unmeasured(values: np.ndarray) -> np.ndarray:
+    """Where a metric holds Verdict's +-1e30 for an element it cannot measure: the worst at either
+    end (``check`` fails it on every bound, the worst-element lists put it first)."""
+    return np.abs(values) >= DBL_MAX
 
 
 def inverted(corner_jacobians: np.ndarray) -> np.ndarray:

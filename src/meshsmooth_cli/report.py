@@ -13,8 +13,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from rich.table import Table
 
-from .formulas import DBL_MAX
-from .quality import FLAGS, METRICS, compiled_pass
+from .quality import FLAGS, METRICS, compiled_pass, unmeasured
 
 # Metrics with a bounded range get fixed histogram edges, so two reports compare bin by bin.
 FIXED_RANGES: dict[str, tuple[float, float]] = {
@@ -92,7 +91,7 @@ def worst_elements(metrics: Mapping[str, np.ndarray], elements: np.ndarray, by: 
     key = values[candidates] if METRICS[by].bad_end == "low" else -values[candidates]
     # an element Verdict cannot measure (+-1e30) is among the worst, at either end (hexes of
     # coinciding nodes, scaled Jacobian 1e30, came last and a small --worst left them out)
-    key = np.where(np.abs(values[candidates]) >= DBL_MAX, -np.inf, key)
+    key = np.where(unmeasured(values[candidates]), -np.inf, key)
     order = candidates[np.argsort(np.nan_to_num(key, nan=np.inf), kind="stable")[:count]]
     shown = dict.fromkeys([by, "scaled_jacobian"])
     ids = node_ids if node_ids is not None else np.arange(int(elements.max(initial=-1)) + 1)

@@ -21,6 +21,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from .. import domain, meshfile, plot, quality, report
 from ..cells import QUAD
+from ..cli import one_line  # (cli imports the commands only when they run)
 from ..meshfile import ElementMesh
 from ..topology import free_nodes
 
@@ -136,8 +137,6 @@ def load(path: str, quiet: bool, file_format: str | None = None
 
 
 def warn(lines: list[str], quiet: bool) -> None:
-    from ..cli import one_line  # (cli imports the commands when they run)
-
     if not quiet:
         for line in lines:
             stderr.print(f"meshsmooth: warning: {one_line(line)}", highlight=False, markup=False)

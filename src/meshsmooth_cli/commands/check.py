@@ -12,8 +12,7 @@ from dataclasses import dataclass
 import click
 import numpy as np
 
-from .. import meshfile, report
-from ..formulas import DBL_MAX
+from .. import meshfile, quality, report
 from ._common import (
     FiniteFloat,
     StdoutGone,
@@ -76,10 +75,10 @@ def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndar
             if len(values) else float("nan")
         # Verdict's +-1e30 for an element it cannot measure offends either bound: a quad of four
         # coinciding nodes (aspect ratio -1e30) passed any --max-aspect-ratio
-        unmeasured = np.abs(values) >= DBL_MAX
-        if unmeasured.any():
-            offending |= unmeasured
-            value = float(values[unmeasured][0]) if not offending[~unmeasured].any() else value
+        degenerate = quality.unmeasured(values)
+        if degenerate.any():
+            offending |= degenerate
+            value = float(values[degenerate][0]) if not offending[~degenerate].any() else value
         by = threshold.metric
     n_offending = int(offending.sum())
     passed = value <= limit if threshold.count else n_offending == 0

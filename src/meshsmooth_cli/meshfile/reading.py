@@ -52,11 +52,11 @@ def _read(path: Path, file_format: str | None) -> tuple[meshio.Mesh, list[str]]:
     if fmt == "abaqus":
         return abaqus.read(data, str(path)), warnings
     mesh, meshio_warnings = _meshio_read(path, _for_meshio(data, fmt), fmt)
-    unknown = sorted({m.group(1) for w in meshio_warnings if (m := UNKNOWN_CELLS.match(w))})
-    if unknown:  # meshio drops them: lost from the output, and their nodes free to move
-        raise MeshFileError(f"{path}: holds cells of VTK type {', '.join(unknown)}, which meshio "
-                            "cannot read (they would be lost, and their nodes moved)")
     if fmt in ("vtk", "vtu"):
+        unknown = sorted({m.group(1) for w in meshio_warnings if (m := UNKNOWN_CELLS.match(w))})
+        if unknown:  # meshio drops them: lost from the output, and their nodes free to move
+            raise MeshFileError(f"{path}: holds cells of VTK type {', '.join(unknown)}, which "
+                                "meshio cannot read (they would be lost, and their nodes moved)")
         mesh.cells, renamed = vtk.as_quads_and_hexes(vtk.swap_wedges(mesh.cells))
         if renamed.get("polygon"):
             warnings.append(f"{renamed['polygon']} four-node polygon(s) read as quads (and "

@@ -166,7 +166,7 @@ def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple:
         node_sets = np.sort(elements, axis=1)
         # a repeat is the same element: its node order turned, not mirrored (a mirror image or a
         # bow-tie on the same nodes was dropped as a repeat, and its inversion went unseen)
-        keys = _turned_to_first(elements, kind) if _has_repeated_rows(node_sets) else None
+        keys = _turned_to_first(elements, node_sets, kind) if _has_repeated_rows(node_sets) else None
         if keys is not None and _has_repeated_rows(keys):
             _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
             warnings.append(f"{len(elements) - len(first)} {kind.name} element(s) repeat another "
@@ -185,18 +185,17 @@ def _unique_elements(elements: np.ndarray, kind: ElementKind) -> tuple:
     return elements, warnings, file_rows, file_index
 
 
-def _turned_to_first(elements: np.ndarray, kind: ElementKind) -> np.ndarray:
+def _turned_to_first(elements: np.ndarray, node_sets: np.ndarray, kind: ElementKind) -> np.ndarray:
     """Each element's node order under the rotation of ``kind.rotations`` that brings its
     smallest node to slot 0 and the smallest node next to it to slot 1: one row for every turn
-    of an element, another for its mirror image."""
+    of an element, another for its mirror image (``node_sets``: each element's nodes sorted)."""
     rows = np.arange(len(elements))[:, None]
     turns = kind.rotations[np.argsort(kind.rotations[:, 0], kind="stable")]
     by_first = turns.reshape(kind.n_nodes, -1, kind.n_nodes)  # [slot 0's node][choice][slot]
     choices = by_first[elements.argmin(axis=1)]  # (n, turns per first node, n_nodes)
     best = elements[rows, choices[:, :, 1]].argmin(axis=1)
     keys = elements[rows, choices[np.arange(len(elements)), best]]
-    ordered = np.sort(elements, axis=1)
-    tied = np.flatnonzero((ordered[:, 1:] == ordered[:, :-1]).any(axis=1))  # a node used twice
+    tied = np.flatnonzero((node_sets[:, 1:] == node_sets[:, :-1]).any(axis=1))  # a node used twice
     if len(tied):  # the smallest node is not one slot: the lexicographically first turn
         turns = elements[tied][:, kind.rotations]  # (m, rotations, n_nodes)
         alive = np.ones(turns.shape[:2], dtype=bool)

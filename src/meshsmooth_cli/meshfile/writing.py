@@ -408,37 +408,37 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], object],
             with os.fdopen(fd, "wb") as f:
                 write(f)
             os.chmod(tmp, mode)
-            depth = len(_COMMITS)  # (not what a signal in these lines might leave behind)
+            outer = _COMMITS["depth"] == 0
             try:
-                _COMMITS.append(0)  # holds of the renames made in before_commit, ended by this one's
+                _COMMITS["depth"] += 1
                 if before_commit is not None:
                     before_commit()
                 _rename(tmp, target)
             finally:
-                holds = sum(_COMMITS[depth:])
-                del _COMMITS[depth:]
-                if _COMMITS:
-                    _COMMITS[-1] += holds  # until the rename of the file this one came before
+                if outer:  # all back to none (whatever a signal cut short); a signal since the
+                    holds, _COMMITS["depth"], _COMMITS["holds"] = _COMMITS["holds"], 0, 0
+                    release(holds)  # first of the renames arrives here
                 else:
-                    release(holds)  # a signal since the first of the renames arrives here
+                    _COMMITS["depth"] -= 1
         except BaseException:
             with contextlib.suppress(OSError):
                 os.remove(tmp)
             raise
 
 
-# per write_atomically in progress, the signal holds its companions' renames began: a SIGTERM
-# between the report's rename and OUT's left a report of an OUT never written, and holding
-# signals through before_commit held them while a picture was drawn
-_COMMITS: list[int] = []
+# the write_atomically calls about to rename their file (one inside another's before_commit),
+# and the signal holds their renames began: a SIGTERM between the report's rename and OUT's left
+# a report of an OUT never written, and holding signals through before_commit held them while a
+# picture was drawn
+_COMMITS = {"depth": 0, "holds": 0}
 
 
 def _rename(tmp: str, target: Path) -> None:
     """``os.replace``; inside another file's ``before_commit`` (a report before its OUT), with
     signals held until the outermost of those files is renamed."""
-    if len(_COMMITS) > 1:
+    if _COMMITS["depth"] > 1:
         hold()
-        _COMMITS[-2] += 1
+        _COMMITS["holds"] += 1
     os.replace(tmp, target)
 
 
