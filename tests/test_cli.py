@@ -1039,3 +1039,28 @@ def test_an_oserror_of_no_refusal_is_still_an_internal_error(run, quad_file, mon
     monkeypatch.setattr(meshfile, "load", broken)
     code, _, err = run("quality", quad_file)
     assert code == 3 and "internal error: OSError" in err
+
+
+def test_a_signal_as_the_handlers_go_in_is_one_line(capsys, monkeypatch):
+    """A SIGTERM that arrived just as cli.main put its handler in place (right after the first
+    temporary-directory probe, which is what the SIGTERM test waits for) was raised outside every
+    guard: a traceback and exit 1, about once in 30 runs."""
+    import signal
+
+    from meshsmooth_cli import cli
+
+    real_signal, before = signal.signal, signal.getsignal(signal.SIGTERM)
+
+    def install(number, handler):  # the signal comes the moment its handler is in
+        previous = real_signal(number, handler)
+        if number == signal.SIGTERM and callable(handler) and handler is not before:
+            handler(number, None)
+        return previous
+
+    monkeypatch.setattr(cli.signal, "signal", install)
+    try:
+        code = cli.main(["--version"])
+    finally:
+        real_signal(signal.SIGTERM, before)
+        real_signal(signal.SIGINT, signal.default_int_handler)
+    assert code == 143 and capsys.readouterr().err == "meshsmooth: error: terminated\n"

@@ -120,12 +120,24 @@ def main(argv: list[str] | None = None) -> int:
     tempfile.gettempdir()  # its first call writes a probe file there, which a signal would leave
     handlers = {signal.SIGTERM: _terminate, signal.SIGINT: _interrupt}
     _SIGNALLED.clear()
-    previous = {s: signal.signal(s, h) for s, h in handlers.items()} if in_main_thread else {}
+    previous = {}
     try:
+        for number, handler in handlers.items() if in_main_thread else ():
+            previous[number] = signal.signal(number, handler)
         return _run(argv)
+    except BaseException:  # a signal as the handlers went in (its traceback and exit 1 were seen)
+        if not _SIGNALLED:
+            raise
+        return _signal_code()
     finally:
         for number, handler in previous.items():
             signal.signal(number, handler)
+
+
+def _signal_code() -> int:
+    """The line and exit code of the run's first signal."""
+    _error(_SIGNALLED[0])
+    return _SIGNALLED[1]
 
 
 def _run(argv: list[str] | None) -> int:
@@ -137,14 +149,10 @@ def _run(argv: list[str] | None) -> int:
     try:
         code = cli.main(args=argv, prog_name="meshsmooth", standalone_mode=False)
         if _SIGNALLED:  # its exception was swallowed on the way (raised in a C callback)
-            _error(_SIGNALLED[0])
-            return _SIGNALLED[1]
+            return _signal_code()
         return int(code or 0)
     except BaseException as exc:
-        if _SIGNALLED:
-            _error(_SIGNALLED[0])
-            return _SIGNALLED[1]
-        return _failure(exc)
+        return _signal_code() if _SIGNALLED else _failure(exc)
 
 
 def _failure(exc: BaseException) -> int:
