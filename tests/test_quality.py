@@ -246,3 +246,49 @@ def test_quads_flipped_on_a_curved_surface_count_as_inverted(flipped):
     if len(flipped) == len(quads) // 2:
         expected = expected if 0 not in flipped else ~expected
     np.testing.assert_array_equal(flags, expected)
+
+
+def _cube_surface(n: int, reversed_faces=()):
+    """The six faces of the unit cube, each an n x n grid of quads meshed on its own (as a CAD
+    model's faces are), outward except the faces ``reversed_faces``; nodes merged along edges."""
+    base, quads = grids.rectangle(n, n, (1.0, 1.0))
+    u, v = base[:, 0], base[:, 1]
+    faces = [np.column_stack(c) for c in (
+        (v, u, 0 * u), (u, v, 1 + 0 * u), (u, 0 * u, v), (v, 1 + 0 * u, u),
+        (0 * u, v, u), (1 + 0 * u, u, v))]
+    points = np.concatenate(faces)
+    elements = np.concatenate([quads + k * len(base) for k in range(6)])
+    per = len(quads)
+    for k in reversed_faces:
+        elements[k * per:(k + 1) * per] = elements[k * per:(k + 1) * per, ::-1]
+    merged, index = np.unique(np.round(points, 9), axis=0, return_inverse=True)
+    return merged, index.ravel()[elements], per
+
+
+@pytest.mark.parametrize("reversed_faces", [(), (0,), (1, 2, 5), (0, 1, 2, 3, 4, 5)])
+def test_faces_of_a_surface_meshed_in_either_sense_are_not_inverted(reversed_faces):
+    """A box surface meshed face by face in the faces' own senses (Gmsh's built-in kernel gives
+    each face the sense of its curve loop): the minority faces' quads were counted inverted across
+    the 90-degree edges, and ``check`` failed a mesh of squares. Parts now connect only where the
+    surface does not crease; a quad flipped inside a face still counts."""
+    points, quads, per = _cube_surface(5, reversed_faces)
+    orientation = quality.quad_orientation(points, quads)
+    assert orientation.sense == "3d"
+    assert not quality.element_metrics(points, quads, QUAD, orientation)["inverted"].any()
+    quads[per + 7] = quads[per + 7][::-1]
+    flags = quality.element_metrics(points, quads, QUAD, orientation)["inverted"]
+    assert np.flatnonzero(flags).tolist() == [per + 7]
+
+
+def test_a_flipped_quad_on_a_coarse_cylinder_counts_as_inverted():
+    """Eight quads around a cylinder meet at 45 degrees: under the crease angle, so one flipped
+    quad is still inverted against its ring."""
+    points, quads = grids.rectangle(9, 3, (1.0, 1.0))
+    angle, height = points[:, 0] * 2.0 * np.pi, points[:, 1]
+    surface = np.column_stack([np.cos(angle), np.sin(angle), height])
+    merged, index = np.unique(np.round(surface, 9), axis=0, return_inverse=True)
+    quads = index.ravel()[quads]
+    quads[5] = quads[5][::-1]
+    orientation = quality.quad_orientation(merged, quads)
+    flags = quality.element_metrics(merged, quads, QUAD, orientation)["inverted"]
+    assert np.flatnonzero(flags).tolist() == [5]

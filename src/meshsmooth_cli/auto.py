@@ -77,11 +77,13 @@ class Score:
 
 
 def score(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-          orientation: quality.Orientation | None, movable: np.ndarray, compiled: bool = False
-          ) -> Score:
+          orientation: quality.Orientation | None, movable: np.ndarray, compiled: bool = False,
+          unit: float | None = None) -> Score:
     """The report's ``inverted`` count and ``scaled_jacobian``, without the report's other metrics;
-    ``movable``: per element, whether it has a free node; ``compiled``: measured by numba."""
-    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation, compiled)
+    ``movable``: per element, whether it has a free node; ``compiled``: measured by numba;
+    ``unit``: the mesh's ``quality.measuring_unit`` if known."""
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation, compiled,
+                                                     unit)
     return _score_of(flags, sj, movable)
 
 
@@ -110,8 +112,9 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     points and the report details."""
     orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
+    unit = quality.measuring_unit(points, elements, kind)  # one for all the run's scores
     flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation,
-                                                     moves.compiled)
+                                                     moves.compiled, unit)
     movable = free[elements].any(axis=1)
     start = _score_of(flags, sj, movable)
     free_idx = np.flatnonzero(free)
@@ -132,7 +135,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     del seeds
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
-    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled)}
+    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled,
+                             unit)}
     if start.inverted:
         untangled = scores["shape"]
         chain.append("untangle")
@@ -147,7 +151,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
 
     def consider(label: str, candidate: np.ndarray) -> None:
         nonlocal best, best_points
-        scores[label] = score(candidate, elements, kind, orientation, movable, moves.compiled)
+        scores[label] = score(candidate, elements, kind, orientation, movable, moves.compiled,
+                             unit)
         if scores[label].key() > scores[best].key():
             best, best_points = label, candidate
 
@@ -172,7 +177,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     current, ascent, guard = _ascend(best_points, elements, kind, normal, free_idx, where, moves)
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
-    final = score(current, elements, kind, orientation, movable, moves.compiled)
+    final = score(current, elements, kind, orientation, movable, moves.compiled,
+                             unit)
     gained = final.key() >= scores[best].key()  # the guard's measure may differ from the score's
     details["auto"]["max-min"] = final.as_dict() | {"passes": ascent, "kept": gained}
     if gained:

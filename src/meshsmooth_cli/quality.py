@@ -320,14 +320,16 @@ def element_metrics(
 
 
 def inverted_and_scaled_jacobian(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
-                                 orientation: Orientation | None, compiled: bool = False
-                                 ) -> tuple[np.ndarray, np.ndarray]:
+                                 orientation: Orientation | None, compiled: bool = False,
+                                 unit: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The report's ``inverted`` flags and ``scaled_jacobian`` values alone (what ``auto``
     compares): the same values as ``element_metrics``'s, from the same formulas (``_score`` of
     ``hex_metrics`` and ``quad_metrics``), compiled where the report's pass would be or where
     ``compiled`` asks (a caller on numba's route: after its first call, 0.09 ms on 1,936 quads
-    against 0.58 ms in numpy), else in numpy chunks; in the mesh's ``measuring_unit``."""
-    unit = measuring_unit(points, elements, kind)
+    against 0.58 ms in numpy), else in numpy chunks; in the mesh's ``measuring_unit`` or in
+    ``unit`` (a power of two, which changes no value: a caller measuring many versions of one
+    mesh finds it once, 0.5 ms on 2,000 quads)."""
+    unit = measuring_unit(points, elements, kind) if unit is None else unit
     if unit != 1.0:
         points = points / unit
     normal = orientation.normal if orientation else None
@@ -357,13 +359,36 @@ def _score_chunk(xyz: np.ndarray, kind: ElementKind, normal: np.ndarray | None) 
 def _quad_inverted(points: np.ndarray, elements: np.ndarray, orientation: Orientation | None) -> np.ndarray:
     """Inverted quads: a corner Jacobian <= 0 along the mesh's normal; on a curved surface
     (no normal) along each quad's own, or a node order running against most of its part's (a
-    flipped quad faces its own way: a cylinder patch with one passed ``check``)."""
+    flipped quad faces its own way: a cylinder patch with one passed ``check``), where parts
+    meet at edges that do not crease (``smooth_across``)."""
     normal = orientation.normal if orientation else None
     flags = np.concatenate(_chunks(lambda xyz: inverted(quad_corner_jacobians(xyz, normal)), points,
                                    elements))
     if normal is None:
-        flags |= against_neighbours(elements, QUAD, len(points))
+        flags |= against_neighbours(elements, QUAD, len(points), smooth_across(points, elements))
     return flags
+
+
+# Quads meeting at an edge at more than this angle between their planes are on two faces of the
+# surface (a box's faces meet at 90 degrees); a quad flipped within a face meets its neighbours at
+# about 0 (its normal turned by about 180 degrees).
+CREASE_DEGREES = 60.0
+
+
+def smooth_across(points: np.ndarray, elements: np.ndarray):
+    """For pairs of quads ``(ea, eb)`` sharing an edge: whether their planes meet at an angle under
+    ``CREASE_DEGREES`` (either normal's sense), i.e. whether one's node order should follow the
+    other's. The faces of a CAD model are meshed face by face, each in its own sense: a box surface
+    whose faces ran opposite ways had the minority faces' quads counted inverted."""
+    areas = np.concatenate(_chunks(_vector_areas, points, elements), axis=1)  # (3, n)
+    sizes = np.sqrt((areas * areas).sum(axis=0))
+    normals = np.divide(areas, sizes, out=np.zeros_like(areas), where=sizes > 0)
+    limit = np.cos(np.radians(CREASE_DEGREES))
+
+    def joins(ea: np.ndarray, eb: np.ndarray) -> np.ndarray:
+        return np.abs((normals[:, ea] * normals[:, eb]).sum(axis=0)) > limit
+
+    return joins
 
 
 def _chunks(function, points: np.ndarray, elements: np.ndarray, size: int = CHUNK) -> list:

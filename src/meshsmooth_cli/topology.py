@@ -8,6 +8,7 @@ nodes of either kind never move.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -132,8 +133,11 @@ def orientation_groups(elements: np.ndarray, kind: ElementKind, n_points: int
     return labels[:n], labels[:n] == labels[n:]
 
 
-def _orientation_labels(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
-    """The component of each of the 2 n copies (element e in its own sense, e + n mirrored)."""
+def _orientation_labels(elements: np.ndarray, kind: ElementKind, n_points: int,
+                        joins: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+                        ) -> np.ndarray:
+    """The component of each of the 2 n copies (element e in its own sense, e + n mirrored);
+    ``joins(ea, eb)`` may keep neighbours apart (False)."""
     n, per = len(elements), (kind.edges if kind.dim == 2 else kind.faces).shape[0]
     all_facets = facets(elements, kind)
     order, starts = _facet_groups(all_facets, max(n_points, 1))
@@ -145,18 +149,25 @@ def _orientation_labels(elements: np.ndarray, kind: ElementKind, n_points: int) 
     a, b = all_facets[order[pairs]], all_facets[order[pairs + 1]]
     agree = _same_direction(a, b)
     ea, eb = order[pairs] // per, order[pairs + 1] // per
+    if joins is not None:
+        kept = joins(ea, eb)
+        agree, ea, eb = agree[kept], ea[kept], eb[kept]
     # same sense: (e, f) and (e + n, f + n); opposite (a mirrored order): (e, f + n), (e + n, f)
     rows = np.concatenate([ea, ea + n])
     cols = np.concatenate([np.where(agree, eb + n, eb), np.where(agree, eb, eb + n)])
     return components(2 * n, rows, cols)
 
 
-def against_neighbours(elements: np.ndarray, kind: ElementKind, n_points: int) -> np.ndarray:
+def against_neighbours(elements: np.ndarray, kind: ElementKind, n_points: int,
+                       joins: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+                       ) -> np.ndarray:
     """Per element, whether its node order runs against most of its connected part's: it is in
     the smaller of the part's two orientation groups (``orientation_groups``; of two equal ones,
-    in the group without the part's first element). Elements without a group: False."""
+    in the group without the part's first element). Elements without a group: False. Parts
+    connect through the facets where ``joins(ea, eb)`` holds for the two elements (default:
+    every facet of two elements)."""
     n = len(elements)
-    labels = _orientation_labels(elements, kind, n_points)
+    labels = _orientation_labels(elements, kind, n_points, joins)
     mine, other = labels[:n], labels[n:]  # other: the group of the element's mirror copy
     sizes = np.bincount(mine, minlength=2 * n)
     first = np.full(2 * n, n)
