@@ -411,3 +411,19 @@ def test_legacy_42_files_with_signed_char_arrays_are_read(run, tmp_path, binary)
     assert code == 0, err
     np.testing.assert_array_equal(meshio.read(tmp_path / "out.vtu").cell_data["material"][0],
                                   np.arange(n) % 5 - 2)
+
+
+def test_formats_meshio_only_writes_are_refused_or_read_as_their_format(run, tmp_path):
+    """An .svg (meshio writes it, reads none) failed with meshio's words naming the temporary
+    copy ("Unknown file format 'svg' of '/tmp/meshsmooth-.../input.svg'"); ``--format vtk42``,
+    a writer's version, could not read a legacy VTK file at all."""
+    points, quads = perturbed_grid(5, amount=0.2, seed=1)
+    meshio.write(tmp_path / "mesh.svg", meshio.Mesh(points, [("quad", quads)]))
+    code, out, err = run("quality", tmp_path / "mesh.svg")
+    assert code == 2 and out == "" and len(err.splitlines()) == 1
+    assert "mesh.svg: cannot read svg files (meshio only writes them)" in err
+    assert "meshsmooth-" not in err and "input.svg" not in err
+    meshio.write(tmp_path / "mesh.vtk", meshio.Mesh(points, [("quad", quads)]))
+    for version in ("vtk42", "vtk51"):
+        code, out, _ = run("quality", tmp_path / "mesh.vtk", "--format", version, "--json")
+        assert code == 0 and json.loads(out)["elements"] == {"quad": len(quads)}

@@ -104,8 +104,7 @@ def _bytes(path: Path) -> bytes:
 def _format(path: Path, data: bytes, override: str | None, warnings: list[str]) -> str:
     """--format wins; else the content of the four formats that show theirs; else the extension."""
     if override:
-        fmt = formats.normalise(override)
-        return "gmsh" if fmt == "gmsh22" else fmt
+        return _readable(path, formats.normalise(override))
     by_name, by_content = formats.from_extension(path), formats.sniff(data[:512])
     if by_name == "ansys" and by_content == "gmsh":  # .msh is both; the content decides
         by_name = "gmsh"
@@ -120,7 +119,19 @@ def _format(path: Path, data: bytes, override: str | None, warnings: list[str]) 
     if fmt is None:
         raise MeshFileError(f"{path}: unknown format (extension '{path.suffix}'); "
                             "name it .msh/.vtk/.vtu/.inp or pass --format")
-    return "gmsh" if fmt == "gmsh22" else fmt
+    return _readable(path, fmt)
+
+
+def _readable(path: Path, fmt: str) -> str:
+    """The reader of ``fmt``: a version only meshio's writers tell apart is read as its format,
+    and a format meshio only writes (svg) is refused (meshio's error named the temporary copy)."""
+    fmt = WRITER_VERSIONS.get(fmt, fmt)
+    if fmt not in meshio._helpers.reader_map:
+        raise MeshFileError(f"{path}: cannot read {fmt} files (meshio only writes them)")
+    return fmt
+
+
+WRITER_VERSIONS = {"gmsh22": "gmsh", "vtk42": "vtk", "vtk51": "vtk"}
 
 
 def _is_binary(data: bytes, fmt: str) -> bool:
@@ -213,7 +224,7 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
                                 "cells at all)") from None
         if fmt == "gmsh" and gmsh.is_msh40(data):  # what Gmsh 4.15 writes as 4.0 fails
             raise MeshFileError(f"{path}: cannot read msh 4.0 (meshio's reader failed: "
-                                f"{_reason(exc, data, fmt)}); save the mesh as msh 4.1 or 2.2 "
+                                f"{_reason(exc, data, fmt, path, clean)}); save the mesh as msh 4.1 or 2.2 "
                                 "(Mesh.MshFileVersion)") from None
         if fmt == "gmsh" and gmsh_rewrite.nodes_twice(data):  # msh 2.2: "'ndarray' has no 'append'"
             raise MeshFileError(f"{path}: cannot read: the file holds its nodes twice (a mesh "
@@ -228,7 +239,7 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
         if isinstance(exc, MeshFileError):
             raise MeshFileError(f"{path}: cannot read: {exc}") from None
         # any parser failure of meshio is a failure to read the file
-        raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt)}") from None
+        raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt, path, clean)}") from None
     return mesh, ([_not_read("string", skipped)] if skipped else []) + _warning_lines(captured.getvalue())
 
 
@@ -237,8 +248,10 @@ def _not_read(kind: str, names: list[str]) -> str:
     return f"{kind} array(s) {', '.join(names)} not read ({why}); the output does not have them"
 
 
-def _reason(exc: Exception, data: bytes, fmt: str) -> str:
+def _reason(exc: Exception, data: bytes, fmt: str, path: Path, clean: Path) -> str:
+    """meshio's failure in words for ``path`` (``clean``: the temporary copy it read)."""
     text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    text = text.replace(str(clean), path.name)
     if "vtkLZ4DataCompressor" in text or (fmt == "vtu" and b"vtkLZ4DataCompressor" in data[:4096]):
         return ("LZ4-compressed .vtu is not supported; save it with ZLib or LZMA compression "
                 "or none (ParaView: Save Data, Compressor)")
