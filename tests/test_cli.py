@@ -868,6 +868,9 @@ def test_quality_json_counts_the_mirrored_elements(run, tmp_path):
     data = json.loads(out)
     assert code == 0 and data["mirrored"] >= len(hexes) - 10 and data["inverted"] == len(hexes)
     assert "mirrored" not in json.loads(run("quality", SAMPLES / "plate_hole_hexes.vtu", "--json")[1])
+    # compare --json had no "mirrored" (its "before" block was quality's otherwise)
+    code, out, _ = run("compare", tmp_path / "m.vtu", "--json", "-m", "laplace", "-n", "1", "-q")
+    assert code == 0 and json.loads(out)["mirrored"] == data["mirrored"]
 
 
 def test_fields_say_which_arrays_of_the_input_they_replace(run, tmp_path, quad_file):
@@ -920,6 +923,9 @@ def test_options_a_method_would_ignore_are_usage_errors(run, quad_file, tmp_path
     code, _, err = run("compare", quad_file, "-m", "untangle", "--exact")
     assert code == 2 and "no method compared" in err
     assert run("compare", quad_file, "-m", "untangle", "-m", "laplace", "--exact", "-q")[0] == 0
+    code, _, err = run("compare", quad_file, "-m", "untangle", "-n", "1")  # -n was ignored
+    assert code == 2 and "-n is not for -m untangle" in err
+    assert run("compare", quad_file, "-m", "untangle", "-m", "laplace", "-n", "1", "-q")[0] == 0
 
 
 def test_untangle_guard_reports_the_largest_displacement(run, tmp_path):
@@ -930,6 +936,20 @@ def test_untangle_guard_reports_the_largest_displacement(run, tmp_path):
     code, text, _ = run("smooth", source, out, "-m", "untangle", "--guard", "--report", "-", "-q")
     moved = np.linalg.norm(meshio.read(out).points - meshio.read(source).points, axis=1).max()
     assert code == 0 and moved > 0 and json.loads(text)["max_move"] == pytest.approx(moved, rel=1e-12)
+
+
+def test_untangle_guard_converged_says_whether_no_element_is_left_inverted(run, tmp_path):
+    """``untangle --guard`` reported ``converged: false`` with 0 left inverted (whether its passes
+    reached the untangled target) and its passes as ``sweeps``; the README: for untangle,
+    converged is no element left inverted, and sweeps are its rounds."""
+    source = Path(__file__).resolve().parent / "data" / "tangled" / "gear_quads.msh"
+    code, text, _ = run("smooth", source, tmp_path / "o.msh", "-m", "untangle", "--guard",
+                        "--report", "-", "-q")
+    report = json.loads(text)
+    assert code == 0 and report["before"]["inverted"] > 0 and report["after"]["inverted"] == 0
+    assert report["converged"] is True and report["target_gap"] > 0
+    assert report["sweeps"] == report["untangle"]["rounds"]
+    assert report["untangle"]["guarded_passes"] > 1
 
 
 def test_quality_fields_keep_the_gmsh_version_and_say_the_encoding(run, tmp_path):

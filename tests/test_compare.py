@@ -199,6 +199,11 @@ def test_compare_usage_errors(run, tmp_path):
     pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.5], [0, 1, 0], [2, 0, 0], [2, 1, 0]], float)
     meshio.write(curved, meshio.Mesh(pts, [("quad", np.array([[0, 1, 2, 3], [1, 4, 5, 2]]))]))
     _one_line_error(*run("compare", curved)[::2])
+    # quality --plot drew it edge-on along z (a cylinder patch came out as one arc)
+    picture = tmp_path / "curved.png"
+    _one_line_error(*run("quality", curved, "--plot", picture)[::2])
+    assert not picture.exists()
+    assert run("quality", curved, "-q")[0] == 0  # the report alone measures it
 
 
 def test_panel_counts_and_table_use_invalid_when_the_metrics_have_it():
@@ -248,3 +253,29 @@ def test_compare_measures_what_smooth_writes_for_float32_points(run, tmp_path):
     code, out, _ = run("smooth", tmp_path / "far.vtu", tmp_path / "o.vtu", "-m", "laplace",
                        "-q", "--report", "-")
     assert code == 0 and json.loads(out)["after"]["scaled_jacobian"]["min"] == compared
+
+
+def test_the_legend_names_what_is_filled_red():
+    """Hexes invalid but not inverted (a fold inside, every corner positive) were filled red
+    under the legend "inverted", beside a title of 0 inverted; and "inverted" was in the legend
+    where the only inverted hex was off the cut (nothing red on it)."""
+    from meshsmooth_cli import domain, grids, quality
+    from meshsmooth_cli.cells import HEXAHEDRON
+
+    points, hexes = grids.box(4, 4, 4, (3.0, 3.0, 3.0))
+    base = quality.element_metrics(points, hexes, HEXAHEDRON, None)
+    on_cut = domain.cut_hexes(points, hexes, *domain.mid_plane(points, hexes)).elements
+    none = np.zeros(len(hexes), bool)
+    shown, hidden = none.copy(), none.copy()
+    shown[on_cut[0]] = True
+    hidden[np.setdiff1d(np.arange(len(hexes)), on_cut)[0]] = True
+
+    def labels(inverted, invalid):
+        metrics = base | {"inverted": inverted, "invalid": invalid}
+        fig = plot.figure(hexes, HEXAHEDRON, None, [plot.Panel("m", "", points, metrics, None)], "t")
+        found = {label for ax in fig.axes for label in ax.get_legend_handles_labels()[1]}
+        return found - {"m"}  # the histograms' panel label
+
+    assert labels(shown, shown) == {"inverted"}
+    assert labels(none, shown) == {"inverted or invalid"}
+    assert labels(hidden, hidden) == {"inverted, off the cut"}

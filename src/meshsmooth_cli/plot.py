@@ -120,6 +120,7 @@ class _Shapes:
     polygons: np.ndarray
     shown: np.ndarray
     bad: np.ndarray
+    bad_label: str = "inverted"  # "inverted or invalid" where an invalid one is not inverted
 
 
 @dataclass(frozen=True)
@@ -147,14 +148,16 @@ class _View:
         return cls(elements, kind, normal, cut, edges, aspect)
 
     def shapes(self, panel: Panel) -> _Shapes:
-        bad = np.asarray(panel.metrics["inverted"], dtype=bool)
-        if "invalid" in panel.metrics:
-            bad = bad | np.asarray(panel.metrics["invalid"], dtype=bool)
+        inverted = np.asarray(panel.metrics["inverted"], dtype=bool)
+        bad = inverted | np.asarray(panel.metrics.get("invalid", inverted), dtype=bool)
+        # a hex with a fold inside and every corner positive is invalid, not inverted: the legend
+        # said "inverted" over it, under a title of 0 inverted
+        label = "inverted" if np.array_equal(bad, inverted) else "inverted or invalid"
         if self.cut is None:
             xy = domain.plane_coordinates(panel.points, self.normal)
-            return _Shapes(xy, xy[self.elements], np.arange(len(self.elements)), bad)
+            return _Shapes(xy, xy[self.elements], np.arange(len(self.elements)), bad, label)
         cut = domain.cut_hexes(panel.points, self.elements, *self.cut)
-        return _Shapes(None, cut.polygons, cut.elements, bad)
+        return _Shapes(None, cut.polygons, cut.elements, bad, label)
 
     def draw(self, ax, panel: Panel, shapes: _Shapes, zoom: np.ndarray | None = None):
         """Draw ``panel`` on ``ax``, whole or (``zoom``: [[x0, y0], [x1, y1]]) magnified."""
@@ -197,7 +200,8 @@ class _View:
         # inverted elements last, so a fold that overlaps good elements shows on top
         ax.add_collection(PolyCollection(polygons[~good], facecolors=WARNING, edgecolors="black",
                                          linewidths=0.6,
-                                         label="inverted" if legend and bad.any() else None))
+                                         label=shapes.bad_label if legend and not good.all()
+                                         else None))
         if xy is not None:
             ax.add_collection(LineCollection(xy[self.edges], colors=OUTLINE, linewidths=1.6))
             if panel.outside is not None and panel.outside.any():
@@ -209,7 +213,8 @@ class _View:
             centres = self._off_cut_centres(panel.points, shapes)
             if len(centres):
                 ax.scatter(centres[:, 0], centres[:, 1], marker="x", s=30, color=WARNING, zorder=5,
-                           linewidths=1.5, label="inverted, off the cut" if legend else None)
+                           linewidths=1.5,
+                           label=f"{shapes.bad_label}, off the cut" if legend else None)
         return body
 
     def _off_cut_centres(self, points: np.ndarray, shapes: _Shapes) -> np.ndarray:

@@ -230,9 +230,14 @@ def smooth_mesh(
                                 "moved_nodes": run.moved}}
         if checker is None:
             result = SmoothResult(new, run.rounds, run.min_det > 0, _largest_move(points, new))
-        else:  # max_move: the largest displacement, as unguarded (not the last pass's move)
+        else:  # as unguarded: max_move the largest displacement (not the last pass's move),
+            # sweeps the rounds, converged no element left inverted (it was the target reached)
             result = approach(prepared, checker, points, new)
-            result = replace(result, max_move=_largest_move(points, result.points))
+            details["untangle"]["guarded_passes"] = result.sweeps
+            flags, _ = quality.inverted_and_scaled_jacobian(result.points, elements, kind,
+                                                            orientation)
+            result = replace(result, sweeps=run.rounds, converged=not flags.any(),
+                             max_move=_largest_move(points, result.points))
     else:
         result = smooth(prepared, points, sweeps, tolerance, exact, progress, checker)
     if checker is not None:

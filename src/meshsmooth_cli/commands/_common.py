@@ -151,11 +151,15 @@ def mesh_report(path: str, em: ElementMesh, orientation, metric_arrays: dict, bi
     (block,) = report.quality_blocks([metric_arrays], bins)
     elements, others = element_counts(em)
     data = {"input": path, "elements": elements, "other_cells": others, "nodes": node_counts(em)}
-    if orientation is not None:
-        data["orientation"] = orientation.sense
+    return data | sense_facts(em, orientation) | block
+
+
+def sense_facts(em: ElementMesh, orientation) -> dict:
+    """The input's ``orientation`` (quads) and ``mirrored`` count (if any) for a JSON report."""
+    facts = {} if orientation is None else {"orientation": orientation.sense}
     if em.mirrored is not None:  # inside-out as a whole: a mirrored node order, not a tangle
-        data["mirrored"] = int(np.count_nonzero(em.mirrored))
-    return data | block
+        facts["mirrored"] = int(np.count_nonzero(em.mirrored))
+    return facts
 
 
 def output_format(em, output_path: str, out_format: str | None) -> tuple[str | None, bool | None]:

@@ -27,6 +27,7 @@ from ._common import (
     plot_format,
     progress,
     refuse_same,
+    sense_facts,
     stderr,
     stored_points,
     sweep_options,
@@ -57,6 +58,9 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
     if (exact or tol is not None) and not set(methods) & set(METHODS):  # it reported "exact solve"
         raise click.UsageError("--exact and -t are for -m laplace and -m parallelogram, and no "
                                "method compared is one of them")
+    if sweeps is not None and set(methods) == {"untangle"}:  # it ran its own rounds, said nothing
+        raise click.UsageError("-n is not for -m untangle (it chooses its own steps), and no "
+                               "other method is compared")
     fmt = plot_format(plot_path) if plot_path else None
     refuse_same("--plot", plot_path, {"the input file": input_path,
                                       "stdout, where --json prints": "-" if as_json else None})
@@ -90,8 +94,7 @@ def compare_command(input_path, methods, sweeps, tol, exact, plot_path, as_json,
                         for r, b in zip(runs, blocks[1:], strict=True)],
             "exact": exact, "max_sweeps": None if exact else budget, "tolerance": tol,
             "elements": elements, "other_cells": others, "nodes": node_counts(em)}
-    if orientation is not None:
-        data["orientation"] = orientation.sense
+    data |= sense_facts(em, orientation)
     deliver = JsonBeforeCommit(data, as_json)
     if plot_path:
         write_plot(plot_path, fmt, em, orientation, panels, f"meshsmooth compare: {input_path}",

@@ -6,6 +6,7 @@ import click
 
 from .. import meshfile, plot, report
 from ._common import (
+    Failure,
     JsonBeforeCommit,
     bins_option,
     check_writable,
@@ -51,6 +52,9 @@ def quality_command(input_path, as_json, bins, fields_path, worst, quiet, plot_p
         check_writable(fields_path)
         meshfile.check_cell_data_format(fields_path)
     em, orientation = load(input_path, quiet, file_format)
+    if plot_path and orientation is not None and orientation.sense == "3d":  # drawn edge-on
+        raise Failure(f"{input_path}: --plot draws planar quad meshes and hex meshes, and these "
+                      "quads do not lie in one plane")
     arrays = metrics(em, em.points, orientation)
     data = mesh_report(input_path, em, orientation, arrays, bins)
     if worst:
