@@ -135,8 +135,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     del seeds
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
-    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled,
-                             unit)}
+    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled, unit)}
     if start.inverted:
         untangled = scores["shape"]
         chain.append("untangle")
@@ -151,8 +150,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
 
     def consider(label: str, candidate: np.ndarray) -> None:
         nonlocal best, best_points
-        scores[label] = score(candidate, elements, kind, orientation, movable, moves.compiled,
-                             unit)
+        scores[label] = score(candidate, elements, kind, orientation, movable, moves.compiled, unit)
         if scores[label].key() > scores[best].key():
             best, best_points = label, candidate
 
@@ -177,8 +175,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     current, ascent, guard = _ascend(best_points, elements, kind, normal, free_idx, where, moves)
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
-    final = score(current, elements, kind, orientation, movable, moves.compiled,
-                             unit)
+    final = score(current, elements, kind, orientation, movable, moves.compiled, unit)
     gained = final.key() >= scores[best].key()  # the guard's measure may differ from the score's
     details["auto"]["max-min"] = final.as_dict() | {"passes": ascent, "kept": gained}
     if gained:
