@@ -15,7 +15,7 @@ import argparse
 import time
 
 import numpy as np
-from cases import CASES, make, mesh_of
+from cases import CASES, SIZES, make, mesh_of
 
 from meshsmooth_cli import driver, grids, guard, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
@@ -58,8 +58,8 @@ def measure(points, elements, kind, orientation) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scale", default="large")
-    parser.add_argument("--cases", nargs="*", default=list(CASES))
+    parser.add_argument("--scale", default="large", choices=sorted(SIZES))
+    parser.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     parser.add_argument("--repeat", type=int, default=3, help="times shown: the best of this many")
     parser.add_argument("--untangle-hexes", action="store_true",
                         help="also run UntangleMeshGeometry on hexes (minutes, and it worsens them)")
