@@ -1,5 +1,6 @@
 """numba's background loading: only for files large enough, and the loading itself works."""
 
+import os
 import subprocess
 import sys
 
@@ -50,3 +51,52 @@ assert not missing, missing
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_the_first_compilation_in_a_process_is_told_once(monkeypatch):
+    """A first large run compiles every kernel (57 s against 16 s warm, without a word): the CLI
+    is told at the first compilation, once, and a second notice set later is not armed."""
+    import numba
+
+    monkeypatch.setattr(preload, "_told", False)
+    told = []
+    preload.report_compiles(lambda: told.append("first"))
+    numba.njit(lambda x: x + 1)(1)  # a new function: always compiled
+    numba.njit(lambda x: x + 2)(1)
+    preload.report_compiles(lambda: told.append("second"))
+    numba.njit(lambda x: x + 3)(1)
+    assert told == ["first"]
+    monkeypatch.setattr(preload, "_told", False)
+    preload.report_compiles(None)  # -q, or not on a terminal
+    numba.njit(lambda x: x + 4)(1)
+    assert told == ["first"]
+
+
+CACHED_KERNEL = """
+import sys
+import numpy as np
+from meshsmooth_cli import preload
+preload.report_compiles(lambda: print("compiling"))
+from meshsmooth_cli import setup_kernels
+setup_kernels.Corners.of(np.array([[0, 1, 2, 3]]), 4)
+"""
+
+
+def test_a_kernel_loaded_from_numba_s_cache_is_no_compilation(tmp_path):
+    """The notice is for compilations only: the second process loads the kernel its first one
+    compiled into the cache, and says nothing."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    said = [subprocess.run([sys.executable, "-c", CACHED_KERNEL], env=env, capture_output=True,
+                           text=True, check=True).stdout for _ in range(2)]
+    assert said == ["compiling\n", ""]
+
+
+def test_the_cli_tells_only_a_terminal_not_quiet(monkeypatch):
+    from meshsmooth_cli.commands import _common
+
+    monkeypatch.setattr(preload, "_told", False)
+    for terminal, quiet, armed in ((True, False, True), (True, True, False), (False, False, False)):
+        monkeypatch.setattr(_common, "on_terminal", lambda t=terminal: t)
+        _common.tell_compiling(quiet)
+        assert (preload._compile_notice is not None) == armed
+    preload.report_compiles(None)

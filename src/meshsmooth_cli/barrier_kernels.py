@@ -17,7 +17,10 @@ import numpy as np
 
 from .cells import ElementKind
 from .parallel import pool
+from .preload import watch_compiles
 from .untangle import FIRST_STEP, THETA
+
+watch_compiles()  # a first run compiles the kernels: the CLI may say so
 
 # elements per thread at least: below that a thread costs more than the work it takes over
 THREAD_MIN_ELEMENTS = 20_000

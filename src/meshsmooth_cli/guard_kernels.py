@@ -38,9 +38,12 @@ from .driver import Operator, Progress, SmoothResult, _with_columns, reached
 from .guard import Guard
 from .parallel import pool
 from .parallel import threads as available_threads
+from .preload import watch_compiles
 from .quad_metrics import DBL_MIN
 from .shape import FLAT, SOFTMIN_WIDTH
 from .signed_jacobian import _AXIS_NODES, _CORNERS
+
+watch_compiles()  # a first run compiles the kernels: the CLI may say so
 
 _QUAD_ENDS, _QUAD_CORNERS = (np.ascontiguousarray(a, dtype=np.int64) for a in _CORNERS["quad"])
 _HEX_ENDS, _HEX_CORNERS = (np.ascontiguousarray(a, dtype=np.int64) for a in _CORNERS["hexahedron"])

@@ -16,6 +16,9 @@ import numpy as np
 
 from . import formulas, hex_metrics, hex_validity, quad_metrics
 from .parallel import over_blocks, threads
+from .preload import watch_compiles
+
+watch_compiles()  # a first run compiles the kernels: the CLI may say so
 
 
 @numba.njit(cache=True, nogil=True)

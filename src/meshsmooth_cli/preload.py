@@ -17,6 +17,7 @@ import importlib.util
 import os
 import sys
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
@@ -30,6 +31,14 @@ COMPILED_MIN_FREE = 20_000
 # Nodes from which the compiled setup pays for importing numba by itself, where nothing loaded it
 # (``smooth`` loads it beside the read of a large file, ``start``): the import costs about 0.3 s.
 COMPILED_SETUP_MIN = 250_000
+
+
+# Told once, at the first kernel numba compiles rather than loads from its cache (see
+# ``report_compiles``); None: nobody is told.
+_compile_notice: Callable[[], None] | None = None
+_notice_lock = threading.Lock()
+_watching = False  # whether numba's compile events are listened for
+_told = False  # whether a notice was given (then no other is)
 
 
 def compiled_available() -> bool:
@@ -96,3 +105,45 @@ def load() -> None:
                                                               matrix.data, order, index)
         for dim, sweep in kernels.SWEEPS.items():
             sweep(indptr, columns, coef, 1.0 / matrix.diagonal(), np.zeros((len(order), dim)))
+
+
+def report_compiles(notice: Callable[[], None] | None) -> None:
+    """Call ``notice`` at the first compilation of a kernel in this process (None: say nothing).
+    numba compiles the kernels on their first use on a machine (a first large run after an install
+    or upgrade took 57 s instead of 16 s, without a word) and loads them from its disk cache
+    after that; a load is no compilation, so warm runs say nothing."""
+    global _compile_notice
+    with _notice_lock:
+        if not _told:
+            _compile_notice = notice
+    if notice is not None and _numba_loaded():
+        watch_compiles()
+
+
+def watch_compiles() -> None:
+    """Listen for numba's compilations, once per process (the kernel modules call this as they
+    import numba: a run that never loads numba does not import it for this)."""
+    global _watching
+    with _notice_lock:
+        if _watching:
+            return
+        _watching = True
+    from numba.core import event
+
+    class FirstCompile(event.Listener):
+        def on_start(self, _event) -> None:
+            _tell_compiling()
+
+        def on_end(self, _event) -> None:
+            pass
+
+    event.register("numba:compile", FirstCompile())
+
+
+def _tell_compiling() -> None:
+    global _compile_notice, _told
+    with _notice_lock:  # the preload thread compiles beside the main thread
+        notice, _compile_notice = _compile_notice, None
+        _told = _told or notice is not None
+    if notice is not None:
+        notice()

@@ -21,6 +21,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from .parallel import over_blocks, threads
+from .preload import watch_compiles
+
+watch_compiles()  # a first run compiles the kernels: the CLI may say so
 
 # Nodes per block of the edge-length sum: fixed, so the sum's rounding is the same on any machine.
 SUM_BLOCK_NODES = 1 << 16

@@ -19,7 +19,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .. import domain, meshfile, plot, quality, report
+from .. import domain, meshfile, plot, preload, quality, report
 from ..cells import QUAD
 from ..cli import one_line  # (cli imports the commands only when they run)
 from ..meshfile import ElementMesh
@@ -121,6 +121,7 @@ def format_option(command: Callable) -> Callable:
 
 def load(path: str, quiet: bool, file_format: str | None = None
          ) -> tuple[ElementMesh, quality.Orientation | None]:
+    tell_compiling(quiet)
     element_mesh = meshfile.load(path, file_format)
     orientation = None
     if element_mesh.kind is QUAD:
@@ -134,6 +135,19 @@ def load(path: str, quiet: bool, file_format: str | None = None
                     int(mirrored.sum()), wholly, len(mirrored), QUAD))
     warn(element_mesh.warnings, quiet)
     return element_mesh, orientation
+
+
+def tell_compiling(quiet: bool) -> None:
+    """One line on a terminal (not with ``-q``) when numba first compiles a kernel in this run: a
+    first large run on a machine compiles them all, silent for a minute (57 s against 16 s for
+    `auto` on 200k quads), and a person watching would think it stuck. Not in logs: no one
+    waits there, and the diagnostics stay the same on a cold and a warm cache."""
+    preload.report_compiles(None if quiet or not on_terminal() else _say_compiling)
+
+
+def _say_compiling() -> None:
+    stderr.print("meshsmooth: compiling its numba kernels for this machine, once (a minute or two; "
+                 "later runs load them from numba's cache)", highlight=False, markup=False)
 
 
 def warn(lines: list[str], quiet: bool) -> None:

@@ -32,6 +32,7 @@ from ._common import (
     stored_points,
     summary,
     sweep_options,
+    tell_compiling,
     timed,
     warn,
     with_fields,
@@ -85,6 +86,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
         meshfile.check_cell_data_format(output_path, out_format)
     timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
 
+    tell_compiling(quiet)  # before the loading thread may compile
     loading = preload.start(input_path)  # numba on the other core while the file is read
     with timed(timings, "read"):
         em, orientation = load(input_path, quiet, file_format)
