@@ -28,9 +28,8 @@ def test_compiled_hex_values_equal_the_numpy_formulas():
     compiled = kernels.hex_metrics_compiled(points, elements)
     reference = hex_metrics.all_metrics(xyz - xyz[:, :1])  # both measure from the first node
     assert (compiled["validity"] == hex_validity.UNDECIDED).any()  # the subdivision is reached
-    for name in hex_metrics.VALUES:
-        np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0,
-                                   err_msg=name)
+    for name in hex_metrics.VALUES:  # bit for bit: no transcendental runs in the compiled pass
+        np.testing.assert_array_equal(compiled[name], reference[name], err_msg=name)
 
 
 def test_element_metrics_are_the_same_on_both_paths(monkeypatch):
@@ -49,8 +48,8 @@ def _assert_both_paths_agree(monkeypatch, points, elements, kind) -> dict[str, n
     monkeypatch.setattr(quality, "compiled_available", lambda: False)
     numpy_path = quality.element_metrics(points, elements, kind, None)
     assert list(compiled) == list(numpy_path)
-    for name, values in numpy_path.items():
-        np.testing.assert_allclose(compiled[name], values, rtol=1e-13, atol=0, err_msg=name)
+    for name, values in numpy_path.items():  # bit for bit: smooth's report and quality's agree
+        np.testing.assert_array_equal(compiled[name], values, err_msg=name)
     return compiled
 
 
@@ -80,7 +79,7 @@ def test_compiled_quad_values_equal_the_numpy_formulas(monkeypatch):
     compiled = kernels.quad_metrics_compiled(points, elements)
     reference = quad_metrics.all_metrics(xyz - xyz[:, :1])  # both measure from the first node
     for name in quad_metrics.VALUES:
-        np.testing.assert_allclose(compiled[name], reference[name], rtol=1e-13, atol=0, err_msg=name)
+        np.testing.assert_array_equal(compiled[name], reference[name], err_msg=name)
     _assert_both_paths_agree(monkeypatch, points, elements, QUAD)
 
 

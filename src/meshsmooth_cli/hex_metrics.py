@@ -165,18 +165,25 @@ def _condition(corners):
 
 
 def _shape(corners):
-    """Smallest corner ``3 det^(2/3) / |A|^2`` (Verdict ``hex_shape``, of a ``_normalised`` hex);
-    0 when a corner determinant is not above SCALE_MIN."""
+    """The cube of the smallest corner ``3 det^(2/3) / |A|^2`` (Verdict ``hex_shape``, of a
+    ``_normalised`` hex): the smallest ``27 det^2 / |A|^6``; 0 when a corner determinant is not
+    above SCALE_MIN. ``finish`` takes the root, outside the compiled pass: numba's cube root
+    (libm's) and numpy's (SIMD on AVX-512 machines) differ in the last bits, and the report must
+    not depend on the route (5,823 of 5,832 hexes differed)."""
     zero = SCALE_MIN
     bad = corners[0][0] <= zero
     smallest = np.inf
     for i in range(8):
-        det = corners[i][0]
+        det, frobenius = corners[i][0], corners[i][4]
         bad = bad | (det <= zero)
-        root = np.cbrt(select(det > 0, det, 0.0))
-        smallest = np.minimum(smallest, 3.0 * (root * root) / corners[i][4])
-    smallest = np.minimum(smallest, 1.0)
-    return select(bad | (smallest <= DBL_MIN), 0.0, smallest)
+        smallest = np.minimum(smallest, 27.0 * (det * det) / (frobenius * frobenius * frobenius))
+    return select(bad, 0.0, smallest)
+
+
+def finish(values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``values`` of ``_all`` (either route) with the cube root ``_shape`` leaves taken, in numpy."""
+    shape = np.minimum(np.cbrt(values["shape"]), 1.0)
+    return values | {"shape": np.where(shape <= DBL_MIN, 0.0, shape)}
 
 
 def _volume(p):
@@ -299,7 +306,7 @@ def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:
     coefficients = np.empty((27, len(xyz)))
     with np.errstate(all="ignore"):
         values = _all(p, coefficients, np.empty_like(p))
-    return {name: np.broadcast_to(v, len(xyz)) for name, v in zip(VALUES, values, strict=True)}
+        return finish({name: np.broadcast_to(v, len(xyz)) for name, v in zip(VALUES, values, strict=True)})
 
 
 def _one(name: str):

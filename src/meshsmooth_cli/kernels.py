@@ -128,13 +128,13 @@ def hex_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, 
                   np.empty((8, 3)))
 
     over_blocks(block, len(elements), threads())
-    return dict(zip(hex_metrics.VALUES, out, strict=True))
+    return hex_metrics.finish(dict(zip(hex_metrics.VALUES, out, strict=True)))
 
 
 def quad_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str, np.ndarray]:
     """``quad_metrics.all_metrics`` of ``points[elements]`` in one compiled pass, as
     ``hex_metrics_compiled``."""
-    out = np.empty((len(quad_metrics.VALUES), len(elements)))
+    out = np.empty((len(quad_metrics.ROWS), len(elements)))
     points = np.ascontiguousarray(points, dtype=np.float64)
     elements = np.ascontiguousarray(elements)
 
@@ -142,7 +142,7 @@ def quad_metrics_compiled(points: np.ndarray, elements: np.ndarray) -> dict[str,
         _fill_quad(points, elements[start:stop], out[:, start:stop], np.empty((4, 3)))
 
     over_blocks(block, len(elements), threads())
-    return dict(zip(quad_metrics.VALUES, out, strict=True))
+    return quad_metrics.finish(dict(zip(quad_metrics.ROWS, out, strict=True)))
 
 
 @numba.njit(cache=True, nogil=True)

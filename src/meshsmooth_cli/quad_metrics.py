@@ -208,25 +208,35 @@ def condition(xyz: np.ndarray) -> np.ndarray:
 NO_SMALLEST_ANGLE = float(np.degrees(360.0))
 
 
-def _corner_angles(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The four interior angles in degrees (NaN where rounding pushes the cosine past 1) and a
-    mask of quads with an edge of zero length."""
+def _extreme_cosines(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The largest and smallest cosine of the four interior angles (of the smallest and largest
+    angle: NaN where rounding pushes every cosine past 1) and a mask of quads with an edge of
+    zero length. The extremes first, then one arccos each (``angles``): the same steps as the
+    shared formulas below."""
     e = edges(xyz)
     lengths = _norm(e)
     degenerate = (lengths <= LENGTH_MIN).any(axis=1)
     nxt = e[:, _NEXT]
     with np.errstate(divide="ignore", invalid="ignore"):
         cosine = -_dot(e, nxt) / (lengths * lengths[:, _NEXT])
-        angles = np.degrees(np.arccos(cosine))
-    return angles, degenerate
+        cosine = np.where(np.abs(cosine) <= 1.0, cosine, np.nan)  # Verdict skips a NaN angle
+    return (np.fmax.reduce(cosine, axis=1, initial=np.nan),
+            np.fmin.reduce(cosine, axis=1, initial=np.nan), degenerate)
+
+
+def angles(cosines: np.ndarray) -> np.ndarray:
+    """Degrees of the angles of ``cosines`` (NaN stays NaN)."""
+    with np.errstate(invalid="ignore"):
+        return np.degrees(np.arccos(cosines))
 
 
 def min_angle(xyz: np.ndarray) -> np.ndarray:
     """Smallest interior angle in degrees (Verdict ``quad_minimum_angle``). Acceptable [45, 90],
     range [0, 90] for convex quads; 360 when an edge has zero length; a collapsed quad gets the
     triangle's smallest angle."""
-    angles, degenerate = _corner_angles(xyz)
-    values = np.where(degenerate, 360.0, np.fmin.reduce(angles, axis=1, initial=NO_SMALLEST_ANGLE))
+    largest_cosine, _, degenerate = _extreme_cosines(xyz)
+    smallest = np.where(np.isnan(largest_cosine), NO_SMALLEST_ANGLE, angles(largest_cosine))
+    values = np.where(degenerate, 360.0, smallest)
     return _with_triangle(xyz, clamp(values), lambda t: triangle_angle(t, smallest=True))
 
 
@@ -235,8 +245,8 @@ def max_angle(xyz: np.ndarray) -> np.ndarray:
     negative (a non-convex or inverted quad), ``360 - largest``. Acceptable [90, 135], range
     [90, 360]; 0 when an edge has zero length; a collapsed quad gets the triangle's largest
     angle."""
-    angles, degenerate = _corner_angles(xyz)
-    largest = np.fmax.reduce(angles, axis=1, initial=0.0)
+    _, smallest_cosine, degenerate = _extreme_cosines(xyz)
+    largest = np.where(np.isnan(smallest_cosine), 0.0, angles(smallest_cosine))
     largest = np.where((signed_corner_areas(xyz) < 0).any(axis=1), 360.0 - largest, largest)
     values = np.where(degenerate, 0.0, largest)
     return _with_triangle(xyz, clamp(values), lambda t: triangle_angle(t, smallest=False))
@@ -251,7 +261,7 @@ def warpage(xyz: np.ndarray) -> np.ndarray:
     longest = (_norm(edges(xyz)) ** 2).max(axis=1, keepdims=True)
     degenerate = (lengths < np.maximum(WARPAGE_NORMAL_MIN * longest, DBL_MIN)).any(axis=1)
     cosines = np.fmin(_dot(units[:, 0], units[:, 2]), _dot(units[:, 1], units[:, 3]))
-    return np.where(degenerate, WARPAGE_DEGENERATE, clamp(cosines**3))
+    return np.where(degenerate, WARPAGE_DEGENERATE, clamp(cosines * cosines * cosines))
 
 
 def area(xyz: np.ndarray) -> np.ndarray:
@@ -297,8 +307,7 @@ def triangle_angle(tri: np.ndarray, smallest: bool) -> np.ndarray:
     second = np.where((pick == 0)[:, None], s1, np.where((pick == 1)[:, None], s2, -s1))
     with np.errstate(divide="ignore", invalid="ignore"):
         cosine = np.clip(_dot(first, second) / (_norm(first) * _norm(second)), -1.0, 1.0)
-        angles = np.degrees(np.arccos(cosine))
-    return np.where((squares == 0.0).any(axis=1), 0.0, clamp(angles))
+    return np.where((squares == 0.0).any(axis=1), 0.0, clamp(angles(cosine)))
 
 
 METRICS = {
@@ -309,9 +318,12 @@ METRICS = {
 
 
 # --- the same metrics in the shared form of formulas.py: numpy over all quads or numba per quad ---
-# Columns of all_metrics' output, in order.
+# Columns of all_metrics' output, in order; ``_all`` gives one more (ROWS), which ``finish`` reads.
 VALUES = ("Q", "q", "scaled_jacobian", "jacobian", "skew", "taper", "aspect_ratio", "condition",
           "min_angle", "max_angle", "warpage", "area")
+ROWS = (*VALUES, "angle_case")
+# ``angle_case`` bits: what ``finish`` makes of the two angles' cosines
+COLLAPSED, SIDE_ZERO, ZERO_EDGE, NEGATIVE = 1, 2, 4, 8
 
 
 def _neg(a):
@@ -355,7 +367,9 @@ def _triangle_condition(p):
     return select(degenerate, DBL_MAX, np.minimum(values, DBL_MAX))
 
 
-def _triangle_angle(p, smallest):
+def _triangle_cosine(p, smallest):
+    """The cosine of Verdict's ``tri_minimum_angle`` / ``tri_maximum_angle`` (the angle opposite
+    the shortest / longest side), and whether a side has zero length (the angle is then 0)."""
     s0, s1, s2 = edge(p, 0, 1), edge(p, 1, 2), edge(p, 0, 2)
     squares = (dot(s0, s0), dot(s1, s1), dot(s2, s2))
     # Verdict scans sides 0, 1, 2 and switches only on a strict improvement
@@ -367,8 +381,7 @@ def _triangle_angle(p, smallest):
     first = _pick(pick == 0, s2, s0)
     second = _pick(pick == 0, s1, _pick(pick == 1, s2, _neg(s1)))
     cosine = np.minimum(np.maximum(dot(first, second) / (norm(first) * norm(second)), -1.0), 1.0)
-    zero = (squares[0] == 0.0) | (squares[1] == 0.0) | (squares[2] == 0.0)
-    return select(zero, 0.0, vclamp(np.degrees(np.arccos(cosine))))
+    return cosine, (squares[0] == 0.0) | (squares[1] == 0.0) | (squares[2] == 0.0)
 
 
 def _corner_terms(p):
@@ -417,7 +430,7 @@ def _all(p):
     negative = (areas[0] < 0) | (areas[1] < 0) | (areas[2] < 0) | (areas[3] < 0)
 
     smallest_area, worst = areas[0], -np.inf
-    smallest_angle, largest_angle = NO_SMALLEST_ANGLE, 0.0
+    largest_cosine, smallest_cosine = np.nan, np.nan  # of the smallest and the largest angle
     area_sum, length_sum = 0.0, 0.0
     for k in range(4):  # corner k: edges k - 1 and k; angle k: edges k and k + 1
         before, after = (k + 3) % 4, (k + 1) % 4
@@ -425,8 +438,9 @@ def _all(p):
         tiny = areas[k] < zero_area
         worst = np.maximum(worst, (dot(e[k], e[k]) + dot(e[before], e[before]))
                            / select(tiny, 1.0, areas[k]))
-        angle = np.degrees(np.arccos(-dot(e[k], e[after]) / (lengths[k] * lengths[after])))
-        smallest_angle, largest_angle = np.fmin(smallest_angle, angle), np.fmax(largest_angle, angle)
+        cosine = -dot(e[k], e[after]) / (lengths[k] * lengths[after])
+        cosine = select(np.abs(cosine) <= 1.0, cosine, np.nan)  # Verdict skips a NaN angle
+        largest_cosine, smallest_cosine = np.fmax(largest_cosine, cosine), np.fmin(smallest_cosine, cosine)
         area_sum, length_sum = area_sum + areas[k], length_sum + lengths[k]
 
     jacobian_value = select(collapsed, vclamp(norm(cross3(edge(p, 0, 1), edge(p, 0, 2)))),
@@ -434,11 +448,13 @@ def _all(p):
     scaled = _scaled(p, lengths, areas, collapsed, short)
     condition_value = select(collapsed, _triangle_condition(p),
                              select(small_area | (worst >= DBL_MAX), DBL_MAX, worst / 2.0))
-    min_angle_value = select(collapsed, _triangle_angle(p, True),
-                             vclamp(select(zero_edge, 360.0, smallest_angle)))
-    largest_angle = select(negative, 360.0 - largest_angle, largest_angle)
-    max_angle_value = select(collapsed, _triangle_angle(p, False),
-                             vclamp(select(zero_edge, 0.0, largest_angle)))
+    # the angles as the cosines ``finish`` takes the arccos of, and what else it needs to know
+    smallest_cosine_of_triangle, side_zero = _triangle_cosine(p, True)
+    largest_cosine_of_triangle, _ = _triangle_cosine(p, False)
+    min_angle_cosine = select(collapsed, smallest_cosine_of_triangle, largest_cosine)
+    max_angle_cosine = select(collapsed, largest_cosine_of_triangle, smallest_cosine)
+    angle_case = (select(collapsed, COLLAPSED, 0) + select(collapsed & side_zero, SIDE_ZERO, 0)
+                  + select(zero_edge, ZERO_EDGE, 0) + select(negative, NEGATIVE, 0))
 
     axes = _principal(p)
     axis_lengths = (norm(axes[0]), norm(axes[1]))
@@ -461,23 +477,24 @@ def _all(p):
     n2 = _unit(corner[2], corner_lengths[2], corner_lengths[2] > 0)
     n3 = _unit(corner[3], corner_lengths[3], corner_lengths[3] > 0)
     cosine = np.fmin(dot(n0, n2), dot(n1, n3))
-    warpage_value = select(flat, WARPAGE_DEGENERATE, vclamp(cosine**3))
+    # a product, not a power: numpy's pow(c, 3) and numba's c * c * c round apart
+    warpage_value = select(flat, WARPAGE_DEGENERATE, vclamp(cosine * cosine * cosine))
 
     q_measure, q_ratio = face_parallelogram(p, 0, 1, 2, 3)
     return (0.5 * q_measure, q_ratio, scaled, jacobian_value, skew_value, taper_value,
-            vclamp(longest * length_sum / area_sum), condition_value, min_angle_value,
-            max_angle_value, warpage_value, vclamp(0.25 * area_sum))
+            vclamp(longest * length_sum / area_sum), condition_value, min_angle_cosine,
+            max_angle_cosine, warpage_value, vclamp(0.25 * area_sum), 1.0 * angle_case)
 
 
 def fill(points, elements, out, p):  # pragma: no cover - compiled by kernels.py
-    """The per-element loop of the compiled path: ``out[:, e]`` gets the ``VALUES`` of quad ``e``;
+    """The per-element loop of the compiled path: ``out[:, e]`` gets the ``ROWS`` of quad ``e``;
     ``p`` (4, 3) is a scratch array."""
     for e in range(len(elements)):
         for k in range(4):  # relative to the first node, as ``quality.local_corners``
             for d in range(3):
                 p[k, d] = points[elements[e, k], d] - points[elements[e, 0], d]
         (out[0, e], out[1, e], out[2, e], out[3, e], out[4, e], out[5, e], out[6, e], out[7, e],
-         out[8, e], out[9, e], out[10, e], out[11, e]) = _all(p)
+         out[8, e], out[9, e], out[10, e], out[11, e], out[12, e]) = _all(p)
 
 
 def fill_score(points, elements, normal, out):  # pragma: no cover - compiled by kernels.py
@@ -491,7 +508,7 @@ def fill_score(points, elements, normal, out):  # pragma: no cover - compiled by
 
 
 FORMULAS = (_neg, _pick, _unit, _principal, _triangle_scaled_jacobian, _triangle_condition,
-            _triangle_angle, _corner_terms, _scaled, _score, _all)
+            _triangle_cosine, _corner_terms, _scaled, _score, _all)
 
 
 def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:
@@ -499,5 +516,24 @@ def all_metrics(xyz: np.ndarray) -> dict[str, np.ndarray]:
     ``kernels.quad_metrics_compiled``)."""
     with np.errstate(all="ignore"):
         values = _all(nodes_first(xyz))
-    return {name: np.array(np.broadcast_to(v, len(xyz)), dtype=np.float64)
-            for name, v in zip(VALUES, values, strict=True)}
+    return finish({name: np.array(np.broadcast_to(v, len(xyz)), dtype=np.float64)
+                   for name, v in zip(ROWS, values, strict=True)})
+
+
+def finish(rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The ``VALUES`` from ``_all``'s ``ROWS`` (either route): the two angles from their cosines,
+    in numpy. The arccos runs here, not in the compiled pass: numba's (libm's) and numpy's (SIMD
+    on AVX-512 machines) differ in the last bits (2,560 of 203k quads), and the report must not
+    depend on the route."""
+    case = rows.pop("angle_case").astype(np.int64)
+    collapsed, side_zero, zero_edge, negative = ((case & bit) != 0 for bit in
+                                                 (COLLAPSED, SIDE_ZERO, ZERO_EDGE, NEGATIVE))
+    smallest, largest = angles(rows["min_angle"]), angles(rows["max_angle"])
+    # a collapsed quad has its triangle's angles (0 with a side of zero length)
+    triangle_min = np.where(side_zero, 0.0, clamp(smallest))
+    triangle_max = np.where(side_zero, 0.0, clamp(largest))
+    smallest = np.where(zero_edge, 360.0, np.where(np.isnan(smallest), NO_SMALLEST_ANGLE, smallest))
+    largest = np.where(np.isnan(largest), 0.0, largest)
+    largest = np.where(zero_edge, 0.0, np.where(negative, 360.0 - largest, largest))
+    return rows | {"min_angle": np.where(collapsed, triangle_min, clamp(smallest)),
+                   "max_angle": np.where(collapsed, triangle_max, clamp(largest))}
