@@ -1,6 +1,7 @@
 """The target cases of issue 4, made with the gmsh Python package (``pip install gmsh``).
 
-Quads: a plate with a hole, an L-shape, a gear, a TFI patch (transfinite surface with curved sides);
+Quads: a plate with a hole, an L-shape, a gear, two TFI patches (transfinite surfaces with curved
+sides, one with sides bowing inwards);
 hexes: a transfinite box and an extruded plate with a hole. ``perturb`` then displaces 15% of the
 interior nodes by up to 0.9 of their local edge length, in random directions (seeded), the way
 meshes arrive tangled from generators and mesh morphing.
@@ -25,10 +26,10 @@ from meshsmooth_cli.smoothing import free_nodes
 FRACTION = 0.15
 AMPLITUDE = 0.9
 # mesh size per scale: "large" gives about 2,000 quads and 5,000-6,000 hexes
-SIZES = {"small": {"plate": 0.16, "lshape": 0.2, "gear": 0.17, "tfi": 14, "box": 7, "plate3d": 0.2,
-                   "layers3d": 3},
-         "large": {"plate": 0.0325, "lshape": 0.040, "gear": 0.0466, "tfi": 45, "box": 18,
-                   "plate3d": 0.055, "layers3d": 8}}
+SIZES = {"small": {"plate": 0.16, "lshape": 0.2, "gear": 0.17, "tfi": 14, "tfi_concave": 24, "box": 7,
+                   "plate3d": 0.2, "layers3d": 3},
+         "large": {"plate": 0.0325, "lshape": 0.040, "gear": 0.0466, "tfi": 45, "tfi_concave": 53,
+                   "box": 18, "plate3d": 0.055, "layers3d": 8}}
 
 
 def _start(name: str):
@@ -121,6 +122,24 @@ def tfi_patch(n: int):
     return gmsh
 
 
+def tfi_concave(n: int):
+    """A transfinite patch of n x 0.7 n quads whose top and left sides bow inwards: the graded
+    cells near them are what Laplacian sweeps spoil."""
+    gmsh = _start("tfi_concave")
+    geo = gmsh.model.geo
+    c = [geo.addPoint(*p, 0) for p in ((0, 0), (3, 0.3), (2.6, 2.2), (-0.2, 1.8))]
+    mid = [geo.addPoint(*p, 0) for p in ((1.5, -0.45), (3.3, 1.0), (1.8, 1.6), (0.35, 0.9))]
+    sides = [geo.addSpline([c[i], mid[i], c[(i + 1) % 4]]) for i in range(4)]
+    surface = geo.addPlaneSurface([geo.addCurveLoop(sides)])
+    geo.synchronize()
+    for side, count in zip(sides, (n, round(0.7 * n), n, round(0.7 * n)), strict=True):
+        gmsh.model.mesh.setTransfiniteCurve(side, count + 1)
+    gmsh.model.mesh.setTransfiniteSurface(surface)
+    gmsh.model.mesh.setRecombine(2, surface)
+    gmsh.model.mesh.generate(2)
+    return gmsh
+
+
 def transfinite_box(n: int):
     gmsh = _start("box")
     gmsh.model.occ.addBox(0, 0, 0, 1, 1, 1)
@@ -151,6 +170,7 @@ CASES: dict[str, tuple[Callable, str, ElementKind]] = {  # name -> (builder, siz
     "lshape_quads": (lshape, "lshape", QUAD),
     "gear_quads": (gear, "gear", QUAD),
     "tfi_patch_quads": (tfi_patch, "tfi", QUAD),
+    "tfi_concave_quads": (tfi_concave, "tfi_concave", QUAD),
     "box_hexes": (transfinite_box, "box", HEXAHEDRON),
     "plate_hole_hexes": (extruded_plate, "plate3d", HEXAHEDRON),
 }

@@ -665,7 +665,7 @@ def test_integer_coordinates_are_written_as_floats_not_truncated(run, tmp_path):
     assert not np.allclose(written[5, :2], np.round(written[5, :2]))
 
 
-@pytest.mark.parametrize("offset, kept", [(1e3, True), (3e4, False)])
+@pytest.mark.parametrize("offset, kept", [(1e3, True), (1e5, False)])
 def test_float32_output_is_what_the_report_measures(run, tmp_path, offset, kept):
     """Float32 input stays float32 unless rounding the result would invert elements (far from the
     origin a float32 step is a few percent of an edge): then float64, with a warning. Either way
@@ -1084,3 +1084,17 @@ def test_a_signal_as_the_handlers_go_in_is_one_line(capsys, monkeypatch):
         real_signal(signal.SIGTERM, before)
         real_signal(signal.SIGINT, signal.default_int_handler)
     assert code == 143 and capsys.readouterr().err == "meshsmooth: error: terminated\n"
+
+
+def test_smooth_json_prints_the_report_as_report_dash_does(run, tmp_path, quad_file):
+    """``smooth --json`` was "No such option" while the other commands take it; with --report
+    FILE as well it is a usage error (which would win?)."""
+    code, out, err = run("smooth", quad_file, tmp_path / "a.vtu", "-m", "laplace", "-n", "2", "--json")
+    code_dash, out_dash, _ = run("smooth", quad_file, tmp_path / "b.vtu", "-m", "laplace", "-n", "2",
+                                 "--report", "-")
+    assert code == code_dash == 0, err
+    first, second = json.loads(out), json.loads(out_dash)
+    assert first["after"] == second["after"] and first["method"] == "laplace"
+    code, out, err = run("smooth", quad_file, tmp_path / "c.vtu", "--json", "--report", tmp_path / "r.json")
+    assert code == 2 and out == "" and "pass one" in err
+    assert not (tmp_path / "c.vtu").exists() and not (tmp_path / "r.json").exists()

@@ -54,6 +54,14 @@ EXACT_MAX_FREE = {2: 50_000, 3: 8_000}
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
 CANDIDATE_SWEEPS = 3
 LOW_SHARE = 0.01  # the worst elements whose mean scores compare after the minima
+# Where the shape round's mesh leads the candidates, it goes on for this many more first-round
+# L-BFGS iterations, as a candidate of its own: after untangling, a curved TFI patch of 3,850
+# quads ended at 0.45 from SHAPE_ITERATIONS alone, 0.605 with 20 more and 0.611 with 40 (Gmsh:
+# 0.597). On a tangled 203k-quad Gmsh mesh 70 more cost 6.7 s (a 5 s run before) and scored lower
+# (0.598 against 0.644): only up to MORE_SHAPE_MAX_ELEMENTS.
+MORE_SHAPE = "shape continued"
+MORE_SHAPE_ITERATIONS = 40
+MORE_SHAPE_MAX_ELEMENTS = 50_000
 
 
 @dataclass(frozen=True)
@@ -135,16 +143,23 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     del seeds
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
-    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled, unit)}
     if start.inverted:
-        untangled = scores["shape"]
+        untangled = score(shaped, elements, kind, orientation, movable, moves.compiled, unit)
         chain.append("untangle")
         details["untangled"] = start.inverted - untangled.inverted
         details["auto"]["untangle"] = untangled.as_dict() | {"rounds": result.rounds,
                                                              "moved_nodes": result.moved}
         start_sweeps = shaped
+        seconds["untangle"], clock = _lap(clock)
+        # the untangler moved the tangled parts only: the shape round of the whole mesh from
+        # there, as from a valid input (a curved TFI patch: 0.541 after the ascent, not 0.455;
+        # the round on the moved nodes and two rings around them alone reached 0.452)
+        result = barrier_stage(where.local(shaped), elements, kind, free_idx, moves.compiled,
+                               SHAPE_ITERATIONS)
+        shaped = where.place(points, result.local, free_idx)
     del result
-    seconds["untangle" if start.inverted else "shape"], clock = _lap(clock)
+    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled, unit)}
+    seconds["shape"], clock = _lap(clock)
     rejections = {}
     best, best_points = "shape", shaped  # only the best candidate so far is kept
 
@@ -169,6 +184,12 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
             seconds[EXACT], clock = _lap(clock)
         del op
     del shaped, start_sweeps
+    if best == "shape" and len(elements) <= MORE_SHAPE_MAX_ELEMENTS:  # worth more iterations
+        result = barrier_stage(where.local(best_points), elements, kind, free_idx, moves.compiled,
+                               MORE_SHAPE_ITERATIONS)
+        consider(MORE_SHAPE, where.place(points, result.local, free_idx))
+        del result
+        seconds[MORE_SHAPE], clock = _lap(clock)
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections
     chain.append(best)

@@ -55,6 +55,8 @@ from ._common import (
                    "nothing.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False, allow_dash=True),
               default=None, help="Write the JSON report to this file (- for stdout).")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the JSON report on stdout (as --report -, and as the other commands' --json).")
 @bins_option
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the input file.")
 @click.option("--fields", is_flag=True,
@@ -64,8 +66,12 @@ from ._common import (
 @click.option("--out-format", type=click.Choice(meshfile.format_names(), case_sensitive=False),
               default=None, metavar="FMT", help="Format of OUT; default: from its extension.")
 def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, guard_validity_only,
-                   report_path, bins, in_place, fields, quiet, file_format, out_format) -> None:
+                   report_path, as_json, bins, in_place, fields, quiet, file_format, out_format) -> None:
     """Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension)."""
+    if as_json and report_path not in (None, "-"):
+        raise click.UsageError("--json prints the report on stdout, --report FILE writes it to a "
+                               "file; pass one")
+    report_path = "-" if as_json else report_path
     budget = max_sweeps(sweeps, tol, exact)
     if method in ("auto", "untangle") and (exact or tol is not None) or (
             method == "untangle" and sweeps is not None):  # it sweeps nothing: -n was ignored
