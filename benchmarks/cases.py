@@ -107,33 +107,32 @@ def gear(size: float, teeth: int = 12):
 
 def tfi_patch(n: int):
     """A four-sided patch with curved sides, meshed transfinitely (a TFI grid of n x n nodes)."""
-    gmsh = _start("tfi_patch")
-    geo = gmsh.model.geo
-    c = [geo.addPoint(*p, 0) for p in ((0, 0), (2, 0.2), (2.2, 1.6), (-0.1, 1.4))]
-    mid = [geo.addPoint(*p, 0) for p in ((1.0, -0.25), (2.3, 0.9), (1.1, 1.85), (0.25, 0.7))]
-    sides = [geo.addSpline([c[i], mid[i], c[(i + 1) % 4]]) for i in range(4)]
-    surface = geo.addSurfaceFilling([geo.addCurveLoop(sides)])
-    geo.synchronize()
-    for s in sides:
-        gmsh.model.mesh.setTransfiniteCurve(s, n)
-    gmsh.model.mesh.setTransfiniteSurface(surface)
-    gmsh.model.mesh.setRecombine(2, surface)
-    gmsh.model.mesh.generate(2)
-    return gmsh
+    return _transfinite_patch("tfi_patch", ((0, 0), (2, 0.2), (2.2, 1.6), (-0.1, 1.4)),
+                              ((1.0, -0.25), (2.3, 0.9), (1.1, 1.85), (0.25, 0.7)), (n,) * 4, True)
 
 
 def tfi_concave(n: int):
     """A transfinite patch of n x 0.7 n quads whose top and left sides bow inwards: the graded
     cells near them are what Laplacian sweeps spoil."""
-    gmsh = _start("tfi_concave")
+    across = round(0.7 * n)
+    return _transfinite_patch("tfi_concave", ((0, 0), (3, 0.3), (2.6, 2.2), (-0.2, 1.8)),
+                              ((1.5, -0.45), (3.3, 1.0), (1.8, 1.6), (0.35, 0.9)),
+                              (n + 1, across + 1, n + 1, across + 1), False)
+
+
+def _transfinite_patch(name: str, corners, middles, nodes, filling: bool):
+    """Four spline sides, each through its corners and a middle point, meshed transfinitely with
+    ``nodes`` nodes per side and recombined; ``filling``: a surface filling, else a plane surface."""
+    gmsh = _start(name)
     geo = gmsh.model.geo
-    c = [geo.addPoint(*p, 0) for p in ((0, 0), (3, 0.3), (2.6, 2.2), (-0.2, 1.8))]
-    mid = [geo.addPoint(*p, 0) for p in ((1.5, -0.45), (3.3, 1.0), (1.8, 1.6), (0.35, 0.9))]
+    c = [geo.addPoint(*p, 0) for p in corners]
+    mid = [geo.addPoint(*p, 0) for p in middles]
     sides = [geo.addSpline([c[i], mid[i], c[(i + 1) % 4]]) for i in range(4)]
-    surface = geo.addPlaneSurface([geo.addCurveLoop(sides)])
+    loop = [geo.addCurveLoop(sides)]
+    surface = geo.addSurfaceFilling(loop) if filling else geo.addPlaneSurface(loop)
     geo.synchronize()
-    for side, count in zip(sides, (n, round(0.7 * n), n, round(0.7 * n)), strict=True):
-        gmsh.model.mesh.setTransfiniteCurve(side, count + 1)
+    for side, count in zip(sides, nodes, strict=True):
+        gmsh.model.mesh.setTransfiniteCurve(side, count)
     gmsh.model.mesh.setTransfiniteSurface(surface)
     gmsh.model.mesh.setRecombine(2, surface)
     gmsh.model.mesh.generate(2)
