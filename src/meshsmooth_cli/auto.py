@@ -4,11 +4,12 @@ The chain, each step measured:
 1. if any element is inverted, the barrier untangler on the tangled part (``untangle_parts.py``): the
    free nodes of the inverted elements, then around the elements still inverted with one ring of
    elements more each time, and at last the whole mesh;
-2. candidates from there: the barrier's shape-improved mesh (also from a valid mesh, which it
-   cannot fold; from a valid mesh its first round is ``SHAPE_ITERATIONS`` L-BFGS iterations),
-   guarded parallelogram sweeps, guarded Laplacian sweeps and, on meshes of at most
+2. candidates from there: the barrier's shape round of the whole mesh (from the valid input,
+   which it cannot fold, or from the untangled mesh; its first round ``SHAPE_ITERATIONS`` L-BFGS
+   iterations), guarded parallelogram sweeps, guarded Laplacian sweeps and, on meshes of at most
    ``EXACT_MAX_FREE`` free nodes, the exact parallelogram minimiser (``EXACT``: as it is, so it
-   loses wherever it inverts an element); the best ``Score`` wins;
+   loses wherever it inverts an element); where the shape round leads, on meshes of at most
+   ``MORE_SHAPE_MAX_ELEMENTS``, that round continued (``MORE_SHAPE``); the best ``Score`` wins;
 3. the guarded max-min ascent (``shape.py``) on the winner, kept if it scores no worse (a safety
    net: the guard's measure differs from the report's, which gives a collapsed hex 1e30; when the
    guard took a collapsed element's 0 for the local minimum, the ascent lowered the report's
