@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 from meshsmooth_cli import meshfile, quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.driver import prepare, run_sweeps
-from meshsmooth_cli.guard import Guard, element_classes
+from meshsmooth_cli.guard import Guard, GuardedMoves, element_classes
 from meshsmooth_cli.shape import raise_minimum
 from meshsmooth_cli.signed_jacobian import hex_parts, quad_plane_scaled_jacobian
 from meshsmooth_cli.smoothers import METHODS
@@ -271,3 +272,16 @@ def test_classes_split_over_threads_move_as_one_thread_does(name, method, monkey
         raise_minimum(guard, coords[label], [], h, passes=3, order=order)
     np.testing.assert_array_equal(coords["threaded"], coords["serial"])
     assert threaded_guard.stats == serial_guard.stats
+
+
+@pytest.mark.parametrize(("kind", "count", "compiled"), [
+    (HEXAHEDRON, 3_499, False), (HEXAHEDRON, 3_500, True), (QUAD, 4_999, False), (QUAD, 5_000, True),
+])
+def test_a_fresh_process_takes_the_compiled_moves_from_fewer_hexes_than_quads(kind, count, compiled,
+                                                                              monkeypatch):
+    """Without numba loaded, the moves run compiled from ``COMPILED_MIN_ELEMENTS`` of the kind:
+    a hex costs the numpy moves several times what a quad does."""
+    monkeypatch.delitem(sys.modules, "numba")
+    elements = np.zeros((count, kind.n_nodes), dtype=np.int64)
+    moves = GuardedMoves.plan(elements, kind, 1, np.zeros(0, dtype=np.int64))
+    assert moves.compiled is compiled

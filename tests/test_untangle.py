@@ -104,7 +104,7 @@ def test_auto_improves_a_mesh_whose_worst_element_cannot_move(compiled, monkeypa
     elements that can move decide, and auto returns their improvement instead of the input."""
     from meshsmooth_cli import guard
 
-    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
+    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", {"quad": 0, "hexahedron": 0})
     monkeypatch.setattr(guard, "compiled_available", lambda: compiled)
     points, quads = perturbed_grid(20, 20, amount=0.35, seed=1)
     before = quality.element_metrics(points, quads, QUAD, quality.quad_orientation(points, quads))
@@ -249,7 +249,7 @@ def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
     em = meshfile.load(DATA / name)
     free, _ = free_nodes(em.elements, em.kind, em.constrained)
     minimum = {}
-    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", 0)
+    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", {"quad": 0, "hexahedron": 0})
     monkeypatch.setattr(guard_kernels, "THREAD_MIN_NODES", 1)
     orders = []
     compiled_sweeps = guard_kernels.guarded_sweeps

@@ -37,11 +37,14 @@ FIRST_RETRY = 2
 # Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
 RECOLOUR = 2
 # Elements from which the guarded moves run compiled (numba installed), node by node in the file's
-# order: numba's import and kernel loading (0.4-0.5 s and 100 MB in a fresh process) then cost less
-# than the numpy moves save (a whole `smooth` took as long either way on 5,768 hexes); with numba
-# loaded already, any mesh. The two routes make the same kind of moves under the same guard, in a
-# different order (numpy: colour class by class), so their meshes differ slightly.
-COMPILED_MIN_ELEMENTS = 5_000
+# order, by element kind: numba's import and kernel loading (0.6-0.8 s and 100 MB in a fresh
+# process) then cost less than the numpy moves save; with numba loaded already, any mesh. A hex
+# costs the numpy moves several times what a quad does: whole fresh `smooth` runs, median of
+# five, numpy against compiled, 3.51 / 3.63 s on 3,375 hexes, 4.32 / 3.69 s on 3,605 and
+# 4.80 / 4.00 s on 4,913 (tangled Gmsh cases of ``benchmarks/cases.py``). The two routes make the
+# same kind of moves under the same guard, in a different order (numpy: colour class by class), so
+# their meshes differ slightly.
+COMPILED_MIN_ELEMENTS = {"quad": 5_000, "hexahedron": 3_500}
 # Elements from which the compiled moves go colour class by class (greedy colouring in the file's
 # order), each class split over the cores: the order then does not depend on the number of threads.
 THREADED_MIN_ELEMENTS = 100_000
@@ -345,11 +348,11 @@ class GuardedMoves:
     _batches: object | None = None  # guard_kernels.Batches, made on first use
 
     @classmethod
-    def plan(cls, elements: np.ndarray, n_points: int, free: np.ndarray,
+    def plan(cls, elements: np.ndarray, kind: ElementKind, n_points: int, free: np.ndarray,
              corners: Corners | None = None) -> GuardedMoves:
         """``corners``: the compiled setup's ``setup_kernels.Corners``, if it made them."""
         loaded = "numba" in sys.modules
-        wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS
+        wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS[kind.name]
         return cls(elements, n_points, free, wanted and compiled_available(), corners=corners)
 
     def guard(self, base: np.ndarray, kind: ElementKind, normal: np.ndarray | None,

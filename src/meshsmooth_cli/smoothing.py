@@ -101,7 +101,7 @@ def setup(
                                                    compiled=None if sweep_rows else False,
                                                    local=local, sweeps_only=sweeps_only)
     return Setup(free, n_fixed, scale, operator,
-                 GuardedMoves.plan(elements, len(points), free_idx, corners if guarded else None))
+                 GuardedMoves.plan(elements, kind, len(points), free_idx, corners if guarded else None))
 
 
 def _length_scale(points: np.ndarray, elements: np.ndarray, kind: ElementKind,
