@@ -37,10 +37,10 @@ FIRST_RETRY = 2
 # Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
 RECOLOUR = 2
 # Elements from which the guarded moves run compiled (numba installed), node by node in the file's
-# order, by element kind: numba's import and kernel loading (0.6-0.8 s and 100 MB in a fresh
-# process) then cost less than the numpy moves save; with numba loaded already, any mesh. A hex
-# costs the numpy moves several times what a quad does: whole fresh `smooth` runs, median of
-# five, numpy against compiled, 3.51 / 3.63 s on 3,375 hexes, 4.32 / 3.69 s on 3,605 and
+# order, by element kind: numba's import and first calls (about 1-1.3 s and 100 MB in a fresh
+# process, see the README) then cost less than the numpy moves save; with numba loaded already,
+# any mesh. A hex costs the numpy moves several times what a quad does: whole fresh `smooth`
+# runs, median of five, numpy against compiled, 3.51 / 3.63 s on 3,375 hexes, 4.32 / 3.69 s on 3,605 and
 # 4.80 / 4.00 s on 4,913 (tangled Gmsh cases of ``benchmarks/cases.py``). The two routes make the
 # same kind of moves under the same guard, in a different order (numpy: colour class by class), so
 # their meshes differ slightly.
