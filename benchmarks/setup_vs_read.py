@@ -28,6 +28,7 @@ MESHES = (("quad", 1_000_000), ("hex", 500_000), ("hex", 1_000_000))
 
 
 def structured_meshes(folder: Path) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for kind, count in MESHES:
         path = folder / f"{kind}{count}.msh"
