@@ -280,7 +280,7 @@ def test_classes_split_over_threads_move_as_one_thread_does(name, method, monkey
 def test_a_fresh_process_takes_the_compiled_moves_from_fewer_hexes_than_quads(kind, count, compiled,
                                                                               monkeypatch):
     """Without numba loaded, the moves run compiled from ``COMPILED_MIN_ELEMENTS`` of the kind:
-    a hex costs the numpy moves several times what a quad does."""
+    a hex costs the numpy moves about twice what a quad does."""
     monkeypatch.delitem(sys.modules, "numba")
     elements = np.zeros((count, kind.n_nodes), dtype=np.int64)
     moves = GuardedMoves.plan(elements, kind, 1, np.zeros(0, dtype=np.int64))

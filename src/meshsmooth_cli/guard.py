@@ -39,11 +39,13 @@ RECOLOUR = 2
 # Elements from which the guarded moves run compiled (numba installed), node by node in the file's
 # order, by element kind: numba's import and first calls (about 1-1.3 s and 100 MB in a fresh
 # process, see the README) then cost less than the numpy moves save; with numba loaded already,
-# any mesh. A hex costs the numpy moves several times what a quad does: whole fresh `smooth`
-# runs, median of five, numpy against compiled, 3.51 / 3.63 s on 3,375 hexes, 4.32 / 3.69 s on 3,605 and
-# 4.80 / 4.00 s on 4,913 (tangled Gmsh cases of ``benchmarks/cases.py``). The two routes make the
-# same kind of moves under the same guard, in a different order (numpy: colour class by class), so
-# their meshes differ slightly.
+# any mesh. Per element, numpy `auto` costs about twice as much on hexes as on quads (0.39-0.41 ms on
+# 4,913-5,768 hexes, 0.22-0.25 ms on about 2,000 quads), so hexes pay for numba sooner. Whole fresh
+# `smooth` runs, medians of five, numpy against compiled (measured outside the repository, on
+# tangled meshes of ``benchmarks/cases.py`` at in-between sizes): 3.51 / 3.63 s on 3,375 hexes,
+# 4.32 / 3.69 s on 3,605, 4.80 / 4.00 s on 4,913. The two routes make the same kind of moves
+# under the same guard, in a different order (numpy: colour class by class), so their meshes
+# differ slightly.
 COMPILED_MIN_ELEMENTS = {"quad": 5_000, "hexahedron": 3_500}
 # Elements from which the compiled moves go colour class by class (greedy colouring in the file's
 # order), each class split over the cores: the order then does not depend on the number of threads.
