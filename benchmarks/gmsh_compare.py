@@ -6,7 +6,8 @@ perturbed mesh goes to Gmsh's ``UntangleMeshGeometry``, ``Relocate2D`` (quads) o
 under ``guard.COMPILED_MIN_ELEMENTS`` in a fresh process) and once compiled (numba loaded first);
 the table shows inverted elements and the minimum and mean scaled Jacobian (meshsmooth's metric,
 Verdict's definition) and the wall time of the optimiser alone (best of ``--repeat``).
-Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...] [--repeat N]``.
+Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...] [--seeds 1,2,...]
+[--repeat N]``; each seed perturbs the same Gmsh mesh differently (``cases.perturb``).
 """
 
 from __future__ import annotations
@@ -56,10 +57,20 @@ def measure(points, elements, kind, orientation) -> dict:
     return {"inverted": int(m["inverted"].sum()), "min": float(sj.min()), "mean": float(sj.mean())}
 
 
+def seed_list(text: str) -> list[int]:
+    """``--seeds``: "1,2,3" as [1, 2, 3] (argparse turns the ValueError into a usage line)."""
+    seeds = [int(part) for part in text.split(",")]
+    if any(seed < 0 for seed in seeds):
+        raise ValueError(text)
+    return seeds
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", default="large", choices=sorted(SIZES))
     parser.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--seeds", type=seed_list, default=[1],
+                        help="comma-separated perturbation seeds, each case once per seed (default 1)")
     parser.add_argument("--repeat", type=int, default=3, help="times shown: the best of this many")
     parser.add_argument("--untangle-hexes", action="store_true",
                         help="also run UntangleMeshGeometry on hexes (minutes, and it worsens them)")
@@ -67,8 +78,9 @@ def main() -> None:
     if driver.compiled_available():
         warm_up()
     print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>10}")
-    for name in args.cases:
-        gmsh, points, elements, kind = make(name, args.scale)
+    for name, seed in ((name, seed) for name in args.cases for seed in args.seeds):
+        gmsh, points, elements, kind = make(name, args.scale, seed)
+        case = name if args.seeds == [1] else f"{name} s{seed}"
         orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
         used = np.zeros(len(points), bool)
         used[elements.ravel()] = True
@@ -92,8 +104,8 @@ def main() -> None:
                 seconds = min(seconds, time.perf_counter() - start)
             chains.append(" > ".join(outcome.details.get("chain", [])))
             rows.append((label, measure(outcome.points, elements, kind, orientation), seconds))
-        for label, r, seconds in rows:
-            print(f"{name:18} {len(elements):8d}  {label:22} {r['inverted']:4d} {r['min']:7.3f} "
+        for method, r, seconds in rows:
+            print(f"{case:18} {len(elements):8d}  {method:22} {r['inverted']:4d} {r['min']:7.3f} "
                   f"{r['mean']:7.3f} {seconds * 1e3:7.1f} ms")
         print(f"{'':18} {'':8}  auto chains: {' | '.join(chains)}")
         gmsh.clear()
