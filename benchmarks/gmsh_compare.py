@@ -13,6 +13,7 @@ Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import numpy as np
@@ -78,7 +79,7 @@ def main() -> None:
     if driver.compiled_available():
         warm_up()
     print(f"{'case':18} {'elements':>8}  {'method':22} {'inv':>4} {'min SJ':>7} {'mean SJ':>7} {'time':>10}")
-    for name, seed in ((name, seed) for name in args.cases for seed in args.seeds):
+    for name, seed in itertools.product(args.cases, args.seeds):
         gmsh, points, elements, kind = make(name, args.scale, seed)
         case = name if args.seeds == [1] else f"{name} s{seed}"
         orientation = quality.quad_orientation(points, elements) if kind is QUAD else None

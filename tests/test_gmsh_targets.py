@@ -13,7 +13,7 @@ gmsh = pytest.importorskip("gmsh")  # in the test extra; only a bare install lac
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 from cases import CASES, make  # noqa: E402
-from gmsh_compare import gmsh_optimise, measure  # noqa: E402
+from gmsh_compare import gmsh_optimise, measure, seed_list  # noqa: E402
 
 from meshsmooth_cli import quality  # noqa: E402
 from meshsmooth_cli.cells import QUAD  # noqa: E402
@@ -36,3 +36,11 @@ def test_auto_beats_gmsh_optimisers(name):
     ours = measure(smooth_mesh(points, elements, kind, ~used).points, elements, kind, orientation)
     assert ours["inverted"] == 0
     assert ours["min"] >= max((t["min"] for t in theirs if t["inverted"] == 0), default=-1.0) - 1e-12
+
+
+def test_seed_list_reads_commas_and_refuses_what_is_no_seed():
+    assert seed_list("3") == [3]
+    assert seed_list("2,5,0") == [2, 5, 0]
+    for text in ("", "x", "1,,2", "-1", "1.5"):
+        with pytest.raises(ValueError):
+            seed_list(text)
