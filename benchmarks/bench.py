@@ -46,14 +46,17 @@ def best(fn, repeat: int = 3) -> float:
     return min(times)
 
 
-def numbered_setup(em, method: str) -> tuple[np.ndarray, np.ndarray, smoothing.Setup]:
+def numbered_setup(em, method: str, matrix: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray, smoothing.Setup]:
     """What ``smooth_mesh`` sets up: the mesh in its local numbering (``numbering.py``; the
-    file's where the setup runs in numpy), then the setup. Returns the points, elements and setup
-    in that numbering."""
+    file's where the setup runs in numpy), then the setup: with ``matrix``, as for ``--exact``
+    (the matrix and the compiled sweep's rows), else as for plain sweeps (``smooth -m METHOD``: the
+    rows alone, written without the matrix where the setup is compiled). Returns the points,
+    elements and setup in that numbering."""
     numbering, corners = local_numbering(em.elements, em.kind, len(em.points))
     points, elements, constrained = numbering.mesh(em.points, em.elements, em.constrained)
-    prepared = smoothing.setup(points, elements, em.kind, constrained, method,
-                               local=numbering.local, corners=corners)
+    prepared = smoothing.setup(points, elements, em.kind, constrained, method, guarded=False,
+                               local=numbering.local, corners=corners, sweeps_only=not matrix)
     return points, elements, prepared
 
 
@@ -245,7 +248,8 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
     vtk_s = vtk_scaled_jacobian_seconds(em.source, kind)
     gmsh_s = gmsh_smoothing_per_sweep(kind, path) if opts.gmsh_smoothing and label == "gmsh" else {}
     for method in ("laplace", "parallelogram"):
-        setup_s = best(lambda m=method: numbered_setup(em, m), 2)
+        setup_s = best(lambda m=method: numbered_setup(em, m, matrix=False), 2)
+        matrix_setup_s = best(lambda m=method: numbered_setup(em, m), 2)
         points, elements, prepared = numbered_setup(em, method)
         op = prepared.operator
         n_free = len(op.free)
@@ -258,7 +262,8 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
         ref_lap = reference(laplacian, op.free, coords)
         ref_same = reference(op.matrix, op.free, coords)
         row = {"mesh": f"{label} {kind}", "elements": n_el, "method": method, "free": n_free,
-               "read": read, "meshio read": raw_read, "setup": setup_s, "sweep": sweep_s,
+               "read": read, "meshio read": raw_read, "setup": setup_s,
+               "setup with matrix": matrix_setup_s, "sweep": sweep_s,
                "updates/s": n_free / sweep_s, "numpy sweep": numpy_s,
                "C ref (laplacian)": ref_lap, "C ref (same A)": ref_same,
                "quality": quality_s, "vtk sJ": vtk_s}
@@ -298,7 +303,8 @@ def format_row(row: dict) -> str:
     ratios = [f"sweep/Cref(lap) {row['sweep'] / row['C ref (laplacian)']:.2f}",
               f"sweep/Cref(same A) {row['sweep'] / row['C ref (same A)']:.2f}",
               f"numpy/sweep {row['numpy sweep'] / row['sweep']:.1f}",
-              f"setup/read {row['setup'] / row['read']:.1f}",
+              f"setup/read {row['setup'] / row['read']:.2f}",
+              f"with matrix {row['setup with matrix'] / row['read']:.2f}",
               f"setup/meshio read {row['setup'] / row['meshio read']:.1f}"]
     for key in ("gmsh Laplace2D", "gmsh Relocate2D", "gmsh Relocate3D"):
         if key in row:
@@ -312,7 +318,8 @@ def format_row(row: dict) -> str:
             ratios.append(f"{key.split()[1]}/pardiso {row[key] / row['pardiso']:.2f}")
     memory = f" {row['bytes/element']:.0f} B/el" if "bytes/element" in row else ""
     return (f"{row['mesh']:<14} {row['elements']:>8} {row['method']:<13} free {row['free']:>8} | "
-            f"read {ms('read')} (meshio {ms('meshio read')}) setup {ms('setup')} sweep {ms('sweep')} "
+            f"read {ms('read')} (meshio {ms('meshio read')}) setup {ms('setup')} "
+            f"(with matrix {ms('setup with matrix')}) sweep {ms('sweep')} "
             f"({row['updates/s'] / 1e6:.0f} M upd/s) numpy {ms('numpy sweep')} "
             f"Cref {ms('C ref (laplacian)')}/{ms('C ref (same A)')} quality {ms('quality')} "
             f"vtk {ms('vtk sJ')} exact {ms('exact')} splu {ms('exact splu')} pcg {ms('exact pcg')} "

@@ -2,7 +2,8 @@
 read of the same binary .msh: structured meshes of 1M quads and 500k / 1M hexes, and any .msh
 files named (e.g. the Gmsh meshes bench.py writes): ``--repeat`` rounds of a read and each setup
 in turn (so each runs on the caches the others leave, as in a run), the best and the median of
-each, plus one sweep.
+each, plus one sweep. Two setups per method: for plain sweeps (``smooth -m METHOD``: the
+compiled sweep's rows, written without the matrix) and with the matrix (``--exact``).
 
     python benchmarks/setup_vs_read.py [--dir DIR] [--numpy] [--repeat N] [MESH.msh ...]
 
@@ -42,24 +43,31 @@ METHODS = ("laplace", "parallelogram")
 
 
 def compare(path: Path, repeat: int) -> None:
+    """Per method, the setup of plain sweeps (``smooth -m METHOD``) and the setup with the matrix
+    (``--exact``), each against the read."""
     em, _ = load(str(path), True)
-    steps = {"read": lambda: load(str(path), True)}
-    steps |= {method: lambda m=method: numbered_setup(em, m) for method in METHODS}
-    times: dict[str, list[float]] = {name: [] for name in steps}
+    steps = {("read", False): lambda: load(str(path), True)}
+    steps |= {(method, matrix): lambda m=method, a=matrix: numbered_setup(em, m, a)
+              for method in METHODS for matrix in (False, True)}
+    times: dict[tuple[str, bool], list[float]] = {name: [] for name in steps}
     for _ in range(repeat):
         for name, step in steps.items():
             start = time.perf_counter()
             step()
             times[name].append(time.perf_counter() - start)
-    read, read_median = min(times["read"]), statistics.median(times["read"])
+    read, read_median = min(times["read", False]), statistics.median(times["read", False])
+
+    def ratios(name: tuple[str, bool]) -> str:
+        setup, median = min(times[name]), statistics.median(times[name])
+        return f"{setup:5.3f} s = {setup / read:4.2f}x (medians {median / read_median:4.2f}x)"
+
     for method in METHODS:
-        setup, median = min(times[method]), statistics.median(times[method])
-        points, _, prepared = numbered_setup(em, method)
+        points, _, prepared = numbered_setup(em, method, matrix=False)
         smoothing.smooth(prepared, points, 1)  # compile or load the cached kernel first
         sweep = best(lambda p=prepared, x=points: smoothing.smooth(p, x, 10)) / 10
         print(f"{path.name:18s} {len(em.elements):>9,} {method:13s} read {read:5.3f} s  "
-              f"setup {setup:5.3f} s  setup/read {setup / read:4.2f} (medians {median / read_median:4.2f})"
-              f"  sweep {sweep * 1e3:5.1f} ms", flush=True)
+              f"setup {ratios((method, False))}  with matrix {ratios((method, True))}  "
+              f"sweep {sweep * 1e3:5.1f} ms", flush=True)
 
 
 def main() -> None:

@@ -244,3 +244,91 @@ def test_a_sweeps_only_setup_keeps_the_compiled_rows_not_the_matrix(threshold, m
     assert (lean.operator.matrix is None) == (threshold == 0) and full.operator.matrix is not None
     assert (lean.operator.compiled is not None) == (threshold == 0)
     np.testing.assert_array_equal(smooth(lean, points, 4).points, smooth(full, points, 4).points)
+
+
+def _matrix_rows(matrix, free):
+    """What ``driver.prepare`` makes of ``matrix`` for a local numbering: the free rows with a
+    positive diagonal first, renumbered (``setup_kernels.renumbered_rows``), and their diagonal."""
+    from meshsmooth_cli import setup_kernels
+
+    rows = free[matrix.diagonal()[free] > 0]
+    order = np.concatenate([rows, np.setdiff1d(np.arange(matrix.shape[0]), rows)])
+    new_index = np.empty(len(order), dtype=np.int32)
+    new_index[order] = np.arange(len(order), dtype=np.int32)
+    return (order, *setup_kernels.renumbered_rows(matrix.indptr, matrix.indices, matrix.data, rows,
+                                                  new_index), matrix.diagonal()[rows])
+
+
+@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_sweep_rows_from_the_corners_are_the_matrix_rows(method, kind, seed):
+    """With a collapsed element, unused nodes and a node of no free row: the same order, rows,
+    coefficients and diagonal as the matrix's, on 1, 2 and 3 threads."""
+    from meshsmooth_cli import setup_kernels
+    from meshsmooth_cli.smoothers import COUPLINGS
+
+    elements, n_points = _scrambled(kind, seed)
+    corners = setup_kernels.Corners.of(elements, n_points)
+    free = np.flatnonzero(np.random.default_rng(seed).random(n_points) < 0.7)
+    expected = _matrix_rows(METHODS[method](elements, kind, n_points, corners), free)
+    assert (expected[-1] > 0).all() and len(expected[-1]) < len(free)  # unused nodes: no row
+    for count in (1, 2, 3):
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(setup_kernels, "threads", lambda c=count: c)
+            got = setup_kernels.sweep_rows(corners, *COUPLINGS[method](kind), free)
+        for a, b in zip(got, expected, strict=True):
+            np.testing.assert_array_equal(a, b)
+            assert a.dtype == b.dtype
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.5], ids=["int8", "float64"])
+def test_sweep_rows_drop_zero_sums_and_keep_fractions(weight):
+    """Couplings whose sums cancel over the two quads of an interior edge (those entries drop,
+    and the rows close up) and, with 0.5, coefficients no int8 holds: still the matrix's rows."""
+    from meshsmooth_cli import setup_kernels
+
+    elements, n_points = _scrambled(QUAD, 2)
+    pairs = np.array([[0, 1], [1, 0], [2, 3], [3, 2], [0, 0], [1, 1], [2, 2], [3, 3]])
+    weights = weight * np.array([1.0, 1.0, -1.0, -1.0, 2.0, 2.0, 2.0, 2.0])
+    corners = setup_kernels.Corners.of(elements, n_points)
+    matrix = setup_kernels.coupling_matrix(corners, pairs, weights, laplacian=False)
+    free = np.arange(n_points)
+    expected = _matrix_rows(matrix, free)
+    got = setup_kernels.sweep_rows(corners, pairs, weights, False, free)
+    rows = got[0][: len(got[-1])]
+    every = setup_kernels.coupling_matrix(corners, pairs, np.abs(weights), laplacian=False)[rows]
+    assert got[1][-1] < every.nnz - len(rows)  # entries lost to zero sums (diagonals aside)
+    assert got[3].dtype == (np.int8 if weight == 1.0 else np.float64)
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_a_local_sweeps_only_setup_writes_the_rows_without_the_matrix(method, kind, monkeypatch):
+    """In a local numbering with the compiled setup, unguarded sweeps get their rows from the
+    corner table: no matrix is built, and the rows, scale and sweeps are the matrix route's."""
+    from meshsmooth_cli import smoothing
+
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(preload, "COMPILED_SETUP_MIN", 0)
+    points, elements = (grids.rectangle(30, 20, (3.0, 2.0)) if kind is QUAD
+                        else grids.box(9, 8, 7))
+    points = points + np.random.default_rng(1).uniform(-0.02, 0.02, points.shape)
+    constrained = np.zeros(len(points), dtype=bool)
+    built = []
+    real = METHODS[method]
+    monkeypatch.setitem(METHODS, method, lambda *args: built.append(1) or real(*args))
+    lean = smoothing.setup(points, elements, kind, constrained, method, local=True, sweeps_only=True)
+    assert not built and lean.operator.matrix is None
+    full = smoothing.setup(points, elements, kind, constrained, method, local=True)
+    assert built and full.operator.matrix is not None
+    for field in ("order", "indptr", "indices", "coef", "scale"):
+        np.testing.assert_array_equal(getattr(lean.operator.compiled, field),
+                                      getattr(full.operator.compiled, field))
+    np.testing.assert_array_equal(lean.operator.free, full.operator.free)
+    np.testing.assert_array_equal(lean.operator.columns, full.operator.columns)
+    assert lean.length_scale == full.length_scale
+    np.testing.assert_array_equal(smoothing.smooth(lean, points, 3).points,
+                                  smoothing.smooth(full, points, 3).points)

@@ -21,6 +21,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property, partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,6 +29,9 @@ import scipy.sparse as sp
 from . import preload
 from .preload import compiled_available
 from .topology import colour_classes
+
+if TYPE_CHECKING:
+    from .setup_kernels import Corners
 
 # Relative weight of the pull toward the current positions that keeps A_II invertible on odd meshes;
 # the direct solves take it out again by iterative refinement with their factor (``_refined``), at
@@ -124,13 +128,9 @@ def prepare(
     is not kept (on 1M grid hexes the parallelogram matrix is 235 MB, its rows 111 MB)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
-    used = np.diff(matrix.indptr) > 0  # nodes with a row (A is symmetric)
-    # column by column, each selected by the mask: 3x faster than gathering the (n, 3) rows
-    varying = (np.array([np.ptp(c[used]) > 0 for c in points.T]) if used.any()
-               else np.zeros(points.shape[1], dtype=bool))
-    columns = np.flatnonzero(varying)
+    columns = varying_columns(points, np.diff(matrix.indptr) > 0)  # nodes with a row (A is symmetric)
     if compiled is None:
-        compiled = colours is None and compiled_available() and len(free) >= preload.COMPILED_MIN_FREE
+        compiled = colours is None and _compiled_sweep_wanted(len(free))
     rows = _compiled_rows(matrix, free, diag, local) if compiled and len(columns) in (2, 3) else None
     if colours is not None:  # drop what the diagonal test removed from ``free``
         kept = np.zeros(matrix.shape[0], dtype=bool)
@@ -138,6 +138,38 @@ def prepare(
         colours = tuple(c for c in (c[kept[c]] for c in colours) if len(c))
     return Operator(None if sweeps_only and rows is not None else matrix, free, columns, rows,
                     colours)
+
+
+def prepare_sweeps(corners: Corners, couplings: tuple[np.ndarray, np.ndarray, bool],
+                   free: np.ndarray, points: np.ndarray) -> Operator | None:
+    """``prepare`` for unguarded sweeps alone in a local numbering (``sweeps_only``, ``local``),
+    without the matrix: the compiled sweep's rows written from the corner table
+    (``setup_kernels.sweep_rows``, the same rows). None where the sweep would not be the compiled
+    one; the caller then builds the matrix for ``prepare``. ``columns`` come from the nodes of the
+    elements (``prepare``: those with a matrix row, the same but at a node of a fully collapsed
+    element)."""
+    from .setup_kernels import sweep_rows
+
+    columns = varying_columns(points, np.diff(corners.ptr) > 0)
+    if len(columns) not in (2, 3) or not _compiled_sweep_wanted(len(free)):
+        return None
+    order, indptr, indices, coef, diagonal = sweep_rows(corners, *couplings, free)
+    if not _compiled_sweep_wanted(len(diagonal)):  # fewer rows with a positive diagonal
+        return None
+    rows = CompiledRows(order, indptr, indices, coef, 1.0 / diagonal)
+    return Operator(None, order[: len(diagonal)], columns, rows)
+
+
+def varying_columns(points: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """The coordinate columns that vary over the ``used`` nodes (a planar mesh keeps z exactly)."""
+    # column by column, each selected by the mask: 3x faster than gathering the (n, 3) rows
+    varying = (np.array([np.ptp(c[used]) > 0 for c in points.T]) if used.any()
+               else np.zeros(points.shape[1], dtype=bool))
+    return np.flatnonzero(varying)
+
+
+def _compiled_sweep_wanted(n_free: int) -> bool:
+    return compiled_available() and n_free >= preload.COMPILED_MIN_FREE
 
 
 def sweep_order(matrix: sp.csr_matrix) -> np.ndarray:

@@ -87,7 +87,7 @@ def load() -> None:
     of a real run, so that each one's machine code is loaded (or compiled, on a first run)."""
     from . import grids, kernels, setup_kernels
     from .cells import QUAD
-    from .smoothers import METHODS
+    from .smoothers import COUPLINGS, METHODS
 
     points, quads = grids.rectangle(4, 4, (1.0, 1.0))
     corners = setup_kernels.Corners.of(quads, len(points))
@@ -105,6 +105,8 @@ def load() -> None:
                                                               matrix.data, order, index)
         for dim, sweep in kernels.SWEEPS.items():
             sweep(indptr, columns, coef, 1.0 / matrix.diagonal(), np.zeros((len(order), dim)))
+    for couplings in COUPLINGS.values():
+        setup_kernels.sweep_rows(corners, *couplings(QUAD), np.arange(len(points)))
 
 
 def report_compiles(notice: Callable[[], None] | None) -> None:

@@ -15,11 +15,11 @@ import scipy.sparse as sp
 
 from . import auto, quality
 from .cells import QUAD, ElementKind
-from .driver import Operator, Progress, SmoothResult, prepare, run_sweeps, solve_exact
+from .driver import Operator, Progress, SmoothResult, prepare, prepare_sweeps, run_sweeps, solve_exact
 from .guard import Guard, GuardedMoves
 from .numbering import Numbering, local_numbering
 from .preload import compiled_wanted
-from .smoothers import METHODS
+from .smoothers import COUPLINGS, METHODS
 from .topology import compiled_corners, free_nodes, laplacian_edges, mean_edge_length, unique_edges
 from .untangle import frame
 from .untangle_parts import untangle
@@ -83,7 +83,8 @@ def setup(
     for the guards if ``guarded`` (else freed: 80 bytes per hex, made again when a guard needs it).
     ``local``: the node order is local already (``numbering.py``), and the compiled sweep keeps
     it; ``corners``: the table, if made already; ``sweeps_only``: only unguarded sweeps will run
-    (``driver.prepare``)."""
+    (``driver.prepare``; with the table in a local numbering their rows are written from it,
+    without the matrix: ``driver.prepare_sweeps``)."""
     if corners is None:
         corners = compiled_corners(elements, len(points))
     boundary = scale = None
@@ -92,14 +93,18 @@ def setup(
 
         boundary, scale = quad_boundary_and_length(points, corners)
     free, n_fixed = free_nodes(elements, kind, constrained, corners, boundary)
-    matrix = METHODS[method](elements, kind, len(points), corners) if method else None
+    free_idx = np.flatnonzero(free)
+    # only unguarded compiled sweeps will run: their rows straight from the corners, no matrix
+    operator = (prepare_sweeps(corners, COUPLINGS[method](kind), free_idx, points)
+                if method and sweeps_only and sweep_rows and local and corners is not None else None)
+    matrix = (METHODS[method](elements, kind, len(points), corners)
+              if method and operator is None else None)
     if scale is None:
         scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None,
                               corners)
-    free_idx = np.flatnonzero(free)
-    operator = None if matrix is None else prepare(matrix, free_idx, points,
-                                                   compiled=None if sweep_rows else False,
-                                                   local=local, sweeps_only=sweeps_only)
+    if matrix is not None:
+        operator = prepare(matrix, free_idx, points, compiled=None if sweep_rows else False,
+                           local=local, sweeps_only=sweeps_only)
     return Setup(free, n_fixed, scale, operator,
                  GuardedMoves.plan(elements, kind, len(points), free_idx, corners if guarded else None))
 

@@ -2,13 +2,17 @@
 
 Each module provides ``system_matrix(elements, kind, n_points, corners=None) -> csr_matrix``
 (``corners``: the compiled setup's ``setup_kernels.Corners``, if made): the symmetric
-positive semi-definite matrix ``A`` of the quadratic energy the smoother minimises. The local update
+positive semi-definite matrix ``A`` of the quadratic energy the smoother minimises, and
+``couplings(kind) -> (pairs, weights, laplacian)``: the same matrix as local corner couplings,
+from which the compiled setup assembles it (``setup_kernels.coupling_matrix``) or writes the
+compiled sweep's rows without it (``setup_kernels.sweep_rows``). The local update
 of a node (its exact minimiser with the others fixed) is then ``p* = p - (A x)_p / A_pp``, which the
 shared driver (``driver.py``) applies as Gauss-Seidel sweeps or solves for exactly.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -29,4 +33,8 @@ class SystemBuilder(Protocol):
 METHODS: dict[str, SystemBuilder] = {
     "laplace": laplace.system_matrix,
     "parallelogram": parallelogram.system_matrix,
+}
+COUPLINGS: dict[str, Callable[[ElementKind], tuple[np.ndarray, np.ndarray, bool]]] = {
+    "laplace": laplace.couplings,
+    "parallelogram": parallelogram.couplings,
 }

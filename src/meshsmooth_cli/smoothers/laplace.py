@@ -18,6 +18,13 @@ if TYPE_CHECKING:
     from ..setup_kernels import Corners
 
 
+def couplings(kind: ElementKind) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The element edges both ways, for the compiled assembly (``setup_kernels.coupling_matrix``):
+    a graph Laplacian, every distinct neighbour once."""
+    pairs = np.concatenate([kind.edges, kind.edges[:, ::-1]])
+    return pairs, -np.ones(len(pairs)), True
+
+
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
                   corners: Corners | None = None) -> sp.csr_matrix:
     """Graph Laplacian of the unique element edges (diagonals of faces are not edges); on large
@@ -28,8 +35,7 @@ def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
     if corners is not None:
         from ..setup_kernels import coupling_matrix
 
-        pairs = np.concatenate([kind.edges, kind.edges[:, ::-1]])
-        return coupling_matrix(corners, pairs, -np.ones(len(pairs)), laplacian=True)
+        return coupling_matrix(corners, *couplings(kind))
     edges = unique_edges(elements, kind)
     # edges come sorted by (a, b) with a < b: they already are the upper triangle in CSR order
     indptr = np.zeros(n_points + 1, dtype=np.int64)

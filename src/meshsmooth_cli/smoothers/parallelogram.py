@@ -47,17 +47,18 @@ def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
     if corners is not None:
         from ..setup_kernels import coupling_matrix
 
-        return coupling_matrix(corners, *_face_couplings(kind), laplacian=False)
+        return coupling_matrix(corners, *couplings(kind))
     b = face_matrix(elements, kind, n_points, np.int32)
     a = (b.T.tocsr() @ b).tocsr()
     a.eliminate_zeros()
     return a.astype(np.float64)
 
 
-def _face_couplings(kind: ElementKind) -> tuple[np.ndarray, np.ndarray]:
-    """Every (corner, corner) pair of each quad face with its entry ``s_i s_j`` in ``B^T B``."""
+def couplings(kind: ElementKind) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Every (corner, corner) pair of each quad face with its entry ``s_i s_j`` in ``B^T B``, for
+    the compiled assembly (``setup_kernels.coupling_matrix``); not a graph Laplacian."""
     faces = kind.faces
     i, j = np.meshgrid(np.arange(4), np.arange(4), indexing="ij")
     pairs = np.stack([faces[:, i.ravel()], faces[:, j.ravel()]], axis=-1).reshape(-1, 2)
     weights = np.tile((_SIGNS[i] * _SIGNS[j]).ravel(), len(faces))
-    return pairs, weights
+    return pairs, weights, False
