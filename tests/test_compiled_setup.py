@@ -332,3 +332,22 @@ def test_a_local_sweeps_only_setup_writes_the_rows_without_the_matrix(method, ki
     assert lean.length_scale == full.length_scale
     np.testing.assert_array_equal(smoothing.smooth(lean, points, 3).points,
                                   smoothing.smooth(full, points, 3).points)
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 7])
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_the_corner_table_lists_each_nodes_corners_in_element_order_on_any_threads(kind, count,
+                                                                                   monkeypatch):
+    """The counting sort over element blocks: for every node (unused ones too), its (element,
+    corner) pairs in element order, as a stable sort of the flat table gives them."""
+    from meshsmooth_cli import setup_kernels
+
+    elements, n_points = _scrambled(kind, 0)
+    monkeypatch.setattr(setup_kernels, "threads", lambda: count)
+    corners = setup_kernels.Corners.of(elements, n_points)
+    flat = elements.ravel()
+    order = np.argsort(flat, kind="stable")
+    np.testing.assert_array_equal(corners.ptr, np.concatenate([[0], np.cumsum(
+        np.bincount(flat, minlength=n_points))]))
+    np.testing.assert_array_equal(corners.owner, order // elements.shape[1])
+    np.testing.assert_array_equal(corners.corner, order % elements.shape[1])

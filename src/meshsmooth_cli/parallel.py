@@ -66,7 +66,12 @@ def pool(workers: int) -> ThreadPoolExecutor:
 def over_blocks(run: Callable[[int, int], object], n: int, blocks: int) -> list:
     """``run(start, stop)`` over ``blocks`` even ranges of ``range(n)``, in the shared pool's
     threads (sequentially for one block or one core); results in range order."""
-    bounds = np.linspace(0, n, max(1, blocks) + 1).astype(np.int64)
+    bounds = block_bounds(n, blocks)
     if len(bounds) == 2 or threads() == 1:
         return [run(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
     return list(pool(min(threads(), len(bounds) - 1)).map(run, bounds[:-1], bounds[1:]))
+
+
+def block_bounds(n: int, blocks: int) -> np.ndarray:
+    """The bounds of ``over_blocks``'s ranges: ``blocks`` even ranges of ``range(n)``."""
+    return np.linspace(0, n, max(1, blocks) + 1).astype(np.int64)

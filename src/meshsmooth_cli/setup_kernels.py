@@ -1,13 +1,13 @@
 """The compiled setup (numba, the optional ``fast`` extra): the mesh's local numbering, boundary,
 energy matrices and length scale straight from the element table, then the sweep's node order
-and rows from the matrix.
+and rows from the matrix (or, for plain sweeps, the rows straight from the table).
 
-All but the last start from one counting sort of the element table, ``Corners``: per node, the
+All but the order start from one counting sort of the element table, ``Corners``: per node, the
 element corners it occupies. Each node's matrix row, boundary facets and edges are then found from
 its own corners, in scratch arrays indexed by node: no COO triplets, no sort of millions of keys,
 and ranges of nodes are independent, so those kernels (and the rows') run on blocks of nodes in
-threads (the kernels release the GIL); the counting sort, the breadth-first numbering and the
-Cuthill-McKee order run on one.
+threads (the kernels release the GIL), as does the counting sort, over blocks of elements; the
+breadth-first numbering and the Cuthill-McKee order run on one.
 Results do not depend on the number of threads: rows and masks are exact, and sums run over fixed
 blocks added in order.
 """
@@ -20,35 +20,36 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from .parallel import over_blocks, threads
+from .parallel import block_bounds, over_blocks, threads
 from .preload import watch_compiles
 
 watch_compiles()  # a first run compiles the kernels: the CLI may say so
 
 # Nodes per block of the edge-length sum: fixed, so the sum's rounding is the same on any machine.
 SUM_BLOCK_NODES = 1 << 16
+CORNER_SORT_BLOCKS = 8  # each block counts into an array per node: bounded memory on many cores
 
 
 @numba.njit(cache=True, nogil=True)
-def _node_corners(elements, n_points):  # pragma: no cover - compiled
-    """CSR of the element corners every node occupies, in element order: (indptr, element, corner)."""
-    n_elements, per = elements.shape
-    ptr = np.zeros(n_points + 1, dtype=np.int64)
-    for e in range(n_elements):
-        for k in range(per):
-            ptr[elements[e, k] + 1] += 1
-    for p in range(n_points):
-        ptr[p + 1] += ptr[p]
-    fill = ptr[:-1].copy()
-    owner = np.empty(ptr[-1], dtype=np.int64)
-    corner = np.empty(ptr[-1], dtype=np.int8)
-    for e in range(n_elements):
-        for k in range(per):
+def _corner_counts(elements, n_points, start, stop):  # pragma: no cover - compiled
+    """Per node, the corners of the elements ``start:stop`` it occupies."""
+    counts = np.zeros(n_points, dtype=np.int64)
+    for e in range(start, stop):
+        for k in range(elements.shape[1]):
+            counts[elements[e, k]] += 1
+    return counts
+
+
+@numba.njit(cache=True, nogil=True)
+def _place_corners(elements, start, stop, fill, owner, corner):  # pragma: no cover - compiled
+    """The corners of the elements ``start:stop`` into their places, node ``p``'s next at
+    ``fill[p]``, in element order."""
+    for e in range(start, stop):
+        for k in range(elements.shape[1]):
             p = elements[e, k]
             owner[fill[p]] = e
             corner[fill[p]] = k
             fill[p] += 1
-    return ptr, owner, corner
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,25 @@ class Corners:
 
     @classmethod
     def of(cls, elements: np.ndarray, n_points: int) -> Corners:
+        """A counting sort of the element table over element blocks in threads: each block counts
+        its corners per node, and places them after the blocks before it, so every node's
+        corners stay in element order (the one-thread table; 512k Gmsh hexes 66-78 -> 37-48 ms)."""
         elements = np.ascontiguousarray(elements)
-        return cls(elements, *_node_corners(elements, n_points))
+        blocks = min(threads(), CORNER_SORT_BLOCKS)
+        counts = over_blocks(lambda a, b: _corner_counts(elements, n_points, a, b), len(elements),
+                             blocks)
+        ptr = np.zeros(n_points + 1, dtype=np.int64)
+        np.cumsum(counts[0] if len(counts) == 1 else np.sum(counts, axis=0), out=ptr[1:])
+        fill = {}  # per block (by its start; an empty block may share one, with the same places)
+        first = ptr[:-1]
+        for start, count in zip(block_bounds(len(elements), blocks)[:-1], counts, strict=True):
+            fill[start] = first.copy()
+            first = first + count
+        owner = np.empty(ptr[-1], dtype=np.int64)
+        corner = np.empty(ptr[-1], dtype=np.int8)
+        over_blocks(lambda a, b: _place_corners(elements, a, b, fill[a], owner, corner),
+                    len(elements), blocks)
+        return cls(elements, ptr, owner, corner)
 
     @property
     def n_points(self) -> int:
@@ -216,11 +234,23 @@ def stencil(pairs: np.ndarray, weights: np.ndarray, per: int) -> tuple[np.ndarra
 
 
 @numba.njit(cache=True, nogil=True)
-def _unshared_facet_nodes(elements, ptr, owner, corner, local, corner_ptr, corner_facet, start,
-                          stop, mask):  # pragma: no cover - compiled
+def _facet_smallest(elements, local, start, stop, smallest):  # pragma: no cover - compiled
+    """``smallest[e, f]``: the smallest node of facet ``f`` of element ``e``, for ``start:stop``."""
+    for e in range(start, stop):
+        for f in range(local.shape[0]):
+            m = elements[e, local[f, 0]]
+            for i in range(1, local.shape[1]):
+                m = min(m, elements[e, local[f, i]])
+            smallest[e, f] = m
+
+
+@numba.njit(cache=True, nogil=True)
+def _unshared_facet_nodes(elements, ptr, owner, corner, local, corner_ptr, corner_facet, smallest,
+                          start, stop, mask):  # pragma: no cover - compiled
     """Marks in ``mask`` the nodes of the facets not shared by exactly two elements, for the facets
-    whose smallest node is in ``start:stop``. A facet is met once, from the first of its corners
-    that holds that node; the facets of one smallest node are compared among themselves."""
+    whose smallest node (``smallest``) is in ``start:stop``. A facet is met once, from the first
+    of its corners that holds that node; the facets of one smallest node are compared among
+    themselves."""
     width = local.shape[1]
     most_facets = 0
     for k in range(len(corner_ptr) - 1):
@@ -236,15 +266,12 @@ def _unshared_facet_nodes(elements, ptr, owner, corner, local, corner_ptr, corne
             k = corner[c]
             for s in range(corner_ptr[k], corner_ptr[k + 1]):
                 f = corner_facet[s]
-                first = -1  # the facet's first corner holding p
-                for i in range(width):
-                    v = elements[e, local[f, i]]
-                    if v < p:
-                        first = -2
-                        break
-                    if v == p and first == -1:
-                        first = i
-                if first < 0 or local[f, first] != k:
+                if smallest[e, f] != p:
+                    continue
+                first = 0  # the facet's first corner holding p
+                while elements[e, local[f, first]] != p:
+                    first += 1
+                if local[f, first] != k:
                     continue
                 for i in range(width):  # insertion sort of the facet's nodes into keys[n]
                     v = elements[e, local[f, i]]
@@ -271,17 +298,23 @@ def _unshared_facet_nodes(elements, ptr, owner, corner, local, corner_ptr, corne
 
 def unshared_facet_nodes(corners: Corners, local: np.ndarray) -> np.ndarray:
     """Mask of the nodes on facets (``local``: the facets' corners, one row each) not shared by
-    exactly two elements: linear time, over node blocks in threads."""
+    exactly two elements: linear time, over element blocks (each facet's smallest node: one read
+    instead of a facet's four per corner in the node pass, 122-150 -> 97-99 ms for 512k Gmsh
+    hexes), then node blocks, in threads."""
     per = corners.elements.shape[1]
     local = np.ascontiguousarray(local, dtype=np.int64)
     facet_of = [np.flatnonzero((local == k).any(axis=1)) for k in range(per)]
     corner_ptr = np.zeros(per + 1, dtype=np.int64)
     np.cumsum([len(f) for f in facet_of], out=corner_ptr[1:])
     corner_facet = np.concatenate(facet_of).astype(np.int64)
+    elements = corners.elements
+    smallest = np.empty((len(elements), len(local)), dtype=elements.dtype)
+    over_blocks(lambda a, b: _facet_smallest(elements, local, a, b, smallest), len(elements),
+                threads())
     mask = np.zeros(corners.n_points, dtype=np.bool_)
-    over_blocks(lambda a, b: _unshared_facet_nodes(corners.elements, corners.ptr, corners.owner,
+    over_blocks(lambda a, b: _unshared_facet_nodes(elements, corners.ptr, corners.owner,
                                                     corners.corner, local, corner_ptr,
-                                                    corner_facet, a, b, mask),
+                                                    corner_facet, smallest, a, b, mask),
                  corners.n_points, threads())
     return mask
 
