@@ -35,23 +35,22 @@ SAMPLE = 1 << 14
 @dataclass(frozen=True)
 class Numbering:
     """A numbering of a mesh: ``nodes[i]`` and ``element_order[i]`` are the file's index of new
-    node and element ``i``; both None for the file's own numbering. ``local``: whether the order
-    is known to be local (the compiled route checks it; the numpy route does not look)."""
+    node and element ``i``, and ``table`` the file's element table in it; all None for the file's
+    own numbering. ``local``: whether the order is known to be local (the compiled route checks
+    it; the numpy route does not look)."""
 
     nodes: np.ndarray | None = None
     element_order: np.ndarray | None = None
+    table: np.ndarray | None = None
     local: bool = True
 
     def mesh(self, points: np.ndarray, elements: np.ndarray, constrained: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The points, element table and constrained mask in this numbering."""
+        """The points, element table (``elements`` in the file's numbering) and constrained mask
+        in this numbering."""
         if self.nodes is None:
             return points, elements, constrained
-        from .setup_kernels import renumbered_table
-
-        return (np.take(points, self.nodes, axis=0),
-                renumbered_table(elements, self.element_order, self.nodes),
-                np.take(constrained, self.nodes))
+        return np.take(points, self.nodes, axis=0), self.table, np.take(constrained, self.nodes)
 
     def restore(self, points: np.ndarray) -> np.ndarray:
         """Points of this numbering in the file's node order."""
@@ -79,12 +78,10 @@ def local_numbering(elements: np.ndarray, kind: ElementKind, n_points: int
         return Numbering(), corners
     from .setup_kernels import breadth_first
 
-    nodes, order = breadth_first(corners)
-    position = np.empty(n_points, dtype=np.int64)
-    position[nodes] = np.arange(n_points)
-    if file_spread <= LOCAL_ENOUGH * _spread(position[sample], kind):
+    numbered = breadth_first(corners)
+    if file_spread <= LOCAL_ENOUGH * _spread(numbered.place[sample], kind):
         return Numbering(), corners
-    return Numbering(nodes, order), None
+    return Numbering(numbered.nodes, numbered.element_order, numbered.table), None
 
 
 def _spread(elements: np.ndarray, kind: ElementKind) -> float:

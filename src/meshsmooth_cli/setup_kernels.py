@@ -234,87 +234,82 @@ def stencil(pairs: np.ndarray, weights: np.ndarray, per: int) -> tuple[np.ndarra
 
 
 @numba.njit(cache=True, nogil=True)
-def _facet_smallest(elements, local, start, stop, smallest):  # pragma: no cover - compiled
-    """``smallest[e, f]``: the smallest node of facet ``f`` of element ``e``, for ``start:stop``."""
+def _facet_holders(elements, local, start, stop, held):  # pragma: no cover - compiled
+    """``held[e, k]``: the facets of element ``e`` (bits, by their row in ``local``) whose smallest
+    node is at corner ``k`` (its first such corner in the facet's order), for ``start:stop``."""
     for e in range(start, stop):
+        for k in range(elements.shape[1]):
+            held[e, k] = 0
         for f in range(local.shape[0]):
-            m = elements[e, local[f, 0]]
+            first = local[f, 0]
             for i in range(1, local.shape[1]):
-                m = min(m, elements[e, local[f, i]])
-            smallest[e, f] = m
+                if elements[e, local[f, i]] < elements[e, first]:
+                    first = local[f, i]
+            held[e, first] |= np.uint8(1 << f)
 
 
 @numba.njit(cache=True, nogil=True)
-def _unshared_facet_nodes(elements, ptr, owner, corner, local, corner_ptr, corner_facet, smallest,
-                          start, stop, mask):  # pragma: no cover - compiled
+def _unshared_facet_nodes(elements, ptr, owner, corner, local, held, start, stop,
+                          mask):  # pragma: no cover - compiled
     """Marks in ``mask`` the nodes of the facets not shared by exactly two elements, for the facets
-    whose smallest node (``smallest``) is in ``start:stop``. A facet is met once, from the first
-    of its corners that holds that node; the facets of one smallest node are compared among
-    themselves."""
+    whose smallest node is in ``start:stop``: each met once, from the corner ``held`` gives it;
+    the facets of one smallest node are compared among themselves."""
     width = local.shape[1]
-    most_facets = 0
-    for k in range(len(corner_ptr) - 1):
-        most_facets = max(most_facets, corner_ptr[k + 1] - corner_ptr[k])
     most_corners = 0
     for p in range(start, stop):
         most_corners = max(most_corners, ptr[p + 1] - ptr[p])
-    keys = np.empty((most_corners * most_facets, width), dtype=elements.dtype)
+    keys = np.empty((most_corners * local.shape[0], width), dtype=elements.dtype)
+    others = np.empty(len(keys), dtype=np.int64)
     for p in range(start, stop):
         n = 0
         for c in range(ptr[p], ptr[p + 1]):
             e = owner[c]
-            k = corner[c]
-            for s in range(corner_ptr[k], corner_ptr[k + 1]):
-                f = corner_facet[s]
-                if smallest[e, f] != p:
-                    continue
-                first = 0  # the facet's first corner holding p
-                while elements[e, local[f, first]] != p:
-                    first += 1
-                if local[f, first] != k:
-                    continue
-                for i in range(width):  # insertion sort of the facet's nodes into keys[n]
-                    v = elements[e, local[f, i]]
-                    j = i - 1
-                    while j >= 0 and keys[n, j] > v:
-                        keys[n, j + 1] = keys[n, j]
-                        j -= 1
-                    keys[n, j + 1] = v
-                n += 1
+            bits = held[e, corner[c]]
+            f = 0
+            while bits:
+                if bits & 1:
+                    for i in range(width):  # insertion sort of the facet's nodes into keys[n]
+                        v = elements[e, local[f, i]]
+                        j = i - 1
+                        while j >= 0 and keys[n, j] > v:
+                            keys[n, j + 1] = keys[n, j]
+                            j -= 1
+                        keys[n, j + 1] = v
+                    n += 1
+                bits >>= 1
+                f += 1
         for a in range(n):
-            count = 0
-            for b in range(n):
+            others[a] = 0
+        for a in range(n):  # each pair once: the facets that equal ``a``, but ``a`` itself
+            for b in range(a + 1, n):
                 same = True
-                for i in range(1, width):
+                for i in range(1, width):  # keys[., 0] is p
                     if keys[a, i] != keys[b, i]:
                         same = False
                         break
                 if same:
-                    count += 1
-            if count != 2:
+                    others[a] += 1
+                    others[b] += 1
+            if others[a] != 1:
                 for i in range(width):
                     mask[keys[a, i]] = True
 
 
 def unshared_facet_nodes(corners: Corners, local: np.ndarray) -> np.ndarray:
-    """Mask of the nodes on facets (``local``: the facets' corners, one row each) not shared by
-    exactly two elements: linear time, over element blocks (each facet's smallest node: one read
-    instead of a facet's four per corner in the node pass, 122-150 -> 97-99 ms for 512k Gmsh
-    hexes), then node blocks, in threads."""
-    per = corners.elements.shape[1]
+    """Mask of the nodes on facets (``local``: the facets' corners, one row each, at most 8) not
+    shared by exactly two elements: linear time, over element blocks (which corner holds each
+    facet's smallest node: a byte per corner, read once in the node pass instead of the facets'
+    nodes, and each pair of keys compared once: 512k Gmsh hexes 110 -> 74 ms), then node blocks,
+    in threads."""
     local = np.ascontiguousarray(local, dtype=np.int64)
-    facet_of = [np.flatnonzero((local == k).any(axis=1)) for k in range(per)]
-    corner_ptr = np.zeros(per + 1, dtype=np.int64)
-    np.cumsum([len(f) for f in facet_of], out=corner_ptr[1:])
-    corner_facet = np.concatenate(facet_of).astype(np.int64)
+    if len(local) > 8:
+        raise ValueError("unshared_facet_nodes: at most 8 facets an element")
     elements = corners.elements
-    smallest = np.empty((len(elements), len(local)), dtype=elements.dtype)
-    over_blocks(lambda a, b: _facet_smallest(elements, local, a, b, smallest), len(elements),
-                threads())
+    held = np.empty(elements.shape, dtype=np.uint8)
+    over_blocks(lambda a, b: _facet_holders(elements, local, a, b, held), len(elements), threads())
     mask = np.zeros(corners.n_points, dtype=np.bool_)
     over_blocks(lambda a, b: _unshared_facet_nodes(elements, corners.ptr, corners.owner,
-                                                    corners.corner, local, corner_ptr,
-                                                    corner_facet, smallest, a, b, mask),
+                                                    corners.corner, local, held, a, b, mask),
                  corners.n_points, threads())
     return mask
 
@@ -609,21 +604,24 @@ def _by_row_length(ptr):  # pragma: no cover - compiled
 def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
     """Nodes and elements in breadth-first order over the elements: from each unvisited node of
     fewest corners (Cuthill-McKee's start), a node's elements not yet placed are placed, and
-    their nodes not yet met are queued. Nodes of no element come last, in their order."""
+    their nodes not yet met are queued. Nodes of no element come last, in their order. Returns
+    (order, element order, each node's place in the order, the element table renumbered): a
+    placed element's nodes all have their places, so its row is written as it is placed."""
     n = len(ptr) - 1
     n_elements, per = elements.shape
     by_corners = _by_row_length(ptr)
-    visited = np.zeros(n, dtype=np.bool_)
+    place = np.full(n, -1, dtype=np.int64)
     placed = np.zeros(n_elements, dtype=np.bool_)
     order = np.empty(n, dtype=np.int64)
     element_order = np.empty(n_elements, dtype=np.int64)
+    table = np.empty((n_elements, per), dtype=elements.dtype)
     head = 0
     tail = 0
     filled = 0
     for start in by_corners:
-        if visited[start] or ptr[start + 1] == ptr[start]:
+        if place[start] >= 0 or ptr[start + 1] == ptr[start]:
             continue
-        visited[start] = True
+        place[start] = tail
         order[tail] = start
         tail += 1
         while head < tail:
@@ -635,44 +633,38 @@ def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
                     continue
                 placed[e] = True
                 element_order[filled] = e
-                filled += 1
                 for k in range(per):
                     w = elements[e, k]
-                    if not visited[w]:
-                        visited[w] = True
+                    if place[w] < 0:
+                        place[w] = tail
                         order[tail] = w
                         tail += 1
+                    table[filled, k] = place[w]
+                filled += 1
     for p in range(n):
-        if not visited[p]:
+        if place[p] < 0:
+            place[p] = tail
             order[tail] = p
             tail += 1
-    return order, element_order
+    return order, element_order, place, table
 
 
-@numba.njit(cache=True, nogil=True)
-def _renumbered_table(elements, element_order, nodes):  # pragma: no cover - compiled
-    """``index[elements[element_order]]`` with ``index`` the inverse of ``nodes``, in one pass."""
-    index = np.empty(len(nodes), dtype=elements.dtype)
-    for i in range(len(nodes)):
-        index[nodes[i]] = i
-    out = np.empty((len(element_order), elements.shape[1]), dtype=elements.dtype)
-    for i in range(len(element_order)):
-        for k in range(elements.shape[1]):
-            out[i, k] = index[elements[element_order[i], k]]
-    return out
+@dataclass(frozen=True)
+class BreadthFirst:
+    """The breadth-first numbering of a mesh: ``nodes`` and ``element_order`` new -> old,
+    ``place`` old -> new, and ``table``, the element table in it."""
+
+    nodes: np.ndarray
+    element_order: np.ndarray
+    place: np.ndarray
+    table: np.ndarray
 
 
-def renumbered_table(elements: np.ndarray, element_order: np.ndarray, nodes: np.ndarray) -> np.ndarray:
-    """The element table in a new numbering: its rows ``element_order``, their nodes by their
-    place in ``nodes`` (both new -> old)."""
-    return _renumbered_table(np.ascontiguousarray(elements), element_order, nodes)
-
-
-def breadth_first(corners: Corners) -> tuple[np.ndarray, np.ndarray]:
-    """(node order, element order), both new -> old, of ``_breadth_first``: neighbouring nodes
-    and elements get near numbers, as in reverse Cuthill-McKee's order but in one pass over the
-    corners, with no matrix."""
-    return _breadth_first(corners.elements, corners.ptr, corners.owner)
+def breadth_first(corners: Corners) -> BreadthFirst:
+    """``_breadth_first``'s numbering: neighbouring nodes and elements get near numbers, as in
+    reverse Cuthill-McKee's order but in one pass over the corners, with no matrix, and the
+    renumbered table in the same pass (512k Gmsh hexes: 19 ms less than a pass of its own)."""
+    return BreadthFirst(*_breadth_first(corners.elements, corners.ptr, corners.owner))
 
 
 # --- the sweep's node order ------------------------------------------------------------------------
