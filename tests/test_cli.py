@@ -359,6 +359,18 @@ def test_check_and_quality_import_no_scipy(tmp_path, command):
         assert code in ("0", "1") and loaded == "[]", result.stderr  # a verdict, no scipy
 
 
+def test_version_imports_neither_numpy_nor_meshio():
+    """``meshsmooth --version`` (a script's check that the tool is there) loads click alone: numpy
+    and meshio came in with the signal handlers' module and took it from 0.16 to 0.45 s."""
+    probe = ("import sys; from meshsmooth_cli.cli import main; code = main(['--version']); "
+             "print(code, [m for m in ('numpy', 'meshio', 'scipy') if m in sys.modules], "
+             "file=sys.stderr)")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=False)
+    assert "version" in result.stdout
+    assert result.stderr.splitlines()[-1] == "0 []", result.stderr
+
+
 def test_a_signal_is_reported_whatever_its_exception_became(run, quad_file, monkeypatch):
     """numpy's C code can put its own error in place of a signal's exception: a SIGTERM during a
     read came out as "cannot read as gmsh: expected str, ..." (exit 2), or as exit 1."""

@@ -20,7 +20,6 @@ import traceback
 
 import click
 
-from .meshfile.scratch import interrupt
 from .parallel import threads_setting
 
 EXIT_USAGE = 2
@@ -98,7 +97,7 @@ _SIGNALLED: list = []
 def _terminate(signum, frame) -> None:
     if not _SIGNALLED:
         _SIGNALLED.extend(["terminated", 128 + signal.SIGTERM])
-        interrupt(Terminated())
+        _raise(Terminated())
 
 
 class Interrupted(BaseException):
@@ -109,7 +108,17 @@ class Interrupted(BaseException):
 def _interrupt(signum, frame) -> None:
     if not _SIGNALLED:
         _SIGNALLED.extend(["interrupted", 130])
-        interrupt(Interrupted())
+        _raise(Interrupted())
+
+
+def _raise(exception: BaseException) -> None:
+    """A signal's exception, through ``meshfile.scratch.interrupt`` once that is loaded (before,
+    no temporary file can be in the making); not imported here: its package imports meshio and
+    numpy, 0.27 s that ``--version`` and ``--help`` do not need."""
+    interrupt = getattr(sys.modules.get("meshsmooth_cli.meshfile.scratch"), "interrupt", None)
+    if interrupt is None:
+        raise exception
+    interrupt(exception)
 
 
 def main(argv: list[str] | None = None) -> int:

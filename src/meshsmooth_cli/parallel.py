@@ -8,8 +8,10 @@ import re
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from functools import cache
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 THREADS_VARIABLE = "MESHSMOOTH_THREADS"  # a positive integer overrides the count (results do not change)
 MAX_THREADS = 256  # at most this many whatever the variable says (1e20 was an internal error)
@@ -74,4 +76,6 @@ def over_blocks(run: Callable[[int, int], object], n: int, blocks: int) -> list:
 
 def block_bounds(n: int, blocks: int) -> np.ndarray:
     """The bounds of ``over_blocks``'s ranges: ``blocks`` even ranges of ``range(n)``."""
+    import numpy as np  # here: the CLI reads the thread count before anything imports numpy
+
     return np.linspace(0, n, max(1, blocks) + 1).astype(np.int64)
