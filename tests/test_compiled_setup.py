@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from meshsmooth_cli import driver, grids, preload
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
@@ -37,6 +39,28 @@ def test_compiled_matrices_equal_the_numpy_ones(method, kind, seed, monkeypatch)
     compiled = _build(method, elements, kind, n_points, 0, monkeypatch)
     for name in ("indptr", "indices", "data"):
         np.testing.assert_array_equal(getattr(compiled, name), getattr(numpy_built, name))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_compiled_boundary_equals_the_numpy_one_on_random_tables(data):
+    """Tables of random nodes from a small pool (facets in one, two or many elements, nodes twice
+    in a facet, facets with the same nodes in another order): the same mask as the numpy sort."""
+    kind = data.draw(st.sampled_from([QUAD, HEXAHEDRON]))
+    n_points = data.draw(st.integers(2, 14))
+    rows = data.draw(st.integers(1, 12))
+    per = 4 if kind is QUAD else 8
+    table = data.draw(st.lists(st.integers(0, n_points - 1), min_size=rows * per, max_size=rows * per))
+    elements = np.array(table, dtype=np.int64).reshape(rows, per)
+    local = kind.edges if kind.dim == 2 else kind.faces
+    from meshsmooth_cli import setup_kernels
+
+    corners = setup_kernels.Corners.of(elements, n_points)
+    monkeypatch = pytest.MonkeyPatch()
+    with monkeypatch.context() as patch:
+        patch.setattr(preload, "COMPILED_MIN_FREE", 10**18)
+        expected = boundary_nodes(elements, kind, n_points)
+    np.testing.assert_array_equal(setup_kernels.unshared_facet_nodes(corners, local), expected)
 
 
 @pytest.mark.parametrize("seed", range(3))
