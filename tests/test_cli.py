@@ -359,6 +359,31 @@ def test_check_and_quality_import_no_scipy(tmp_path, command):
         assert code in ("0", "1") and loaded == "[]", result.stderr  # a verdict, no scipy
 
 
+@pytest.mark.parametrize("limit", [20, 45, 74, 1000])
+def test_the_help_lists_each_commands_own_first_line(limit):
+    """``--help`` lists the subcommands from ``cli.COMMANDS`` without importing them: each line
+    is the one the command's own help gives, cut as click cuts it."""
+    import click
+
+    from meshsmooth_cli.cli import COMMANDS, cli
+
+    context = click.Context(cli)
+    for name, line in COMMANDS.items():
+        command = cli.get_command(context, name)
+        assert click.Command(name, help=line).get_short_help_str(limit) == \
+            command.get_short_help_str(limit)
+
+
+def test_help_imports_no_command():
+    probe = ("import sys; from meshsmooth_cli.cli import main; code = main(['--help']); "
+             "print(code, [m for m in sys.modules if m.startswith('meshsmooth_cli.commands') "
+             "or m in ('numpy', 'meshio')], file=sys.stderr)")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=False)
+    assert all(name in result.stdout for name in ("check", "compare", "quality", "smooth"))
+    assert result.stderr.splitlines()[-1] == "0 []", result.stderr
+
+
 def test_version_imports_neither_numpy_nor_meshio():
     """``meshsmooth --version`` (a script's check that the tool is there) loads click alone: numpy
     and meshio came in with the signal handlers' module and took it from 0.16 to 0.45 s."""

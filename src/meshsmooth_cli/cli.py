@@ -24,14 +24,29 @@ from .parallel import threads_setting
 
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
-# the subcommands, each ``commands/NAME.py``'s ``NAME_command``, imported when it runs: scipy
-# takes 0.2-0.4 s to import, which ``check`` and ``quality`` do not need
-COMMANDS = ("check", "compare", "quality", "smooth")
+# the subcommands, each ``commands/NAME.py``'s ``NAME_command``, imported when it runs (scipy
+# takes 0.2-0.4 s to import, which ``check`` and ``quality`` do not need), with the first line of
+# its help, which ``--help`` lists without importing them (a test keeps the lines the same)
+COMMANDS = {
+    "check": "Check the quads or hexes of IN against thresholds: exit 0 if all hold, 1 if one fails.",
+    "compare": "Smooth IN with each method (same options) and compare the results; IN is not changed.",
+    "quality": "Report the quality of the quads or hexes of IN.",
+    "smooth": "Smooth the free nodes of IN and write the mesh to OUT (format from OUT's extension).",
+}
 
 
 class _Subcommands(click.Group):
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(COMMANDS)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """``--help``'s list, as click writes it, from ``COMMANDS`` (importing the commands for
+        it took 0.5 s)."""
+        limit = formatter.width - 6 - max(map(len, COMMANDS))
+        rows = [(name, click.Command(name, help=line).get_short_help_str(limit))
+                for name, line in sorted(COMMANDS.items())]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
 
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
         if name not in COMMANDS:
