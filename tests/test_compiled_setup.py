@@ -56,8 +56,7 @@ def test_compiled_boundary_equals_the_numpy_one_on_random_tables(data):
     from meshsmooth_cli import setup_kernels
 
     corners = setup_kernels.Corners.of(elements, n_points)
-    monkeypatch = pytest.MonkeyPatch()
-    with monkeypatch.context() as patch:
+    with pytest.MonkeyPatch.context() as patch:
         patch.setattr(preload, "COMPILED_MIN_FREE", 10**18)
         expected = boundary_nodes(elements, kind, n_points)
     np.testing.assert_array_equal(setup_kernels.unshared_facet_nodes(corners, local), expected)

@@ -42,10 +42,12 @@ def test_a_scrambled_mesh_is_renumbered_into_the_same_mesh(kind, compiled_setup)
     order, _ = numbering.local_numbering(elements, kind, len(points))
     assert order.nodes is not None
     new_points, new_elements, new_constrained = order.mesh(points, elements, constrained)
-    # element i of the new numbering is element order.element_order[i], corner for corner
-    np.testing.assert_array_equal(new_points[new_elements], points[elements[order.element_order]])
+    # in the file's numbering the new table holds the file's rows, each once, corner for corner
+    back = order.nodes[new_elements]
+    np.testing.assert_array_equal(back[np.lexsort(back.T[::-1])],
+                                  elements[np.lexsort(elements.T[::-1])])
+    np.testing.assert_array_equal(new_points[new_elements], points[back])
     np.testing.assert_array_equal(new_constrained, constrained[order.nodes])
-    np.testing.assert_array_equal(np.sort(order.element_order), np.arange(len(elements)))
     np.testing.assert_array_equal(order.restore(new_points), points)
     # the unused nodes come last; coupled nodes lie closer than in the scrambled order
     assert set(order.nodes[-2:]) == {len(points) - 2, len(points) - 1}

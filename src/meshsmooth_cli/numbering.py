@@ -34,13 +34,12 @@ SAMPLE = 1 << 14
 
 @dataclass(frozen=True)
 class Numbering:
-    """A numbering of a mesh: ``nodes[i]`` and ``element_order[i]`` are the file's index of new
-    node and element ``i``, and ``table`` the file's element table in it; all None for the file's
-    own numbering. ``local``: whether the order is known to be local (the compiled route checks
-    it; the numpy route does not look)."""
+    """A numbering of a mesh: ``nodes[i]`` is the file's index of new node ``i``, and ``table``
+    the file's element table in it (its rows reordered too); both None for the file's own
+    numbering. ``local``: whether the order is known to be local (the compiled route checks it;
+    the numpy route does not look)."""
 
     nodes: np.ndarray | None = None
-    element_order: np.ndarray | None = None
     table: np.ndarray | None = None
     local: bool = True
 
@@ -81,7 +80,7 @@ def local_numbering(elements: np.ndarray, kind: ElementKind, n_points: int
     numbered = breadth_first(corners)
     if file_spread <= LOCAL_ENOUGH * _spread(numbered.place[sample], kind):
         return Numbering(), corners
-    return Numbering(numbered.nodes, numbered.element_order, numbered.table), None
+    return Numbering(numbered.nodes, numbered.table), None
 
 
 def _spread(elements: np.ndarray, kind: ElementKind) -> float:

@@ -605,7 +605,7 @@ def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
     """Nodes and elements in breadth-first order over the elements: from each unvisited node of
     fewest corners (Cuthill-McKee's start), a node's elements not yet placed are placed, and
     their nodes not yet met are queued. Nodes of no element come last, in their order. Returns
-    (order, element order, each node's place in the order, the element table renumbered): a
+    (order, each node's place in it, the element table renumbered, rows in the order placed): a
     placed element's nodes all have their places, so its row is written as it is placed."""
     n = len(ptr) - 1
     n_elements, per = elements.shape
@@ -613,7 +613,6 @@ def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
     place = np.full(n, -1, dtype=np.int64)
     placed = np.zeros(n_elements, dtype=np.bool_)
     order = np.empty(n, dtype=np.int64)
-    element_order = np.empty(n_elements, dtype=np.int64)
     table = np.empty((n_elements, per), dtype=elements.dtype)
     head = 0
     tail = 0
@@ -632,7 +631,6 @@ def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
                 if placed[e]:
                     continue
                 placed[e] = True
-                element_order[filled] = e
                 for k in range(per):
                     w = elements[e, k]
                     if place[w] < 0:
@@ -646,16 +644,15 @@ def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
             place[p] = tail
             order[tail] = p
             tail += 1
-    return order, element_order, place, table
+    return order, place, table
 
 
 @dataclass(frozen=True)
 class BreadthFirst:
-    """The breadth-first numbering of a mesh: ``nodes`` and ``element_order`` new -> old,
-    ``place`` old -> new, and ``table``, the element table in it."""
+    """The breadth-first numbering of a mesh: ``nodes`` new -> old, ``place`` old -> new, and
+    ``table``, the element table in it (rows in the order the search placed them)."""
 
     nodes: np.ndarray
-    element_order: np.ndarray
     place: np.ndarray
     table: np.ndarray
 
