@@ -282,12 +282,32 @@ def _matrix_rows(matrix, free):
                                                   new_index), matrix.diagonal()[rows])
 
 
+def _sorted_rows(indptr, columns, coef):
+    """Rows with their entries sorted by column (``sweep_rows`` keeps each row's entries in the
+    order they are first met; the matrix's are sorted)."""
+    row = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+    by_column = np.lexsort((columns, row))
+    return columns[by_column], coef[by_column]
+
+
+def _assert_same_rows(got, expected):
+    """The same sweep rows, entries of a row in any order: (order, indptr, columns, coefficients,
+    diagonal) as ``sweep_rows`` returns them."""
+    for i in (0, 1, 4):
+        np.testing.assert_array_equal(got[i], expected[i])
+    for a, b in zip(_sorted_rows(*got[1:4]), _sorted_rows(*expected[1:4]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(got, expected, strict=True):
+        assert a.dtype == b.dtype
+
+
 @pytest.mark.parametrize("seed", range(2))
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_sweep_rows_from_the_corners_are_the_matrix_rows(method, kind, seed):
-    """With a collapsed element, unused nodes and a node of no free row: the same order, rows,
-    coefficients and diagonal as the matrix's, on 1, 2 and 3 threads."""
+    """With a collapsed element, unused nodes and a node of no free row: the same order, rows
+    (each in its own order), coefficients and diagonal as the matrix's, on 1, 2 and 3 threads;
+    each row's entries in the order its node's corners first meet them."""
     from meshsmooth_cli import setup_kernels
     from meshsmooth_cli.smoothers import COUPLINGS
 
@@ -300,9 +320,31 @@ def test_sweep_rows_from_the_corners_are_the_matrix_rows(method, kind, seed):
         with pytest.MonkeyPatch.context() as patch:
             patch.setattr(setup_kernels, "threads", lambda c=count: c)
             got = setup_kernels.sweep_rows(corners, *COUPLINGS[method](kind), free)
-        for a, b in zip(got, expected, strict=True):
-            np.testing.assert_array_equal(a, b)
-            assert a.dtype == b.dtype
+        _assert_same_rows(got, expected)
+        order, indptr, columns = got[:3]
+        for i in range(0, len(indptr) - 1, 5):
+            row = list(columns[indptr[i]:indptr[i + 1]])
+            met = _first_met(elements, corners, order[i], order, kind, method)
+            assert row == [q for q in met if q in row]  # the entries kept, as first met
+
+
+def _first_met(elements, corners, node, order, kind, method):
+    """The other nodes ``node``'s corners couple to, in the order they are first met (its corners
+    in element order, each corner's couplings by coupled corner), in the sweep's numbering
+    (``order``); those whose weights sum to 0 over the row too."""
+    from meshsmooth_cli.smoothers import COUPLINGS
+
+    pairs, weights, _ = COUPLINGS[method](kind)
+    position = np.empty(len(order), dtype=np.int64)
+    position[order] = np.arange(len(order))
+    met = []
+    for c in range(corners.ptr[node], corners.ptr[node + 1]):
+        e, k = corners.owner[c], corners.corner[c]
+        coupled = np.unique(pairs[(pairs[:, 0] == k) & (weights != 0), 1])
+        for q in elements[e, coupled]:
+            if q != node and position[q] not in met:
+                met.append(position[q])
+    return met
 
 
 @pytest.mark.parametrize("weight", [1.0, 0.5], ids=["int8", "float64"])
@@ -323,15 +365,15 @@ def test_sweep_rows_drop_zero_sums_and_keep_fractions(weight):
     every = setup_kernels.coupling_matrix(corners, pairs, np.abs(weights), laplacian=False)[rows]
     assert got[1][-1] < every.nnz - len(rows)  # entries lost to zero sums (diagonals aside)
     assert got[3].dtype == (np.int8 if weight == 1.0 else np.float64)
-    for a, b in zip(got, expected, strict=True):
-        np.testing.assert_array_equal(a, b)
+    _assert_same_rows(got, expected)
 
 
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_a_local_sweeps_only_setup_writes_the_rows_without_the_matrix(method, kind, monkeypatch):
     """In a local numbering with the compiled setup, unguarded sweeps get their rows from the
-    corner table: no matrix is built, and the rows, scale and sweeps are the matrix route's."""
+    corner table: no matrix is built, and the rows (each in its own order) and scale are the
+    matrix route's, the sweeps theirs to rounding (the sums run in another order)."""
     from meshsmooth_cli import smoothing
 
     monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
@@ -347,14 +389,14 @@ def test_a_local_sweeps_only_setup_writes_the_rows_without_the_matrix(method, ki
     assert not built and lean.operator.matrix is None
     full = smoothing.setup(points, elements, kind, constrained, method, local=True)
     assert built and full.operator.matrix is not None
-    for field in ("order", "indptr", "indices", "coef", "scale"):
-        np.testing.assert_array_equal(getattr(lean.operator.compiled, field),
-                                      getattr(full.operator.compiled, field))
+    rows = [(c.order, c.indptr, c.indices, c.coef, c.scale)
+            for c in (lean.operator.compiled, full.operator.compiled)]
+    _assert_same_rows(*rows)
     np.testing.assert_array_equal(lean.operator.free, full.operator.free)
     np.testing.assert_array_equal(lean.operator.columns, full.operator.columns)
     assert lean.length_scale == full.length_scale
-    np.testing.assert_array_equal(smoothing.smooth(lean, points, 3).points,
-                                  smoothing.smooth(full, points, 3).points)
+    np.testing.assert_allclose(smoothing.smooth(lean, points, 3).points,
+                               smoothing.smooth(full, points, 3).points, rtol=0, atol=1e-13)
 
 
 @pytest.mark.parametrize("count", [1, 2, 3, 7])

@@ -144,10 +144,10 @@ def prepare_sweeps(corners: Corners, couplings: tuple[np.ndarray, np.ndarray, bo
                    free: np.ndarray, points: np.ndarray) -> Operator | None:
     """``prepare`` for unguarded sweeps alone in a local numbering (``sweeps_only``, ``local``),
     without the matrix: the compiled sweep's rows written from the corner table
-    (``setup_kernels.sweep_rows``, the same rows). None where the sweep would not be the compiled
-    one; the caller then builds the matrix for ``prepare``. ``columns`` come from the nodes of the
-    elements (``prepare``: those with a matrix row, the same but at a node of a fully collapsed
-    element)."""
+    (``setup_kernels.sweep_rows``: the same rows, each in its own order). None where the sweep
+    would not be the compiled one; the caller then builds the matrix for ``prepare``. ``columns``
+    come from the nodes of the elements (``prepare``: those with a matrix row, the same but at a
+    node of a fully collapsed element)."""
     from .setup_kernels import sweep_rows
 
     columns = varying_columns(points, np.diff(corners.ptr) > 0)

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .cells import ElementKind
+from .preload import compiled_wanted
 from .topology import compiled_corners
 
 if TYPE_CHECKING:
@@ -63,23 +64,23 @@ class Numbering:
 def local_numbering(elements: np.ndarray, kind: ElementKind, n_points: int
                     ) -> tuple[Numbering, Corners | None]:
     """Where the setup runs compiled, a local numbering of the mesh: breadth-first, or the file's
-    own if that is about as local (then with its corner table, for the setup to reuse). Where the
-    setup runs in numpy (small meshes, no numba), the file's numbering, not known to be local."""
-    corners = compiled_corners(elements, n_points)
-    if corners is None:
+    own if that is about as local (then with its corner table, for the setup to reuse, when the
+    file's was known to be local without the search). Where the setup runs in numpy (small
+    meshes, no numba), the file's numbering, not known to be local."""
+    if not compiled_wanted(n_points):
         return Numbering(local=False), None
     if len(elements) == 0:
-        return Numbering(), corners
+        return Numbering(), compiled_corners(elements, n_points)
     rows = np.linspace(0, len(elements) - 1, min(len(elements), SAMPLE)).astype(np.int64)
     sample = elements[rows].astype(np.int64)  # signed: the spread takes differences
     file_spread = _spread(sample, kind)
     if file_spread <= LOCAL_ENOUGH * n_points ** ((kind.dim - 1) / kind.dim):
-        return Numbering(), corners
+        return Numbering(), compiled_corners(elements, n_points)
     from .setup_kernels import breadth_first
 
-    numbered = breadth_first(corners)
-    if file_spread <= LOCAL_ENOUGH * _spread(numbered.place[sample], kind):
-        return Numbering(), corners
+    numbered = breadth_first(elements, n_points)
+    if file_spread <= LOCAL_ENOUGH * _spread(numbered.place[sample].astype(np.int64), kind):
+        return Numbering(), None  # the setup makes the file's corner table
     return Numbering(numbered.nodes, numbered.table), None
 
 

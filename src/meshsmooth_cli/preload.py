@@ -94,7 +94,7 @@ def load() -> None:
     setup_kernels.unshared_facet_nodes(corners, QUAD.edges)
     setup_kernels.mean_edge_length(points, corners, QUAD.edges)
     setup_kernels.quad_boundary_and_length(points, corners)
-    setup_kernels.breadth_first(corners)
+    setup_kernels.breadth_first(quads, len(points))
     for method in METHODS.values():
         matrix = method(quads, QUAD, len(points), corners)
         order = setup_kernels.reverse_cuthill_mckee(matrix)

@@ -78,7 +78,7 @@ class Corners:
         for start, count in zip(block_bounds(len(elements), blocks)[:-1], counts, strict=True):
             fill[start] = first.copy()
             first = first + count
-        owner = np.empty(ptr[-1], dtype=np.int64)
+        owner = np.empty(ptr[-1], dtype=_index_type(elements, len(elements)))
         corner = np.empty(ptr[-1], dtype=np.int8)
         over_blocks(lambda a, b: _place_corners(elements, a, b, fill[a], owner, corner),
                     len(elements), blocks)
@@ -87,6 +87,17 @@ class Corners:
     @property
     def n_points(self) -> int:
         return len(self.ptr) - 1
+
+
+def _index_type(elements: np.ndarray, count: int) -> type:
+    """The owners' integers: 32-bit beside a 32-bit table (``breadth_first``'s) if they fit."""
+    return np.int32 if elements.dtype == np.int32 and count <= np.iinfo(np.int32).max else np.int64
+
+
+def narrowed(elements: np.ndarray, n_points: int) -> np.ndarray:
+    """The element table in 32-bit integers where its nodes and elements fit, else itself."""
+    fits = max(n_points, len(elements)) <= np.iinfo(np.int32).max
+    return elements.astype(np.int32) if fits and elements.dtype != np.int32 else elements
 
 
 # --- the energy matrices ---------------------------------------------------------------------------
@@ -491,9 +502,11 @@ def _sweep_row_sizes(elements, ptr, owner, corner, table, weight, laplacian, row
 @numba.njit(cache=True, nogil=True)
 def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, rows, new_index,
                      start, stop, out_ptr, columns, coef, kept):  # pragma: no cover - compiled
-    """Rows ``rows[start:stop]`` of ``-A`` without the diagonal into ``out_ptr[i]:``, as
-    ``_fill_rows`` sums and sorts them, then the columns renumbered by ``new_index``; ``kept[i]``:
-    the row's length. Returns 1 if a value was no integer in [-127, 127] (an int8 ``coef`` is then
+    """Rows ``rows[start:stop]`` of ``-A`` without the diagonal into ``out_ptr[i]:``, summed as
+    ``_fill_rows`` sums them but not sorted: each row's entries stay in the order they are first
+    met (the node's corners in element order, each corner's couplings in the table's order), the
+    order the sweep adds them in; then the columns renumbered by ``new_index``. ``kept[i]``: the
+    row's length. Returns 1 if a value was no integer in [-127, 127] (an int8 ``coef`` is then
     wrong), else 0."""
     n_points = len(ptr) - 1
     mark = np.full(n_points, -1, dtype=np.int32)
@@ -518,7 +531,8 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
                     total[q] = 1.0 if laplacian else 0.0
                 if not laplacian:
                     total[q] -= weight[k, s]
-        _sort_row(columns, first, count)  # in the node order, as the matrix's columns
+        # no sort (the matrix's rows are sorted): 12-16 ms of this pass on 512k Gmsh hexes, and
+        # the sweep over these rows ran as fast
         n_kept = first
         for a in range(first, count):
             q = columns[a]
@@ -536,10 +550,11 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
 def sweep_rows(corners: Corners, pairs: np.ndarray, weights: np.ndarray, laplacian: bool,
                free: np.ndarray) -> tuple[np.ndarray, ...]:
     """The compiled sweep's rows straight from the corner table, without the matrix (its
-    ``coupling_matrix``, then ``renumbered_rows``: the same arrays, a pass over the nodes and a
-    copy of every entry fewer): the rows of the ``free`` nodes whose diagonal is positive, in
-    their order, then the other nodes. Returns (that order, indptr, int32 columns in it,
-    coefficients as ``renumbered_rows``'s, the rows' diagonal)."""
+    ``coupling_matrix``, then ``renumbered_rows``: the same rows, each in the order its entries
+    are first met instead of sorted, with a pass over the nodes and a copy of every entry fewer):
+    the rows of the ``free`` nodes whose diagonal is positive, in their order, then the other
+    nodes. Returns (that order, indptr, int32 columns in it, coefficients as
+    ``renumbered_rows``'s, the rows' diagonal)."""
     table, weight = stencil(pairs, weights, corners.elements.shape[1])
     el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
     n = corners.n_points
@@ -610,10 +625,10 @@ def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
     n = len(ptr) - 1
     n_elements, per = elements.shape
     by_corners = _by_row_length(ptr)
-    place = np.full(n, -1, dtype=np.int64)
+    place = np.full(n, -1, dtype=elements.dtype)
     placed = np.zeros(n_elements, dtype=np.bool_)
-    order = np.empty(n, dtype=np.int64)
-    table = np.empty((n_elements, per), dtype=elements.dtype)
+    order = np.empty(n, dtype=elements.dtype)
+    table = np.empty((n_elements, per), dtype=np.int64)
     head = 0
     tail = 0
     filled = 0
@@ -657,10 +672,14 @@ class BreadthFirst:
     table: np.ndarray
 
 
-def breadth_first(corners: Corners) -> BreadthFirst:
-    """``_breadth_first``'s numbering: neighbouring nodes and elements get near numbers, as in
-    reverse Cuthill-McKee's order but in one pass over the corners, with no matrix, and the
-    renumbered table in the same pass (512k Gmsh hexes: 19 ms less than a pass of its own)."""
+def breadth_first(elements: np.ndarray, n_points: int) -> BreadthFirst:
+    """``_breadth_first``'s numbering of the mesh: neighbouring nodes and elements get near
+    numbers, as in reverse Cuthill-McKee's order but in one pass over the corners, with no
+    matrix, and the renumbered (int64) table in the same pass (512k Gmsh hexes: 19 ms less than a
+    pass of its own). The pass reads the file's scattered numbering at random, so it runs on
+    32-bit copies of the table and its corner table: half the bytes to fetch (the pass took
+    25-27 ms instead of 34-37 on 203k Gmsh quads, 36-38 instead of 42-51 on 512k Gmsh hexes)."""
+    corners = Corners.of(narrowed(elements, n_points), n_points)
     return BreadthFirst(*_breadth_first(corners.elements, corners.ptr, corners.owner))
 
 
