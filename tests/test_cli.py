@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import meshio
@@ -42,6 +43,27 @@ def _check_quality_block(block: dict) -> None:
         assert stats["min"] <= stats["mean"] <= stats["max"]
 
 
+def test_the_wait_for_numba_beside_the_read_is_timed_apart_from_the_setup(run, tmp_path,
+                                                                         quad_file, monkeypatch):
+    """The loading thread's wait after the read is ``kernels``, not the mesh's setup."""
+    import threading
+
+    from meshsmooth_cli import preload
+
+    def start(path):
+        thread = threading.Thread(target=time.sleep, args=(0.4,))
+        thread.start()
+        return thread
+
+    monkeypatch.setattr(preload, "start", start)
+    rep = tmp_path / "report.json"
+    code, _, _ = run("smooth", quad_file, tmp_path / "out.msh", "-m", "laplace", "--report", rep,
+                     "-q")
+    timings = json.loads(rep.read_text())["timings"]
+    assert code == 0 and timings["read"] + timings["kernels"] >= 0.4
+    assert timings["kernels"] > 0 and timings["setup"] < 0.2
+
+
 def test_smooth_report_follows_the_json_contract(run, tmp_path, quad_file):
     out, rep = tmp_path / "out.msh", tmp_path / "report.json"
     code, stdout, _ = run("smooth", quad_file, out, "-m", "laplace", "-n", "4", "--report", rep,
@@ -50,7 +72,8 @@ def test_smooth_report_follows_the_json_contract(run, tmp_path, quad_file):
     data = json.loads(rep.read_text())
     assert {"input", "output", "method", "sweeps", "converged", "max_move", "timings", "elements",
             "nodes", "before", "after"} <= set(data)
-    assert set(data["timings"]) == {"read", "setup", "smooth", "quality", "write"}
+    assert set(data["timings"]) == {"read", "kernels", "setup", "smooth", "quality", "write"}
+    assert data["timings"]["kernels"] == 0  # a small file: numba is not loaded beside the read
     assert data["method"] == "laplace" and data["sweeps"] == 4 and data["converged"] is False
     assert data["elements"] == {"quad": 48}
     assert data["nodes"] == {"total": 63, "free": 35, "fixed": 28}

@@ -90,7 +90,7 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
             check_writable(path)
     if fields:
         meshfile.check_cell_data_format(output_path, out_format)
-    timings = dict.fromkeys(("read", "setup", "smooth", "quality", "write"), 0.0)
+    timings = dict.fromkeys(("read", "kernels", "setup", "smooth", "quality", "write"), 0.0)
 
     tell_compiling(quiet)  # before the loading thread may compile
     loading = preload.start(input_path)  # numba on the other core while the file is read
@@ -100,9 +100,10 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
             raise Failure(f"{input_path}: the quads do not lie in one plane; "
                           "meshsmooth smooths planar quad meshes and hex meshes")
         meshfile.check_output(output_path, out_format, em.kind.name, em.source)
-    with timed(timings, "setup"):  # whatever of numba's loading the read did not cover
-        if loading is not None:
+    if loading is not None:
+        with timed(timings, "kernels"):  # whatever of numba's loading the read did not cover
             loading.join()
+    with timed(timings, "setup"):
         release()  # what the read's temporaries left on the heap
     with timed(timings, "smooth"):
         show = on_terminal() and not quiet
