@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from meshsmooth_cli import grids, hex_metrics, meshfile, quality
+from meshsmooth_cli.auto import SCORE_TIE
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import free_nodes, smooth_mesh
 from meshsmooth_cli.untangle import barrier
@@ -73,7 +74,8 @@ def test_auto_reaches_zero_inverted_and_raises_the_minimum(name):
     assert after_inverted == 0 and after_min > max(min_sj, 0.0)
     chain, candidates = result.details["chain"], result.details["auto"]["candidates"]
     assert chain[-1] in ("max-min", *candidates) and (chain[0] == "untangle") == (inverted > 0)
-    assert after_min >= max(c["min_scaled_jacobian"] for c in candidates.values())
+    # no candidate had a higher minimum, but by rounding (SCORE_TIE: then the worst 1% decide)
+    assert after_min >= max(c["min_scaled_jacobian"] for c in candidates.values()) - SCORE_TIE
     assert (chain[-1] == "max-min") == result.details["auto"]["max-min"]["kept"]
     assert result.details.get("untangled", 0) == inverted
     assert set(result.details["guard"]) == {"parallelogram", "laplace", "max-min"}

@@ -16,12 +16,15 @@ The chain, each step measured:
    minimum next to collapsed hexes from 0.92 to 0.64);
 4. the result is returned only if it has no more inverted elements and no lower minimum scaled
    Jacobian than the input (as the report measures them) and a better ``Score``; otherwise the
-   input's coordinates are kept, and the details say so.
+   best candidate that has, or, where none has, the input's coordinates, and the details say so.
 
 Scores compare the inverted count, the minimum scaled Jacobian, then the minimum over the elements
 with a free node, the mean of the worst 1%, and the mean: the worst elements first. The worst element
 often has no free node (a boundary corner, nodes shared with other cell types), or no move raises
-it; the minimum then stays, and the elements that can change decide.
+it; the minimum then stays, and the elements that can change decide. Minima and low means within
+``SCORE_TIE`` of each other rank equal (a move next to the worst element shifts its value by an
+ulp or so), but what is returned never has a minimum below the input's, exactly: of the scores
+that keep that, the best ranked wins.
 
 ``guard.GuardedMoves`` decides where the guarded moves and the barrier run: compiled (numba) on
 large meshes or once numba is loaded, else in numpy.
@@ -63,6 +66,11 @@ LOW_SHARE = 0.01  # the worst elements whose mean scores compare after the minim
 MORE_SHAPE = "shape continued"
 MORE_SHAPE_ITERATIONS = 40
 MORE_SHAPE_MAX_ELEMENTS = 50_000
+# Scaled Jacobians closer than this rank equal in a score's minima and low mean: rounding, not a
+# better mesh. Compared exactly, the ascent on a 512k-hex Gmsh mesh, which raised the mean of the
+# worst 1% from 0.782 to 0.841, was dropped for a minimum 1 ulp under its start's (and equal to
+# the input's).
+SCORE_TIE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -76,8 +84,18 @@ class Score:
     low_mean_sj: float
     mean_sj: float
 
-    def key(self) -> tuple[int, float, float, float, float]:
-        return (-self.inverted, self.min_sj, self.movable_min_sj, self.low_mean_sj, self.mean_sj)
+    def outranks(self, other: Score) -> bool:
+        """Fewer inverted elements, else a higher minimum, minimum over the movable elements, low
+        mean or mean, the first that differs deciding (the first three by more than
+        ``SCORE_TIE``)."""
+        if self.inverted != other.inverted:
+            return self.inverted < other.inverted
+        for mine, theirs in ((self.min_sj, other.min_sj),
+                             (self.movable_min_sj, other.movable_min_sj),
+                             (self.low_mean_sj, other.low_mean_sj)):
+            if abs(mine - theirs) > SCORE_TIE:
+                return mine > theirs
+        return self.mean_sj > other.mean_sj
 
     def as_dict(self) -> dict:
         return {"inverted": self.inverted, "min_scaled_jacobian": self.min_sj,
@@ -105,10 +123,10 @@ def _score_of(flags: np.ndarray, sj: np.ndarray, movable: np.ndarray) -> Score:
 
 
 def better(result: Score, start: Score) -> bool:
-    """Whether ``result`` may replace ``start``: no more inverted elements, no lower minimum, and a
-    better score."""
+    """Whether ``result`` may replace ``start``: no more inverted elements, no lower minimum (not
+    by an ulp), and a better score."""
     return (result.inverted <= start.inverted and result.min_sj >= start.min_sj
-            and result.key() > start.key())
+            and result.outranks(start))
 
 
 def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.ndarray,
@@ -159,16 +177,21 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
                                SHAPE_ITERATIONS)
         shaped = where.place(points, result.local, free_idx)
     del result
-    scores = {"shape": score(shaped, elements, kind, orientation, movable, moves.compiled, unit)}
-    seconds["shape"], clock = _lap(clock)
+    scores: dict[str, Score] = {}
     rejections = {}
-    best, best_points = "shape", shaped  # only the best candidate so far is kept
+    # only the best candidate so far is kept, and the best of those that may replace the input
+    best = safe = best_points = safe_points = None
 
     def consider(label: str, candidate: np.ndarray) -> None:
-        nonlocal best, best_points
+        nonlocal best, best_points, safe, safe_points
         scores[label] = score(candidate, elements, kind, orientation, movable, moves.compiled, unit)
-        if scores[label].key() > scores[best].key():
+        if best is None or scores[label].outranks(scores[best]):
             best, best_points = label, candidate
+        if better(scores[label], start) and (safe is None or scores[label].outranks(scores[safe])):
+            safe, safe_points = label, candidate
+
+    consider("shape", shaped)
+    seconds["shape"], clock = _lap(clock)
 
     for name in SWEEP_CANDIDATES:
         op = operators[name]()  # freed after its candidates
@@ -193,24 +216,26 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
         seconds[MORE_SHAPE], clock = _lap(clock)
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections
-    chain.append(best)
     current, ascent, guard = _ascend(best_points, elements, kind, normal, free_idx, where, moves)
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
     final = score(current, elements, kind, orientation, movable, moves.compiled, unit)
-    gained = final.key() >= scores[best].key()  # the guard's measure may differ from the score's
+    # kept if it ranks no lower than its start (the guard's measure may differ from the score's)
+    # and may replace the input
+    gained = not scores[best].outranks(final) and better(final, start)
     details["auto"]["max-min"] = final.as_dict() | {"passes": ascent, "kept": gained}
+    improved = gained or safe is not None
     if gained:
-        chain.append("max-min")
+        chain += [best, "max-min"]
+    elif improved:
+        chain.append(safe)
+        current, final = safe_points, scores[safe]
     else:
-        current, final = best_points, scores[best]
-    del best_points
-    improved = better(final, start)
-    if not improved:
-        chain.append("kept input")
+        chain += [best, "kept input"]
         current = points.copy()  # a new array, as every smoother returns
         if "untangled" in details:  # nothing of the untangling reaches the result
             details["untangled"] = 0
+    del best_points, safe_points
     details["chain"] = chain
     details["auto"]["seconds"] = seconds
     details["auto"]["improved"] = improved
