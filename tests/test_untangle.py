@@ -130,7 +130,8 @@ def test_auto_improves_a_mesh_whose_worst_element_cannot_move(compiled, monkeypa
 def test_auto_scores_compare_the_worst_elements_first():
     """Minimum, minimum over the elements with a free node, mean of the worst 1%, mean: a mesh
     whose minima stay (no move raises them) is better for a higher low end even at a lower mean,
-    and never replaces the input with a lower minimum or more inverted elements."""
+    minima an ulp apart rank equal, and nothing replaces the input with a lower minimum (by an ulp
+    either) or more inverted elements."""
     from meshsmooth_cli.auto import _score_of, better
 
     sj = np.linspace(0.2, 1.0, 1000)
@@ -150,6 +151,14 @@ def test_auto_scores_compare_the_worst_elements_first():
     lower_min = raised_low.copy()
     lower_min[0] -= 1e-9
     assert not better(_score_of(flags, lower_min, movable), start)
+    ulp_lower = raised_low.copy()
+    ulp_lower[0] = np.nextafter(sj[0], 0.0)  # the pinned minimum an ulp lower: rounding
+    assert _score_of(flags, ulp_lower, movable).outranks(start)  # the worst 1% decide
+    assert not start.outranks(_score_of(flags, ulp_lower, movable))
+    assert not better(_score_of(flags, ulp_lower, movable), start)  # but never below the input's
+    below = raised_low.copy()
+    below[0] -= 1e-6  # no rounding: the minimum decides
+    assert start.outranks(_score_of(flags, below, movable))
     flags[5] = True
     assert not better(_score_of(flags, raised_low, movable), start)
     assert not better(start, start)
