@@ -63,6 +63,44 @@ def test_a_local_file_numbering_is_kept_with_its_corner_table(compiled_setup):
     assert numbering.local_numbering(quads[:0], QUAD, len(points))[0].nodes is None
 
 
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+def test_the_search_on_32_bit_tables_numbers_as_on_64_bit_ones(kind):
+    from meshsmooth_cli import setup_kernels
+
+    points, elements, _ = _scrambled(kind)
+    narrow = setup_kernels.breadth_first(elements, len(points))
+    wide = setup_kernels.Corners.of(elements, len(points))
+    assert wide.owner.dtype == np.int64
+    assert setup_kernels.Corners.of(setup_kernels.narrowed(elements, len(points)),
+                                    len(points)).owner.dtype == np.int32  # what the search reads
+    expected = setup_kernels._breadth_first(wide.elements, wide.ptr, wide.owner)
+    for got, want in zip((narrow.nodes, narrow.place, narrow.table), expected, strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert narrow.table.dtype == np.int64  # the setup's kernels see the file's integer type
+
+
+def test_a_file_numbering_as_local_as_the_search_is_kept_and_its_setup_makes_the_table(
+        compiled_setup, monkeypatch):
+    """The file's order fails the quick test but the breadth-first one is no more local: the
+    file's numbering stays, with no corner table (the search's was of 32-bit copies), and the
+    setup makes its own: the same rows as from a table made beforehand."""
+    from meshsmooth_cli import setup_kernels, smoothing
+
+    points, elements, constrained = _scrambled(HEXAHEDRON)
+    spreads = iter([1e9, 1e9])  # the file's, then the search's
+    monkeypatch.setattr(numbering, "_spread", lambda *args: next(spreads))
+    order, corners = numbering.local_numbering(elements, HEXAHEDRON, len(points))
+    assert order == numbering.Numbering() and corners is None
+    made = smoothing.setup(points, elements, HEXAHEDRON, constrained, "laplace", local=True,
+                           sweeps_only=True)
+    given = smoothing.setup(points, elements, HEXAHEDRON, constrained, "laplace", local=True,
+                            sweeps_only=True,
+                            corners=setup_kernels.Corners.of(elements, len(points)))
+    for a, b in zip((made.operator.compiled.indptr, made.operator.compiled.indices),
+                    (given.operator.compiled.indptr, given.operator.compiled.indices), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_no_numbering_where_the_setup_runs_in_numpy(monkeypatch):
     monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 10**18)
     points, elements, _ = _scrambled(QUAD)
