@@ -78,7 +78,7 @@ class Corners:
         for start, count in zip(block_bounds(len(elements), blocks)[:-1], counts, strict=True):
             fill[start] = first.copy()
             first = first + count
-        owner = np.empty(ptr[-1], dtype=_index_type(elements, len(elements)))
+        owner = np.empty(ptr[-1], dtype=_owner_type(elements))
         corner = np.empty(ptr[-1], dtype=np.int8)
         over_blocks(lambda a, b: _place_corners(elements, a, b, fill[a], owner, corner),
                     len(elements), blocks)
@@ -89,9 +89,10 @@ class Corners:
         return len(self.ptr) - 1
 
 
-def _index_type(elements: np.ndarray, count: int) -> type:
+def _owner_type(elements: np.ndarray) -> type:
     """The owners' integers: 32-bit beside a 32-bit table (``breadth_first``'s) if they fit."""
-    return np.int32 if elements.dtype == np.int32 and count <= np.iinfo(np.int32).max else np.int64
+    fits = len(elements) <= np.iinfo(np.int32).max
+    return np.int32 if elements.dtype == np.int32 and fits else np.int64
 
 
 def narrowed(elements: np.ndarray, n_points: int) -> np.ndarray:
