@@ -347,6 +347,36 @@ def _first_met(elements, corners, node, order, kind, method):
     return met
 
 
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_sweep_rows_take_their_room_from_the_stars_and_count_where_it_is_short(method, kind,
+                                                                              monkeypatch):
+    """Interior nodes of a grid: each row's room is its star's count (``star_sizes``), no pass
+    counts them, and the rows are the matrix's. With a boundary node among the rows (one more
+    neighbour than a ball's) the room is short: the counting pass runs, and the rows are still
+    the matrix's."""
+    from meshsmooth_cli import setup_kernels
+    from meshsmooth_cli.smoothers import COUPLINGS
+
+    points, elements = grids.rectangle(9, 7, (8.0, 6.0)) if kind is QUAD else grids.box(5, 4, 4)
+    corners = setup_kernels.Corners.of(elements, len(points))
+    interior = np.flatnonzero(~setup_kernels.unshared_facet_nodes(
+        corners, kind.edges if kind is QUAD else kind.faces))
+    counted = []
+    real = setup_kernels._sweep_row_sizes
+    monkeypatch.setattr(setup_kernels, "_sweep_row_sizes",
+                        lambda *args: counted.append(1) or real(*args))
+    matrix = METHODS[method](elements, kind, len(points), corners)
+    for free, counts in ((interior, False), (np.union1d(interior, [0]), True)):
+        got = setup_kernels.sweep_rows(corners, *COUPLINGS[method](kind), free)
+        assert bool(counted) == counts
+        _assert_same_rows(got, _matrix_rows(matrix, free))
+        if not counts:  # every room was the row's length
+            room = setup_kernels.star_sizes(elements.shape[1], method == "laplace",
+                                            np.diff(corners.ptr)[interior])
+            np.testing.assert_array_equal(np.diff(got[1]), room)
+
+
 @pytest.mark.parametrize("weight", [1.0, 0.5], ids=["int8", "float64"])
 def test_sweep_rows_drop_zero_sums_and_keep_fractions(weight):
     """Couplings whose sums cancel over the two quads of an interior edge (those entries drop,

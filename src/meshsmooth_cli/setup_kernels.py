@@ -500,15 +500,21 @@ def _sweep_row_sizes(elements, ptr, owner, corner, table, weight, laplacian, row
         diagonal[i] = size if laplacian else own
 
 
+NOT_INT8, OVERFLOW = 1, 2  # ``_fill_sweep_rows``'s status bits
+
+
 @numba.njit(cache=True, nogil=True)
 def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, rows, new_index,
-                     start, stop, out_ptr, columns, coef, kept):  # pragma: no cover - compiled
-    """Rows ``rows[start:stop]`` of ``-A`` without the diagonal into ``out_ptr[i]:``, summed as
-    ``_fill_rows`` sums them but not sorted: each row's entries stay in the order they are first
-    met (the node's corners in element order, each corner's couplings in the table's order), the
-    order the sweep adds them in; then the columns renumbered by ``new_index``. ``kept[i]``: the
-    row's length. Returns 1 if a value was no integer in [-127, 127] (an int8 ``coef`` is then
-    wrong), else 0."""
+                     start, stop, out_ptr, columns, coef, kept,
+                     diagonal):  # pragma: no cover - compiled
+    """Rows ``rows[start:stop]`` of ``-A`` without the diagonal into ``out_ptr[i]:out_ptr[i + 1]``,
+    summed as ``_fill_rows`` sums them but not sorted: each row's entries stay in the order they
+    are first met (the node's corners in element order, each corner's couplings in the table's
+    order), the order the sweep adds them in; then the columns renumbered by ``new_index``.
+    ``kept[i]``: the row's length; ``diagonal[i]``: its diagonal entry, as ``_sweep_row_sizes``
+    finds it. Returns the status bits: ``NOT_INT8`` if a value was no integer in [-127, 127] (an
+    int8 ``coef`` is then wrong), ``OVERFLOW`` if a row had more entries than its room (the rest
+    are left out)."""
     n_points = len(ptr) - 1
     mark = np.full(n_points, -1, dtype=np.int32)
     total = np.zeros(n_points, dtype=np.float64)  # the negated sums: -A's entries
@@ -518,20 +524,26 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
         mark[p] = p
         first = out_ptr[i]
         count = first
+        own = 0.0
         for c in range(ptr[p], ptr[p + 1]):
             e = owner[c]
             k = corner[c]
             for s in range(table.shape[1]):
                 q = elements[e, table[k, s]]
                 if q == p:
+                    own += weight[k, s]
                     continue
                 if mark[q] != p:
+                    if count == out_ptr[i + 1]:
+                        status |= OVERFLOW
+                        continue
                     mark[q] = p
                     columns[count] = q
                     count += 1
                     total[q] = 1.0 if laplacian else 0.0
                 if not laplacian:
                     total[q] -= weight[k, s]
+        diagonal[i] = count - first if laplacian else own
         # no sort (the matrix's rows are sorted): 12-16 ms of this pass on 512k Gmsh hexes, and
         # the sweep over these rows ran as fast
         n_kept = first
@@ -539,13 +551,25 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
             q = columns[a]
             value = total[q]
             if value != 0.0:
-                if status == 0 and not (abs(value) <= 127 and value == np.floor(value)):
-                    status = 1
+                if not (abs(value) <= 127 and value == np.floor(value)):
+                    status |= NOT_INT8
                 columns[n_kept] = new_index[q]
                 coef[n_kept] = value
                 n_kept += 1
         kept[i] = n_kept - first
     return status
+
+
+def star_sizes(per: int, laplacian: bool, degree: np.ndarray) -> np.ndarray:
+    """The other nodes a node couples to, from its corner count ``degree``, where its elements
+    make a ball (a disk for quads) around it: by Euler's formula on the ball's surface, a node
+    of ``H`` hexes has ``2 + H/2`` edges and ``3H/2`` faces (each with a node across), one of
+    ``Q`` quads ``Q`` edges and ``Q`` diagonals. The Laplacian couples the edges' nodes, the
+    parallelogram energy the faces' too (on 512k Gmsh hexes and 203k quads every free node's
+    count). A bound elsewhere at best: ``sweep_rows`` checks it."""
+    if per == 8:
+        return 2 + degree // 2 if laplacian else 2 + 2 * degree
+    return degree if laplacian else 2 * degree
 
 
 def sweep_rows(corners: Corners, pairs: np.ndarray, weights: np.ndarray, laplacian: bool,
@@ -555,35 +579,51 @@ def sweep_rows(corners: Corners, pairs: np.ndarray, weights: np.ndarray, laplaci
     are first met instead of sorted, with a pass over the nodes and a copy of every entry fewer):
     the rows of the ``free`` nodes whose diagonal is positive, in their order, then the other
     nodes. Returns (that order, indptr, int32 columns in it, coefficients as
-    ``renumbered_rows``'s, the rows' diagonal)."""
+    ``renumbered_rows``'s, the rows' diagonal). The rows' room comes from ``star_sizes`` (no
+    pass); where a row outgrows it or a diagonal is not positive (a collapsed element, a pinched
+    star, another stencil), from a pass that counts each row (30 ms on 512k Gmsh hexes)."""
     table, weight = stencil(pairs, weights, corners.elements.shape[1])
+    rows = _filled(corners, table, weight, laplacian, free,
+                   star_sizes(corners.elements.shape[1], laplacian, np.diff(corners.ptr)[free]))
+    if rows is not None and (rows[-1] > 0).all():
+        return rows
     el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
-    n = corners.n_points
     sizes = np.empty(len(free), dtype=np.int64)
     diagonal = np.empty(len(free), dtype=np.float64)
     over_blocks(lambda a, b: _sweep_row_sizes(el, ptr, owner, corner, table, weight, laplacian,
                                                free, a, b, sizes, diagonal), len(free), threads())
     positive = diagonal > 0
-    rows, sizes, diagonal = free[positive], sizes[positive], diagonal[positive]
+    return _filled(corners, table, weight, laplacian, free[positive], sizes[positive])
+
+
+def _filled(corners: Corners, table: np.ndarray, weight: np.ndarray, laplacian: bool,
+            rows: np.ndarray, room: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    """``sweep_rows``'s arrays for the rows of the nodes ``rows`` with room for ``room`` entries
+    each (None if one needs more)."""
+    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
+    n = corners.n_points
     is_row = np.zeros(n, dtype=bool)
     is_row[rows] = True
     order = np.concatenate([rows, np.flatnonzero(~is_row)])
     new_index = np.empty(n, dtype=np.int32)
     new_index[order] = np.arange(n, dtype=np.int32)
     bound = np.zeros(len(rows) + 1, dtype=np.int64)
-    np.cumsum(sizes, out=bound[1:])
+    np.cumsum(room, out=bound[1:])
     columns = np.empty(bound[-1], dtype=np.int32)
-    kept = sizes  # overwritten row by row with the kept lengths
+    kept = np.empty(len(rows), dtype=np.int64)
+    diagonal = np.empty(len(rows), dtype=np.float64)
     for dtype in (np.int8, np.float64):
         coef = np.empty(bound[-1], dtype=dtype)
-        status = max(over_blocks(lambda a, b, c=coef: _fill_sweep_rows(
+        status = np.bitwise_or.reduce(over_blocks(lambda a, b, c=coef: _fill_sweep_rows(
             el, ptr, owner, corner, table, weight, laplacian, rows, new_index, a, b, bound, columns,
-            c, kept), len(rows), threads()), default=0)
-        if status == 0:
+            c, kept, diagonal), len(rows), threads()), initial=0)
+        if status & OVERFLOW:
+            return None
+        if not status & NOT_INT8:
             break
     indptr = np.zeros(len(rows) + 1, dtype=np.int64)
     np.cumsum(kept, out=indptr[1:])
-    if indptr[-1] != bound[-1]:  # some sums were zero: close the gaps
+    if indptr[-1] != bound[-1]:  # some sums were zero, or the room was more: close the gaps
         packed_columns = np.empty(indptr[-1], dtype=np.int32)
         packed_coef = np.empty(indptr[-1], dtype=coef.dtype)
         over_blocks(lambda a, b: _compact_rows(bound, columns, coef, indptr, packed_columns,
