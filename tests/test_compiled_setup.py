@@ -62,6 +62,28 @@ def test_compiled_boundary_equals_the_numpy_one_on_random_tables(data):
     np.testing.assert_array_equal(setup_kernels.unshared_facet_nodes(corners, local), expected)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_sweep_rows_are_the_matrix_rows_on_random_tables(data):
+    """Random tables (stars of every shape, nodes twice in an element, rows with more entries
+    than a ball's star and with fewer) and random rows: the matrix's rows, whichever way their
+    room was found."""
+    from meshsmooth_cli import setup_kernels
+    from meshsmooth_cli.smoothers import COUPLINGS
+
+    kind = data.draw(st.sampled_from([QUAD, HEXAHEDRON]))
+    method = data.draw(st.sampled_from(sorted(METHODS)))
+    n_points = data.draw(st.integers(2, 14))
+    rows = data.draw(st.integers(1, 12))
+    per = 4 if kind is QUAD else 8
+    table = data.draw(st.lists(st.integers(0, n_points - 1), min_size=rows * per, max_size=rows * per))
+    elements = np.array(table, dtype=np.int64).reshape(rows, per)
+    free = np.flatnonzero(data.draw(st.lists(st.booleans(), min_size=n_points, max_size=n_points)))
+    corners = setup_kernels.Corners.of(elements, n_points)
+    expected = _matrix_rows(METHODS[method](elements, kind, n_points, corners), free)
+    _assert_same_rows(setup_kernels.sweep_rows(corners, *COUPLINGS[method](kind), free), expected)
+
+
 @pytest.mark.parametrize("seed", range(3))
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
 def test_compiled_boundary_equals_the_numpy_one(kind, seed, monkeypatch):
