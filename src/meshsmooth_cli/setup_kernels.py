@@ -565,8 +565,8 @@ def star_sizes(per: int, laplacian: bool, degree: np.ndarray) -> np.ndarray:
     make a ball (a disk for quads) around it: by Euler's formula on the ball's surface, a node
     of ``H`` hexes has ``2 + H/2`` edges and ``3H/2`` faces (each with a node across), one of
     ``Q`` quads ``Q`` edges and ``Q`` diagonals. The Laplacian couples the edges' nodes, the
-    parallelogram energy the faces' too (on 512k Gmsh hexes and 203k quads every free node's
-    count). A bound elsewhere at best: ``sweep_rows`` checks it."""
+    parallelogram energy the faces' too (it was every free node's count on the 512k Gmsh hexes
+    and the 203k Gmsh quads). Elsewhere a guess: ``sweep_rows`` checks it."""
     if per == 8:
         return 2 + degree // 2 if laplacian else 2 + 2 * degree
     return degree if laplacian else 2 * degree
@@ -718,8 +718,9 @@ def breadth_first(elements: np.ndarray, n_points: int) -> BreadthFirst:
     numbers, as in reverse Cuthill-McKee's order but in one pass over the corners, with no
     matrix, and the renumbered (int64) table in the same pass (512k Gmsh hexes: 19 ms less than a
     pass of its own). The pass reads the file's scattered numbering at random, so it runs on
-    32-bit copies of the table and its corner table: half the bytes to fetch (the pass took
-    25-27 ms instead of 34-37 on 203k Gmsh quads, 36-38 instead of 42-51 on 512k Gmsh hexes)."""
+    32-bit copies of the table and its corner table: half the bytes to fetch (the search took
+    25-27 ms instead of 34-37 on 203k Gmsh quads and 37-38 instead of 42-51 on 512k Gmsh hexes,
+    the copy of the table 1-3 ms)."""
     corners = Corners.of(narrowed(elements, n_points), n_points)
     return BreadthFirst(*_breadth_first(corners.elements, corners.ptr, corners.owner))
 
