@@ -384,10 +384,16 @@ def test_sweep_rows_take_their_room_from_the_stars_and_count_where_it_is_short(m
     corners = setup_kernels.Corners.of(elements, len(points))
     interior = np.flatnonzero(~setup_kernels.unshared_facet_nodes(
         corners, kind.edges if kind is QUAD else kind.faces))
-    counted = []
-    real = setup_kernels._sweep_row_sizes
-    monkeypatch.setattr(setup_kernels, "_sweep_row_sizes",
-                        lambda *args: counted.append(1) or real(*args))
+    counted = []  # the passes with no room: those that only count
+    real = setup_kernels._passes
+
+    def passes(*args):
+        room = args[5]
+        if not room.any():
+            counted.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(setup_kernels, "_passes", passes)
     matrix = METHODS[method](elements, kind, len(points), corners)
     for free, counts in ((interior, False), (np.union1d(interior, [0]), True)):
         got = setup_kernels.sweep_rows(corners, *COUPLINGS[method](kind), free)

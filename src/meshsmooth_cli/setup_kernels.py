@@ -475,46 +475,22 @@ def renumbered_rows(indptr, indices, data, rows, new_index):
     return out_ptr, columns, coef
 
 
-@numba.njit(cache=True, nogil=True)
-def _sweep_row_sizes(elements, ptr, owner, corner, table, weight, laplacian, rows, start, stop,
-                     sizes, diagonal):  # pragma: no cover - compiled
-    """For the nodes ``rows[start:stop]``: the distinct other nodes each row couples (an upper
-    bound, as ``_row_sizes``'s) and its diagonal entry (a Laplacian's: its neighbours)."""
-    mark = np.full(len(ptr) - 1, -1, dtype=np.int32)
-    for i in range(start, stop):
-        p = rows[i]
-        mark[p] = p
-        size = 0
-        own = 0.0
-        for c in range(ptr[p], ptr[p + 1]):
-            e = owner[c]
-            k = corner[c]
-            for s in range(table.shape[1]):
-                q = elements[e, table[k, s]]
-                if q == p:
-                    own += weight[k, s]
-                elif mark[q] != p:
-                    mark[q] = p
-                    size += 1
-        sizes[i] = size
-        diagonal[i] = size if laplacian else own
-
-
 NOT_INT8, OVERFLOW = 1, 2  # ``_fill_sweep_rows``'s status bits
 
 
 @numba.njit(cache=True, nogil=True)
 def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, rows, new_index,
-                     start, stop, out_ptr, columns, coef, kept,
+                     start, stop, out_ptr, columns, coef, kept, met,
                      diagonal):  # pragma: no cover - compiled
     """Rows ``rows[start:stop]`` of ``-A`` without the diagonal into ``out_ptr[i]:out_ptr[i + 1]``,
     summed as ``_fill_rows`` sums them but not sorted: each row's entries stay in the order they
     are first met (the node's corners in element order, each corner's couplings in the table's
     order), the order the sweep adds them in; then the columns renumbered by ``new_index``.
-    ``kept[i]``: the row's length; ``diagonal[i]``: its diagonal entry, as ``_sweep_row_sizes``
-    finds it. Returns the status bits: ``NOT_INT8`` if a value was no integer in [-127, 127] (an
-    int8 ``coef`` is then wrong), ``OVERFLOW`` if a row had more entries than its room (the rest
-    are left out)."""
+    ``kept[i]``: the row's length; ``met[i]``: the other nodes it couples (an upper bound of the
+    length: zero sums drop), stored or not; ``diagonal[i]``: its diagonal entry (a Laplacian's:
+    ``met[i]``). With no room at all it only counts (``sweep_rows``'s counting pass). Returns the
+    status bits: ``NOT_INT8`` if a value was no integer in [-127, 127] (an int8 ``coef`` is then
+    wrong), ``OVERFLOW`` if a row met more nodes than its room (the rest are left out)."""
     n_points = len(ptr) - 1
     mark = np.full(n_points, -1, dtype=np.int32)
     total = np.zeros(n_points, dtype=np.float64)  # the negated sums: -A's entries
@@ -522,6 +498,7 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
     for i in range(start, stop):
         p = rows[i]
         mark[p] = p
+        seen = 0
         first = out_ptr[i]
         count = first
         own = 0.0
@@ -534,16 +511,18 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
                     own += weight[k, s]
                     continue
                 if mark[q] != p:
+                    mark[q] = p
+                    seen += 1
                     if count == out_ptr[i + 1]:
                         status |= OVERFLOW
                         continue
-                    mark[q] = p
                     columns[count] = q
                     count += 1
                     total[q] = 1.0 if laplacian else 0.0
                 if not laplacian:
                     total[q] -= weight[k, s]
-        diagonal[i] = count - first if laplacian else own
+        met[i] = seen
+        diagonal[i] = seen if laplacian else own
         # no sort (the matrix's rows are sorted): 12-16 ms of this pass on 512k Gmsh hexes, and
         # the sweep over these rows ran as fast
         n_kept = first
@@ -581,46 +560,36 @@ def sweep_rows(corners: Corners, pairs: np.ndarray, weights: np.ndarray, laplaci
     nodes. Returns (that order, indptr, int32 columns in it, coefficients as
     ``renumbered_rows``'s, the rows' diagonal). The rows' room comes from ``star_sizes`` (no
     pass); where a row outgrows it or a diagonal is not positive (a collapsed element, a pinched
-    star, another stencil), from a pass that counts each row (30 ms on 512k Gmsh hexes)."""
+    star, another stencil), from a pass that only counts them first (30 ms on 512k Gmsh
+    hexes)."""
     table, weight = stencil(pairs, weights, corners.elements.shape[1])
     rows = _filled(corners, table, weight, laplacian, free,
                    star_sizes(corners.elements.shape[1], laplacian, np.diff(corners.ptr)[free]))
     if rows is not None and (rows[-1] > 0).all():
         return rows
-    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
-    sizes = np.empty(len(free), dtype=np.int64)
-    diagonal = np.empty(len(free), dtype=np.float64)
-    over_blocks(lambda a, b: _sweep_row_sizes(el, ptr, owner, corner, table, weight, laplacian,
-                                               free, a, b, sizes, diagonal), len(free), threads())
-    positive = diagonal > 0
-    return _filled(corners, table, weight, laplacian, free[positive], sizes[positive])
+    counted = _passes(corners, table, weight, laplacian, free, np.zeros(len(free), dtype=np.int64),
+                      np.empty(0, dtype=np.int32), np.int8)
+    positive = counted.diagonal > 0
+    return _filled(corners, table, weight, laplacian, free[positive], counted.met[positive])
 
 
 def _filled(corners: Corners, table: np.ndarray, weight: np.ndarray, laplacian: bool,
             rows: np.ndarray, room: np.ndarray) -> tuple[np.ndarray, ...] | None:
     """``sweep_rows``'s arrays for the rows of the nodes ``rows`` with room for ``room`` entries
     each (None if one needs more)."""
-    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
     n = corners.n_points
     is_row = np.zeros(n, dtype=bool)
     is_row[rows] = True
     order = np.concatenate([rows, np.flatnonzero(~is_row)])
     new_index = np.empty(n, dtype=np.int32)
     new_index[order] = np.arange(n, dtype=np.int32)
-    bound = np.zeros(len(rows) + 1, dtype=np.int64)
-    np.cumsum(room, out=bound[1:])
-    columns = np.empty(bound[-1], dtype=np.int32)
-    kept = np.empty(len(rows), dtype=np.int64)
-    diagonal = np.empty(len(rows), dtype=np.float64)
     for dtype in (np.int8, np.float64):
-        coef = np.empty(bound[-1], dtype=dtype)
-        status = np.bitwise_or.reduce(over_blocks(lambda a, b, c=coef: _fill_sweep_rows(
-            el, ptr, owner, corner, table, weight, laplacian, rows, new_index, a, b, bound, columns,
-            c, kept, diagonal), len(rows), threads()), initial=0)
-        if status & OVERFLOW:
+        done = _passes(corners, table, weight, laplacian, rows, room, new_index, dtype)
+        if done.status & OVERFLOW:
             return None
-        if not status & NOT_INT8:
+        if not done.status & NOT_INT8:
             break
+    bound, columns, coef, kept = done.bound, done.columns, done.coef, done.kept
     indptr = np.zeros(len(rows) + 1, dtype=np.int64)
     np.cumsum(kept, out=indptr[1:])
     if indptr[-1] != bound[-1]:  # some sums were zero, or the room was more: close the gaps
@@ -629,7 +598,37 @@ def _filled(corners: Corners, table: np.ndarray, weight: np.ndarray, laplacian: 
         over_blocks(lambda a, b: _compact_rows(bound, columns, coef, indptr, packed_columns,
                                                 packed_coef, a, b), len(rows), threads())
         columns, coef = packed_columns, packed_coef
-    return order, indptr, columns, coef, diagonal
+    return order, indptr, columns, coef, done.diagonal
+
+
+@dataclass(frozen=True)
+class _Pass:
+    """What one ``_fill_sweep_rows`` pass over some rows leaves."""
+
+    bound: np.ndarray  # each row's room, as a pointer
+    columns: np.ndarray
+    coef: np.ndarray
+    kept: np.ndarray
+    met: np.ndarray
+    diagonal: np.ndarray
+    status: int
+
+
+def _passes(corners: Corners, table: np.ndarray, weight: np.ndarray, laplacian: bool,
+            rows: np.ndarray, room: np.ndarray, new_index: np.ndarray, dtype: type) -> _Pass:
+    """``_fill_sweep_rows`` over the rows ``rows`` in node blocks, with ``room`` entries each
+    (``dtype`` coefficients; with no room, only their counts and diagonals)."""
+    bound = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum(room, out=bound[1:])
+    columns = np.empty(bound[-1], dtype=np.int32)
+    coef = np.empty(bound[-1], dtype=dtype)
+    kept, met = (np.empty(len(rows), dtype=np.int64) for _ in range(2))
+    diagonal = np.empty(len(rows), dtype=np.float64)
+    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
+    status = np.bitwise_or.reduce(over_blocks(lambda a, b: _fill_sweep_rows(
+        el, ptr, owner, corner, table, weight, laplacian, rows, new_index, a, b, bound, columns,
+        coef, kept, met, diagonal), len(rows), threads()), initial=0)
+    return _Pass(bound, columns, coef, kept, met, diagonal, int(status))
 
 
 # --- the mesh's numbering --------------------------------------------------------------------------
@@ -661,8 +660,8 @@ def _breadth_first(elements, ptr, owner):  # pragma: no cover - compiled
     """Nodes and elements in breadth-first order over the elements: from each unvisited node of
     fewest corners (Cuthill-McKee's start), a node's elements not yet placed are placed, and
     their nodes not yet met are queued. Nodes of no element come last, in their order. Returns
-    (order, each node's place in it, the element table renumbered, rows in the order placed): a
-    placed element's nodes all have their places, so its row is written as it is placed."""
+    (order, each node's place in it, the element table renumbered with its rows in the order
+    placed): a placed element's nodes all have their places, so its row is written as placed."""
     n = len(ptr) - 1
     n_elements, per = elements.shape
     by_corners = _by_row_length(ptr)
