@@ -49,6 +49,9 @@ kernels_ = [s._corner_counts, s._place_corners, s._row_sizes, s._fill_rows, s._f
             s._fill_sweep_rows, kernels.sweep2, kernels.sweep3]
 missing = [k.__name__ for k in kernels_ if not k.signatures]
 assert not missing, missing
+# the breadth-first search reads 32-bit copies; the corner table of the renumbered mesh is 64-bit
+assert any("int32" in str(sig) for sig in s._breadth_first.signatures), s._breadth_first.signatures
+assert {"int32" in str(sig) for sig in s._corner_counts.signatures} == {True, False}
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
