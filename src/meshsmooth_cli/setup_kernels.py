@@ -501,6 +501,7 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
         seen = 0
         first = out_ptr[i]
         count = first
+        summing = not laplacian and out_ptr[i + 1] > first  # a row with no room is only counted
         own = 0.0
         for c in range(ptr[p], ptr[p + 1]):
             e = owner[c]
@@ -519,7 +520,7 @@ def _fill_sweep_rows(elements, ptr, owner, corner, table, weight, laplacian, row
                     columns[count] = q
                     count += 1
                     total[q] = 1.0 if laplacian else 0.0
-                if not laplacian:
+                if summing:
                     total[q] -= weight[k, s]
         met[i] = seen
         diagonal[i] = seen if laplacian else own
@@ -560,7 +561,7 @@ def sweep_rows(corners: Corners, pairs: np.ndarray, weights: np.ndarray, laplaci
     nodes. Returns (that order, indptr, int32 columns in it, coefficients as
     ``renumbered_rows``'s, the rows' diagonal). The rows' room comes from ``star_sizes`` (no
     pass); where a row outgrows it or a diagonal is not positive (a collapsed element, a pinched
-    star, another stencil), from a pass that only counts them first (30 ms on 512k Gmsh
+    star, another stencil), from a pass that only counts them first (25-39 ms on 512k Gmsh
     hexes)."""
     table, weight = stencil(pairs, weights, corners.elements.shape[1])
     rows = _filled(corners, table, weight, laplacian, free,
