@@ -46,17 +46,21 @@ def best(fn, repeat: int = 3) -> float:
     return min(times)
 
 
-def numbered_setup(em, method: str, matrix: bool = True
+def numbered_setup(em, method: str, matrix: bool = True, exact: bool | None = None
                    ) -> tuple[np.ndarray, np.ndarray, smoothing.Setup]:
     """What ``smooth_mesh`` sets up: the mesh in its local numbering (``numbering.py``; the
     file's where the setup runs in numpy), then the setup: with ``matrix``, as for ``--exact``
-    (the matrix and the compiled sweep's rows), else as for plain sweeps (``smooth -m METHOD``: the
-    rows alone, written without the matrix where the setup is compiled). Returns the points,
-    elements and setup in that numbering."""
+    (the matrix; in a local numbering the compiled sweep's rows only where the solve needs them:
+    ``driver.prepare``'s ``rows_later``), else as for plain sweeps (``smooth -m METHOD``: the
+    rows alone, written without the matrix where the setup is compiled). ``exact`` (by default
+    ``matrix``) False: the matrix and the compiled sweep's rows, made now, as for sweeps in the
+    file's numbering or to a tolerance. Returns the points, elements and setup in that
+    numbering."""
     numbering, corners = local_numbering(em.elements, em.kind, len(em.points))
     points, elements, constrained = numbering.mesh(em.points, em.elements, em.constrained)
     prepared = smoothing.setup(points, elements, em.kind, constrained, method, guarded=False,
-                               local=numbering.local, corners=corners, sweeps_only=not matrix)
+                               local=numbering.local, corners=corners, sweeps_only=not matrix,
+                               exact=matrix if exact is None else exact)
     return points, elements, prepared
 
 
@@ -250,7 +254,7 @@ def bench_mesh(label: str, kind: str, path: Path, opts, reference) -> list[dict]
     for method in ("laplace", "parallelogram"):
         setup_s = best(lambda m=method: numbered_setup(em, m, matrix=False), 2)
         matrix_setup_s = best(lambda m=method: numbered_setup(em, m), 2)
-        points, elements, prepared = numbered_setup(em, method)
+        points, elements, prepared = numbered_setup(em, method, exact=False)  # rows for sweeps
         op = prepared.operator
         n_free = len(op.free)
         smoothing.smooth(prepared, points, 1)  # compile or load the cached kernel first

@@ -84,6 +84,63 @@ def test_sweep_rows_are_the_matrix_rows_on_random_tables(data):
     _assert_same_rows(setup_kernels.sweep_rows(corners, *COUPLINGS[method](kind), free), expected)
 
 
+def _assert_same_matrix(got, expected):
+    for name in ("indptr", "indices", "data"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_matrices_with_room_from_the_stars_are_the_counted_ones_on_random_tables(data):
+    """Random tables and a random ``ball`` mask (rows whose room comes from ``star_sizes``, the
+    stars of every shape: short, long or exact): the matrix of the counted rows, bit for bit."""
+    from meshsmooth_cli import setup_kernels
+    from meshsmooth_cli.smoothers import COUPLINGS
+
+    kind = data.draw(st.sampled_from([QUAD, HEXAHEDRON]))
+    method = data.draw(st.sampled_from(sorted(METHODS)))
+    n_points = data.draw(st.integers(2, 14))
+    rows = data.draw(st.integers(1, 12))
+    per = 4 if kind is QUAD else 8
+    table = data.draw(st.lists(st.integers(0, n_points - 1), min_size=rows * per, max_size=rows * per))
+    elements = np.array(table, dtype=np.int64).reshape(rows, per)
+    ball = np.array(data.draw(st.lists(st.booleans(), min_size=n_points, max_size=n_points)))
+    corners = setup_kernels.Corners.of(elements, n_points)
+    couplings = COUPLINGS[method](kind)
+    _assert_same_matrix(setup_kernels.coupling_matrix(corners, *couplings, ball),
+                        setup_kernels.coupling_matrix(corners, *couplings))
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_the_free_nodes_stars_spare_the_matrix_a_count_and_a_wrong_ball_costs_one(method, kind,
+                                                                                  monkeypatch):
+    """With the free nodes as the ball, only the other rows are counted and the matrix is the
+    counted one; with every node as the ball the boundary rows outgrow their stars and every row
+    is counted again: the same matrix still."""
+    from meshsmooth_cli import setup_kernels
+    from meshsmooth_cli.smoothers import COUPLINGS
+
+    points, elements = grids.rectangle(12, 9, (1.0, 1.0)) if kind is QUAD else grids.box(6, 5, 4)
+    corners = setup_kernels.Corners.of(elements, len(points))
+    free = ~boundary_nodes(elements, kind, len(points))
+    counted = []
+    count_rows = setup_kernels._count_rows
+    monkeypatch.setattr(setup_kernels, "_count_rows",
+                        lambda c, t, lap, rows, sizes: counted.append(len(rows))
+                        or count_rows(c, t, lap, rows, sizes))
+    couplings = COUPLINGS[method](kind)
+    expected = setup_kernels.coupling_matrix(corners, *couplings)
+    assert counted == [len(points)]
+    counted.clear()
+    _assert_same_matrix(setup_kernels.coupling_matrix(corners, *couplings, free), expected)
+    assert counted == [int((~free).sum())]
+    counted.clear()
+    _assert_same_matrix(setup_kernels.coupling_matrix(corners, *couplings, np.ones_like(free)),
+                        expected)
+    assert counted == [0, len(points)]
+
+
 @pytest.mark.parametrize("seed", range(3))
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
 def test_compiled_boundary_equals_the_numpy_one(kind, seed, monkeypatch):
@@ -289,6 +346,32 @@ def test_a_sweeps_only_setup_keeps_the_compiled_rows_not_the_matrix(threshold, m
     assert (lean.operator.matrix is None) == (threshold == 0) and full.operator.matrix is not None
     assert (lean.operator.compiled is not None) == (threshold == 0)
     np.testing.assert_array_equal(smooth(lean, points, 4).points, smooth(full, points, 4).points)
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON], ids=lambda k: k.name)
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_an_exact_setup_makes_the_rows_only_where_the_solve_needs_them(method, kind, monkeypatch):
+    """In a local numbering an exact solve's setup makes no compiled rows: its residual sweep
+    reads the matrix (the same move, bit for bit, as the rows' sweep), and its PCG or any sweeps
+    make the rows then (the same results as the setup that made them at once)."""
+    from meshsmooth_cli.smoothing import setup
+
+    monkeypatch.setattr(preload, "COMPILED_MIN_FREE", 0)
+    monkeypatch.setattr(driver, "ITERATIVE_MIN_FREE", 0)
+    points, elements = (grids.rectangle(20, 14, (2.0, 1.4)) if kind is QUAD
+                        else grids.box(7, 6, 5))
+    rng = np.random.default_rng(1)
+    points[:, : kind.dim] += rng.uniform(-0.02, 0.02, (len(points), kind.dim))
+    constrained = np.zeros(len(points), dtype=bool)
+    later = setup(points, elements, kind, constrained, method, local=True, exact=True).operator
+    now = setup(points, elements, kind, constrained, method, local=True).operator
+    assert later.compiled is None and later.rows_later and now.compiled is not None
+    for solver in ("splu", "pcg") if kind is HEXAHEDRON else ("splu",):
+        a, b = (driver.solve_exact(op, points, solver=solver) for op in (later, now))
+        np.testing.assert_array_equal(a.points, b.points)
+        assert a.max_move == b.max_move > 0
+    np.testing.assert_array_equal(driver.run_sweeps(later, points, 3).points,
+                                  driver.run_sweeps(now, points, 3).points)
 
 
 def _matrix_rows(matrix, free):

@@ -46,7 +46,7 @@ preload.load()
 kernels_ = [s._corner_counts, s._place_corners, s._row_sizes, s._fill_rows, s._facet_holders,
             s._unshared_facet_nodes, s._edge_length_sum, s._quad_edge_pass, s._breadth_first,
             s._fill_renumbered_rows, s._cuthill_mckee,
-            s._fill_sweep_rows, kernels.sweep2, kernels.sweep3]
+            s._fill_sweep_rows, kernels.sweep2, kernels.sweep3, kernels.matrix_sweep]
 missing = [k.__name__ for k in kernels_ if not k.signatures]
 assert not missing, missing
 # the breadth-first search reads 32-bit copies; the corner table of the renumbered mesh is 64-bit

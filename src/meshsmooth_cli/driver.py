@@ -90,6 +90,9 @@ class Operator:
     columns: np.ndarray  # coordinate columns that vary (a planar mesh keeps z exactly)
     compiled: CompiledRows | None = None  # set when sweeps run in the compiled kernel
     colours: tuple[np.ndarray, ...] | None = None  # classes made by the caller (e.g. the guard's)
+    # the compiled route without its rows (``prepare``'s ``rows_later``): a sweep reads the matrix
+    # (its free rows in their order, as the rows of a local numbering), the PCG makes the rows
+    rows_later: bool = False
 
     @cached_property
     def classes(self) -> tuple[tuple[np.ndarray, sp.csr_matrix], ...]:
@@ -118,6 +121,7 @@ class SmoothResult:
 def prepare(
     matrix: sp.csr_matrix, free: np.ndarray, points: np.ndarray, compiled: bool | None = None,
     colours: tuple[np.ndarray, ...] | None = None, local: bool = False, sweeps_only: bool = False,
+    rows_later: bool = False,
 ) -> Operator:
     """Prepare the sweeps of ``A`` over the nodes ``free`` once. ``colours`` gives the classes
     (each a subset of ``free`` independent in ``A``, e.g. sharing no element, as the numpy move
@@ -125,19 +129,24 @@ def prepare(
     installed, the mesh is large enough and no colours ask for classes); ``local``: the nodes'
     order is local already (``numbering.py``), and the compiled sweep keeps it. ``sweeps_only``:
     nothing but unguarded sweeps will run, so where the compiled sweep's rows are made the matrix
-    is not kept (on 1M grid hexes the parallelogram matrix is 235 MB, its rows 111 MB)."""
+    is not kept (on 1M grid hexes the parallelogram matrix is 235 MB, its rows 111 MB).
+    ``rows_later``: an exact solve, whose one sweep (``solve_exact``'s residual) can read the
+    matrix: in a local numbering the compiled rows are made only if its PCG needs them (35-50 ms
+    and 50 MB on 512k Gmsh hexes, parallelogram)."""
     diag = matrix.diagonal()
     free = free[diag[free] > 0]
     columns = varying_columns(points, np.diff(matrix.indptr) > 0)  # nodes with a row (A is symmetric)
     if compiled is None:
         compiled = colours is None and _compiled_sweep_wanted(len(free))
-    rows = _compiled_rows(matrix, free, diag, local) if compiled and len(columns) in (2, 3) else None
+    compiled = compiled and len(columns) in (2, 3)
+    later = bool(compiled and rows_later and local)
+    rows = _compiled_rows(matrix, free, diag, local) if compiled and not later else None
     if colours is not None:  # drop what the diagonal test removed from ``free``
         kept = np.zeros(matrix.shape[0], dtype=bool)
         kept[free] = True
         colours = tuple(c for c in (c[kept[c]] for c in colours) if len(c))
     return Operator(None if sweeps_only and rows is not None else matrix, free, columns, rows,
-                    colours)
+                    colours, later)
 
 
 def prepare_sweeps(corners: Corners, couplings: tuple[np.ndarray, np.ndarray, bool],
@@ -219,7 +228,19 @@ def sweep(op: Operator, coords: np.ndarray, limit: Limit | None = None) -> float
         move = _compiled_sweep(op.compiled, renumbered)
         coords[op.compiled.order] = renumbered
         return move
+    if op.rows_later and limit is None:
+        from .kernels import matrix_sweep
+
+        return float(matrix_sweep(op.matrix.indptr, op.matrix.indices, op.matrix.data, op.free,
+                                  coords))
     return colour_sweep(op, coords, limit)
+
+
+def compiled_rows(op: Operator) -> CompiledRows | None:
+    """The compiled sweep's rows of ``op``: its own, or made now where it has them later."""
+    if op.compiled is None and op.rows_later:
+        return _compiled_rows(op.matrix, op.free, op.matrix.diagonal(), True)
+    return op.compiled
 
 
 def colour_sweep(op: Operator, coords: np.ndarray, limit: Limit | None = None) -> float:
@@ -256,7 +277,7 @@ def run_sweeps(
     or more (an absolute length). ``limit`` filters every class update (the move guard), which
     runs the colour-class sweep."""
     coords = points[:, op.columns]
-    rows = op.compiled if limit is None else None
+    rows = compiled_rows(op) if limit is None else None
     # the compiled kernel sweeps renumbered coordinates: renumber once, map back at the end
     coords = np.ascontiguousarray(coords[rows.order] if rows is not None else coords)
     move, done, converged = 0.0, 0, False
@@ -356,7 +377,7 @@ def exact_solver(op: Operator, a_ii: sp.csr_matrix) -> str:
     large_3d = len(op.columns) == 3 and len(op.free) >= ITERATIVE_MIN_FREE
     if large_3d and amg_available() and _m_matrix(a_ii):
         return "amg"
-    if large_3d and op.compiled is not None and not pardiso_available():
+    if large_3d and (op.compiled is not None or op.rows_later) and not pardiso_available():
         return "pcg"
     return "pardiso" if pardiso_available() and len(op.free) >= preload.COMPILED_MIN_FREE else "splu"
 
@@ -372,7 +393,7 @@ def _pcg_solve(op: Operator, eps: float, rhs: np.ndarray) -> np.ndarray:
     rows' renumbering, to a relative residual of ``ITERATIVE_TOLERANCE`` per column."""
     from .kernels import free_product, symmetric_gauss_seidel
 
-    rows, n = op.compiled, len(op.free)
+    rows, n = compiled_rows(op), len(op.free)
     position = np.empty(op.matrix.shape[0], dtype=np.int64)
     position[op.free] = np.arange(n)
     renumbered = position[rows.order[:n]]
@@ -452,7 +473,7 @@ class PardisoTooLarge(RuntimeError):
 
 def _pcg_possible(op: Operator) -> bool:
     """Whether the compiled PCG can take this system instead (a 3D system with compiled rows)."""
-    return op.compiled is not None and len(op.columns) == 3
+    return (op.compiled is not None or op.rows_later) and len(op.columns) == 3
 
 
 def available_memory() -> float:

@@ -70,6 +70,36 @@ def sweep3(indptr, indices, coef, scale, x):  # pragma: no cover - compiled
 SWEEPS = {2: sweep2, 3: sweep3}
 
 
+@numba.njit(cache=True, nogil=True)
+def matrix_sweep(indptr, indices, data, rows, x):  # pragma: no cover - compiled
+    """One sweep of the rows ``rows`` of the CSR matrix ``A`` (float64, the diagonal in it) over
+    ``x`` (n, d) in place, in that order; returns the largest node move. The same arithmetic as
+    the sweeps over ``A``'s renumbered rows (the entries negated, then scaled by ``1 / A_ii``),
+    so in the same order the same result."""
+    d = x.shape[1]
+    acc = np.empty(d)
+    largest = 0.0
+    for p in rows:
+        acc[:] = 0.0
+        diagonal = 0.0
+        for k in range(indptr[p], indptr[p + 1]):
+            j = indices[k]
+            if j == p:
+                diagonal += data[k]
+                continue
+            c = -data[k]
+            for a in range(d):
+                acc[a] += c * x[j, a]
+        scale = 1.0 / diagonal
+        move = 0.0
+        for a in range(d):
+            v = acc[a] * scale
+            move += (v - x[p, a]) ** 2
+            x[p, a] = v
+        largest = max(largest, move)
+    return np.sqrt(largest)
+
+
 # --- the quality formulas, compiled ----------------------------------------------------------------
 # The formulas of formulas.py, hex_metrics.py and hex_validity.py are plain Python functions; numba
 # compiles a call to one from compiled code once it is registered. ``select`` gets a scalar body

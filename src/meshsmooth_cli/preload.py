@@ -104,6 +104,8 @@ def load() -> None:
                                                               matrix.data, order, index)
         for dim, sweep in kernels.SWEEPS.items():
             sweep(indptr, columns, coef, 1.0 / matrix.diagonal(), np.zeros((len(order), dim)))
+            kernels.matrix_sweep(matrix.indptr, matrix.indices, matrix.data, order.astype(np.int64),
+                                 np.zeros((len(order), dim)))
     for couplings in COUPLINGS.values():
         setup_kernels.sweep_rows(corners, *couplings(QUAD), np.arange(len(points)))
 

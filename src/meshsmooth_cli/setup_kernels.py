@@ -103,13 +103,16 @@ def narrowed(elements: np.ndarray, n_points: int) -> np.ndarray:
 
 # --- the energy matrices ---------------------------------------------------------------------------
 
+NOT_INT8, OVERFLOW = 1, 2  # the row kernels' status bits
 
 @numba.njit(cache=True, nogil=True)
-def _row_sizes(elements, ptr, owner, corner, table, laplacian, start, stop,
+def _row_sizes(elements, ptr, owner, corner, table, laplacian, rows, start, stop,
                sizes):  # pragma: no cover - compiled
-    """``sizes[p]``: the distinct columns row ``p`` couples (an upper bound: zero sums drop later)."""
+    """``sizes[p]`` for the rows ``p`` in ``rows[start:stop]``: the distinct columns row ``p``
+    couples (an upper bound: zero sums drop later)."""
     mark = np.full(len(ptr) - 1, -1, dtype=np.int32)  # the row that last met a column
-    for p in range(start, stop):
+    for i in range(start, stop):
+        p = rows[i]
         size = 1 if laplacian and ptr[p + 1] > ptr[p] else 0
         mark[p] = p if laplacian else -1
         for c in range(ptr[p], ptr[p + 1]):
@@ -127,7 +130,9 @@ def _row_sizes(elements, ptr, owner, corner, table, laplacian, start, stop,
 def _fill_rows(elements, ptr, owner, corner, table, weight, laplacian, start, stop, indptr,
                columns, values, kept):  # pragma: no cover - compiled
     """Row ``p`` into ``indptr[p]:`` sorted by column, zero sums dropped; ``kept[p]``: its length.
-    The sums gather in a scratch array indexed by column, so the sort moves only the columns."""
+    The sums gather in a scratch array indexed by column, so the sort moves only the columns.
+    Returns ``OVERFLOW`` if a row met more columns than its room (the rest of the block is left
+    undone), else 0."""
     n_points = len(ptr) - 1
     mark = np.full(n_points, -1, dtype=np.int32)  # the row that last met a column
     total = np.zeros(n_points, dtype=np.float64)  # a column's sum in the current row
@@ -147,6 +152,8 @@ def _fill_rows(elements, ptr, owner, corner, table, weight, laplacian, start, st
                 if laplacian and q == p:
                     continue
                 if mark[q] != p:
+                    if count == indptr[p + 1]:
+                        return OVERFLOW
                     mark[q] = p
                     columns[count] = q
                     count += 1
@@ -166,6 +173,7 @@ def _fill_rows(elements, ptr, owner, corner, table, weight, laplacian, start, st
                 values[n_kept] = value
                 n_kept += 1
         kept[p] = n_kept - first
+    return 0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -192,28 +200,53 @@ def _compact_rows(indptr, columns, values, new_indptr, new_columns, new_values, 
 
 
 def coupling_matrix(corners: Corners, pairs: np.ndarray, weights: np.ndarray,
-                    laplacian: bool) -> sp.csr_matrix:
+                    laplacian: bool, ball: np.ndarray | None = None) -> sp.csr_matrix:
     """CSR (sorted int32 columns, float64 values) of a node-coupling matrix: corner ``k`` of an
     element couples its node to the node at corner ``pairs[i, 1]`` for the ``pairs[i, 0] == k``,
     with ``weights[i]``. Weights add up and zero sums drop; with ``laplacian`` each distinct
     neighbour gets -1 once and the diagonal their number (the graph Laplacian of the coupling).
-    Row sizes first, then rows, so the arrays are allocated once; each pass over node blocks."""
+    Row sizes first, then rows, so the arrays are allocated once; each pass over node blocks.
+    ``ball``: per node, whether its elements make a ball around it (the free nodes do): those
+    rows' sizes come from ``star_sizes``, not from a counting pass (47-50 ms of the
+    parallelogram matrix of 512k Gmsh hexes); if one outgrows it, every row is counted."""
     table, weight = stencil(pairs, weights, corners.elements.shape[1])
-    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
     n = corners.n_points
     sizes = np.empty(n, dtype=np.int64)
-    over_blocks(lambda a, b: _row_sizes(el, ptr, owner, corner, table, laplacian, a, b, sizes),
-                n, threads())
+    if ball is not None:
+        sizes[:] = star_sizes(corners.elements.shape[1], laplacian, np.diff(corners.ptr)) + 1
+        _count_rows(corners, table, laplacian, np.flatnonzero(~ball), sizes)
+        matrix = _filled_matrix(corners, table, weight, laplacian, sizes)
+        if matrix is not None:
+            return matrix
+    _count_rows(corners, table, laplacian, np.arange(n), sizes)
+    return _filled_matrix(corners, table, weight, laplacian, sizes)
+
+
+def _count_rows(corners: Corners, table: np.ndarray, laplacian: bool, rows: np.ndarray,
+                sizes: np.ndarray) -> None:
+    """``sizes[rows]``: the distinct columns of those rows (``_row_sizes``), over row blocks."""
+    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
+    over_blocks(lambda a, b: _row_sizes(el, ptr, owner, corner, table, laplacian, rows, a, b,
+                                        sizes), len(rows), threads())
+
+
+def _filled_matrix(corners: Corners, table: np.ndarray, weight: np.ndarray, laplacian: bool,
+                   sizes: np.ndarray) -> sp.csr_matrix | None:
+    """``coupling_matrix``'s rows in rooms of ``sizes`` (None if one needs more)."""
+    el, ptr, owner, corner = corners.elements, corners.ptr, corners.owner, corners.corner
+    n = corners.n_points
     bound = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(sizes, out=bound[1:])
     columns = np.empty(bound[-1], dtype=np.int32)
     values = np.empty(bound[-1], dtype=np.float64)
-    kept = sizes  # overwritten row by row with the kept lengths
-    over_blocks(lambda a, b: _fill_rows(el, ptr, owner, corner, table, weight, laplacian, a, b,
-                                         bound, columns, values, kept), n, threads())
+    kept = np.empty(n, dtype=np.int64)
+    status = over_blocks(lambda a, b: _fill_rows(el, ptr, owner, corner, table, weight, laplacian,
+                                                 a, b, bound, columns, values, kept), n, threads())
+    if max(status, default=0):
+        return None
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(kept, out=indptr[1:])
-    if indptr[-1] != bound[-1]:  # some sums were zero: close the gaps
+    if indptr[-1] != bound[-1]:  # some sums were zero, or the room was more: close the gaps
         packed_columns = np.empty(indptr[-1], dtype=np.int32)
         packed_values = np.empty(indptr[-1], dtype=np.float64)
         over_blocks(lambda a, b: _compact_rows(bound, columns, values, indptr, packed_columns,
@@ -473,9 +506,6 @@ def renumbered_rows(indptr, indices, data, rows, new_index):
         if status == 0:
             break
     return out_ptr, columns, coef
-
-
-NOT_INT8, OVERFLOW = 1, 2  # ``_fill_sweep_rows``'s status bits
 
 
 @numba.njit(cache=True, nogil=True)

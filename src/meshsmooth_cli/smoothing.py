@@ -74,6 +74,7 @@ def setup(
     local: bool = False,
     corners: Corners | None = None,
     sweeps_only: bool = False,
+    exact: bool = False,
 ) -> Setup:
     """Topology, free nodes and the prepared operator of ``method`` (a linear smoother); None
     prepares no operator (``auto`` makes its candidates' when their sweeps run, so no matrix is
@@ -84,7 +85,8 @@ def setup(
     ``local``: the node order is local already (``numbering.py``), and the compiled sweep keeps
     it; ``corners``: the table, if made already; ``sweeps_only``: only unguarded sweeps will run
     (``driver.prepare``; with the table in a local numbering their rows are written from it,
-    without the matrix: ``driver.prepare_sweeps``)."""
+    without the matrix: ``driver.prepare_sweeps``); ``exact``: an exact solve will run, whose
+    compiled rows are made only if it needs them (``driver.prepare``'s ``rows_later``)."""
     if corners is None:
         corners = compiled_corners(elements, len(points))
     boundary = scale = None
@@ -97,14 +99,14 @@ def setup(
     # only unguarded compiled sweeps will run: their rows straight from the corners, no matrix
     operator = (prepare_sweeps(corners, COUPLINGS[method](kind), free_idx, points)
                 if method and sweeps_only and sweep_rows and local and corners is not None else None)
-    matrix = (METHODS[method](elements, kind, len(points), corners)
+    matrix = (METHODS[method](elements, kind, len(points), corners, free)
               if method and operator is None else None)
     if scale is None:
         scale = _length_scale(points, elements, kind, matrix if method == "laplace" else None,
                               corners)
     if matrix is not None:
         operator = prepare(matrix, free_idx, points, compiled=None if sweep_rows else False,
-                           local=local, sweeps_only=sweeps_only)
+                           local=local, sweeps_only=sweeps_only, rows_later=exact)
     return Setup(free, n_fixed, scale, operator,
                  GuardedMoves.plan(elements, kind, len(points), free_idx, corners if guarded else None))
 
@@ -204,7 +206,7 @@ def smooth_mesh(
     guarded = guard and method != "auto"
     sweeps_only = method in METHODS and not (exact or guard)
     prepared = setup(points, elements, kind, constrained, linear, rows, guarded, numbering.local,
-                     corners, sweeps_only)
+                     corners, sweeps_only, exact)
     del corners  # the setup keeps it for guards only
     setup_seconds = time.perf_counter() - start
     # the plane the guard and the untangler measure inversion against (auto finds its own)
@@ -218,7 +220,7 @@ def smooth_mesh(
 
         def operator(name: str) -> Operator:  # its moves are guarded: no compiled sweep rows
             corners = prepared.moves.corner_table() if compiled_wanted(len(points)) else None
-            matrix = METHODS[name](elements, kind, len(points), corners)
+            matrix = METHODS[name](elements, kind, len(points), corners, prepared.free)
             return prepare(matrix, free_idx, points, compiled=False)
 
         operators = {name: partial(operator, name) for name in auto.SWEEP_CANDIDATES}

@@ -1,7 +1,9 @@
 """The linear smoothers, one module each, all with one signature.
 
-Each module provides ``system_matrix(elements, kind, n_points, corners=None) -> csr_matrix``
-(``corners``: the compiled setup's ``setup_kernels.Corners``, if made): the symmetric
+Each module provides ``system_matrix(elements, kind, n_points, corners=None, ball=None) ->
+csr_matrix`` (``corners``: the compiled setup's ``setup_kernels.Corners``, if made; ``ball``: the
+nodes whose elements make a ball around them, the free ones, which spares it a pass:
+``setup_kernels.coupling_matrix``): the symmetric
 positive semi-definite matrix ``A`` of the quadratic energy the smoother minimises, and
 ``couplings(kind) -> (pairs, weights, laplacian)``: the same matrix as local corner couplings,
 from which the compiled setup assembles it (``setup_kernels.coupling_matrix``) or writes the
@@ -27,7 +29,8 @@ if TYPE_CHECKING:
 
 class SystemBuilder(Protocol):
     def __call__(self, elements: np.ndarray, kind: ElementKind, n_points: int,
-                 corners: Corners | None = None) -> sp.csr_matrix: ...
+                 corners: Corners | None = None, ball: np.ndarray | None = None
+                 ) -> sp.csr_matrix: ...
 
 
 METHODS: dict[str, SystemBuilder] = {

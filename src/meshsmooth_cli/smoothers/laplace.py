@@ -26,7 +26,7 @@ def couplings(kind: ElementKind) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
-                  corners: Corners | None = None) -> sp.csr_matrix:
+                  corners: Corners | None = None, ball: np.ndarray | None = None) -> sp.csr_matrix:
     """Graph Laplacian of the unique element edges (diagonals of faces are not edges); on large
     meshes with numba assembled per node from its corners (``corners``, made here if not given)
     by a compiled pass (the same matrix, no edge sort)."""
@@ -35,7 +35,7 @@ def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
     if corners is not None:
         from ..setup_kernels import coupling_matrix
 
-        return coupling_matrix(corners, *couplings(kind))
+        return coupling_matrix(corners, *couplings(kind), ball)
     edges = unique_edges(elements, kind)
     # edges come sorted by (a, b) with a < b: they already are the upper triangle in CSR order
     indptr = np.zeros(n_points + 1, dtype=np.int64)

@@ -36,7 +36,7 @@ def face_matrix(
 
 
 def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
-                  corners: Corners | None = None) -> sp.csr_matrix:
+                  corners: Corners | None = None, ball: np.ndarray | None = None) -> sp.csr_matrix:
     """``A = B^T B``: its diagonal counts the faces at a node; off-diagonal -1 per face for the two
     face neighbours, +1 per face for the opposite node. The product runs in integers (exact, and
     a third of the memory traffic of floats). On large meshes with numba the same matrix is
@@ -47,7 +47,7 @@ def system_matrix(elements: np.ndarray, kind: ElementKind, n_points: int,
     if corners is not None:
         from ..setup_kernels import coupling_matrix
 
-        return coupling_matrix(corners, *couplings(kind))
+        return coupling_matrix(corners, *couplings(kind), ball)
     b = face_matrix(elements, kind, n_points, np.int32)
     a = (b.T.tocsr() @ b).tocsr()
     a.eliminate_zeros()
