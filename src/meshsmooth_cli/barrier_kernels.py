@@ -57,35 +57,45 @@ def energy2(local, elements, corners, inv_h, eps, theta, start, stop,
             grad):  # pragma: no cover - compiled
     """Energy of the quad corners of elements ``start:stop``; adds their gradient to ``grad``
     (n, 2) when it has rows (pass an empty array for the energy alone). Edge components are the
-    sparse product's, ``s * x_q - s * x_p``, so they round alike."""
+    sparse product's, ``s * x_q - s * x_p``, so they round alike. An element at a time: its
+    nodes read once, then its corners' determinants and ``chi`` in one loop and the rest in
+    another, so that the corners' chains of square root and divisions overlap."""
     want = grad.shape[0] > 0
+    n_corners = corners.shape[0]
+    xs = np.empty((elements.shape[1], 2))  # the element's nodes, times s
+    edges = np.empty((n_corners, 4))  # a_0, a_1, b_0, b_1 of each corner
+    det, root, inv_chi = np.empty(n_corners), np.empty(n_corners), np.empty(n_corners)
     total_shape = 0.0
     total_size = 0.0
     for el in range(start, stop):
         s = inv_h[el]
-        for k in range(corners.shape[0]):
-            p = elements[el, corners[k, 0]]
-            q = elements[el, corners[k, 1]]
-            r = elements[el, corners[k, 2]]
-            p0, p1 = s * local[p, 0], s * local[p, 1]
-            a0, a1 = s * local[q, 0] - p0, s * local[q, 1] - p1  # component c of edge 0: a_c
-            b0, b1 = s * local[r, 0] - p0, s * local[r, 1] - p1  # ... of edge 1: b_c
-            det = a0 * b1 + a1 * -b0
-            root = np.sqrt(eps * eps + det * det)
-            inv_chi = 1.0 / _chi(det, root, eps)
-            shape = (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1) * inv_chi
-            size = (det * det + 1.0) * inv_chi
+        _scaled_nodes(local, elements, el, s, xs)
+        for k in range(n_corners):
+            p, q, r = corners[k, 0], corners[k, 1], corners[k, 2]
+            a0, a1 = xs[q, 0] - xs[p, 0], xs[q, 1] - xs[p, 1]  # component c of edge 0: a_c
+            b0, b1 = xs[r, 0] - xs[p, 0], xs[r, 1] - xs[p, 1]  # ... of edge 1: b_c
+            edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3] = a0, a1, b0, b1
+            det[k] = a0 * b1 + a1 * -b0
+            root[k] = np.sqrt(eps * eps + det[k] * det[k])
+            inv_chi[k] = 1.0 / _chi(det[k], root[k], eps)
+        for k in range(n_corners):
+            a0, a1, b0, b1 = edges[k, 0], edges[k, 1], edges[k, 2], edges[k, 3]
+            shape = (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1) * inv_chi[k]
+            size = (det[k] * det[k] + 1.0) * inv_chi[k]
             total_shape += shape
             total_size += size
             if want:
-                dchi = 1.0 / (inv_chi * root)  # d chi / d det = chi / root
+                dchi = 1.0 / (inv_chi[k] * root[k])  # d chi / d det = chi / root
                 d_det = ((1.0 - theta) * -1.0 * shape * dchi
-                         + theta * (2.0 * det - size * dchi)) * inv_chi
-                w = 2.0 * (1.0 - theta) * inv_chi
+                         + theta * (2.0 * det[k] - size * dchi)) * inv_chi[k]
+                w = 2.0 * (1.0 - theta) * inv_chi[k]
                 ga0 = (d_det * b1 + w * a0) * s  # d energy / d x_q (cofactors of the edges)
                 ga1 = (d_det * -b0 + w * a1) * s
                 gb0 = (d_det * -a1 + w * b0) * s  # ... / d x_r
                 gb1 = (d_det * a0 + w * b1) * s
+                p = elements[el, corners[k, 0]]
+                q = elements[el, corners[k, 1]]
+                r = elements[el, corners[k, 2]]
                 grad[q, 0] += ga0
                 grad[q, 1] += ga1
                 grad[r, 0] += gb0
@@ -99,41 +109,58 @@ def energy2(local, elements, corners, inv_h, eps, theta, start, stop,
 def energy3(local, elements, corners, inv_h, eps, theta, start, stop,
             grad):  # pragma: no cover - compiled
     """``energy2`` for hex corners: edges a, b, c (the columns of the corner matrix); d det /
-    d edge is the cross product of the other two."""
+    d edge is the cross product of the other two. Three loops over an element's corners: the
+    determinants and ``chi``, the powers, the rest (one loop took 1.6x the time: each corner's
+    chain of square root, divisions and Newton steps waited for the one before)."""
     want = grad.shape[0] > 0
     scratch = np.empty(1)
     bits = scratch.view(np.int64)
+    n_corners = corners.shape[0]
+    xs = np.empty((elements.shape[1], 3))
+    edges = np.empty((n_corners, 9))  # a_0..2, b_0..2, c_0..2 of each corner
+    det, root, chi = np.empty(n_corners), np.empty(n_corners), np.empty(n_corners)
+    squares, scale = np.empty(n_corners), np.empty(n_corners)
     total_shape = 0.0
     total_size = 0.0
     for el in range(start, stop):
         s = inv_h[el]
-        for k in range(corners.shape[0]):
-            p = elements[el, corners[k, 0]]
-            q = elements[el, corners[k, 1]]
-            r = elements[el, corners[k, 2]]
-            t = elements[el, corners[k, 3]]
-            p0, p1, p2 = s * local[p, 0], s * local[p, 1], s * local[p, 2]
-            a0, a1, a2 = s * local[q, 0] - p0, s * local[q, 1] - p1, s * local[q, 2] - p2
-            b0, b1, b2 = s * local[r, 0] - p0, s * local[r, 1] - p1, s * local[r, 2] - p2
-            c0, c1, c2 = s * local[t, 0] - p0, s * local[t, 1] - p1, s * local[t, 2] - p2
-            bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
-            det = a0 * bc0 + a1 * bc1 + a2 * bc2
-            root = np.sqrt(eps * eps + det * det)
-            chi = _chi(det, root, eps)
-            inv_chi = 1.0 / chi
-            scale = _power_minus_two_thirds(chi, scratch, bits)
-            shape = (a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2
-                     + c0 * c0 + c1 * c1 + c2 * c2) * scale
-            size = (det * det + 1.0) * inv_chi
+        _scaled_nodes(local, elements, el, s, xs)
+        for k in range(n_corners):
+            p, q, r, t = corners[k, 0], corners[k, 1], corners[k, 2], corners[k, 3]
+            p0, p1, p2 = xs[p, 0], xs[p, 1], xs[p, 2]
+            a0, a1, a2 = xs[q, 0] - p0, xs[q, 1] - p1, xs[q, 2] - p2
+            b0, b1, b2 = xs[r, 0] - p0, xs[r, 1] - p1, xs[r, 2] - p2
+            c0, c1, c2 = xs[t, 0] - p0, xs[t, 1] - p1, xs[t, 2] - p2
+            edges[k, 0], edges[k, 1], edges[k, 2] = a0, a1, a2
+            edges[k, 3], edges[k, 4], edges[k, 5] = b0, b1, b2
+            edges[k, 6], edges[k, 7], edges[k, 8] = c0, c1, c2
+            d = a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0)
+            det[k] = d
+            root[k] = np.sqrt(eps * eps + d * d)
+            chi[k] = _chi(d, root[k], eps)
+            squares[k] = (a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2
+                          + c0 * c0 + c1 * c1 + c2 * c2)
+        for k in range(n_corners):
+            scale[k] = _power_minus_two_thirds(chi[k], scratch, bits)
+        for k in range(n_corners):
+            inv_chi = 1.0 / chi[k]
+            shape = squares[k] * scale[k]
+            size = (det[k] * det[k] + 1.0) * inv_chi
             total_shape += shape
             total_size += size
             if want:
+                a0, a1, a2 = edges[k, 0], edges[k, 1], edges[k, 2]
+                b0, b1, b2 = edges[k, 3], edges[k, 4], edges[k, 5]
+                c0, c1, c2 = edges[k, 6], edges[k, 7], edges[k, 8]
+                bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
                 ca0, ca1, ca2 = c1 * a2 - c2 * a1, c2 * a0 - c0 * a2, c0 * a1 - c1 * a0
                 ab0, ab1, ab2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-                dchi = 1.0 / (inv_chi * root)
+                dchi = 1.0 / (inv_chi * root[k])
                 d_det = ((1.0 - theta) * (-2.0 / 3.0) * shape * dchi
-                         + theta * (2.0 * det - size * dchi)) * inv_chi
-                w = 2.0 * (1.0 - theta) * scale
+                         + theta * (2.0 * det[k] - size * dchi)) * inv_chi
+                w = 2.0 * (1.0 - theta) * scale[k]
+                p, q = elements[el, corners[k, 0]], elements[el, corners[k, 1]]
+                r, t = elements[el, corners[k, 2]], elements[el, corners[k, 3]]
                 _add3(grad, p, q, r, t, 0, s, d_det * bc0 + w * a0, d_det * ca0 + w * b0,
                       d_det * ab0 + w * c0)
                 _add3(grad, p, q, r, t, 1, s, d_det * bc1 + w * a1, d_det * ca1 + w * b1,
@@ -141,6 +168,14 @@ def energy3(local, elements, corners, inv_h, eps, theta, start, stop,
                 _add3(grad, p, q, r, t, 2, s, d_det * bc2 + w * a2, d_det * ca2 + w * b2,
                       d_det * ab2 + w * c2)
     return (1.0 - theta) * total_shape + theta * total_size
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scaled_nodes(local, elements, el, s, xs):  # pragma: no cover - compiled
+    """``xs``: element ``el``'s node coordinates times ``s``."""
+    for v in range(elements.shape[1]):
+        for c in range(xs.shape[1]):
+            xs[v, c] = s * local[elements[el, v], c]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
