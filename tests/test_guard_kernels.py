@@ -210,7 +210,7 @@ def test_the_guard_keeps_the_minimum_next_to_a_collapsed_element():
         guard_kernels.guarded_move(4, toward_corner, x, quads, compiled_guard.incidence_ptr,
                                    compiled_guard.incidence_elements, compiled_guard.measure, False,
                                    compiled_guard.plane_sign, keep_min, compiled_guard.halvings,
-                                   counts, np.empty(2), np.empty(4), np.empty((9, 3, 3)))
+                                   counts, np.empty(2), np.empty(4), guard_kernels.measure_scratch())
         assert np.array_equal(x[4], toward_corner) == allowed
         if not allowed:  # shortened: the other quads stay at or above their smallest measure
             after = compiled_guard.measure_elements(x, np.arange(1, 4))

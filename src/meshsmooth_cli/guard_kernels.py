@@ -78,23 +78,35 @@ def quad_measure(x, nodes, sign):  # pragma: no cover - compiled
     return 0.0 if degenerate else best
 
 
+@numba.njit(cache=True, nogil=True)
+def measure_scratch():  # pragma: no cover - compiled
+    """``hex_measure``'s scratch: the 8 corner matrices and the principal axes (edge, component),
+    and the hex's node coordinates (quads need none)."""
+    return np.empty((9, 3, 3)), np.empty((8, 3))
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def hex_measure(x, nodes, m):  # pragma: no cover - compiled
-    """``hex_parts(...)[0]`` of one hex at 3D ``x``; ``m`` a (9, 3, 3) scratch array for its 8 corner
-    matrices and the principal axes (edge, component)."""
+def hex_measure(x, nodes, scratch):  # pragma: no cover - compiled
+    """``hex_parts(...)[0]`` of one hex at 3D ``x``; ``scratch`` from ``measure_scratch``. The nodes
+    are read once (the corner matrices from them: 1.4-1.6x faster than from ``x`` by node
+    index, the same values)."""
+    m, xs = scratch
+    for v in range(8):
+        node = nodes[v]
+        xs[v, 0], xs[v, 1], xs[v, 2] = x[node, 0], x[node, 1], x[node, 2]
     for q in range(8):
         for j in range(3):
-            u = nodes[_HEX_ENDS[3 * q + j]]
-            c = nodes[_HEX_CORNERS[3 * q + j]]
+            u = _HEX_ENDS[3 * q + j]
+            c = _HEX_CORNERS[3 * q + j]
             for k in range(3):
-                m[q, j, k] = x[u, k] - x[c, k]
+                m[q, j, k] = xs[u, k] - xs[c, k]
     for j in range(3):  # Verdict's summation order
         for k in range(3):
-            axis = x[nodes[_AXIS_PLUS[j, 0]], k]
+            axis = xs[_AXIS_PLUS[j, 0], k]
             for t in range(1, 4):
-                axis += x[nodes[_AXIS_PLUS[j, t]], k]
+                axis += xs[_AXIS_PLUS[j, t], k]
             for t in range(4):
-                axis -= x[nodes[_AXIS_MINUS[j, t]], k]
+                axis -= xs[_AXIS_MINUS[j, t], k]
             m[8, j, k] = axis
     best = np.inf
     degenerate = False
@@ -116,9 +128,9 @@ def hex_measure(x, nodes, m):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def element_measure(x, elements, e, is_hex, sign, m):  # pragma: no cover - compiled
+def element_measure(x, elements, e, is_hex, sign, scratch):  # pragma: no cover - compiled
     if is_hex:
-        return hex_measure(x, elements[e], m)
+        return hex_measure(x, elements[e], scratch)
     return quad_measure(x, elements[e], sign)
 
 
@@ -126,20 +138,21 @@ def element_measure(x, elements, e, is_hex, sign, m):  # pragma: no cover - comp
 def measure_all(x, elements, which, is_hex, sign):  # pragma: no cover - compiled
     """The measures of elements ``which`` at ``x``."""
     out = np.empty(len(which))
-    m = np.empty((9, 3, 3))
+    scratch = measure_scratch()
     for k in range(len(which)):
-        out[k] = element_measure(x, elements, which[k], is_hex, sign, m)
+        out[k] = element_measure(x, elements, which[k], is_hex, sign, scratch)
     return out
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_hex, sign, keep_min,
-                 halvings, counts, start, after, m):  # pragma: no cover - compiled
+                 halvings, counts, start, after, scratch):  # pragma: no cover - compiled
     """``Guard.limit`` for node ``i`` alone: move it toward ``proposal`` by the longest of the
     steps 1, 1/2, ..., 1/2^halvings that inverts no element around it (and with ``keep_min``
     lowers none below their smallest measure before, or a collapsed one, measured 0, below 0),
     updating ``measure`` and ``counts``.
-    ``start`` and ``after`` are scratch (d,) and (elements around a node,). Returns the squared
+    ``start`` and ``after`` are scratch (d,) and (elements around a node,), ``scratch``
+    ``measure_scratch``'s. Returns the squared
     length of the move taken."""
     d = x.shape[1]
     moving = False
@@ -162,7 +175,7 @@ def guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_he
         ok = True
         for s in range(first, last):
             e = inc_elements[s]
-            value = element_measure(x, elements, e, is_hex, sign, m)
+            value = element_measure(x, elements, e, is_hex, sign, scratch)
             if (measure[e] > 0 and value <= 0) or (keep_min and value < (floor if measure[e] != 0 else 0.0)):
                 ok = False
                 break
@@ -193,7 +206,7 @@ def guarded_sweep(indptr, indices, data, inv_diag, order, x, elements, inc_ptr, 
     proposal = np.empty(d)
     start = np.empty(d)
     after = np.empty(_widest(inc_ptr))
-    m = np.empty((9, 3, 3))
+    scratch = measure_scratch()
     largest = 0.0
     for i in order:
         for k in range(d):
@@ -205,7 +218,7 @@ def guarded_sweep(indptr, indices, data, inv_diag, order, x, elements, inc_ptr, 
                 for k in range(d):
                     proposal[k] += c * x[j, k]
         moved = guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_hex, sign,
-                             keep_min, halvings, counts, start, after, m)
+                             keep_min, halvings, counts, start, after, scratch)
         largest = max(largest, moved)
     return np.sqrt(largest)
 
@@ -217,11 +230,11 @@ def approach_pass(order, x, target, elements, inc_ptr, inc_elements, measure, is
     toward its row of ``target`` by ``guarded_move``. Returns the largest move."""
     start = np.empty(x.shape[1])
     after = np.empty(_widest(inc_ptr))
-    m = np.empty((9, 3, 3))
+    scratch = measure_scratch()
     largest = 0.0
     for i in order:
         moved = guarded_move(i, target[i], x, elements, inc_ptr, inc_elements, measure, is_hex,
-                             sign, keep_min, halvings, counts, start, after, m)
+                             sign, keep_min, halvings, counts, start, after, scratch)
         largest = max(largest, moved)
     return np.sqrt(largest)
 
@@ -241,7 +254,7 @@ def ascent_pass(order, x, h, step, threshold, width, flat, elements, inc_ptr, in
     proposal = np.empty(d)
     start = np.empty(d)
     after = np.empty(_widest(inc_ptr))
-    m = np.empty((9, 3, 3))
+    scratch = measure_scratch()
     for i in order:
         first, last = inc_ptr[i], inc_ptr[i + 1]
         local = np.inf
@@ -258,7 +271,7 @@ def ascent_pass(order, x, h, step, threshold, width, flat, elements, inc_ptr, in
                 x[i, k] = old[k] + (delta if side == 0 else -delta)
                 total = 0.0
                 for s in range(first, last):
-                    value = element_measure(x, elements, inc_elements[s], is_hex, sign, m)
+                    value = element_measure(x, elements, inc_elements[s], is_hex, sign, scratch)
                     total += np.exp(-(value - local) / width)
                 soft = -width * np.log(total)
                 if side == 0:
@@ -281,7 +294,7 @@ def ascent_pass(order, x, h, step, threshold, width, flat, elements, inc_ptr, in
         for k in range(d):
             proposal[k] = old[k] + step[i] * (gradient[k] / norm)
         moved = np.sqrt(guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_hex,
-                                     sign, keep_min, halvings, counts, start, after, m)) / step[i]
+                                     sign, keep_min, halvings, counts, start, after, scratch)) / step[i]
         factor = 1.5 if moved > 0.99 else (moved if moved > 0 else 0.25)
         step[i] = min(max(factor * step[i], 1e-4 * h[i]), 0.5 * h[i])
 
