@@ -41,17 +41,23 @@ def test_compiled_matrices_equal_the_numpy_ones(method, kind, seed, monkeypatch)
         np.testing.assert_array_equal(getattr(compiled, name), getattr(numpy_built, name))
 
 
+def _random_table(data, kind):
+    """A table of 1-12 elements of random nodes from a pool of 2-14 (stars of every shape, nodes
+    twice in an element, facets in one, two or many elements): (pool size, table)."""
+    n_points = data.draw(st.integers(2, 14))
+    rows = data.draw(st.integers(1, 12))
+    per = 4 if kind is QUAD else 8
+    table = data.draw(st.lists(st.integers(0, n_points - 1), min_size=rows * per, max_size=rows * per))
+    return n_points, np.array(table, dtype=np.int64).reshape(rows, per)
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.data())
 def test_compiled_boundary_equals_the_numpy_one_on_random_tables(data):
     """Tables of random nodes from a small pool (facets in one, two or many elements, nodes twice
     in a facet, facets with the same nodes in another order): the same mask as the numpy sort."""
     kind = data.draw(st.sampled_from([QUAD, HEXAHEDRON]))
-    n_points = data.draw(st.integers(2, 14))
-    rows = data.draw(st.integers(1, 12))
-    per = 4 if kind is QUAD else 8
-    table = data.draw(st.lists(st.integers(0, n_points - 1), min_size=rows * per, max_size=rows * per))
-    elements = np.array(table, dtype=np.int64).reshape(rows, per)
+    n_points, elements = _random_table(data, kind)
     local = kind.edges if kind.dim == 2 else kind.faces
     from meshsmooth_cli import setup_kernels
 
@@ -73,11 +79,7 @@ def test_sweep_rows_are_the_matrix_rows_on_random_tables(data):
 
     kind = data.draw(st.sampled_from([QUAD, HEXAHEDRON]))
     method = data.draw(st.sampled_from(sorted(METHODS)))
-    n_points = data.draw(st.integers(2, 14))
-    rows = data.draw(st.integers(1, 12))
-    per = 4 if kind is QUAD else 8
-    table = data.draw(st.lists(st.integers(0, n_points - 1), min_size=rows * per, max_size=rows * per))
-    elements = np.array(table, dtype=np.int64).reshape(rows, per)
+    n_points, elements = _random_table(data, kind)
     free = np.flatnonzero(data.draw(st.lists(st.booleans(), min_size=n_points, max_size=n_points)))
     corners = setup_kernels.Corners.of(elements, n_points)
     expected = _matrix_rows(METHODS[method](elements, kind, n_points, corners), free)
@@ -99,11 +101,7 @@ def test_matrices_with_room_from_the_stars_are_the_counted_ones_on_random_tables
 
     kind = data.draw(st.sampled_from([QUAD, HEXAHEDRON]))
     method = data.draw(st.sampled_from(sorted(METHODS)))
-    n_points = data.draw(st.integers(2, 14))
-    rows = data.draw(st.integers(1, 12))
-    per = 4 if kind is QUAD else 8
-    table = data.draw(st.lists(st.integers(0, n_points - 1), min_size=rows * per, max_size=rows * per))
-    elements = np.array(table, dtype=np.int64).reshape(rows, per)
+    n_points, elements = _random_table(data, kind)
     ball = np.array(data.draw(st.lists(st.booleans(), min_size=n_points, max_size=n_points)))
     corners = setup_kernels.Corners.of(elements, n_points)
     couplings = COUPLINGS[method](kind)
