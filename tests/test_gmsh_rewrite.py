@@ -119,6 +119,20 @@ def test_only_the_moved_coordinates_change(gmsh_session, tmp_path, name):
         assert np.array_equal(meshio.read(out).points, new)
 
 
+@pytest.mark.parametrize("name", [n for n in FILES if "_bin_" in n and "parametric" not in n])
+def test_a_binary_rewrite_copies_the_span_of_the_moved_nodes_only(name):
+    """The patched copy runs from the first moved double to the last; the rest of the file is
+    written from the bytes read (the whole: the file with the moved doubles replaced)."""
+    from meshsmooth_cli.meshfile import gmsh_rewrite
+
+    em, new, _ = _moved(name)
+    source = meshfile.source_of(em.source)
+    pieces, _ = gmsh_rewrite.rewrite(source, new)
+    copied = [len(piece) for piece in pieces if piece.obj is not source.data]
+    assert len(copied) == 1 and 0 < copied[0] < len(_split(source.data)[1])
+    assert len(b"".join(pieces)) == len(source.data)
+
+
 @pytest.mark.parametrize("name", [n for n in FILES if "ascii" in n])
 def test_ascii_lines_of_fixed_nodes_stay(name, tmp_path):
     em, new, free = _moved(name)

@@ -292,3 +292,31 @@ def test_a_flipped_quad_on_a_coarse_cylinder_counts_as_inverted():
     orientation = quality.quad_orientation(merged, quads)
     flags = quality.element_metrics(merged, quads, QUAD, orientation)["inverted"]
     assert np.flatnonzero(flags).tolist() == [5]
+
+
+def test_report_blocks_take_the_metric_sets_one_at_a_time():
+    """From an iterator the blocks are those of the list (shared edges for the dimensional
+    metrics too), and when the second set is made the first one's bounded metrics are gone."""
+    import gc
+    import weakref
+
+    from meshsmooth_cli import report
+
+    points, quads = grids.rectangle(9, 7, (8.0, 6.0))
+    moved, _ = perturbed_grid(9, 7, 0.3, seed=3)
+    orientation = quality.quad_orientation(points, quads)
+    sets = [quality.element_metrics(p, quads, QUAD, orientation) for p in (points, moved)]
+    first_bounded = []
+
+    def one_at_a_time():
+        first = quality.element_metrics(points, quads, QUAD, orientation)
+        first_bounded.append(weakref.ref(first["scaled_jacobian"]))
+        yield first
+        del first
+        gc.collect()
+        assert first_bounded[0]() is None  # only the dimensional metrics were kept
+        yield quality.element_metrics(moved, quads, QUAD, orientation)
+
+    assert report.quality_blocks(one_at_a_time(), 6) == report.quality_blocks(sets, 6)
+    assert report.quality_blocks(sets, 6)[0]["Q"]["histogram"]["edges"][-1] == max(
+        float(s["Q"].max()) for s in sets)

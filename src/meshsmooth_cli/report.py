@@ -8,7 +8,7 @@ The JSON contract (README, "JSON schema") is built here and nowhere else:
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 from rich.table import Table
@@ -66,17 +66,27 @@ def _counts(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
 
 
 def quality_blocks(
-    metric_sets: Sequence[Mapping[str, np.ndarray]], bins: int
+    metric_sets: Iterable[Mapping[str, np.ndarray]], bins: int
 ) -> list[dict]:
     """One QUALITY block per metric set (all of one element kind), with shared histogram edges
-    across the sets: the flags counted, every other metric as STATS."""
-    names = [name for name in metric_sets[0] if name not in FLAGS]
-    edges = {name: histogram_edges(name, [m[name] for m in metric_sets], bins) for name in names}
-    return [
-        {flag: int(np.count_nonzero(m[flag])) for flag in FLAGS if flag in m}
-        | {name: stats(m[name], edges[name]) for name in names}
-        for m in metric_sets
-    ]
+    across the sets: the flags counted, every other metric as STATS. The sets are taken one at a
+    time, and of each only the metrics without a fixed range (their edges wait for every set) are
+    held after it: an iterator that makes each set when asked holds one set at a time (on 203k
+    quads the before and after sets are 20 MiB each)."""
+    blocks, held = [], []
+    for metrics in metric_sets:
+        names = [name for name in metrics if name not in FLAGS]
+        block = {flag: int(np.count_nonzero(metrics[flag])) for flag in FLAGS if flag in metrics}
+        block |= {name: stats(metrics[name], histogram_edges(name, [], bins))
+                  if name in FIXED_RANGES else None for name in names}
+        blocks.append(block)
+        held.append({name: metrics[name] for name in names if name not in FIXED_RANGES})
+        del metrics  # before the next set is made
+    for name in held[0] if held else ():
+        edges = histogram_edges(name, [h[name] for h in held], bins)
+        for block, h in zip(blocks, held, strict=True):
+            block[name] = stats(h[name], edges)
+    return blocks
 
 
 def worst_elements(metrics: Mapping[str, np.ndarray], elements: np.ndarray, by: str, count: int,

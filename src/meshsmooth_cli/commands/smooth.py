@@ -123,11 +123,13 @@ def smooth_command(input_path, output_path, method, sweeps, tol, exact, guard, g
     points, dtype, stored = stored_points(em, result.points, orientation)
     warn(stored, quiet)
     with timed(timings, "quality"):
-        after_arrays = metrics(em, points, orientation)
-        before, after = report.quality_blocks(
-            [metrics(em, em.points, orientation), after_arrays], bins)
-        if not fields:
-            after_arrays = None  # 100 bytes an element, not to be held while the file is written
+        after_arrays = metrics(em, points, orientation) if fields else None  # they go into OUT
+
+        def metric_sets():  # one at a time: 100 bytes an element each
+            yield metrics(em, em.points, orientation)
+            yield metrics(em, points, orientation) if after_arrays is None else after_arrays
+
+        before, after = report.quality_blocks(metric_sets(), bins)
         release()
     elements, others = element_counts(em)
     data = {

@@ -353,9 +353,14 @@ def _check_end(data: bytes, pos: int) -> None:
 
 def _patch_binary(data: bytes, nodes: _Nodes, new: np.ndarray, moved: np.ndarray,
                   stale: list[_Block], order: str) -> list[memoryview]:
-    """Overwrite the moved doubles in place; cut the parametric values of stale blocks."""
-    buffer = np.frombuffer(data, dtype=np.uint8).copy()
+    """Overwrite the moved doubles in place; cut the parametric values of stale blocks. Without
+    stale blocks only the bytes from the first moved double to the last are copied (the rest of
+    the file is written from ``data`` itself: on a 200k-quad file its elements, 8 of its 14 MB)."""
     offsets, values = nodes.at[moved], new[moved]
+    start, stop = (int(offsets.min()), int(offsets.max()) + 8) if len(offsets) and not stale \
+        else (0, len(data))
+    buffer = np.frombuffer(data, dtype=np.uint8, count=stop - start, offset=start).copy()
+    offsets = offsets - start
     # the doubles sit at any byte offset: each offset modulo 8 is one float64 view of the buffer,
     # so no (moved, 8) byte index is made (39 MB for 200k moved nodes)
     shifts = offsets % 8
@@ -365,8 +370,9 @@ def _patch_binary(data: bytes, nodes: _Nodes, new: np.ndarray, moved: np.ndarray
             count = (len(buffer) - shift) // 8
             view = buffer[shift:shift + 8 * count].view(f"{order}f8")
             view[(offsets[here] - shift) // 8] = values[here]
-    if not stale:
-        return [memoryview(buffer)]  # written as it is: a bytes copy would add the file's size
+    if not stale:  # written as they are: a bytes copy would add their size
+        whole = memoryview(data)
+        return [whole[:start], memoryview(buffer), whole[stop:]]
     keep = np.ones(len(buffer), dtype=bool)
     for block in stale:  # flag 0, and the rows' u, v, w bytes go
         buffer[block.flag:block.flag + 4] = 0

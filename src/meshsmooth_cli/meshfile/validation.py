@@ -56,7 +56,9 @@ def extract(mesh: meshio.Mesh, name: str = "input") -> ElementMesh:
     blocks = [_block(b, len(points3), name) for b in mesh.cells]
     kind = _element_kind(mesh, name)
     elements = [d for b, d in zip(mesh.cells, blocks, strict=True) if b.type == kind.name]
-    elements = np.concatenate(elements) if elements else np.empty((0, kind.n_nodes), np.int64)
+    # one block (the usual file) is used as it is: a copy would hold 8 bytes a node index more
+    elements = (elements[0] if len(elements) == 1 else np.concatenate(elements) if elements
+                else np.empty((0, kind.n_nodes), np.int64))
     constrained = np.zeros(len(points3), dtype=bool)
     for block, data in zip(mesh.cells, blocks, strict=True):
         if block.type != kind.name:
@@ -134,7 +136,7 @@ def _block(block: meshio.CellBlock, n_points: int, name: str) -> np.ndarray:
                             f"not {expected}")
     if data.size and not np.issubdtype(data.dtype, np.integer):
         raise MeshFileError(f"{name}: {block.type} connectivity is not integer")
-    data = data.astype(np.int64)
+    data = data.astype(np.int64, copy=False)  # the block's own array where it is int64 already
     if data.size and (data.min() < 0 or data.max() >= n_points):
         bad = int(((data < 0) | (data >= n_points)).any(axis=1).sum())
         raise MeshFileError(
