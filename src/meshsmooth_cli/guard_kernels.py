@@ -88,8 +88,8 @@ def measure_scratch():  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def hex_measure(x, nodes, scratch):  # pragma: no cover - compiled
     """``hex_parts(...)[0]`` of one hex at 3D ``x``; ``scratch`` from ``measure_scratch``. The nodes
-    are read once (the corner matrices from them: 1.4-1.6x faster than from ``x`` by node
-    index, the same values)."""
+    are read once, the corner matrices made from them (1.2-1.3x faster than from ``x`` by node
+    index; the same values)."""
     m, xs = scratch
     for v in range(8):
         node = nodes[v]
@@ -152,8 +152,7 @@ def guarded_move(i, proposal, x, elements, inc_ptr, inc_elements, measure, is_he
     lowers none below their smallest measure before, or a collapsed one, measured 0, below 0),
     updating ``measure`` and ``counts``.
     ``start`` and ``after`` are scratch (d,) and (elements around a node,), ``scratch``
-    ``measure_scratch``'s. Returns the squared
-    length of the move taken."""
+    ``measure_scratch``'s. Returns the squared length of the move taken."""
     d = x.shape[1]
     moving = False
     for k in range(d):

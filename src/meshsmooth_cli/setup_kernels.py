@@ -105,6 +105,7 @@ def narrowed(elements: np.ndarray, n_points: int) -> np.ndarray:
 
 NOT_INT8, OVERFLOW = 1, 2  # the row kernels' status bits
 
+
 @numba.njit(cache=True, nogil=True)
 def _row_sizes(elements, ptr, owner, corner, table, laplacian, rows, start, stop,
                sizes):  # pragma: no cover - compiled

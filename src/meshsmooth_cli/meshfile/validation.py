@@ -29,7 +29,8 @@ HASH_ROWS = 16_384  # rows hashed at a time: 512k hexes 20 -> 8 ms (column by co
 class ElementMesh:
     """The elements meshsmooth works on, taken out of a meshio mesh.
 
-    ``elements`` concatenates every cell block of ``kind`` in file order, each element once;
+    ``elements`` concatenates every cell block of ``kind`` in file order, each element once (one
+    block is the source's own array: nothing writes into ``elements``);
     ``constrained`` marks the nodes that other cell types use (lines, triangles, boundary quads of
     a hex mesh, prisms ...), which are held fixed.
     """
@@ -37,7 +38,7 @@ class ElementMesh:
     source: meshio.Mesh
     points: np.ndarray  # (n, 3) float64
     kind: ElementKind
-    elements: np.ndarray  # (m, kind.n_nodes) int64
+    elements: np.ndarray  # (m, kind.n_nodes) int64; the file's own block where it has one
     constrained: np.ndarray  # (n,) bool
     warnings: list[str] = field(default_factory=list)
     file_format: str | None = None  # what the file was read as ("gmsh22", "vtu", ...)
