@@ -491,3 +491,15 @@ def test_a_signal_between_a_report_and_its_output_waits_for_both_renames(tmp_pat
     with pytest.raises(KeyboardInterrupt):
         writing.write_atomically(late, lambda f: f.write(b"mesh"), before_commit=picture)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.msh", "report.json"]
+
+
+def test_one_quad_block_is_used_as_it_is_and_a_read_only_one_is_copied():
+    """A file's single block of int64 quads is the elements' array (no second copy of the
+    table); a read-only block (a reader's frombuffer) is copied, so that what the kernels get
+    is writable, as every run's is."""
+    points, quads = grids.rectangle(5, 4, (4.0, 3.0))
+    own = meshfile.extract(meshio.Mesh(points, [("quad", quads)]))
+    assert own.elements is own.source.cells[0].data
+    frozen = np.frombuffer(quads.tobytes(), dtype=np.int64).reshape(quads.shape)
+    copied = meshfile.extract(meshio.Mesh(points, [("quad", frozen)]))
+    assert copied.elements.flags.writeable and np.array_equal(copied.elements, quads)

@@ -137,7 +137,9 @@ def _block(block: meshio.CellBlock, n_points: int, name: str) -> np.ndarray:
                             f"not {expected}")
     if data.size and not np.issubdtype(data.dtype, np.integer):
         raise MeshFileError(f"{name}: {block.type} connectivity is not integer")
-    data = data.astype(np.int64, copy=False)  # the block's own array where it is int64 already
+    # the block's own array where it is int64, contiguous and writable already (a read-only one
+    # would make numba compile its kernels again, for read-only arrays)
+    data = np.require(data, np.int64, ["C", "W"])
     if data.size and (data.min() < 0 or data.max() >= n_points):
         bad = int(((data < 0) | (data >= n_points)).any(axis=1).sum())
         raise MeshFileError(
