@@ -53,8 +53,8 @@ def numbered_setup(em, method: str, matrix: bool = True, exact: bool | None = No
     (the matrix; in a local numbering the compiled sweep's rows only where the solve needs them:
     ``driver.prepare``'s ``rows_later``), else as for plain sweeps (``smooth -m METHOD``: the
     rows alone, written without the matrix where the setup is compiled). ``exact`` (by default
-    ``matrix``) False: the matrix and the compiled sweep's rows, made now, as for sweeps in the
-    file's numbering or to a tolerance. Returns the points, elements and setup in that
+    ``matrix``) False: the matrix and the compiled sweep's rows, made now (the operator the
+    benchmark times both sweeps and solves on). Returns the points, elements and setup in that
     numbering."""
     numbering, corners = local_numbering(em.elements, em.kind, len(em.points))
     points, elements, constrained = numbering.mesh(em.points, em.elements, em.constrained)

@@ -245,17 +245,25 @@ def _filled_matrix(corners: Corners, table: np.ndarray, weight: np.ndarray, lapl
                                                  a, b, bound, columns, values, kept), n, threads())
     if max(status, default=0):
         return None
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(kept, out=indptr[1:])
-    if indptr[-1] != bound[-1]:  # some sums were zero, or the room was more: close the gaps
-        packed_columns = np.empty(indptr[-1], dtype=np.int32)
-        packed_values = np.empty(indptr[-1], dtype=np.float64)
-        over_blocks(lambda a, b: _compact_rows(bound, columns, values, indptr, packed_columns,
-                                                packed_values, a, b), n, threads())
-        columns, values = packed_columns, packed_values
+    indptr, columns, values = _packed(bound, kept, columns, values)
     matrix = sp.csr_matrix((values, columns, indptr), shape=(n, n))
     matrix.has_sorted_indices = True
     return matrix
+
+
+def _packed(bound: np.ndarray, kept: np.ndarray, columns: np.ndarray, values: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows written in rooms ``bound`` (a pointer) with ``kept`` entries each, as CSR arrays:
+    (indptr, columns, values), the gaps closed where some sums were zero or a room was more."""
+    indptr = np.zeros(len(kept) + 1, dtype=np.int64)
+    np.cumsum(kept, out=indptr[1:])
+    if indptr[-1] == bound[-1]:
+        return indptr, columns, values
+    packed_columns = np.empty(indptr[-1], dtype=columns.dtype)
+    packed_values = np.empty(indptr[-1], dtype=values.dtype)
+    over_blocks(lambda a, b: _compact_rows(bound, columns, values, indptr, packed_columns,
+                                            packed_values, a, b), len(kept), threads())
+    return indptr, packed_columns, packed_values
 
 
 def stencil(pairs: np.ndarray, weights: np.ndarray, per: int) -> tuple[np.ndarray, np.ndarray]:
@@ -621,15 +629,7 @@ def _filled(corners: Corners, table: np.ndarray, weight: np.ndarray, laplacian: 
             return None
         if not done.status & NOT_INT8:
             break
-    bound, columns, coef, kept = done.bound, done.columns, done.coef, done.kept
-    indptr = np.zeros(len(rows) + 1, dtype=np.int64)
-    np.cumsum(kept, out=indptr[1:])
-    if indptr[-1] != bound[-1]:  # some sums were zero, or the room was more: close the gaps
-        packed_columns = np.empty(indptr[-1], dtype=np.int32)
-        packed_coef = np.empty(indptr[-1], dtype=coef.dtype)
-        over_blocks(lambda a, b: _compact_rows(bound, columns, coef, indptr, packed_columns,
-                                                packed_coef, a, b), len(rows), threads())
-        columns, coef = packed_columns, packed_coef
+    indptr, columns, coef = _packed(done.bound, done.kept, done.columns, done.coef)
     return order, indptr, columns, coef, done.diagonal
 
 
