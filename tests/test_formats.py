@@ -413,6 +413,89 @@ def test_legacy_42_files_with_signed_char_arrays_are_read(run, tmp_path, binary)
                                   np.arange(n) % 5 - 2)
 
 
+def _with_attributes(vtk, grid) -> dict[str, np.ndarray]:
+    """VTK's legacy attributes on ``grid``, set as attributes (not plain arrays), as ParaView's
+    exports carry them: point tensors, normals and texture coordinates, point scalars with their
+    own lookup table, cell colour scalars. Returns each array's values as VTK holds them."""
+    from vtk.util import numpy_support
+
+    rng = np.random.default_rng(3)
+    n_points, n_cells = grid.GetNumberOfPoints(), grid.GetNumberOfCells()
+    values = {"stress": rng.random((n_points, 9)), "normal": np.tile([0.0, 0.0, 1.0], (n_points, 1)),
+              "uv": rng.random((n_points, 2)), "t": rng.random(n_points),
+              "rgb": rng.integers(0, 256, (n_cells, 3)).astype(np.uint8)}
+    arrays = {}
+    for name, array in values.items():
+        arrays[name] = numpy_support.numpy_to_vtk(np.ascontiguousarray(array), deep=1)
+        arrays[name].SetName(name)
+    points = grid.GetPointData()
+    points.SetTensors(arrays["stress"])
+    points.SetNormals(arrays["normal"])
+    points.SetTCoords(arrays["uv"])
+    points.SetScalars(arrays["t"])
+    table = vtk.vtkLookupTable()
+    table.SetNumberOfTableValues(4)
+    table.Build()
+    arrays["t"].SetLookupTable(table)
+    grid.GetCellData().SetScalars(arrays["rgb"])
+    return values
+
+
+@pytest.mark.parametrize("version", [None, 42])
+@pytest.mark.parametrize("binary", [True, False])
+def test_legacy_vtk_attributes_are_kept(run, tmp_path, binary, version):
+    """Files VTK writes with attributes: NORMALS and TEXTURE_COORDINATES made meshio refuse the
+    file, ASCII COLOR_SCALARS lost its place and a binary LOOKUP_TABLE was parsed as text (refused
+    too), binary COLOR_SCALARS were dropped without a word, and TENSORS were read as (n, 3, 3),
+    which every writer wrote wrong: 3 or 1 components over 9 values, a corrupt file, exit 0 (a
+    Gmsh output failed after the run). Every array comes out in every format, a tensor as its 9
+    components; the lookup table, a colour map, is named in a warning."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util import numpy_support
+
+    points, quads = perturbed_grid(5, amount=0.2, seed=1)
+    grid = vtk.vtkUnstructuredGrid()
+    grid.SetPoints(vtk.vtkPoints())
+    grid.GetPoints().SetData(numpy_support.numpy_to_vtk(points, deep=1))
+    for quad in quads:
+        grid.InsertNextCell(vtk.VTK_QUAD, 4, [int(i) for i in quad])
+    values = _with_attributes(vtk, grid)
+    writer = vtk.vtkUnstructuredGridWriter()
+    writer.SetFileName(str(tmp_path / "in.vtk"))
+    writer.SetInputData(grid)
+    writer.SetFileTypeToBinary() if binary else writer.SetFileTypeToASCII()
+    if version is not None:
+        writer.SetFileVersion(version)
+    writer.Write()
+    text = (tmp_path / "in.vtk").read_bytes()
+    assert all(word in text for word in (b"TENSORS", b"NORMALS", b"TEXTURE_COORDINATES",
+                                         b"COLOR_SCALARS", b"LOOKUP_TABLE"))
+    given = meshfile.read(tmp_path / "in.vtk")[0]
+    # ASCII holds a colour as a fraction of 255, and VTK's ASCII writer fewer digits than doubles
+    close = {"rtol": 0, "atol": 0 if binary else 1e-5}
+    for name in ("stress", "normal", "uv", "t"):  # scalars as meshio reads them: (n, 1)
+        np.testing.assert_allclose(np.squeeze(given.point_data[name]), values[name], **close)
+    rgb = given.cell_data["rgb"][0]  # ASCII: fractions of 255 to 6 digits
+    np.testing.assert_allclose(rgb if binary else rgb * 255, values["rgb"], rtol=0,
+                               atol=0 if binary else 255 * 1e-6)
+    for target in ("out.vtk", "out.vtu", "out.msh"):
+        code, _, err = run("smooth", tmp_path / "in.vtk", tmp_path / target, "-m", "laplace")
+        assert code == 0, err
+        assert "lookup table(s) lookup_table not read" in " ".join(err.split())
+        out = meshfile.read(tmp_path / target)[0]
+        for name in ("stress", "normal", "uv", "t"):
+            want = np.squeeze(given.point_data[name])
+            got = np.squeeze(out.point_data[name])  # Gmsh's uv gets a zero third (a warning)
+            np.testing.assert_array_equal(got[:, :2] if target == "out.msh" and name == "uv" else got,
+                                          want)
+        np.testing.assert_array_equal(out.cell_data["rgb"][0], rgb)
+    reader = vtk.vtkUnstructuredGridReader()  # VTK itself reads the legacy output's 9 components
+    reader.SetFileName(str(tmp_path / "out.vtk"))
+    reader.Update()
+    stress = reader.GetOutput().GetPointData().GetArray("stress")
+    np.testing.assert_array_equal(numpy_support.vtk_to_numpy(stress), given.point_data["stress"])
+
+
 def test_formats_meshio_only_writes_are_refused_or_read_as_their_format(run, tmp_path):
     """An .svg (meshio writes it, reads none) failed with meshio's words naming the temporary
     copy ("Unknown file format 'svg' of '/tmp/meshsmooth-.../input.svg'"); ``--format vtk42``,

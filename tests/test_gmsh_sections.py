@@ -39,7 +39,9 @@ def _element_data(tags, binary: bool) -> bytes:
     return head + body.encode() + b"$EndElementData\n"
 
 
-def _msh22(binary: bool, node_base: int = 1, data: bytes = b"") -> bytes:
+def _msh22(binary: bool, node_base: int = 1, data: bytes = b"", line_tags: int = 2) -> bytes:
+    """msh 2.2 of the grid, its lines with ``line_tags`` tags (physical, elementary: 1 each), its
+    quads with 2."""
     node_tags = node_base + np.arange(16)
     xyz = np.column_stack([XY, np.zeros(16)])
     elements = [(1, LINES, ELEMENT_TAGS[:3]), (3, QUADS, ELEMENT_TAGS[3:])]
@@ -49,14 +51,16 @@ def _msh22(binary: bool, node_base: int = 1, data: bytes = b"") -> bytes:
         out = b"$MeshFormat\n2.2 1 8\n" + np.int32(1).tobytes() + b"\n$EndMeshFormat\n"
         out += b"$Nodes\n16\n" + nodes.tobytes() + b"\n$EndNodes\n$Elements\n12\n"
         for kind, nodes_of, tags in elements:
-            rows = np.column_stack([tags, np.ones((len(tags), 2), int), node_tags[nodes_of]])
-            out += np.array([kind, len(tags), 2], "<i4").tobytes() + rows.astype("<i4").tobytes()
+            count = line_tags if kind == 1 else 2
+            rows = np.column_stack([tags, np.ones((len(tags), count), int), node_tags[nodes_of]])
+            out += np.array([kind, len(tags), count], "<i4").tobytes() + rows.astype("<i4").tobytes()
         return out + b"\n$EndElements\n" + data
     text = "$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n16\n"
     text += "".join(f"{t} {x!r} {y!r} 0\n" for t, (x, y) in zip(node_tags, XY.tolist(), strict=True))
     text += "$EndNodes\n$Elements\n12\n"
     for kind, nodes_of, tags in elements:
-        text += "".join(f"{t} {kind} 2 1 1 {' '.join(map(str, node_tags[n]))}\n"
+        count = line_tags if kind == 1 else 2
+        text += "".join(f"{t} {kind} {count} {'1 ' * count}{' '.join(map(str, node_tags[n]))}\n"
                         for t, n in zip(tags, nodes_of, strict=True))
     return (text + "$EndElements\n").encode() + data
 
@@ -100,6 +104,23 @@ def test_msh22_element_data_goes_to_the_element_of_its_tag_and_is_kept(run, tmp_
     assert b"$ElementData" in out.read_bytes()
     assert _after_nodes(out.read_bytes()) == _after_nodes(path.read_bytes())
     assert not np.array_equal(meshfile.read(out)[0].points, mesh.points)  # it did smooth
+
+
+@pytest.mark.parametrize("line_tags", [0, 1])
+@pytest.mark.parametrize("binary", [False, True])
+def test_msh22_elements_with_fewer_tags_than_others_are_read(run, tmp_path, binary, line_tags):
+    """Elements without tags (or with the physical one only) beside elements with both: Gmsh reads
+    such a file; meshio refused it ("Incompatible cell data": a tag array per cell type from the
+    elements that had one). A missing tag is 0, Gmsh's "no tag"."""
+    (tmp_path / "in.msh").write_bytes(_msh22(binary, line_tags=line_tags))
+    mesh = meshfile.read(tmp_path / "in.msh")[0]
+    tags = {b.type: data for b, data in zip(mesh.cells, mesh.cell_data["gmsh:physical"], strict=True)}
+    np.testing.assert_array_equal(tags["line"], [line_tags and 1] * 3)
+    np.testing.assert_array_equal(tags["quad"], [1] * 9)
+    for out in ("out.msh", "out.vtu"):
+        code, _, err = run("smooth", tmp_path / "in.msh", tmp_path / out, "-m", "laplace", "-q")
+        assert code == 0, err
+    assert meshfile.read(tmp_path / "out.msh")[0].cells[0].data.shape == (3, 2)
 
 
 def test_element_data_of_some_elements_is_placed_by_tag(tmp_path):

@@ -152,6 +152,24 @@ def test_abaqus_sets_parts_and_springs_as_abaqus_reads_them():
     assert sorted(pinned.tolist()) == [0, 3, 12, 15]  # node 6 (an element id) is free
 
 
+def test_abaqus_sets_of_elements_of_unknown_types(run, tmp_path):
+    """An *Elset naming springs (a type meshsmooth does not read) was refused: "refers to element
+    10, which is not defined". The set keeps its quads; the .inp output keeps the whole file but
+    for the moved node, and a set naming an element that no block defines is still refused."""
+    springs = ("*Element, type=SPRING1\n100, 1\n101, 4\n*Element, type=CONN3D2\n102, 1,\n4\n"
+               "*Elset, elset=Grounds\n100, 101, 102, 1\n")
+    (tmp_path / "in.inp").write_text(_grid_inp(_grid_nodes(), springs))
+    mesh = meshfile.read(tmp_path / "in.inp")[0]
+    assert [len(v) for v in mesh.cell_sets["Grounds"]] == [1]
+    code, _, err = run("smooth", tmp_path / "in.inp", tmp_path / "out.inp", "-m", "laplace", "-q")
+    assert code == 0, err
+    given, written = ((tmp_path / f).read_text().splitlines() for f in ("in.inp", "out.inp"))
+    assert len(given) == len(written) and "100, 101, 102, 1" in written
+    (tmp_path / "bad.inp").write_text(_grid_inp(_grid_nodes(), springs.replace("102, 1\n", "103\n")))
+    code, _, err = run("smooth", tmp_path / "bad.inp", tmp_path / "bad_out.inp", "-q")
+    assert code == 2 and "refers to element 103, which is not defined" in err
+
+
 def test_abaqus_beams_connectors_and_instance_labels_as_abaqus_reads_them():
     """Element data is cut per line (a B31's optional orientation node made 3 beams 4 made-up
     lines, its node moved); assembly-level connectors and sets name instance members as

@@ -8,7 +8,8 @@ types: a quad becomes ``CAX4P``, a hex ``C3D8RH``). This module:
 - reads ``*Node``, ``*Element`` (types by family, any case), ``*Nset``/``*Elset`` (lists,
   ``generate``, set names) at the top level and inside ``*Part``/``*Instance`` (each part has its
   own id space; its sets are named ``PART.SET``), and skips every other keyword; a keyword line
-  ending in a comma goes on on the next line;
+  ending in a comma goes on on the next line; elements of other types (springs, connectors) hold
+  their nodes fixed, and a set may name them (it keeps its other elements);
 - writes an ``.inp`` that came from an ``.inp`` by replacing the coordinates of the node lines and
   nothing else (every other line, id and keyword stays as it was);
 - writes other meshes with plain types (``CPS4``, ``C3D8``, ...) and keeps the node and element
@@ -80,6 +81,8 @@ class _Reader:
     cell_sets: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
     pinned: list[int] = field(default_factory=list)  # nodes of element types meshsmooth lacks
     skipped: dict[str, int] = field(default_factory=dict)
+    # the ``element_index`` keys of the elements of those types: a set may name them
+    unread_elements: set[tuple[str, int]] = field(default_factory=set)
     scope: str = ""  # the part (or instance) being read, upper case: the key of its labels
     scope_name: str = ""  # the same as written, for its sets' names
     instance_part: dict[str, str] = field(default_factory=dict)
@@ -252,6 +255,9 @@ def _elements(reader: _Reader, params: dict[str, str], i: int, name: str) -> Non
         reader.skipped[abaqus_type.upper() or "(no type)"] = 1
         reader.pinned += [reader.node_index.get(_label_key(reader, v, j, name), -1)
                           for values, _ in lines for v, j in values[1:]]
+        # an element starts each line that does not go on from a line ending in a comma
+        starts = [values[0] for k, (values, _) in enumerate(lines) if k == 0 or not lines[k - 1][1]]
+        reader.unread_elements.update(_label_key(reader, v, j, name) for v, j in starts)
         return
     rows, extra = _element_rows(lines, NODES_PER_CELL[cell_type], abaqus_type, name)
     block = len(reader.blocks)
@@ -344,6 +350,8 @@ def _set(reader: _Reader, word: str, params: dict[str, str], i: int, name: str) 
     target = reader.point_sets if word == "NSET" else reader.cell_sets
     members = target.setdefault(_set_name(reader, word, key), [])
     for label in ids:
+        if word == "ELSET" and label not in table and label in reader.unread_elements:
+            continue  # an element of a type meshsmooth does not read: the .inp output keeps it
         if label not in table:
             raise MeshFileError(f"{name}: *{word} {key} refers to {'node' if word == 'NSET' else 'element'} "
                                 f"{label[1]}, which is not defined")

@@ -8,6 +8,8 @@ What meshio 5.3.5 gets wrong, verified with files Gmsh 4.15 wrote:
 - nodes saved with ``Mesh.SaveParametric=1``: meshio 4.1 refuses them, 2.2 crashes; meshsmooth
   reads the coordinates and drops the parametric ones (moved nodes would not match them);
 - msh 2.2 element node tags of 0 become node -1, the last node, silently: refused here;
+- msh 2.2 elements with fewer tags than others (none beside elements with two) make it fail
+  ("Incompatible cell data"): a missing tag is 0 here, Gmsh's "no tag";
 - binary msh 2.2 nodes must be tagged 1..n in order or meshio fails; any positive tags are read
   here (ASCII ones already are);
 - ``$NodeData``: binary sections must be tagged 1..n in order or meshio fails, ASCII ones are
@@ -282,13 +284,26 @@ def _cells_22_ascii(f, cells, cell_tags, total):
     ``$ElementData`` section asks for them."""
     start = f.tell()
     _ORIGINAL_CELLS_22[0](f, cells, cell_tags, total)
+    _pad_tags(cell_tags)
     _STATE.get().element_tags = partial(_reread, f, start, f.tell(), _line_heads)
 
 
 def _cells_22_binary(f, cells, cell_tags, total):
     start = f.tell()
     _ORIGINAL_CELLS_22[1](f, cells, cell_tags, total)
+    _pad_tags(cell_tags)
     _STATE.get().element_tags = partial(_reread, f, start, f.tell(), _binary_22_tags)
+
+
+def _pad_tags(cell_tags: dict) -> None:
+    """Elements with fewer of the two standard tags (physical, elementary) than others in the file
+    get 0 for the missing ones, Gmsh's "no tag": meshio made a tag array per cell type from the
+    elements that had one, and refused the file when its length did not match ("Incompatible
+    cell data"; Gmsh reads such a file)."""
+    width = max((min(len(t), 2) for tags in cell_tags.values() for t in tags), default=0)
+    for cell_type, tags in cell_tags.items():
+        cell_tags[cell_type] = [t if len(t) >= width else [*t, *[0] * (width - len(t))]
+                                for t in tags]
 
 
 def _reread(f, start: int, stop: int, parse: Callable[[bytes], np.ndarray | None]):

@@ -214,7 +214,7 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
     captured = io.StringIO()
     try:
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
-                vtk.reading_fixes() as skipped, gmsh.reading_fixes():
+                vtk.reading_fixes() as left, gmsh.reading_fixes():
             mesh = meshio.read(clean, file_format=fmt)
     except (SystemExit, Exception) as exc:  # meshio exits by itself on some errors
         if _own_bug(exc):  # not the file: exit 3
@@ -240,7 +240,15 @@ def _read_copy(path: Path, clean: Path, data: bytes, fmt: str) -> tuple[meshio.M
             raise MeshFileError(f"{path}: cannot read: {exc}") from None
         # any parser failure of meshio is a failure to read the file
         raise MeshFileError(f"{path}: cannot read as {fmt}: {_reason(exc, data, fmt, path, clean)}") from None
-    return mesh, ([_not_read("string", skipped)] if skipped else []) + _warning_lines(captured.getvalue())
+    return mesh, _left_out(left) + _warning_lines(captured.getvalue())
+
+
+def _left_out(left: vtk.Left) -> list[str]:
+    """A warning line for each kind of legacy VTK content the read left out."""
+    tables = (f"lookup table(s) {', '.join(left.lookup_tables)} not read (a colour map, not "
+              "data); the output does not have them")
+    return ([_not_read("string", left.strings)] if left.strings else []) + \
+        ([tables] if left.lookup_tables else [])
 
 
 def _not_read(kind: str, names: list[str]) -> str:

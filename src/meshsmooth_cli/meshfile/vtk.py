@@ -24,13 +24,19 @@ What meshio 5.3.5 gets wrong, verified here with files VTK 9 wrote:
 - its legacy writer names int32 arrays ``vtktypeint32``, which VTK's reader refuses (the array is
   lost there): VTK's own names are written;
 - its legacy writer appends a zero component to every two-component point or cell data array:
-  they are written with their two.
+  they are written with their two;
+- legacy attributes VTK's writer makes: ``NORMALS``, ``TEXTURE_COORDINATES`` and ``TENSORS6`` make
+  the reader refuse the file, ASCII ``COLOR_SCALARS`` and a binary ``LOOKUP_TABLE`` are parsed
+  wrongly (refused too), binary ``COLOR_SCALARS`` are dropped without a word, and ``TENSORS``
+  come as ``(n, 3, 3)``, which every writer writes wrong (a corrupt file): each is read as an
+  array of rows (a tensor's 9 components), a lookup table (a colour map) is left out by name.
 """
 
 from __future__ import annotations
 
 import base64
 import contextlib
+import dataclasses
 import re
 from collections.abc import Iterator
 
@@ -92,17 +98,77 @@ def _cells_of_every_piece(point_offsets, cells, cell_data_raw):
     return blocks, data
 
 
-def _dataset_field_data(subsection):
-    """A legacy reader's ``_read_subsection`` keeping a dataset's own ``FIELD`` block (ParaView's
-    ``TIME``) as field data: meshio read it into the dataset's geometry and dropped it."""
+def _attribute_data(info) -> dict | None:
+    """Where a legacy reader files the attribute arrays of its current section: the point or
+    cell data being read, else None."""
+    return {"POINT_DATA": info.point_data, "CELL_DATA": info.cell_data_raw}.get(info.active)
+
+
+# components of the legacy attributes read as rows of numbers (a tensor's 9 as one row: meshio's
+# (n, 3, 3) was written as 3 or 1 components over its 9 values by every writer)
+_ATTRIBUTE_WIDTH = {"NORMALS": 3, "TENSORS": 9, "TENSORS6": 6}
+
+
+def _legacy_subsection(module, subsection):
+    """A legacy reader's ``_read_subsection`` (``module``: meshio's 4.2 or 5.1 reader) that keeps a
+    dataset's own ``FIELD`` block (ParaView's ``TIME``) as field data (meshio read it into the
+    dataset's geometry and dropped it) and reads the attributes meshio does not know, which VTK's
+    writer makes (meshio refused the file): ``NORMALS`` (3 components), ``TEXTURE_COORDINATES``
+    (1 to 3) and ``TENSORS6`` (a symmetric tensor's 6); ``TENSORS`` as rows of 9."""
     def read(f, info):
+        data = _attribute_data(info)
         if info.section == "FIELD" and info.active == "DATASET":
             info.active = None  # meshio's reader then files the arrays as field data
             subsection(f, info)
             info.active = "DATASET"
+        elif info.section in _ATTRIBUTE_WIDTH and data is not None:
+            width = _ATTRIBUTE_WIDTH[info.section]
+            data.update(module._read_field(f, info.num_items, info.split, [width], info.is_ascii))
+        elif info.section == "TEXTURE_COORDINATES" and data is not None:
+            name, width, data_type = info.split[1:4]  # TEXTURE_COORDINATES name dim type
+            arrays = module._read_field(f, info.num_items, [info.section, name, data_type],
+                                        [int(width)], info.is_ascii)
+            data.update({k: v[:, 0] if v.shape[1] == 1 else v for k, v in arrays.items()})
         else:
             subsection(f, info)
     return read
+
+
+def _legacy_section(section, left: Left):
+    """A legacy reader's ``_read_section`` that reads ``COLOR_SCALARS`` as a data array (meshio
+    read ASCII ones as bytes and lost its place, and dropped binary ones without a word) and passes
+    a binary ``LOOKUP_TABLE`` (meshio parsed it as text), naming the table in ``left``: it is a
+    colour map, not data, and no output keeps it."""
+    def read(f, info):
+        if info.section == "COLOR_SCALARS":
+            name, width = info.split[1], int(info.split[2])
+            values = _legacy_values(f, info.num_items * width, info.is_ascii, np.float64, np.uint8,
+                                    name)
+            data = _attribute_data(info)
+            if data is not None:
+                data[name] = values.reshape(info.num_items, width) if width > 1 else values
+        elif info.section == "LOOKUP_TABLE":  # name, then its colours (4 components each)
+            _legacy_values(f, int(info.split[2]) * 4, info.is_ascii, np.float64, np.uint8,
+                           info.split[1])
+            left.lookup_tables.append(info.split[1])
+        else:
+            section(f, info)
+    return read
+
+
+def _legacy_values(f, count: int, is_ascii: bool, text_type: type, binary_type: type,
+                   name: str) -> np.ndarray:
+    """``count`` values of a legacy section: numbers separated by white space in ASCII, else
+    bytes followed by a line end (single bytes have no byte order)."""
+    if is_ascii:
+        values = np.fromfile(f, count=count, sep=" ", dtype=text_type)
+    else:
+        values = np.fromfile(f, count=count, dtype=binary_type)
+        if f.readline() != b"\n":
+            raise ReadError(f"{name} is not followed by a line end")
+    if len(values) != count:
+        raise ReadError(f"{name} holds {len(values)} values, not {count}")
+    return values
 
 
 def _legacy_fields(module, skipped: list[str]):
@@ -163,25 +229,38 @@ def _skip_strings(f, count: int, is_ascii: bool) -> None:
 _ORIGINAL_ORGANIZE = _vtu._organize_cells
 
 
+@dataclasses.dataclass
+class Left:
+    """What a legacy VTK read leaves out, by name: string arrays, lookup tables."""
+
+    strings: list[str] = dataclasses.field(default_factory=list)
+    lookup_tables: list[str] = dataclasses.field(default_factory=list)
+
+
 @contextlib.contextmanager
-def reading_fixes() -> Iterator[list[str]]:
+def reading_fixes() -> Iterator[Left]:
     """meshio's legacy readers with VTK's type widths, dataset field data kept, binary bit arrays
-    read and string arrays left out (their names are put in the list given), pixels and voxels
-    known, and every piece of a ``.vtu``; restored on exit."""
-    skipped: list[str] = []
+    read, the attributes it does not know read (normals, texture coordinates, symmetric tensors,
+    colour scalars), string arrays and lookup tables left out (their names are put in the
+    ``Left`` given), pixels and voxels known, and every piece of a ``.vtu``; restored on exit."""
+    left = Left()
     with patching.entries(_vtk_51.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
             patching.entries(_vtk_42.vtk_to_numpy_dtype_name, _LEGACY_TYPES), \
-            patching.attribute(_vtk_51, "_read_fields", _legacy_fields(_vtk_51, skipped)), \
-            patching.attribute(_vtk_42, "_read_fields", _legacy_fields(_vtk_42, skipped)), \
+            patching.attribute(_vtk_51, "_read_fields", _legacy_fields(_vtk_51, left.strings)), \
+            patching.attribute(_vtk_42, "_read_fields", _legacy_fields(_vtk_42, left.strings)), \
             patching.attribute(_vtu, "_organize_cells", _cells_of_every_piece), \
-            patching.attribute(_vtk_51, "_read_subsection", _dataset_field_data(_vtk_51._read_subsection)), \
-            patching.attribute(_vtk_42, "_read_subsection", _dataset_field_data(_vtk_42._read_subsection)), \
+            patching.attribute(_vtk_51, "_read_subsection",
+                               _legacy_subsection(_vtk_51, _vtk_51._read_subsection)), \
+            patching.attribute(_vtk_42, "_read_subsection",
+                               _legacy_subsection(_vtk_42, _vtk_42._read_subsection)), \
+            patching.attribute(_vtk_51, "_read_section", _legacy_section(_vtk_51._read_section, left)), \
+            patching.attribute(_vtk_42, "_read_section", _legacy_section(_vtk_42._read_section, left)), \
             patching.attribute(_vtk_42, "_read_int_data", _read_int_data_wide), \
             patching.attribute(_vtk_42, "vtk_type_to_numnodes", _NUMNODES), \
             patching.entries(_vtk_common.vtk_to_meshio_type, {VTK_VOXEL: "voxel"}), \
             patching.entries(_common.num_nodes_per_cell, {"pixel": 4, "voxel": 8}), \
             patching.entries(_mesh.topological_dimension, {"pixel": 2, "voxel": 3}):
-        yield skipped
+        yield left
 
 
 # what meshio's .vtu reader refuses a file for: string arrays (VTK's ``<Array type="String">``, e.g.

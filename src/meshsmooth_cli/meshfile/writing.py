@@ -332,9 +332,13 @@ def _copy(mesh: meshio.Mesh, fmt: str) -> meshio.Mesh:
 
 
 def _numbers(values) -> np.ndarray:
-    """A fresh copy of a data array, booleans (a legacy VTK bit array) as 0/1 bytes: meshio's VTK
-    writers failed on them after the whole run, and its Gmsh writer left them out silently."""
+    """A fresh copy of a data array, booleans (a legacy VTK bit array) as 0/1 bytes (meshio's VTK
+    writers failed on them after the whole run, and its Gmsh writer left them out silently), and
+    an array of matrices (a legacy VTK ``TENSORS``, ``(n, 3, 3)``) as rows of their components
+    (meshio's VTK writers wrote 3 or 1 components over its 9 values: a corrupt file, exit 0)."""
     values = np.array(values)
+    if values.ndim > 2:
+        values = values.reshape(len(values), -1)
     return values.astype(np.uint8) if values.dtype == bool else values
 
 
