@@ -65,6 +65,25 @@ def test_untangle_repairs_every_case_and_keeps_the_boundary(name):
     assert np.array_equal(result.points[~free], em.points[~free])
 
 
+def test_untangle_goes_on_while_a_slow_mesh_keeps_untangling(monkeypatch):
+    """A concave TFI patch with a tall, narrow bump in one side, 15% of its free nodes moved by up
+    to 0.9 edge lengths (issue 4's recipe; 600 quads, 28 inverted): the barrier raises its worst
+    corner slowly, and after 40 rounds of the whole mesh 11 quads stayed inverted (exit 0,
+    ``converged`` false), though the unperturbed mesh is valid. Rounds go on while the worst
+    corner keeps rising; without them the same run stays tangled."""
+    from meshsmooth_cli import untangle_parts
+
+    em = meshfile.load(DATA / "bump_tfi_quads.vtu")  # not a Gmsh case: CASES takes *.msh
+    assert _quality(em.points, em.elements, em.kind)[0] == 28
+    result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "untangle")
+    assert result.converged and _quality(result.points, em.elements, em.kind)[0] == 0
+    free = free_nodes(em.elements, em.kind, em.constrained)[0]
+    assert np.array_equal(result.points[~free], em.points[~free])
+    monkeypatch.setattr(untangle_parts, "MORE_ROUNDS", 0)
+    stuck = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "untangle")
+    assert not stuck.converged and _quality(stuck.points, em.elements, em.kind)[0] > 0
+
+
 @pytest.mark.parametrize("name", CASES)
 def test_auto_reaches_zero_inverted_and_raises_the_minimum(name):
     em = meshfile.load(DATA / name)

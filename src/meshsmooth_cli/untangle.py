@@ -25,7 +25,13 @@ from .cells import QUAD, ElementKind
 from .quality import power_of_two_near
 
 THETA = 1.0 / 128.0  # weight of the size term (the paper's choice)
-ROUNDS = 40  # continuation rounds at most
+ROUNDS = 40  # continuation rounds at most, but for a mesh still untangling (below)
+# rounds more a whole mesh still tangled after ``ROUNDS`` may take while its worst corner keeps
+# improving: better in each ``PROGRESS_WINDOW`` rounds than in all rounds before. Concave TFI
+# patches 15% perturbed (600 quads, four seeds) kept 10-14 of 29-46 inverted quads after 40
+# rounds of the whole mesh, their worst corner rising all along, and untangled in 77-84
+MORE_ROUNDS = 160
+PROGRESS_WINDOW = 10
 INNER_ITERATIONS = 200  # L-BFGS iterations per round at most
 CHECK_ITERATIONS = 3  # ... in a round after one that left the mesh valid
 ENERGY_STALL = 1e-3  # stop once valid and a round lowers the energy by less than this fraction
@@ -191,9 +197,11 @@ class UntangleResult:
 
 
 def minimise(energy, local: np.ndarray, rounds: int = ROUNDS, eps: float | None = None,
-             iterations: int = INNER_ITERATIONS) -> UntangleResult:
-    """Continuation on ``eps``: L-BFGS rounds until no corner is inverted and the energy stalls.
-    ``energy``: a ``Barrier`` or a ``barrier_kernels.CompiledBarrier``.
+             iterations: int = INNER_ITERATIONS, more_rounds: int = 0) -> UntangleResult:
+    """Continuation on ``eps``: L-BFGS rounds until no corner is inverted and the energy stalls,
+    at most ``rounds``, and up to ``more_rounds`` more while a tangled mesh's worst corner keeps
+    improving (``PROGRESS_WINDOW``). ``energy``: a ``Barrier`` or a
+    ``barrier_kernels.CompiledBarrier``.
 
     Without ``eps`` it starts from the smallest determinant when tangled, and at the floor when
     valid: the energy is then a barrier, so a valid mesh only improves its shape, never folds.
@@ -205,8 +213,8 @@ def minimise(energy, local: np.ndarray, rounds: int = ROUNDS, eps: float | None 
     min_det = float(energy.determinants(x).min())
     if eps is None:
         eps = EPS_FLOOR if min_det > 0 else _next_eps(min_det, 1.0, sigma=0.1)
-    evaluations, done = 0, 0
-    while done < rounds:
+    evaluations, done, limit, worst = 0, 0, rounds, []
+    while done < limit:
         done += 1
         # once valid after a round, the next mostly confirms the stall: a few iterations tell
         budget = CHECK_ITERATIONS if done > 1 and min_det > 0 else iterations
@@ -215,9 +223,12 @@ def minimise(energy, local: np.ndarray, rounds: int = ROUNDS, eps: float | None 
         evaluations += used
         sigma = max(1.0 - after / before, 0.1) if before > 0 else 0.1
         min_det = float(energy.determinants(x).min())
+        worst.append(min_det)
         if min_det > 0 and before - after <= ENERGY_STALL * abs(after):
             break
         eps = _next_eps(min_det, eps, sigma)
+        if done == limit and min_det <= 0 and limit < rounds + more_rounds and _gaining(worst):
+            limit = min(limit + PROGRESS_WINDOW, rounds + more_rounds)
     out = local.copy()
     out[energy.free, :d] = x.T
     return UntangleResult(out, done, evaluations, min_det)
@@ -300,6 +311,12 @@ def directions(grad: np.ndarray, s: np.ndarray, y: np.ndarray, rho: np.ndarray,
         b = rho[i] * _dot(y[i], direction)
         direction += (a - b) * s[i]
     return direction
+
+
+def _gaining(worst: list[float]) -> bool:
+    """Whether the worst corner after each round (``worst``) was better in the last
+    ``PROGRESS_WINDOW`` rounds than in every round before them."""
+    return len(worst) > PROGRESS_WINDOW and max(worst[-PROGRESS_WINDOW:]) > max(worst[:-PROGRESS_WINDOW])
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:

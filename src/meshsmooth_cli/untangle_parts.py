@@ -15,7 +15,16 @@ import numpy as np
 from . import quality
 from .cells import ElementKind
 from .memory import release
-from .untangle import INNER_ITERATIONS, ROUNDS, UntangleResult, barrier, frame, minimise, reference_sizes
+from .untangle import (
+    INNER_ITERATIONS,
+    MORE_ROUNDS,
+    ROUNDS,
+    UntangleResult,
+    barrier,
+    frame,
+    minimise,
+    reference_sizes,
+)
 
 # ``untangle_parts`` moves the free nodes of the inverted elements first; where ``REGION_ROUNDS``
 # continuation rounds leave corners inverted, it moves the nodes of their elements and of one ring
@@ -48,7 +57,7 @@ def barrier_stage(local, elements, kind, free_idx, compiled, iterations=INNER_IT
     return); ``iterations`` bounds the first round's L-BFGS iterations, ``sizes`` gives the
     elements' reference sizes (None: from ``local``)."""
     energy = barrier(local, elements, kind, free_idx, compiled, sizes)
-    return minimise(energy, local, ROUNDS, iterations=iterations)
+    return minimise(energy, local, ROUNDS, iterations=iterations, more_rounds=MORE_ROUNDS)
 
 
 @dataclass(frozen=True)
