@@ -215,6 +215,10 @@ def test_an_element_verdict_cannot_measure_offends_every_bound(run, tmp_path):
     aspect = {r["threshold"]: r for r in json.loads(out)["checked"]}["max_aspect_ratio"]
     assert code == 1 and not aspect["passed"] and aspect["offending"] == 1 and aspect["value"] == -1e30
     assert [w["element"] for w in aspect["worst"]] == [1]
+    # the line for a person does not give -1e30 as a value the limit misses by
+    code, _, err = run("check", tmp_path / "pt.vtu", "--max-inverted", "5", "--max-aspect-ratio", "1.5")
+    line = next(x for x in err.splitlines() if "aspect_ratio" in x)
+    assert code == 1 and "cannot measure" in line and "off by" not in line
     code, out, _ = run("quality", tmp_path / "pt.vtu", "--json")
     assert code == 0 and json.loads(out)["orientation"] == "counter-clockwise"
 

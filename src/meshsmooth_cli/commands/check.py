@@ -104,9 +104,12 @@ def describe(result: dict) -> str:
         word = "min" if result["bound"] == "min" else "max"
         sign = ">=" if result["bound"] == "min" else "<="
         shown, bound = _apart(value, limit)
+        if quality.unmeasured(np.float64(value)):  # 1e30: "min 1e+30, off by 1e+30" read as a value
+            shown = f"{shown} (Verdict's value for an element it cannot measure)"
         text = f"{name}: {word} {shown}, required {sign} {bound}"
     if not result["passed"]:
-        text += f" (off by {result['excess']:.6g}; {result['offending']} elements offend)"
+        off = "" if quality.unmeasured(np.float64(value)) else f"off by {result['excess']:.6g}; "
+        text += f" ({off}{result['offending']} elements offend)"
     return text
 
 
