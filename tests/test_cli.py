@@ -246,6 +246,61 @@ def test_outputs_that_cannot_be_named_or_reached(run, tmp_path, quad_file):
         assert "symbolic links" in err
 
 
+def test_no_usable_temporary_directory_is_one_line(run, tmp_path, quad_file, monkeypatch):
+    """Where TMPDIR, /tmp, /var/tmp, /usr/tmp and the current directory are all unwritable,
+    ``tempfile.gettempdir`` raises: every command, --version too, printed its traceback, exit 1
+    (``check``'s "fails"). --version works; a read that needs the copy is one line, exit 2."""
+    import tempfile
+
+    def none_usable():
+        raise FileNotFoundError(2, "No usable temporary directory found in ['/tmp']")
+
+    monkeypatch.setattr(tempfile, "gettempdir", none_usable)
+    monkeypatch.setattr(tempfile, "mkdtemp", lambda *a, **k: none_usable())
+    code, out, _ = run("--version")
+    assert code == 0 and "version" in out
+    code, _, err = run("check", quad_file)
+    _one_line_error(code, err)
+    assert "No usable temporary directory" in err and "set TMPDIR" in err
+
+
+def test_limits_met_in_other_words_are_out_of_memory(run, quad_file, monkeypatch):
+    """Under ``ulimit -v`` numba's LLVM library could not be mapped (an OSError chained to
+    "failed to map segment") and a thread could not start: both were "internal error", exit 3."""
+    from meshsmooth_cli import cli, meshfile
+
+    def unmappable(*args, **kwargs):
+        try:
+            raise OSError("libllvmlite.so: failed to map segment from shared object")
+        except OSError:
+            raise OSError("Could not find/load shared object file 'libllvmlite.so'") from None
+
+    def no_thread(*args, **kwargs):
+        raise RuntimeError("can't start new thread")
+
+    for failure in (unmappable, no_thread):
+        monkeypatch.setattr(meshfile, "load", failure)  # looked up at each call (the commands
+        # bind _common's own load when they are first imported)
+        code, _, err = run("quality", quad_file)
+        _one_line_error(code, err)
+        assert err.startswith("meshsmooth: error: out of memory")
+    assert cli._exhausted(RuntimeError("something else")) == ""
+
+
+def test_a_signal_raised_in_a_library_callback_prints_no_traceback():
+    """A signal's exception raised in a C library's callback (numba storing a kernel in its cache)
+    is reported by Python as unraisable: 12 lines before the signal's own. Only other exceptions
+    reach the hook."""
+    from types import SimpleNamespace
+
+    from meshsmooth_cli import cli
+
+    seen = []
+    for exc in (cli.Interrupted(), cli.Terminated(), ValueError("a real one")):
+        cli._unraisable(seen.append, SimpleNamespace(exc_value=exc))
+    assert [type(u.exc_value) for u in seen] == [ValueError]
+
+
 def test_a_full_temporary_directory_is_a_file_error(run, tmp_path, quad_file, monkeypatch):
     """The reader and the writer copy through TMPDIR: a full one was an internal error (exit 3)."""
     import errno

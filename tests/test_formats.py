@@ -213,6 +213,20 @@ def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, 
                                   np.arange(len(quads)))
 
 
+@pytest.mark.parametrize("sample", ["spike_tfi.vtk", "plate_hole_hexes.vtu"])
+def test_ascii_ugrid_output_holds_numbers(run, tmp_path, sample):
+    """meshio's ASCII .ugrid writer formats with %r: under numpy 2 every number came out as
+    ``np.int64(861)`` or ``np.float64(0.0)``, exit 0, a file no reader took back."""
+    out = tmp_path / "out.ugrid"
+    code, _, err = run("smooth", SAMPLES / sample, out, "-m", "laplace", "-q")
+    assert code == 0, err
+    assert b"np." not in out.read_bytes()
+    written, smoothed = meshio.read(out), meshfile.read(SAMPLES / sample)[0]
+    assert len(written.points) == len(smoothed.points)
+    assert [b.type for b in written.cells] == [b.type for b in smoothed.cells]
+    np.testing.assert_array_equal(written.cells[0].data, smoothed.cells[0].data)
+
+
 def test_nastran_output_fits_its_fields(run, tmp_path):
     """meshio's Nastran writer failed after the whole run (an AssertionError) on a coordinate
     whose 12 digits need more than its 16 characters, e.g. -1.2e-17; a real now takes the

@@ -104,3 +104,39 @@ def test_the_cli_tells_only_a_terminal_not_quiet(monkeypatch):
         _common.tell_compiling(quiet)
         assert (preload._compile_notice is not None) == armed
     preload.report_compiles(None)
+
+
+def test_numba_gets_a_cache_place_or_the_run_stays_in_numpy(tmp_path, monkeypatch):
+    """numba refuses to compile a ``cache=True`` kernel it cannot cache ("no locator available"):
+    with the install and the home directory read-only that was an internal error, exit 3. The
+    kernels then cache in a folder of the temporary directory; a NUMBA_CACHE_DIR the user set
+    and cannot write, or no writable place at all, keeps the run in numpy."""
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "home-cache"))
+    monkeypatch.setattr(preload.tempfile, "gettempdir", lambda: str(tmp_path))
+    import numba
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", numba.config.CACHE_DIR)  # set below: restored
+    writable = {"package": True, "home": True, "temp": True}
+
+    def place(folder):
+        kind = ("package" if folder.endswith("__pycache__") else "home"
+                if folder.startswith(str(tmp_path / "home-cache")) else "temp")
+        return writable[kind]
+
+    monkeypatch.setattr(preload, "_writable", place)
+    assert preload.cache_ready() and "NUMBA_CACHE_DIR" not in os.environ
+    writable.update(package=False, home=False)
+    assert preload.cache_ready()
+    assert os.environ["NUMBA_CACHE_DIR"].startswith(str(tmp_path / "meshsmooth-numba-"))
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "chosen"))
+    writable["temp"] = False  # the user's folder is taken as it is: unwritable, no compiled route
+    assert not preload.cache_ready()
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
+    assert not preload.cache_ready()
+
+
+def test_a_folder_is_writable_only_if_a_file_can_be_made_in_it(tmp_path):
+    assert preload._writable(str(tmp_path / "new" / "folder"))
+    (tmp_path / "plain").write_text("a file, not a folder")
+    assert not preload._writable(str(tmp_path / "plain"))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import errno
 import importlib
 import os
 import signal
@@ -141,10 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     raise their exceptions through ``scratch.interrupt``, which holds them back while a
     temporary file is being made."""
     in_main_thread = threading.current_thread() is threading.main_thread()
-    tempfile.gettempdir()  # its first call writes a probe file there, which a signal would leave
+    with contextlib.suppress(OSError):  # none usable: the commands that need one say so
+        tempfile.gettempdir()  # its first call writes a probe file there, which a signal would leave
     handlers = {signal.SIGTERM: _terminate, signal.SIGINT: _interrupt}
     _SIGNALLED.clear()
     previous = {}
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: _unraisable(hook, unraisable)
     try:
         for number, handler in handlers.items() if in_main_thread else ():
             previous[number] = signal.signal(number, handler)
@@ -156,6 +160,15 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for number, handler in previous.items():
             signal.signal(number, handler)
+        sys.unraisablehook = hook
+
+
+def _unraisable(hook, unraisable) -> None:
+    """``hook``, Python's report of an exception nothing could catch, but for a signal's: raised in
+    a C library's callback (numba's, as it stores a kernel in its cache), it printed 12 lines of
+    "Exception ignored on calling ctypes callback function" before the signal's own line."""
+    if not isinstance(unraisable.exc_value, (Interrupted, Terminated)):
+        hook(unraisable)
 
 
 def _signal_code() -> int:
@@ -213,11 +226,31 @@ def _failure(exc: BaseException) -> int:
         _error(": ".join([*names, exc.strerror]))
         return EXIT_USAGE
     except Exception as exc:  # the last guard: a bug must still not print a traceback
+        if _exhausted(exc):
+            _error(f"out of memory: {_exhausted(exc)} (the machine's or its limit's: ulimit -v, a "
+                   "container)")
+            return EXIT_USAGE
         if os.environ.get("MESHSMOOTH_DEBUG", "") not in ("", "0"):
             traceback.print_exc()  # and still exit 3: Python's own exit 1 is check's "fails"
         else:
             _error(f"internal error: {type(exc).__name__}: {exc} (MESHSMOOTH_DEBUG=1 shows more)")
         return EXIT_INTERNAL
+
+
+def _exhausted(exc: BaseException) -> str:
+    """What ran out, where ``exc`` (or an exception it came from) is the machine's limit in other
+    words than a MemoryError, else "": a thread that cannot start, a library that cannot be mapped
+    (numba's LLVM under ``ulimit -v`` was an "internal error", exit 3)."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        text = str(seen)
+        if isinstance(seen, RuntimeError) and "can't start new thread" in text:
+            return "a thread could not start"
+        if isinstance(seen, OSError) and (seen.errno == errno.ENOMEM or "failed to map segment" in text
+                                          or "Cannot allocate memory" in text):
+            return "a library or block could not be mapped"
+        seen = seen.__cause__ or seen.__context__
+    return ""
 
 
 # what str.splitlines breaks at, and tabs: written as escapes

@@ -16,8 +16,10 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+import tempfile
 import threading
 from collections.abc import Callable
+from functools import cache
 
 import numpy as np
 
@@ -41,10 +43,49 @@ _watching = False  # whether numba's compile events are listened for
 _told = False  # whether a notice was given (then no other is)
 
 
+@cache
 def compiled_available() -> bool:
-    """Whether numba is installed (looked up without importing it: the import takes a while).
-    Here, not in ``driver``: ``check`` and ``quality`` ask it without importing scipy."""
-    return importlib.util.find_spec("numba") is not None
+    """Whether numba is installed (looked up without importing it: the import takes a while) and
+    can keep its kernels' machine code somewhere (``cache_ready``). Here, not in ``driver``:
+    ``check`` and ``quality`` ask it without importing scipy."""
+    return importlib.util.find_spec("numba") is not None and cache_ready()
+
+
+def cache_ready() -> bool:
+    """Whether numba can cache the kernels (``cache=True``: without a writable place it refuses to
+    compile them at all, "no locator available", which was an internal error, exit 3, where the
+    install and the home directory were read-only): next to the modules or in the user's cache
+    directory, as numba looks; else in ``NUMBA_CACHE_DIR``, set here to a folder of the temporary
+    directory (numba compiles the kernels again there). A ``NUMBA_CACHE_DIR`` the user set and
+    cannot write, or no writable place at all: False, and everything runs in numpy."""
+    chosen = os.environ.get("NUMBA_CACHE_DIR")
+    if chosen:
+        return _writable(chosen)
+    home_cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    if _writable(os.path.join(os.path.dirname(__file__), "__pycache__")) or \
+            _writable(os.path.join(home_cache, "numba")):
+        return True
+    try:
+        fallback = os.path.join(tempfile.gettempdir(), f"meshsmooth-numba-{os.getuid()}")
+    except (OSError, AttributeError):  # no usable temporary directory; no uid (Windows)
+        return False
+    if not _writable(fallback):
+        return False
+    os.environ["NUMBA_CACHE_DIR"] = fallback  # read by numba's import
+    if "numba" in sys.modules:  # imported already: its settings were read then
+        sys.modules["numba"].config.CACHE_DIR = fallback
+    return True
+
+
+def _writable(folder: str) -> bool:
+    """Whether a file can be made in ``folder`` (made if missing), as numba's cache tests it
+    (permissions alone do not tell a read-only mount)."""
+    try:
+        os.makedirs(folder, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
 
 
 def compiled_wanted(n_nodes: int) -> bool:

@@ -12,14 +12,13 @@ import io
 import os
 import re
 from pathlib import Path
-from tempfile import gettempdir
 
 import meshio
 import numpy as np
 
 from . import abaqus, formats, gmsh, gmsh_rewrite, vtk
 from .errors import PINNED_KEY, SOURCE_KEY, MeshFileError, Source
-from .scratch import scratch_directory
+from .scratch import scratch_directory, temporary_place
 
 BOM = b"\xef\xbb\xbf"
 
@@ -197,7 +196,7 @@ def _meshio_read(path: Path, data: bytes, fmt: str) -> tuple[meshio.Mesh, list[s
             clean.write_bytes(data)
             return _read_copy(path, clean, data, fmt)
     except OSError as exc:
-        raise MeshFileError(f"{path}: cannot read: its temporary copy in {gettempdir()} "
+        raise MeshFileError(f"{path}: cannot read: its temporary copy in {temporary_place()} "
                             f"failed: {exc.strerror or exc}") from None
 
 

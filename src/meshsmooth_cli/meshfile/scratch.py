@@ -53,6 +53,15 @@ def release(count: int = 1) -> None:
         raise exception
 
 
+def temporary_place() -> str:
+    """Where temporary files go, for a message: ``tempfile.gettempdir()``, which raises where no
+    directory is usable (every candidate unwritable: the message about it was a traceback)."""
+    try:
+        return tempfile.gettempdir()
+    except OSError:
+        return "a temporary directory (none is writable: set TMPDIR to one that is)"
+
+
 @contextlib.contextmanager
 def scratch_directory() -> Iterator[str]:
     """The path of a new temporary directory, removed with everything in it at the end."""

@@ -3,7 +3,8 @@
 The file is written to a temporary file beside the target and renamed into place when complete;
 on any failure the temporary file is removed. meshio's writers change the mesh handed to them,
 so they get a copy (and some fixes: ``vtk.writing_fixes``, ``gmsh.writing_fixes``, Nastran reals
-that fit their fields). What the target format cannot hold is dropped with one warning line.
+that fit their fields, ASCII ``.ugrid`` numbers as numbers). What the target format cannot hold
+is dropped with one warning line.
 An ``.inp`` from an ``.inp``, and a ``.msh`` from a ``.msh`` of the same version and encoding
 without added fields, is the input file with only the node coordinates changed
 (``abaqus.rewrite``, ``gmsh_rewrite``).
@@ -23,10 +24,11 @@ from typing import BinaryIO
 import meshio
 import numpy as np
 from meshio.nastran import _nastran
+from meshio.ugrid import _ugrid
 
 from . import abaqus, formats, gmsh, gmsh_rewrite, patching, vtk
 from .errors import ADDED_KEY, MeshFileError, Source, source_of
-from .scratch import hold, release, scratch_directory, signals_held
+from .scratch import hold, release, scratch_directory, signals_held, temporary_place
 
 _HOLDS = {  # what each writer keeps, of the kinds of data a meshio mesh has
     "gmsh": {"point_data", "cell_data", "field_data"},
@@ -134,7 +136,7 @@ def _encode(mesh: meshio.Mesh, fmt: str, binary: bool | None) -> tuple[Iterable[
             written = target.read_bytes()
     except OSError as exc:  # TMPDIR full, missing or read-only: the output cannot be made
         raise MeshFileError(f"cannot write {fmt}: its temporary file in "
-                            f"{tempfile.gettempdir()} failed: {exc.strerror or exc}") from None
+                            f"{temporary_place()} failed: {exc.strerror or exc}") from None
     if fmt in ("vtk", "vtu") and mesh.field_data:  # meshio's writers leave it out
         written, lost = vtk.with_field_data(written, fmt, mesh.field_data)
         warnings += lost
@@ -147,7 +149,8 @@ def _meshio_write(target: Path, mesh: meshio.Mesh, fmt: str, kwargs: dict) -> No
     try:
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), \
                 gmsh.writing_fixes(mesh), vtk.writing_fixes(mesh), \
-                patching.attribute(_nastran, "_float_to_nastran_string", nastran_real):
+                patching.attribute(_nastran, "_float_to_nastran_string", nastran_real), \
+                patching.attribute(_ugrid, "_write_section", ugrid_section):
             meshio.write(target, mesh, file_format=fmt, **kwargs)
     except SystemExit:
         raise MeshFileError(f"cannot write {fmt}: {captured.getvalue().strip()}") from None
@@ -173,6 +176,20 @@ def nastran_real(value: float, length: int = 16) -> str:
                                           exp_digits=1).upper()
         digits -= 1
     return text
+
+
+_ORIGINAL_UGRID_SECTION = _ugrid._write_section
+
+
+def ugrid_section(f, file_type: dict, array: np.ndarray, dtype) -> None:
+    """meshio's ``.ugrid`` section, in ASCII each number as Python writes it: meshio formats them
+    with ``%r``, which under numpy 2 wrote ``np.int64(861)`` and ``np.float64(0.0)`` (a file no
+    reader takes, exit 0)."""
+    if file_type["type"] != "ascii":
+        _ORIGINAL_UGRID_SECTION(f, file_type, array, dtype)
+        return
+    text = "".join(" ".join(map(repr, row)) + "\n" for row in np.asarray(array).tolist())
+    f.write(text.encode() if "b" in getattr(f, "mode", "") else text)
 
 
 def _same_gmsh(mesh: meshio.Mesh, source: Source | None, fmt: str, binary: bool | None) -> bool:
