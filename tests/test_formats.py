@@ -168,12 +168,8 @@ def test_every_piece_of_a_vtu_is_read_and_written(run, tmp_path):
         assert code == 2 and "different point data" in err and not (tmp_path / "p.vtu").exists()
 
 
-@pytest.mark.parametrize("suffix, binary", [(".vtk", True), (".vtk", False), (".vtu", True)])
-def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, suffix, binary):
-    """A dataset's field data (ParaView's TIME) was dropped without a word, int32 cell data of
-    legacy output was typed "vtktypeint32", which VTK refuses (the array was lost there), and a
-    string array made meshio refuse a .vtu (now it is left out, with a warning)."""
-    vtk = pytest.importorskip("vtk")
+def _vtk_quad_grid(vtk):
+    """A VTK unstructured grid of 4x4 perturbed quads, and the quads."""
     from vtk.util import numpy_support
 
     points, quads = perturbed_grid(5, amount=0.2, seed=1)
@@ -182,6 +178,18 @@ def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, 
     grid.GetPoints().SetData(numpy_support.numpy_to_vtk(points, deep=1))
     for quad in quads:
         grid.InsertNextCell(vtk.VTK_QUAD, 4, [int(i) for i in quad])
+    return grid, quads
+
+
+@pytest.mark.parametrize("suffix, binary", [(".vtk", True), (".vtk", False), (".vtu", True)])
+def test_vtk_field_data_and_int32_arrays_are_kept_for_vtk_itself(run, tmp_path, suffix, binary):
+    """A dataset's field data (ParaView's TIME) was dropped without a word, int32 cell data of
+    legacy output was typed "vtktypeint32", which VTK refuses (the array was lost there), and a
+    string array made meshio refuse a .vtu (now it is left out, with a warning)."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util import numpy_support
+
+    grid, quads = _vtk_quad_grid(vtk)
     mat = numpy_support.numpy_to_vtk(np.arange(len(quads), dtype=np.int32), deep=1)
     mat.SetName("mat")
     grid.GetCellData().AddArray(mat)
@@ -315,12 +323,7 @@ def _vtk_grid_with(array_of, suffix: str, binary: bool, path, version: int | Non
     vtk = pytest.importorskip("vtk")
     from vtk.util import numpy_support
 
-    points, quads = perturbed_grid(5, amount=0.2, seed=1)
-    grid = vtk.vtkUnstructuredGrid()
-    grid.SetPoints(vtk.vtkPoints())
-    grid.GetPoints().SetData(numpy_support.numpy_to_vtk(points, deep=1))
-    for quad in quads:
-        grid.InsertNextCell(vtk.VTK_QUAD, 4, [int(i) for i in quad])
+    grid, quads = _vtk_quad_grid(vtk)
     grid.GetCellData().AddArray(array_of(vtk, len(quads)))
     mat = numpy_support.numpy_to_vtk(np.arange(len(quads), dtype=np.float64), deep=1)
     mat.SetName("mat")  # after the array: the reader must find its place again
@@ -467,12 +470,7 @@ def test_legacy_vtk_attributes_are_kept(run, tmp_path, binary, version):
     vtk = pytest.importorskip("vtk")
     from vtk.util import numpy_support
 
-    points, quads = perturbed_grid(5, amount=0.2, seed=1)
-    grid = vtk.vtkUnstructuredGrid()
-    grid.SetPoints(vtk.vtkPoints())
-    grid.GetPoints().SetData(numpy_support.numpy_to_vtk(points, deep=1))
-    for quad in quads:
-        grid.InsertNextCell(vtk.VTK_QUAD, 4, [int(i) for i in quad])
+    grid, quads = _vtk_quad_grid(vtk)
     values = _with_attributes(vtk, grid)
     writer = vtk.vtkUnstructuredGridWriter()
     writer.SetFileName(str(tmp_path / "in.vtk"))
