@@ -226,9 +226,9 @@ def _failure(exc: BaseException) -> int:
         _error(": ".join([*names, exc.strerror]))
         return EXIT_USAGE
     except Exception as exc:  # the last guard: a bug must still not print a traceback
-        if _exhausted(exc):
-            _error(f"out of memory: {_exhausted(exc)} (the machine's or its limit's: ulimit -v, a "
-                   "container)")
+        ran_out = _exhausted(exc)
+        if ran_out:
+            _error(f"out of memory: {ran_out} (the machine's or its limit's: ulimit -v, a container)")
             return EXIT_USAGE
         if os.environ.get("MESHSMOOTH_DEBUG", "") not in ("", "0"):
             traceback.print_exc()  # and still exit 3: Python's own exit 1 is check's "fails"
