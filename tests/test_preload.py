@@ -112,6 +112,7 @@ def test_numba_gets_a_cache_place_or_the_run_stays_in_numpy(tmp_path, monkeypatc
     kernels then cache in a folder of the temporary directory; a NUMBA_CACHE_DIR the user set
     and cannot write, or no writable place at all, keeps the run in numpy."""
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setattr(preload, "_uncached", [])
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "home-cache"))
     monkeypatch.setattr(preload.tempfile, "gettempdir", lambda: str(tmp_path))
     import numba
@@ -140,3 +141,27 @@ def test_a_folder_is_writable_only_if_a_file_can_be_made_in_it(tmp_path):
     assert preload._writable(str(tmp_path / "new" / "folder"))
     (tmp_path / "plain").write_text("a file, not a folder")
     assert not preload._writable(str(tmp_path / "plain"))
+
+
+def test_a_large_mesh_says_when_numba_cannot_cache(run, tmp_path, monkeypatch):
+    """An unwritable NUMBA_CACHE_DIR keeps the run in numpy (``cache_ready``): a mesh large
+    enough for the compiled route says so in one warning line, so a slow run has a reason."""
+    import meshio
+
+    from meshsmooth_cli import grids
+
+    points, quads = grids.rectangle(6, 6, (1.0, 1.0))
+    meshio.write(tmp_path / "grid.vtu", meshio.Mesh(points, [("quad", quads)]))
+    (tmp_path / "plain").write_text("a file, not a folder")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "plain"))
+    monkeypatch.setattr(preload, "_uncached", [])
+    preload.compiled_available.cache_clear()
+    try:
+        monkeypatch.setattr(preload, "COMPILED_MIN_FREE", len(points))  # "large" for this test
+        code, _, err = run("quality", tmp_path / "grid.vtu")
+        assert code == 0 and "numba cannot cache its kernels" in " ".join(err.split())
+        monkeypatch.setattr(preload, "COMPILED_MIN_FREE", len(points) + 1)  # a small mesh: silent
+        code, _, err = run("quality", tmp_path / "grid.vtu")
+        assert code == 0 and "numba" not in err
+    finally:
+        preload.compiled_available.cache_clear()

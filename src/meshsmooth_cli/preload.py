@@ -41,6 +41,7 @@ _compile_notice: Callable[[], None] | None = None
 _notice_lock = threading.Lock()
 _watching = False  # whether numba's compile events are listened for
 _told = False  # whether a notice was given (then no other is)
+_uncached: list[str] = []  # why numba cannot cache its kernels, where ``cache_ready`` found so
 
 
 @cache
@@ -60,7 +61,10 @@ def cache_ready() -> bool:
     cannot write, or no writable place at all: False, and everything runs in numpy."""
     chosen = os.environ.get("NUMBA_CACHE_DIR")
     if chosen:
-        return _writable(chosen)
+        if _writable(chosen):
+            return True
+        _uncached[:] = [f"NUMBA_CACHE_DIR {chosen} cannot be written"]
+        return False
     home_cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     if _writable(os.path.join(os.path.dirname(__file__), "__pycache__")) or \
             _writable(os.path.join(home_cache, "numba")):
@@ -68,13 +72,23 @@ def cache_ready() -> bool:
     try:
         fallback = os.path.join(tempfile.gettempdir(), f"meshsmooth-numba-{os.getuid()}")
     except (OSError, AttributeError):  # no usable temporary directory; no uid (Windows)
-        return False
-    if not _writable(fallback):
+        fallback = None
+    if fallback is None or not _writable(fallback):
+        _uncached[:] = ["no writable place: the install, ~/.cache and the temporary directory"]
         return False
     os.environ["NUMBA_CACHE_DIR"] = fallback  # read by numba's import
     if "numba" in sys.modules:  # imported already: its settings were read then
         sys.modules["numba"].config.CACHE_DIR = fallback
     return True
+
+
+def uncached_warning(n_nodes: int) -> str | None:
+    """For a mesh of ``n_nodes`` nodes, large enough for the compiled route, the warning that it
+    runs in numpy because numba cannot cache its kernels (``cache_ready``); else None."""
+    if n_nodes < COMPILED_MIN_FREE or compiled_available() or not _uncached:
+        return None
+    return (f"numba cannot cache its kernels ({_uncached[0]}): everything runs in numpy, slower "
+            "on a mesh this large; set NUMBA_CACHE_DIR to a writable folder")
 
 
 def _writable(folder: str) -> bool:

@@ -123,6 +123,9 @@ def load(path: str, quiet: bool, file_format: str | None = None
          ) -> tuple[ElementMesh, quality.Orientation | None]:
     tell_compiling(quiet)
     element_mesh = meshfile.load(path, file_format)
+    uncached = preload.uncached_warning(len(element_mesh.points))
+    if uncached:
+        element_mesh.warnings.append(uncached)
     orientation = None
     if element_mesh.kind is QUAD:
         orientation = quality.quad_orientation(element_mesh.points, element_mesh.elements)
