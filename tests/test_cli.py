@@ -299,6 +299,8 @@ def test_a_signal_raised_in_a_library_callback_prints_no_traceback():
     for exc in (cli.Interrupted(), cli.Terminated(), ValueError("a real one")):
         cli._unraisable(seen.append, SimpleNamespace(exc_value=exc))
     assert [type(u.exc_value) for u in seen] == [ValueError]
+    before = sys.unraisablehook  # a run sets the filter and puts the hook back after
+    assert cli.main(["--version"]) == 0 and sys.unraisablehook is before
 
 
 def test_a_full_temporary_directory_is_a_file_error(run, tmp_path, quad_file, monkeypatch):

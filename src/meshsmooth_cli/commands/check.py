@@ -98,17 +98,18 @@ def evaluate(threshold: Threshold, limit: float, arrays: dict, elements: np.ndar
 def describe(result: dict) -> str:
     """One line for a person: what was measured against which limit."""
     name, value, limit = result["metric"], result["value"], result["limit"]
+    unmeasured = bool(quality.unmeasured(np.float64(value)))
     if result["bound"] == "max" and name in ("inverted", "invalid"):
         text = f"{name}: {value} elements, at most {int(limit)} allowed"
     else:
         word = "min" if result["bound"] == "min" else "max"
         sign = ">=" if result["bound"] == "min" else "<="
         shown, bound = _apart(value, limit)
-        if quality.unmeasured(np.float64(value)):  # 1e30: "min 1e+30, off by 1e+30" read as a value
+        if unmeasured:  # 1e30: "min 1e+30, off by 1e+30" read as a value
             shown = f"{shown} (Verdict's value for an element it cannot measure)"
         text = f"{name}: {word} {shown}, required {sign} {bound}"
     if not result["passed"]:
-        off = "" if quality.unmeasured(np.float64(value)) else f"off by {result['excess']:.6g}; "
+        off = "" if unmeasured else f"off by {result['excess']:.6g}; "
         text += f" ({off}{result['offending']} elements offend)"
     return text
 

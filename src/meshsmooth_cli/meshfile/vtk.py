@@ -142,28 +142,25 @@ def _legacy_section(section, left: Left):
     def read(f, info):
         if info.section == "COLOR_SCALARS":
             name, width = info.split[1], int(info.split[2])
-            values = _legacy_values(f, info.num_items * width, info.is_ascii, np.float64, np.uint8,
-                                    name)
+            values = _legacy_values(f, info.num_items * width, info.is_ascii, name)
             data = _attribute_data(info)
             if data is not None:
                 data[name] = values.reshape(info.num_items, width) if width > 1 else values
         elif info.section == "LOOKUP_TABLE":  # name, then its colours (4 components each)
-            _legacy_values(f, int(info.split[2]) * 4, info.is_ascii, np.float64, np.uint8,
-                           info.split[1])
+            _legacy_values(f, int(info.split[2]) * 4, info.is_ascii, info.split[1])
             left.lookup_tables.append(info.split[1])
         else:
             section(f, info)
     return read
 
 
-def _legacy_values(f, count: int, is_ascii: bool, text_type: type, binary_type: type,
-                   name: str) -> np.ndarray:
-    """``count`` values of a legacy section: numbers separated by white space in ASCII, else
-    bytes followed by a line end (single bytes have no byte order)."""
+def _legacy_values(f, count: int, is_ascii: bool, name: str) -> np.ndarray:
+    """``count`` values of a colour section (``COLOR_SCALARS``, ``LOOKUP_TABLE``): in ASCII
+    fractions separated by white space, in binary bytes followed by a line end."""
     if is_ascii:
-        values = np.fromfile(f, count=count, sep=" ", dtype=text_type)
+        values = np.fromfile(f, count=count, sep=" ", dtype=np.float64)
     else:
-        values = np.fromfile(f, count=count, dtype=binary_type)
+        values = np.fromfile(f, count=count, dtype=np.uint8)
         if f.readline() != b"\n":
             raise ReadError(f"{name} is not followed by a line end")
     if len(values) != count:
