@@ -26,10 +26,10 @@ from meshsmooth_cli.smoothing import free_nodes
 FRACTION = 0.15
 AMPLITUDE = 0.9
 # mesh size per scale: "large" gives about 2,000 quads and 5,000-6,000 hexes
-SIZES = {"small": {"plate": 0.16, "lshape": 0.2, "gear": 0.17, "tfi": 14, "tfi_concave": 24, "box": 7,
-                   "plate3d": 0.2, "layers3d": 3},
+SIZES = {"small": {"plate": 0.16, "lshape": 0.2, "gear": 0.17, "tfi": 14, "tfi_concave": 24,
+                   "tfi_pinched": 20, "box": 7, "plate3d": 0.2, "layers3d": 3},
          "large": {"plate": 0.0325, "lshape": 0.040, "gear": 0.0466, "tfi": 45, "tfi_concave": 53,
-                   "box": 18, "plate3d": 0.055, "layers3d": 8}}
+                   "tfi_pinched": 53, "box": 18, "plate3d": 0.055, "layers3d": 8}}
 
 
 def _start(name: str):
@@ -108,7 +108,8 @@ def gear(size: float, teeth: int = 12):
 def tfi_patch(n: int):
     """A four-sided patch with curved sides, meshed transfinitely (a TFI grid of n x n nodes)."""
     return _transfinite_patch("tfi_patch", ((0, 0), (2, 0.2), (2.2, 1.6), (-0.1, 1.4)),
-                              ((1.0, -0.25), (2.3, 0.9), (1.1, 1.85), (0.25, 0.7)), (n,) * 4, True)
+                              (((1.0, -0.25),), ((2.3, 0.9),), ((1.1, 1.85),), ((0.25, 0.7),)),
+                              (n,) * 4, True)
 
 
 def tfi_concave(n: int):
@@ -116,18 +117,31 @@ def tfi_concave(n: int):
     cells near them are what Laplacian sweeps spoil."""
     across = round(0.7 * n)
     return _transfinite_patch("tfi_concave", ((0, 0), (3, 0.3), (2.6, 2.2), (-0.2, 1.8)),
-                              ((1.5, -0.45), (3.3, 1.0), (1.8, 1.6), (0.35, 0.9)),
+                              (((1.5, -0.45),), ((3.3, 1.0),), ((1.8, 1.6),), ((0.35, 0.9),)),
                               (n + 1, across + 1, n + 1, across + 1), False)
 
 
-def _transfinite_patch(name: str, corners, middles, nodes, filling: bool):
-    """Four spline sides, each through its corners and a middle point, meshed transfinitely with
-    ``nodes`` nodes per side and recombined; ``filling``: a surface filling, else a plane surface."""
+def tfi_pinched(n: int):
+    """A transfinite patch of n x 0.75 n nodes whose bottom and top sides bow towards each other
+    (the waist is a third of the ends' height): the quads there are thin and sheared, and a
+    max-min ascent stalls on them short of the best mesh (a random patch of the kind that an audit
+    found, made reproducible here)."""
+    across = round(0.75 * n)
+    return _transfinite_patch("tfi_pinched",
+                              ((0.144, 0.167), (2.024, 0.237), (1.868, 1.573), (-0.217, 1.528)),
+                              (((0.993, 0.748),), ((2.086, 0.899),), ((1.316, 0.955), (0.462, 1.052)),
+                               ((0.016, 0.975),)), (n, across, n, across), False)
+
+
+def _transfinite_patch(name: str, corners, through, nodes, filling: bool):
+    """Four spline sides, each from a corner through its points of ``through`` to the next corner,
+    meshed transfinitely with ``nodes`` nodes per side and recombined; ``filling``: a surface
+    filling, else a plane surface."""
     gmsh = _start(name)
     geo = gmsh.model.geo
     c = [geo.addPoint(*p, 0) for p in corners]
-    mid = [geo.addPoint(*p, 0) for p in middles]
-    sides = [geo.addSpline([c[i], mid[i], c[(i + 1) % 4]]) for i in range(4)]
+    sides = [geo.addSpline([c[i], *(geo.addPoint(*p, 0) for p in points), c[(i + 1) % 4]])
+             for i, points in enumerate(through)]
     loop = [geo.addCurveLoop(sides)]
     surface = geo.addSurfaceFilling(loop) if filling else geo.addPlaneSurface(loop)
     geo.synchronize()
@@ -169,6 +183,7 @@ CASES: dict[str, tuple[Callable, str, ElementKind]] = {  # name -> (builder, siz
     "lshape_quads": (lshape, "lshape", QUAD),
     "gear_quads": (gear, "gear", QUAD),
     "tfi_patch_quads": (tfi_patch, "tfi", QUAD),
+    "tfi_pinched_quads": (tfi_pinched, "tfi_pinched", QUAD),
     "tfi_concave_quads": (tfi_concave, "tfi_concave", QUAD),
     "box_hexes": (transfinite_box, "box", HEXAHEDRON),
     "plate_hole_hexes": (extruded_plate, "plate3d", HEXAHEDRON),

@@ -90,6 +90,8 @@ def test_minimise_compiled_untangles_like_numpy(name):
     assert result.min_det > 0 and (result.rounds, result.evaluations) == (
         reference.rounds, reference.evaluations)
     size = np.ptp(local, axis=0).max()
-    np.testing.assert_allclose(result.local, reference.local, rtol=0, atol=1e-9 * size)
+    # rounding grows over the L-BFGS steps: 1e-16 to 8e-11 of the size on most cases, 1.4e-8 on
+    # the pinched patch, whose thin quads make the steps ill-conditioned
+    np.testing.assert_allclose(result.local, reference.local, rtol=0, atol=1e-7 * size)
     assert np.array_equal(result.local[np.setdiff1d(np.arange(len(local)), free)],
                           local[np.setdiff1d(np.arange(len(local)), free)])

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from meshsmooth_cli import grids, hex_metrics, meshfile, quality
-from meshsmooth_cli.auto import SCORE_TIE
+from meshsmooth_cli.auto import MORE_SHAPE, SCORE_TIE
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import free_nodes, smooth_mesh
 from meshsmooth_cli.untangle import barrier
@@ -98,15 +98,41 @@ def test_auto_reaches_zero_inverted_and_raises_the_minimum(name):
     assert (chain[-1] == "max-min") == result.details["auto"]["max-min"]["kept"]
     assert result.details.get("untangled", 0) == inverted
     assert set(result.details["guard"]) == {"parallelogram", "laplace", "max-min"}
+    assert MORE_SHAPE in candidates  # on small meshes whichever candidate leads
     if em.kind is QUAD:
         assert np.array_equal(result.points[:, 2], em.points[:, 2])
 
 
-def test_auto_keeps_the_input_when_it_cannot_improve():
-    points, quads = grids.rectangle(6, 5, (5.0, 4.0))  # squares: scaled Jacobian 1 everywhere
-    result = smooth_mesh(points, quads, QUAD, np.zeros(len(points), bool), "auto")
+@pytest.mark.parametrize("compiled", [False, True])
+def test_auto_ascent_starts_its_steps_again_after_a_stall(compiled, monkeypatch):
+    """On a pinched TFI patch the ascent stalls while its steps are small (they shrink wherever
+    the guard cuts them): started again from the first step, it climbs on. An audit found such
+    random patches where auto stayed 0.001-0.075 below Gmsh's ``UntangleMeshGeometry``."""
+    from meshsmooth_cli import auto, guard
+
+    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", {"quad": 0, "hexahedron": 0})
+    monkeypatch.setattr(guard, "compiled_available", lambda: compiled)
+    em = meshfile.load(DATA / "tfi_pinched_quads.msh")
+    result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
+    monkeypatch.setattr(auto, "RESTARTS_MAX_ELEMENTS", len(em.elements) - 1)  # as on a large mesh
+    once = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
+    ascents = [r.details["auto"]["max-min"] for r in (result, once)]
+    assert all(a["kept"] for a in ascents) and ascents[0]["passes"] > ascents[1]["passes"]
+    assert _quality(result.points, em.elements, em.kind)[1] > \
+        _quality(once.points, em.elements, em.kind)[1] + 1e-3
+
+
+@pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON])
+def test_auto_keeps_the_input_when_it_cannot_improve(kind):
+    from meshsmooth_cli import shape
+
+    # squares or cubes: scaled Jacobian 1 everywhere
+    points, cells = grids.rectangle(6, 5, (5.0, 4.0)) if kind is QUAD else grids.box(4, 3, 3)
+    result = smooth_mesh(points, cells, kind, np.zeros(len(points), bool), "auto")
     assert result.details["chain"][-1] == "kept input" and result.details["auto"]["improved"] is False
     assert np.array_equal(result.points, points) and result.converged
+    # the ascent's first steps raised nothing, so it did not start them again
+    assert result.details["auto"]["max-min"]["passes"] == shape.PATIENCE
 
 
 def test_auto_is_not_converged_while_elements_stay_inverted():

@@ -8,8 +8,8 @@ The chain, each step measured:
    which it cannot fold, or from the untangled mesh; its first round ``SHAPE_ITERATIONS`` L-BFGS
    iterations), guarded parallelogram sweeps, guarded Laplacian sweeps and, on meshes of at most
    ``EXACT_MAX_FREE`` free nodes, the exact parallelogram minimiser (``EXACT``: as it is, so it
-   loses wherever it inverts an element); where the shape round leads, on meshes of at most
-   ``MORE_SHAPE_MAX_ELEMENTS``, that round continued (``MORE_SHAPE``); the best ``Score`` wins;
+   loses wherever it inverts an element); on meshes of at most ``MORE_SHAPE_MAX_ELEMENTS``, the
+   shape round continued (``MORE_SHAPE``); the best ``Score`` wins;
 3. the guarded max-min ascent (``shape.py``) on the winner, kept if it scores no worse (a safety
    net: the guard's measure differs from the report's, which gives a collapsed hex 1e30; when the
    guard took a collapsed element's 0 for the local minimum, the ascent lowered the report's
@@ -42,7 +42,7 @@ from . import quality
 from .cells import QUAD, ElementKind
 from .driver import Operator, SingularSystemError, solve_exact
 from .guard import GuardedMoves
-from .shape import raise_minimum
+from .shape import RESTARTS, raise_minimum
 from .untangle import frame
 from .untangle_parts import SHAPE_ITERATIONS, barrier_stage, tangled, untangle_parts
 
@@ -58,14 +58,23 @@ EXACT_MAX_FREE = {2: 50_000, 3: 8_000}
 # guarded sweeps of each candidate at most: more rarely changes which one wins, and costs time
 CANDIDATE_SWEEPS = 3
 LOW_SHARE = 0.01  # the worst elements whose mean scores compare after the minima
-# Where the shape round's mesh leads the candidates, it goes on for this many more first-round
-# L-BFGS iterations, as a candidate of its own: after untangling, a curved TFI patch of 3,850
-# quads ended at 0.45 from SHAPE_ITERATIONS alone, 0.605 with 20 more and 0.611 with 40 (Gmsh:
-# 0.597). On a tangled 203k-quad Gmsh mesh 70 more cost 6.7 s (a 5 s run before) and scored lower
-# (0.598 against 0.644): only up to MORE_SHAPE_MAX_ELEMENTS.
+# On meshes of up to MORE_SHAPE_MAX_ELEMENTS the shape round goes on for this many more
+# first-round L-BFGS iterations (by dimension), as a candidate of its own whichever candidate
+# leads: after untangling, a curved TFI patch of 3,850 quads ended at 0.45 from SHAPE_ITERATIONS
+# alone, 0.611 with 40 more (Gmsh: 0.597); on random spline-sided TFI patches (1,131 quads) 40
+# more left the ascent at 0.38-0.41, 300 more at 0.43-0.44 (Gmsh: 0.424), and where a sweep led
+# (0.0604 against the round's 0.0597) the ascent from there ended lower than from the round
+# continued. On an audit's 35 hex runs 300 gave the minima of 40, in 1.24x the time. On a tangled
+# 203k-quad Gmsh mesh 70 more cost 6.7 s (a 5 s run before) and scored lower (0.598 against
+# 0.644), hence the limit.
 MORE_SHAPE = "shape continued"
-MORE_SHAPE_ITERATIONS = 40
+MORE_SHAPE_ITERATIONS = {2: 300, 3: 40}
 MORE_SHAPE_MAX_ELEMENTS = 50_000
+# The ascent starts its steps again after a stall (shape.RESTARTS) on meshes of up to this many
+# elements: on a 512k-hex Gmsh mesh the restarts took the ascent from 6.1 s to 10.9 s (the whole
+# run from 17 s to 21 s) and left its minimum as it was; on 203k quads 0.6 s to 2.1 s for 0.845
+# to 0.860.
+RESTARTS_MAX_ELEMENTS = 50_000
 # Scaled Jacobians closer than this rank equal in a score's minima and low mean: rounding, not a
 # better mesh. Compared exactly, the ascent on a 512k-hex Gmsh mesh, which raised the mean of the
 # worst 1% from 0.782 to 0.841, was dropped for a minimum 1 ulp under its start's (and equal to
@@ -192,6 +201,12 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
 
     consider("shape", shaped)
     seconds["shape"], clock = _lap(clock)
+    if len(elements) <= MORE_SHAPE_MAX_ELEMENTS:  # the round, continued, is worth a candidate
+        result = barrier_stage(where.local(shaped), elements, kind, free_idx, moves.compiled,
+                               MORE_SHAPE_ITERATIONS[kind.dim])
+        consider(MORE_SHAPE, where.place(points, result.local, free_idx))
+        del result
+        seconds[MORE_SHAPE], clock = _lap(clock)
 
     for name in SWEEP_CANDIDATES:
         op = operators[name]()  # freed after its candidates
@@ -208,12 +223,6 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
             seconds[EXACT], clock = _lap(clock)
         del op
     del shaped, start_sweeps
-    if best == "shape" and len(elements) <= MORE_SHAPE_MAX_ELEMENTS:  # worth more iterations
-        result = barrier_stage(where.local(best_points), elements, kind, free_idx, moves.compiled,
-                               MORE_SHAPE_ITERATIONS)
-        consider(MORE_SHAPE, where.place(points, result.local, free_idx))
-        del result
-        seconds[MORE_SHAPE], clock = _lap(clock)
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections
     current, ascent, guard = _ascend(best_points, elements, kind, normal, free_idx, where, moves)
@@ -269,7 +278,9 @@ def _ascend(points, elements, kind, normal, free_idx, where, moves):
     coords = local.copy()
     h = _node_edge_lengths(local, elements, kind)
     order = moves.order(guard)
-    ascent = raise_minimum(guard, coords, moves.classes() if order is None else [], h, order=order)
+    restarts = RESTARTS if len(elements) <= RESTARTS_MAX_ELEMENTS else 0
+    ascent = raise_minimum(guard, coords, moves.classes() if order is None else [], h, order=order,
+                           restarts=restarts)
     return where.place(points, coords, free_idx), ascent, guard
 
 

@@ -4,8 +4,9 @@ Per colour class of the guard (no two nodes share an element), every node whose 
 minimum is among the worst of the mesh proposes a step along the gradient of a soft minimum of the
 scaled Jacobians around it (central differences, all nodes of the class at once); the guard keeps
 the step only if that local minimum does not drop, halving it otherwise. The mesh's minimum scaled
-Jacobian therefore never decreases, pass after pass. This is the max-min node relocation that
-Gmsh's ``Relocate2D``/``Relocate3D`` and Mesquite's shape improvers do, on element arrays.
+Jacobian therefore never decreases, pass after pass; when it stalls, the steps start again
+(``RESTARTS``). This is the max-min node relocation that Gmsh's ``Relocate2D``/``Relocate3D``
+and Mesquite's shape improvers do, on element arrays.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from .guard import Guard, group_min
 
-PASSES = 40
+PASSES = 100
 WORST_FRACTION = 0.05  # nodes whose local minimum is in this lowest fraction of elements move
 SOFTMIN_WIDTH = 0.02  # temperature of the soft minimum (scaled Jacobian units)
 STEP = 0.2  # first trial step, in local edge lengths
@@ -25,6 +26,14 @@ STALL = 1e-4  # a pass stalls when it raises the minimum and the mean of the wor
 # route stopped at min scaled Jacobian 0.670 on a 384-quad gear that node by node reached 0.740;
 # after two it reached 0.711 (and 0.770 -> 0.791 on a plate with a hole)
 PATIENCE = 2
+# After a stall every node's step starts again from STEP, this many times at most: steps shrink
+# where the guard cuts them, and the ascent stalled on random spline-sided TFI patches 0.001-0.075
+# below Gmsh's UntangleMeshGeometry (0.381 against 0.425 on 1,131 quads); started again it climbs
+# on. With 6 (and PASSES 100, not 40, which the restarts need) and auto.MORE_SHAPE_ITERATIONS,
+# all 231 runs of that audit met Gmsh's minimum compiled, not 220, in 1.45x the time. Not after
+# a first start that raised nothing: on a hex box that the exact minimiser had made all cubes,
+# each restart's passes cost 70 ms and could not raise its 1.0.
+RESTARTS = 6
 # Central differences of the soft minimum (scaled Jacobian units, over 2e-3 edge lengths) at or
 # below this are no slope: under 5e-7 per edge length of motion, and about 1e-16 is rounding. When the
 # worst corners around a node do not depend on it, its differences are only rounding, which
@@ -34,9 +43,10 @@ FLAT = 1e-9
 
 
 def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray], h: np.ndarray,
-                  passes: int = PASSES, order=None) -> int:
+                  passes: int = PASSES, order=None, restarts: int = RESTARTS) -> int:
     """Move ``coords`` (in place) to raise the smallest element measure of ``guard``'s mesh;
-    ``h`` is a length per node (its mean edge length). Returns the number of passes run. With
+    ``h`` is a length per node (its mean edge length); after a stall the steps start again at most
+    ``restarts`` times. Returns the number of passes run. With
     ``order`` (free nodes, or ``guard_kernels.Batches``; ``guard.compiled_measure`` must hold)
     every pass runs compiled in that order (``guard_kernels.py``), instead of class by class in
     numpy."""
@@ -54,14 +64,19 @@ def raise_minimum(guard: Guard, coords: np.ndarray, classes: Sequence[np.ndarray
 
         def one_pass(threshold: float) -> None:
             ascent(guard, coords_c, order, h, step, threshold)
-    stalled = 0
+    stalled = started = 0
+    first = last  # the low end at the start
     while done < passes:
         done += 1
         one_pass(threshold)
         threshold, current = _worst(guard.measure)
         stalled = stalled + 1 if np.all(current - last < STALL) else 0
         if stalled == PATIENCE:
-            break
+            # where the first steps raised nothing (a mesh at its best, say), nor will restarts
+            if started == restarts or np.all(last - first < STALL):
+                break
+            started, stalled = started + 1, 0
+            step[:] = STEP * h
         last = np.maximum(last, current)  # the best low end so far
     if order is not None and coords_c is not coords:
         coords[:] = coords_c
