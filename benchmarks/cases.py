@@ -123,7 +123,7 @@ def tfi_concave(n: int):
 
 def tfi_pinched(n: int):
     """A transfinite patch of n x 0.75 n nodes whose bottom and top sides bow towards each other
-    (the waist is a third of the ends' height): the quads there are thin and sheared, and a
+    (the waist is about a sixth of the ends' height): the quads there are thin and sheared, and a
     max-min ascent stalls on them short of the best mesh (a random patch of the kind that an audit
     found, made reproducible here)."""
     across = round(0.75 * n)
