@@ -178,6 +178,39 @@ def extruded_plate(size: float, layers: int):
     return gmsh
 
 
+def ogrid_cylinder(n: int):
+    """A cylinder of radius 1 and height 2 meshed as an O-grid: a centre square of n x n hexes and
+    four blocks of n x 0.75 n between it and the circle (graded outwards), all transfinite, in n
+    layers. Not one of ``CASES``: its blocks' shared faces are free nodes to meshsmooth but held by
+    Gmsh's optimisers. ``tests/data/tangled/ogrid_cylinder_hexes.vtu`` is ``ogrid_cylinder(4)``
+    perturbed (seed 2) with those faces held: its worst hexes stay at 0.70710678 in the input."""
+    gmsh = _start("ogrid_cylinder")
+    geo = gmsh.model.geo
+    centre = geo.addPoint(0, 0, 0)
+    angles = [math.pi / 4 + k * math.pi / 2 for k in range(4)]
+    outer = [geo.addPoint(math.cos(t), math.sin(t), 0) for t in angles]
+    inner = [geo.addPoint(0.4 * math.cos(t), 0.4 * math.sin(t), 0) for t in angles]
+    arcs = [geo.addCircleArc(outer[k], centre, outer[(k + 1) % 4]) for k in range(4)]
+    sides = [geo.addLine(inner[k], inner[(k + 1) % 4]) for k in range(4)]
+    spokes = [geo.addLine(inner[k], outer[k]) for k in range(4)]
+    surfaces = [geo.addSurfaceFilling([geo.addCurveLoop([-sides[k], spokes[k], arcs[k],
+                                                         -spokes[(k + 1) % 4]])])
+                for k in range(4)]
+    surfaces.append(geo.addSurfaceFilling([geo.addCurveLoop(sides)]))
+    geo.synchronize()
+    for curve in sides + arcs:
+        geo.mesh.setTransfiniteCurve(curve, n + 1)
+    for curve in spokes:
+        geo.mesh.setTransfiniteCurve(curve, round(0.75 * n) + 1, "Progression", 1.1)
+    for surface in surfaces:
+        geo.mesh.setTransfiniteSurface(surface)
+        geo.mesh.setRecombine(2, surface)
+    geo.extrude([(2, s) for s in surfaces], 0, 0, 2.0, [n], recombine=True)
+    geo.synchronize()
+    gmsh.model.mesh.generate(3)
+    return gmsh
+
+
 CASES: dict[str, tuple[Callable, str, ElementKind]] = {  # name -> (builder, size key, kind)
     "plate_hole_quads": (plate_hole, "plate", QUAD),
     "lshape_quads": (lshape, "lshape", QUAD),

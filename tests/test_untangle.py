@@ -114,12 +114,35 @@ def test_auto_ascent_starts_its_steps_again_after_a_stall(compiled, monkeypatch)
     monkeypatch.setattr(guard, "compiled_available", lambda: compiled)
     em = meshfile.load(DATA / "tfi_pinched_quads.msh")
     result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
-    monkeypatch.setattr(auto, "RESTARTS_MAX_ELEMENTS", len(em.elements) - 1)  # as on a large mesh
+    monkeypatch.setattr(auto, "POLISH_MAX_ELEMENTS", len(em.elements) - 1)  # as on a large mesh
     once = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
     ascents = [r.details["auto"]["max-min"] for r in (result, once)]
     assert all(a["kept"] for a in ascents) and ascents[0]["passes"] > ascents[1]["passes"]
     assert _quality(result.points, em.elements, em.kind)[1] > \
         _quality(once.points, em.elements, em.kind)[1] + 1e-3
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_auto_gives_back_what_its_candidates_took_from_elements_no_move_raises(compiled,
+                                                                             monkeypatch):
+    """An O-grid cylinder of 256 hexes, 6 of them inverted (``benchmarks/cases.py``'s
+    ``ogrid_cylinder(4)`` perturbed with its blocks' shared faces held, seed 2): its worst valid
+    hexes are at 1/sqrt(2), as unperturbed, and no move raises them. The candidates' sweeps and
+    barrier move every free node and pulled them 3e-5 below, which the ascent alone does not give
+    back (on such cylinders Gmsh's ``Relocate3D`` kept them). Their nodes go back toward the
+    input's positions, guarded, and the ascent goes on."""
+    from meshsmooth_cli import auto, guard
+
+    monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", {"quad": 0, "hexahedron": 0})
+    monkeypatch.setattr(guard, "compiled_available", lambda: compiled)
+    em = meshfile.load(DATA / "ogrid_cylinder_hexes.vtu")
+    assert _quality(em.points, em.elements, em.kind)[0] == 6
+    result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
+    inverted, worst = _quality(result.points, em.elements, em.kind)
+    assert inverted == 0 and worst >= np.sqrt(0.5) - 1e-12
+    monkeypatch.setattr(auto, "RESTORE_PASSES", 0)
+    unrestored = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
+    assert _quality(unrestored.points, em.elements, em.kind)[1] < np.sqrt(0.5) - 1e-6
 
 
 @pytest.mark.parametrize("kind", [QUAD, HEXAHEDRON])
@@ -324,7 +347,9 @@ def test_auto_meets_its_guarantees_compiled_and_in_numpy(name, monkeypatch):
         assert inverted == 0 and (chain[-1] == "max-min") == result.details["auto"]["max-min"]["kept"]
         assert chain[-1] == "max-min" or chain[-1] in result.details["auto"]["candidates"]
         assert np.array_equal(result.points[~free], em.points[~free])
-    assert max(minimum.values()) - min(minimum.values()) < 0.05
+    # the orders tip different candidates ahead and the ascent into different local optima: the
+    # small gear ends at 0.717-0.722 compiled and 0.770 in numpy (0.746 before the restoring)
+    assert max(minimum.values()) - min(minimum.values()) < 0.06
 
 
 def _untangle_inputs(name):

@@ -70,11 +70,17 @@ LOW_SHARE = 0.01  # the worst elements whose mean scores compare after the minim
 MORE_SHAPE = "shape continued"
 MORE_SHAPE_ITERATIONS = {2: 300, 3: 40}
 MORE_SHAPE_MAX_ELEMENTS = 50_000
-# The ascent starts its steps again after a stall (shape.RESTARTS) on meshes of up to this many
-# elements: on a 512k-hex Gmsh mesh the restarts took the ascent from 6.1 s to 10.9 s (the whole
-# run from 17 s to 21 s) and left its minimum as it was; on 203k quads 0.6 s to 2.1 s for 0.845
-# to 0.860.
-RESTARTS_MAX_ELEMENTS = 50_000
+# On meshes of up to this many elements the ascent starts its steps again after a stall
+# (shape.RESTARTS), and then restores: on a 512k-hex Gmsh mesh the restarts took the ascent from
+# 6.1 s to 10.9 s (the whole run from 17 s to 21 s) and left its minimum as it was; on 203k quads
+# 0.6 s to 2.1 s for 0.845 to 0.860.
+POLISH_MAX_ELEMENTS = 50_000
+# Restoring: the nodes of the elements the ascent leaves worse than in the input go back toward
+# their input positions, guarded, for at most this many passes, and the ascent goes on. The
+# sweeps and the barrier move every free node, and the ascent only nears a maximum: on an O-grid
+# cylinder whose corner hexes are at 0.70710678 in the input (their free nodes unperturbed)
+# auto ended 1e-6 to 2e-5 below, where Gmsh's Relocate3D, which leaves them, kept them.
+RESTORE_PASSES = 3
 # Scaled Jacobians closer than this rank equal in a score's minima and low mean: rounding, not a
 # better mesh. Compared exactly, the ascent on a 512k-hex Gmsh mesh, which raised the mean of the
 # worst 1% from 0.782 to 0.841, was dropped for a minimum 1 ulp under its start's (and equal to
@@ -225,7 +231,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     del shaped, start_sweeps
     details["auto"]["candidates"] = {n: s.as_dict() for n, s in scores.items()}
     details["guard"] = rejections
-    current, ascent, guard = _ascend(best_points, elements, kind, normal, free_idx, where, moves)
+    current, ascent, guard = _ascend(best_points, points, elements, kind, normal, free_idx, where,
+                                     moves)
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
     final = score(current, elements, kind, orientation, movable, moves.compiled, unit)
@@ -267,8 +274,11 @@ def _exact_candidate(op: Operator, points: np.ndarray) -> np.ndarray | None:
         return None
 
 
-def _ascend(points, elements, kind, normal, free_idx, where, moves):
-    """The max-min ascent in the working frame (the mesh plane for quads, so nodes stay in it)."""
+def _ascend(points, given, elements, kind, normal, free_idx, where, moves):
+    """The max-min ascent from ``points`` in the working frame (the mesh plane for quads, so
+    nodes stay in it); on meshes of up to ``POLISH_MAX_ELEMENTS``, then the nodes of the
+    elements it leaves worse than in the run's input ``given`` go back toward it, guarded, and
+    the ascent goes on from there."""
     local = where.local(points)
     d = local.shape[1]
     base = np.zeros((len(points), 3))
@@ -278,10 +288,24 @@ def _ascend(points, elements, kind, normal, free_idx, where, moves):
     coords = local.copy()
     h = _node_edge_lengths(local, elements, kind)
     order = moves.order(guard)
-    restarts = RESTARTS if len(elements) <= RESTARTS_MAX_ELEMENTS else 0
-    ascent = raise_minimum(guard, coords, moves.classes() if order is None else [], h, order=order,
-                           restarts=restarts)
+    classes = moves.classes() if order is None else []
+    polish = len(elements) <= POLISH_MAX_ELEMENTS
+    restarts = RESTARTS if polish else 0
+    ascent = raise_minimum(guard, coords, classes, h, order=order, restarts=restarts)
+    if polish and _restore(guard, coords, where.local(given), elements, moves):
+        ascent += raise_minimum(guard, coords, classes, h, order=order, restarts=restarts)
     return where.place(points, coords, free_idx), ascent, guard
+
+
+def _restore(guard, coords, given, elements, moves) -> bool:
+    """Guarded moves of the free nodes of the elements that ``coords`` leaves worse than
+    ``given`` back toward their positions there (``RESTORE_PASSES``); whether any moved."""
+    worse = guard.measure < guard.measured(given) - SCORE_TIE  # not by rounding
+    moving = np.zeros(len(coords), dtype=bool)
+    moving[elements[worse].ravel()] = True
+    before = coords.copy()
+    moves.approach_nodes(guard, moving, coords, given, RESTORE_PASSES, 0.0)
+    return bool(np.any(coords != before))
 
 
 def _node_edge_lengths(local: np.ndarray, elements: np.ndarray, kind: ElementKind) -> np.ndarray:

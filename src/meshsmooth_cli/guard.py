@@ -176,14 +176,18 @@ class Guard:
             inc = incidence(self.elements, len(self.base))
             self.incidence_ptr, self.incidence_elements = inc.indptr, inc.indices
         self._plane_sign = _plane_sign(self.kind, self.normal, self.columns)
+        self.measure = np.empty(0)  # the kernels' arguments include it
+        self.measure = self.measured(self.base[:, self.columns])
+
+    def measured(self, coords: np.ndarray) -> np.ndarray:
+        """Every element's measure at ``coords`` (the guard's columns), compiled where the
+        guard's moves measure compiled."""
         every = np.arange(len(self.elements))
         if self.compiled and self.compiled_measure:
             from .guard_kernels import measure_elements
 
-            self.measure = np.empty(0)  # the kernels' arguments include it
-            self.measure = measure_elements(self, self.base[:, self.columns], every)
-        else:
-            self.measure = self.measure_elements(self.base[:, self.columns], every)
+            return measure_elements(self, coords, every)
+        return self.measure_elements(coords, every)
 
     @property
     def plane_sign(self) -> float | None:
@@ -413,12 +417,21 @@ class GuardedMoves:
                  passes: int, tolerance: float) -> tuple[int, float]:
         """``guard.approach`` over the free nodes of ``op`` (``coords`` and ``target`` in the
         guard's columns; ``coords`` moves in place), compiled where the sweeps are."""
-        order = self._order_within(guard, op)
+        moving = np.zeros(self.n_points, dtype=bool)
+        moving[op.free] = True
+        return self.approach_nodes(guard, moving, coords, target, passes, tolerance)
+
+    def approach_nodes(self, guard: Guard, moving: np.ndarray, coords: np.ndarray,
+                       target: np.ndarray, passes: int, tolerance: float) -> tuple[int, float]:
+        """``approach`` for the nodes ``moving`` (bool per point; only free nodes move)."""
+        order = self.order(guard)
         if order is not None:
             from .guard_kernels import approach
 
-            return approach(guard, coords, target, order, passes, tolerance)
-        return guard.approach(self.classes_of(op), coords, target, passes, tolerance)
+            within = order[moving[order]] if isinstance(order, np.ndarray) else order.within(moving)
+            return approach(guard, coords, target, within, passes, tolerance)
+        classes = tuple(c for c in (c[moving[c]] for c in self.classes()) if len(c))
+        return guard.approach(classes, coords, target, passes, tolerance)
 
     def _order_within(self, guard: Guard, op: Operator):
         """``order(guard)`` restricted to the nodes ``op`` moves (None: the numpy route)."""
