@@ -30,7 +30,8 @@ PATIENCE = 2
 # where the guard cuts them, and the ascent stalled on random spline-sided TFI patches 0.001-0.075
 # below Gmsh's UntangleMeshGeometry (0.381 against 0.425 on 1,131 quads); started again it climbs
 # on. With 6 (and PASSES 100, not 40, which the restarts need) and auto.MORE_SHAPE_ITERATIONS,
-# all 231 runs of that audit met Gmsh's minimum compiled, not 220, in 1.45x the time. Not after
+# all 231 runs of that audit met Gmsh's minimum compiled, not 220, in 1.45x the time (before
+# auto.py's restoring, which then took 1.15x more and raised 119 of their minima). Not after
 # a first start that raised nothing: on a hex box that the exact minimiser had made all cubes,
 # each restart's passes cost 70 ms and could not raise its 1.0.
 RESTARTS = 6
