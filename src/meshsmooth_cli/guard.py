@@ -406,7 +406,7 @@ class GuardedMoves:
     def sweeps(self, guard: Guard, op: Operator, points: np.ndarray, max_sweeps: int,
                tolerance: float | None = None, progress: Progress | None = None) -> SmoothResult:
         """``max_sweeps`` Gauss-Seidel sweeps of ``op`` under ``guard`` (built on ``op.columns``)."""
-        order = self._order_within(guard, op)
+        order = self._order_within(guard, self._moved_by(op))
         if order is not None:
             from .guard_kernels import guarded_sweeps
 
@@ -417,40 +417,38 @@ class GuardedMoves:
                  passes: int, tolerance: float) -> tuple[int, float]:
         """``guard.approach`` over the free nodes of ``op`` (``coords`` and ``target`` in the
         guard's columns; ``coords`` moves in place), compiled where the sweeps are."""
-        moving = np.zeros(self.n_points, dtype=bool)
-        moving[op.free] = True
-        return self.approach_nodes(guard, moving, coords, target, passes, tolerance)
+        return self.approach_nodes(guard, self._moved_by(op), coords, target, passes, tolerance)
 
     def approach_nodes(self, guard: Guard, moving: np.ndarray, coords: np.ndarray,
                        target: np.ndarray, passes: int, tolerance: float) -> tuple[int, float]:
         """``approach`` for the nodes ``moving`` (bool per point; only free nodes move)."""
-        order = self.order(guard)
+        order = self._order_within(guard, moving)
         if order is not None:
             from .guard_kernels import approach
 
-            within = order[moving[order]] if isinstance(order, np.ndarray) else order.within(moving)
-            return approach(guard, coords, target, within, passes, tolerance)
-        classes = tuple(c for c in (c[moving[c]] for c in self.classes()) if len(c))
-        return guard.approach(classes, coords, target, passes, tolerance)
+            return approach(guard, coords, target, order, passes, tolerance)
+        return guard.approach(self._classes_within(moving), coords, target, passes, tolerance)
 
-    def _order_within(self, guard: Guard, op: Operator):
-        """``order(guard)`` restricted to the nodes ``op`` moves (None: the numpy route)."""
+    def _moved_by(self, op: Operator) -> np.ndarray:
+        """The nodes ``op`` moves, as a bool per point."""
+        moving = np.zeros(self.n_points, dtype=bool)
+        moving[op.free] = True
+        return moving
+
+    def _order_within(self, guard: Guard, moving: np.ndarray):
+        """``order(guard)`` restricted to the nodes ``moving`` (None: the numpy route)."""
         order = self.order(guard)
         if order is None:
             return None
-        moving = np.zeros(self.n_points, dtype=bool)
-        moving[op.free] = True
         return order[moving[order]] if isinstance(order, np.ndarray) else order.within(moving)
 
-    def classes_of(self, op: Operator) -> tuple[np.ndarray, ...]:
-        """The classes restricted to the nodes ``op`` moves (empty ones dropped)."""
-        kept = np.zeros(self.n_points, dtype=bool)
-        kept[op.free] = True
-        return tuple(c for c in (c[kept[c]] for c in self.classes()) if len(c))
+    def _classes_within(self, moving: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The classes restricted to the nodes ``moving`` (empty ones dropped)."""
+        return tuple(c for c in (c[moving[c]] for c in self.classes()) if len(c))
 
     def coloured(self, op: Operator) -> Operator:
         """``op`` sweeping these classes (the numpy guard's batches), without compiled rows."""
-        return replace(op, colours=self.classes_of(op), compiled=None)
+        return replace(op, colours=self._classes_within(self._moved_by(op)), compiled=None)
 
 
 def _plane_sign(kind: ElementKind, normal: np.ndarray | None, columns: np.ndarray) -> float | None:
