@@ -1,13 +1,14 @@
 """The target cases of issue 4, made with the gmsh Python package (``pip install gmsh``).
 
-Quads: a plate with a hole, an L-shape, a gear, two TFI patches (transfinite surfaces with curved
-sides, one with sides bowing inwards);
+Quads: a plate with a hole, an L-shape, a gear, three TFI patches (transfinite surfaces with curved
+sides: one with sides bowing inwards, one pinched);
 hexes: a transfinite box and an extruded plate with a hole. ``perturb`` then displaces 15% of the
 interior nodes by up to 0.9 of their local edge length, in random directions (seeded), the way
 meshes arrive tangled from generators and mesh morphing.
 
 ``python benchmarks/cases.py DIR [--scale small|large]`` writes every perturbed case to DIR as
-Gmsh 4.1 files; ``small`` is the test data in ``tests/data/tangled``.
+Gmsh 4.1 files; ``small`` is the test data in ``tests/data/tangled``, and there it also writes
+``ogrid_cylinder_hexes.vtu`` (``held_cylinder``).
 """
 
 from __future__ import annotations
@@ -182,8 +183,7 @@ def ogrid_cylinder(n: int):
     """A cylinder of radius 1 and height 2 meshed as an O-grid: a centre square of n x n hexes and
     four blocks of n x 0.75 n between it and the circle (graded outwards), all transfinite, in n
     layers. Not one of ``CASES``: its blocks' shared faces are free nodes to meshsmooth but held by
-    Gmsh's optimisers. ``tests/data/tangled/ogrid_cylinder_hexes.vtu`` is ``ogrid_cylinder(4)``
-    perturbed (seed 2) with those faces held: its worst hexes stay at 0.70710678 in the input."""
+    Gmsh's optimisers (see ``held_cylinder``)."""
     gmsh = _start("ogrid_cylinder")
     geo = gmsh.model.geo
     centre = geo.addPoint(0, 0, 0)
@@ -209,6 +209,24 @@ def ogrid_cylinder(n: int):
     geo.synchronize()
     gmsh.model.mesh.generate(3)
     return gmsh
+
+
+def held_cylinder(n: int = 4, seed: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """``ogrid_cylinder(n)`` perturbed with the nodes on its blocks' faces held, as Gmsh's
+    optimisers hold them: (points, hexes), unused nodes dropped. Its worst valid hexes stay at
+    1/sqrt(2), the unperturbed value (``tests/data/tangled/ogrid_cylinder_hexes.vtu``)."""
+    gmsh = ogrid_cylinder(n)
+    points, elements = mesh_of(gmsh, HEXAHEDRON)
+    dimension = np.full(len(points), -1)  # of the entity each node is inside
+    for dim, tag in gmsh.model.getEntities():
+        tags = gmsh.model.mesh.getNodes(dim, tag, includeBoundary=False)[0].astype(np.int64)
+        dimension[tags - 1] = dim
+    gmsh.finalize()
+    moved = perturb(points, elements, HEXAHEDRON, seed, fixed=dimension < 3)
+    used = np.unique(elements)
+    renumber = np.full(len(points), -1)
+    renumber[used] = np.arange(len(used))
+    return moved[used], renumber[elements]
 
 
 CASES: dict[str, tuple[Callable, str, ElementKind]] = {  # name -> (builder, size key, kind)
@@ -288,6 +306,11 @@ def main() -> None:
         renumber[used] = np.arange(len(used))
         write(args.directory / f"{name}.msh", points[used], renumber[elements], kind)
         print(f"{name}: {len(elements)} {kind.name}")
+    if args.scale == "small":
+        points, hexes = held_cylinder()
+        meshio.write(args.directory / "ogrid_cylinder_hexes.vtu",
+                     meshio.Mesh(points, [("hexahedron", hexes)]))
+        print(f"ogrid_cylinder_hexes: {len(hexes)} hexahedron")
 
 
 if __name__ == "__main__":

@@ -112,9 +112,10 @@ def test_auto_ascent_starts_its_steps_again_after_a_stall(compiled, monkeypatch)
 
     monkeypatch.setattr(guard, "COMPILED_MIN_ELEMENTS", {"quad": 0, "hexahedron": 0})
     monkeypatch.setattr(guard, "compiled_available", lambda: compiled)
+    monkeypatch.setattr(auto, "RESTORE_PASSES", 0)  # the restarts alone
     em = meshfile.load(DATA / "tfi_pinched_quads.msh")
     result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
-    monkeypatch.setattr(auto, "POLISH_MAX_ELEMENTS", len(em.elements) - 1)  # as on a large mesh
+    monkeypatch.setattr(auto, "RESTARTS", 0)
     once = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
     ascents = [r.details["auto"]["max-min"] for r in (result, once)]
     assert all(a["kept"] for a in ascents) and ascents[0]["passes"] > ascents[1]["passes"]
@@ -126,7 +127,7 @@ def test_auto_ascent_starts_its_steps_again_after_a_stall(compiled, monkeypatch)
 def test_auto_gives_back_what_its_candidates_took_from_elements_no_move_raises(compiled,
                                                                              monkeypatch):
     """An O-grid cylinder of 256 hexes, 6 of them inverted (``benchmarks/cases.py``'s
-    ``ogrid_cylinder(4)`` perturbed with its blocks' shared faces held, seed 2): its worst valid
+    ``held_cylinder``: perturbed with its blocks' shared faces held): its worst valid
     hexes are at 1/sqrt(2), as unperturbed, and no move raises them. The candidates' sweeps and
     barrier move every free node and pulled them 3e-5 below, which the ascent alone does not give
     back (on such cylinders Gmsh's ``Relocate3D`` kept them). Their nodes go back toward the

@@ -77,9 +77,10 @@ MORE_SHAPE_MAX_ELEMENTS = 50_000
 POLISH_MAX_ELEMENTS = 50_000
 # Restoring: the nodes of the elements the ascent leaves worse than in the input go back toward
 # their input positions, guarded, for at most this many passes, and the ascent goes on. The
-# sweeps and the barrier move every free node, and the ascent only nears a maximum: on an O-grid
-# cylinder whose corner hexes are at 0.70710678 in the input (their free nodes unperturbed)
-# auto ended 1e-6 to 2e-5 below, where Gmsh's Relocate3D, which leaves them, kept them.
+# sweeps and the barrier move every free node, and the ascent only nears a maximum: on O-grid
+# cylinders whose worst hexes are at 1/sqrt(2) in the input (their free nodes unperturbed) auto
+# ended 1e-6 to 3e-5 below, where Gmsh's Relocate3D, which leaves them, kept them; on an audit's
+# 231 runs restoring raised the final minimum on 119-120 and lowered none by more than 3e-16.
 RESTORE_PASSES = 3
 # Scaled Jacobians closer than this rank equal in a score's minima and low mean: rounding, not a
 # better mesh. Compared exactly, the ascent on a 512k-hex Gmsh mesh, which raised the mean of the
