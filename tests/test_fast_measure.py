@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from meshsmooth_cli import guard as guard_module
 from meshsmooth_cli import quality
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.guard import Guard, element_classes, incidence
@@ -69,9 +70,12 @@ def test_element_classes_share_no_element_and_cover_the_free_nodes(kind):
 
 
 @pytest.mark.parametrize("halvings", [0, 3])
-def test_guard_takes_the_longest_allowed_halving(halvings):
+@pytest.mark.parametrize("all_trials_max", [0, 10**6])
+def test_guard_takes_the_longest_allowed_halving(halvings, all_trials_max, monkeypatch):
     """The batched shorter steps give what one-at-a-time halving would: for every node the first
-    of 1, 1/2, 1/4, ... that inverts nothing and keeps the local minimum."""
+    of 1, 1/2, 1/4, ... that inverts nothing and keeps the local minimum; staged (whole steps
+    first) and all trials at once alike."""
+    monkeypatch.setattr(guard_module, "ALL_TRIALS_MAX", {"quad": all_trials_max})
     points, quads = perturbed_grid(12, 10, amount=0.3, seed=4)
     normal = quality.quad_orientation(points, quads).normal
     free = np.flatnonzero(free_nodes(quads, QUAD, np.zeros(len(points), bool))[0])

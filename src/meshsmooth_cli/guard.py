@@ -34,6 +34,11 @@ if TYPE_CHECKING:
 HALVINGS = 4
 # Shorter steps tried in the first batch after a failed whole step (most pass by then).
 FIRST_RETRY = 2
+# Moving nodes up to which all the trial steps are measured in one evaluation (``Guard.limit``), by
+# element kind. numpy ``auto``'s ascent stage (best of three), staged against all at once up to
+# these: 416 -> 306 ms on 1,873 quads, 494 -> 324 on the pinched 2,028-quad patch; 1,352 -> 1,309
+# on 5,768 hexes, and 1,525 with 256 (a hex costs about 7x a quad to measure).
+ALL_TRIALS_MAX = {"quad": 256, "hexahedron": 16}
 # Iterated greedy passes of the colouring (each about as cheap as a guarded sweep step).
 RECOLOUR = 2
 # Elements from which the guarded moves run compiled (numba installed), node by node in the file's
@@ -239,50 +244,60 @@ class Guard:
         are proposed ``proposed``; ``coords`` holds the current positions and is left with the
         allowed ones.
 
-        Each node takes the longest of the steps 1, 1/2, ..., 1/2^halvings that passes: the whole
-        step is tried for all nodes at once, then the next ``FIRST_RETRY`` shorter steps of the
-        nodes that failed in one evaluation, then all the others of those still failing (most
-        nodes pass whole, and per-evaluation overhead would dominate one halving at a time)."""
+        Each node takes the longest of the steps 1, 1/2, ..., 1/2^halvings that passes. Up to
+        ``ALL_TRIALS_MAX`` moving nodes, all those steps are measured in one evaluation: per
+        evaluation overhead then outweighs the arithmetic. More, and the whole step is tried for all
+        nodes at once, then the next ``FIRST_RETRY`` shorter steps of the nodes that failed in one
+        evaluation, then all the others of those still failing (most nodes pass whole)."""
         old = coords[nodes]
-        step = proposed - old
-        moving = np.flatnonzero(np.any(step != 0, axis=1))
+        moving = np.flatnonzero(np.any(proposed != old, axis=1))
         self.stats.proposed += len(moving)
         if len(moving) == 0:
             return old
-        movers, start, step = nodes[moving], old[moving], step[moving]
+        movers, start, target = nodes[moving], old[moving], proposed[moving]
         owner, around = self.around(movers)
         before = self.measure[around]
         floor = group_min(np.where(before != 0, before, np.inf), owner, len(moving))
-        coords[movers] = proposed[moving]
-        after = self.measure_elements(coords, around)
-        failed = self._failed(after, before, floor[owner], owner, len(moving))
-        keep = ~failed[owner]
-        self.measure[around[keep]] = after[keep]
-        if not failed.any():
-            return coords[nodes]
-        # the failed movers: the next shorter steps at once, then the rest for those still failing
-        coords[movers[failed]] = start[failed]
-        fractions = 0.5 ** np.arange(1, self.halvings + 1)
-        for group in (fractions[:FIRST_RETRY], fractions[FIRST_RETRY:]):
+        fractions = 0.5 ** np.arange(self.halvings + 1)
+        if len(moving) <= ALL_TRIALS_MAX[self.kind.name]:
+            failed, stages = np.ones(len(moving), dtype=bool), [fractions]
+        else:
+            failed = self._whole_steps(coords, movers, start, target, owner, around, before, floor)
+            stages = [fractions[1 : 1 + FIRST_RETRY], fractions[1 + FIRST_RETRY :]]
+        for group in stages:
             if len(group) and failed.any():
-                failed = self._retry(coords, movers, start, step, owner, around, before, floor,
-                                     failed, group)
+                failed = self._trials(coords, movers, start, target, owner, around, before, floor,
+                                      failed, group)
         self.stats.rejected += int(failed.sum())
         return coords[nodes]
 
-    def _retry(self, coords, movers, start, step, owner, around, before, floor, failed, fractions):
-        """The ``fractions`` of the steps of the ``failed`` movers (now at ``start``) in one
-        evaluation; each takes the longest that passes. Returns the movers that still fail."""
+    def _whole_steps(self, coords, movers, start, target, owner, around, before, floor):
+        """The whole steps of all ``movers`` at once, measured in place (no trial copies: the
+        cheap first stage of a large class). Returns the movers that fail, left at ``start``."""
+        coords[movers] = target
+        after = self.measure_elements(coords, around)
+        failed = self._failed(after[None], before, floor[owner], owner, len(movers))[0]
+        keep = ~failed[owner]
+        self.measure[around[keep]] = after[keep]
+        coords[movers[failed]] = start[failed]
+        return failed
+
+    def _trials(self, coords, movers, start, target, owner, around, before, floor, failed,
+                fractions):
+        """The ``fractions`` of the steps toward ``target`` of the ``failed`` movers (at ``start``)
+        in one evaluation; each takes the longest that passes. Returns the movers that still fail."""
         retry = np.flatnonzero(failed)
         entries = np.flatnonzero(failed[owner])
         local_owner = np.cumsum(failed)[owner[entries]] - 1
-        trials = start[retry] + fractions[:, None, None] * step[retry]  # (k, retry, d)
+        step = target[retry] - start[retry]
+        trials = start[retry] + fractions[:, None, None] * step  # (k, retry, d)
+        trials[fractions == 1] = target[retry]  # the whole step exactly where it was proposed
         values = self.measure_moved(coords, movers[retry], local_owner, around[entries], trials)
-        passes = np.stack([~self._failed(v, before[entries], floor[owner[entries]], local_owner,
-                                         len(retry)) for v in values])  # (k, retry)
+        passes = ~self._failed(values, before[entries], floor[owner[entries]], local_owner,
+                               len(retry))  # (k, retry)
         taken = np.where(passes.any(axis=0), np.argmax(passes, axis=0), -1)
         good = taken >= 0
-        self.stats.shortened += int(good.sum())
+        self.stats.shortened += int((fractions[taken[good]] < 1).sum())
         coords[movers[retry[good]]] = trials[taken[good], np.flatnonzero(good)]
         chosen = taken[local_owner]
         use = chosen >= 0
@@ -302,19 +317,20 @@ class Guard:
         rows = np.arange(len(around))[:, None]
         axes = np.arange(xyz.shape[2]) if xyz.shape[2] == coords.shape[1] else self.columns
         trials = np.repeat(xyz[None], len(positions), axis=0)
-        for i, where in enumerate(positions):
-            trials[i, rows, slot[:, None], axes[None, :]] = where[owner]
+        trials[:, rows, slot[:, None], axes[None, :]] = positions[:, owner]
         return self._measure(trials.reshape(-1, *xyz.shape[1:])).reshape(len(positions), -1)
 
     def _failed(self, after, before, floor, owner, n_owners) -> np.ndarray:
-        """Per owner: does any of its elements become inverted (or, with ``keep_min``, fall below
-        the owner's smallest measure before the move, ``floor``: of the elements that measure;
-        a collapsed element's 0 made the rule vacuous around it, which now may not fall below 0)?"""
+        """Per owner and trial (``after``: (k, elements), one row per trial): does any of its
+        elements become inverted (or, with ``keep_min``, fall below the owner's smallest measure
+        before the move, ``floor``: of the elements that measure; a collapsed element's 0 made the
+        rule vacuous around it, which now may not fall below 0)? (k, n_owners)."""
         bad = (before > 0) & (after <= 0)
         if self.keep_min:
             bad |= after < np.where(before != 0, floor, 0.0)
-        failed = np.zeros(n_owners, dtype=bool)
-        failed[owner[bad]] = True
+        failed = np.zeros((len(after), n_owners), dtype=bool)
+        trial, entry = np.nonzero(bad)
+        failed[trial, owner[entry]] = True
         return failed
 
     def approach(self, classes: Iterable[np.ndarray], coords: np.ndarray, target: np.ndarray,

@@ -11,7 +11,7 @@ file's, better for memory locality) is still Gauss-Seidel under the same guard, 
 path.
 
 The element measure is ``Guard``'s with the same arithmetic in the same order (bit for bit): the
-in-plane signed quad scaled Jacobian (``signed_jacobian._quad_measure`` with two coordinates) and
+in-plane signed quad scaled Jacobian (``signed_jacobian._quad_plane_measure``) and
 Verdict's hex scaled Jacobian (``signed_jacobian.hex_parts``, 0 where degenerate).
 ``Guard.compiled_measure`` says whether a guard is one of these; others stay in numpy.
 
@@ -56,7 +56,7 @@ THREAD_MIN_NODES = 5_000  # nodes of a class per thread at least: below, one thr
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def quad_measure(x, nodes, sign):  # pragma: no cover - compiled
-    """``_quad_measure`` of one quad (its 4 nodes ``nodes``) at 2D ``x``; ``sign`` the plane's."""
+    """``_quad_plane_measure`` of one quad (its 4 nodes ``nodes``) at 2D ``x``; ``sign`` the plane's."""
     best = np.inf
     degenerate = False
     for q in range(4):

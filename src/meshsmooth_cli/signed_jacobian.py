@@ -73,7 +73,7 @@ def signed_scaled_jacobian(xyz: np.ndarray, kind: ElementKind, normal: np.ndarra
 def quad_plane_scaled_jacobian(xy: np.ndarray, sign: float) -> np.ndarray:
     """The same for quads given by two in-plane coordinates (m, 4, 2); ``sign`` is +1 when the mesh
     normal is the cross product of the two coordinate axes, -1 if opposite."""
-    return _chunked(_quad_measure, xy, sign)
+    return _chunked(_quad_plane_measure, xy, sign)
 
 
 def hex_parts(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -107,13 +107,28 @@ def _quad_measure(xyz: np.ndarray, normal) -> np.ndarray:
     ends, corners = _CORNERS[QUAD.name]
     e = (nodes[ends] - nodes[corners]).reshape(4, 2, d, m)
     a, b = e[:, 0], e[:, 1]  # (4 corners, d, m)
-    if d == 2:  # ``normal`` is the sign of the in-plane cross product
-        area = normal * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-    else:
-        area = (normal[0] * (a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1])
-                + normal[1] * (a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2])
-                + normal[2] * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    area = (normal[0] * (a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1])
+            + normal[1] * (a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2])
+            + normal[2] * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
     lengths = (a * a).sum(axis=1) * (b * b).sum(axis=1)  # squared length products, (4, m)
+    degenerate = (lengths < DBL_MIN ** 2).any(axis=0)
+    values = np.min(area / np.sqrt(lengths + degenerate), axis=0)
+    return np.where(degenerate, 0.0, values)
+
+
+_NEXT, _PREVIOUS = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
+
+
+def _quad_plane_measure(xy: np.ndarray, sign: float) -> np.ndarray:
+    """``_quad_measure`` in two coordinates from the four edges: corner q's edges are edge q and
+    minus edge q-1, so every product is the same to the bit, in half the operations (the guard's
+    calls are short and their overhead counts)."""
+    x = _nodes_first(xy)  # (4, 2, m)
+    edge = x[_NEXT] - x  # edge q: node q to q+1
+    before = edge[_PREVIOUS]
+    area = sign * (edge[:, 1] * before[:, 0] - edge[:, 0] * before[:, 1])
+    squares = (edge * edge).sum(axis=1)
+    lengths = squares * squares[_PREVIOUS]
     degenerate = (lengths < DBL_MIN ** 2).any(axis=0)
     values = np.min(area / np.sqrt(lengths + degenerate), axis=0)
     return np.where(degenerate, 0.0, values)
