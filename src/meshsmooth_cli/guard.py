@@ -237,7 +237,7 @@ class Guard:
 
     def reset(self, coords: np.ndarray) -> None:
         """Re-measure every element at ``coords`` (after an unguarded change)."""
-        self.measure = self.measure_elements(coords, np.arange(len(self.elements)))
+        self.measure = self.measured(coords)
 
     def limit(self, coords: np.ndarray, nodes: np.ndarray, proposed: np.ndarray) -> np.ndarray:
         """The positions the guard allows for ``nodes`` (one element-independent class) when they
