@@ -116,7 +116,7 @@ def _quad_measure(xyz: np.ndarray, normal) -> np.ndarray:
     return np.where(degenerate, 0.0, values)
 
 
-_NEXT, _PREVIOUS = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
+_NEXT, _PREVIOUS = QUAD.corners[:, 1], QUAD.corners[:, 2]  # each corner's neighbours
 
 
 def _quad_plane_measure(xy: np.ndarray, sign: float) -> np.ndarray:
