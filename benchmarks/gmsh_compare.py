@@ -2,8 +2,9 @@
 
 For every case of ``cases.py`` (``--scale large``: about 2,000 quads, 5,000-6,000 hexes) the same
 perturbed mesh goes to Gmsh's ``UntangleMeshGeometry``, ``Relocate2D`` (quads) or ``Relocate3D``
-(hexes), and to meshsmooth's ``auto``, once with its guarded moves in numpy (the route of meshes
-under ``guard.COMPILED_MIN_ELEMENTS`` in a fresh process) and once compiled (numba loaded first);
+(hexes), and to meshsmooth's ``auto``, once with its guarded moves and barrier in numpy (the route
+of meshes under ``guard.COMPILED_MIN_ELEMENTS`` in a fresh process, but for a hard untangling from
+``untangle_parts.HARD_COMPILED_MIN_QUADS``) and once compiled (numba loaded first);
 the table shows inverted elements and the minimum and mean scaled Jacobian (meshsmooth's metric,
 Verdict's definition) and the wall time of the optimiser alone (best of ``--repeat``).
 Run: ``python benchmarks/gmsh_compare.py [--scale small|large] [--cases NAME ...] [--seeds 1,2,...]
@@ -19,7 +20,7 @@ import time
 import numpy as np
 from cases import CASES, SIZES, make, mesh_of
 
-from meshsmooth_cli import driver, grids, guard, quality
+from meshsmooth_cli import driver, grids, guard, quality, untangle_parts
 from meshsmooth_cli.cells import HEXAHEDRON, QUAD
 from meshsmooth_cli.smoothing import smooth_mesh
 
@@ -98,6 +99,7 @@ def main() -> None:
             if compiled and not driver.compiled_available():
                 continue
             guard.compiled_available = lambda c=compiled: c and driver.compiled_available()
+            untangle_parts.compiled_available = guard.compiled_available
             seconds = np.inf
             for _ in range(args.repeat):  # the same mesh every time: auto is deterministic
                 start = time.perf_counter()

@@ -411,6 +411,59 @@ def test_auto_untangle_grows_its_part_ring_by_ring_then_takes_the_whole_mesh(mon
     assert sizes == [len(free)]
 
 
+@pytest.mark.parametrize(("case", "region_share", "numba", "at_least", "expected"), [
+    ("tfi_pinched_quads.msh", 0.5, True, 266, True),  # parts ran, stayed tangled: compiled
+    ("tfi_pinched_quads.msh", 0.5, True, 267, False),  # fewer quads than the bound
+    ("tfi_pinched_quads.msh", 0.5, False, 266, False),  # no numba
+    ("tfi_pinched_quads.msh", 0.0, True, 0, False),  # the first part too large: no part ran
+    ("gear_quads.msh", 0.5, True, 0, False),  # the parts untangle it
+])
+def test_a_hard_untangling_runs_the_whole_mesh_compiled(case, region_share, numba, at_least,
+                                                        expected, monkeypatch):
+    """Where the parts ran and stayed tangled (one continuation round a part leaves the small
+    pinched patch tangled, not the gear), the whole mesh's rounds run on the compiled barrier
+    from ``HARD_COMPILED_MIN_QUADS`` quads with numba installed, and the result says so."""
+    from meshsmooth_cli import untangle_parts
+    from meshsmooth_cli.barrier_kernels import CompiledBarrier
+
+    em, where, free, seeds = _untangle_inputs(case)
+    compiled_energies = []
+    minimise = untangle_parts.minimise
+    monkeypatch.setattr(untangle_parts, "minimise", lambda energy, *a, **k: compiled_energies.append(
+        isinstance(energy, CompiledBarrier)) or minimise(energy, *a, **k))
+    monkeypatch.setattr(untangle_parts, "REGION_ROUNDS", 1)
+    monkeypatch.setattr(untangle_parts, "REGION_MAX_SHARE", region_share)
+    monkeypatch.setattr(untangle_parts, "HARD_COMPILED_MIN_QUADS", at_least)
+    monkeypatch.setattr(untangle_parts, "compiled_available", lambda: numba)
+    result = untangle_parts.untangle_parts(where.local(em.points), em.elements, em.kind, free,
+                                           False, seeds)
+    assert result.min_det > 0 and result.compiled == expected
+    assert compiled_energies[-1] == expected and not any(compiled_energies[:-1])
+
+
+def test_auto_goes_on_compiled_after_a_hard_untangling(monkeypatch):
+    """A run planned in numpy whose untangling went compiled makes its candidates' and the
+    ascent's guarded moves compiled too, and still meets its guarantees."""
+    from meshsmooth_cli import auto, untangle_parts
+    from meshsmooth_cli.guard import GuardedMoves
+
+    em = meshfile.load(DATA / "tfi_pinched_quads.msh")
+    monkeypatch.setattr(untangle_parts, "REGION_ROUNDS", 1)
+    monkeypatch.setattr(GuardedMoves, "plan", classmethod(
+        lambda cls, elements, kind, n_points, free, corners=None: cls(elements, n_points, free,
+                                                                       False, corners=corners)))
+    routes = []
+    ascend = auto._ascend
+    monkeypatch.setattr(auto, "_ascend", lambda *a: routes.append(a[-1].compiled) or ascend(*a))
+    for at_least, compiled in ((len(em.elements), True), (len(em.elements) + 1, False)):
+        monkeypatch.setattr(untangle_parts, "HARD_COMPILED_MIN_QUADS", at_least)
+        result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
+        assert routes[-1] == compiled
+        assert result.details["auto"]["result"]["inverted"] == 0
+        fixed = ~free_nodes(em.elements, em.kind, em.constrained)[0]
+        np.testing.assert_array_equal(result.points[fixed], em.points[fixed])
+
+
 def test_auto_untangle_leaves_inverted_elements_that_no_move_can_mend():
     """Inverted quads whose nodes are all fixed: nothing moves, and the stage says they stay
     inverted (it used to report an empty part as valid)."""

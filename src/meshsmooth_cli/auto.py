@@ -156,8 +156,9 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     orientation = quality.quad_orientation(points, elements) if kind is QUAD else None
     normal = orientation.normal if orientation is not None else None
     unit = quality.measuring_unit(points, elements, kind)  # one for all the run's scores
-    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation,
-                                                     moves.compiled, unit)
+    scoring = moves.compiled  # every score of the run on one route, the input's
+    flags, sj = quality.inverted_and_scaled_jacobian(points, elements, kind, orientation, scoring,
+                                                     unit)
     movable = free[elements].any(axis=1)
     start = _score_of(flags, sj, movable)
     free_idx = np.flatnonzero(free)
@@ -172,6 +173,8 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     if start.inverted:
         result = untangle_parts(where.local(points), elements, kind, free_idx, moves.compiled,
                                  seeds)
+        if result.compiled and not moves.compiled:  # a hard untangling loaded numba: the rest too
+            moves = moves.compiled_route()
     else:
         result = barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,
                                 SHAPE_ITERATIONS)
@@ -179,7 +182,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     shaped = where.place(points, result.local, free_idx)
     start_sweeps = points
     if start.inverted:
-        untangled = score(shaped, elements, kind, orientation, movable, moves.compiled, unit)
+        untangled = score(shaped, elements, kind, orientation, movable, scoring, unit)
         chain.append("untangle")
         details["untangled"] = start.inverted - untangled.inverted
         details["auto"]["untangle"] = untangled.as_dict() | {"rounds": result.rounds,
@@ -200,7 +203,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
 
     def consider(label: str, candidate: np.ndarray) -> None:
         nonlocal best, best_points, safe, safe_points
-        scores[label] = score(candidate, elements, kind, orientation, movable, moves.compiled, unit)
+        scores[label] = score(candidate, elements, kind, orientation, movable, scoring, unit)
         if best is None or scores[label].outranks(scores[best]):
             best, best_points = label, candidate
         if better(scores[label], start) and (safe is None or scores[label].outranks(scores[safe])):
@@ -236,7 +239,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
                                      moves)
     seconds["max-min"], clock = _lap(clock)
     details["guard"]["max-min"] = guard.stats.as_dict()
-    final = score(current, elements, kind, orientation, movable, moves.compiled, unit)
+    final = score(current, elements, kind, orientation, movable, scoring, unit)
     # kept if it ranks no lower than its start (the guard's measure may differ from the score's)
     # and may replace the input
     gained = not scores[best].outranks(final) and better(final, start)

@@ -377,6 +377,10 @@ class GuardedMoves:
         wanted = loaded or len(elements) >= COMPILED_MIN_ELEMENTS[kind.name]
         return cls(elements, n_points, free, wanted and compiled_available(), corners=corners)
 
+    def compiled_route(self) -> GuardedMoves:
+        """These moves, compiled (numba installed): for the rest of a run that loaded numba."""
+        return GuardedMoves(self.elements, self.n_points, self.free, True, corners=self.corners)
+
     def guard(self, base: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
               columns: np.ndarray, **options) -> Guard:
         """A ``Guard`` of this mesh, sharing one incidence with the run's other guards and, on the

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import quality
-from .cells import ElementKind
+from .cells import QUAD, ElementKind
 from .memory import release
+from .preload import compiled_available
 from .untangle import (
     INNER_ITERATIONS,
     MORE_ROUNDS,
@@ -43,6 +44,15 @@ REGION_ROUNDS = 4  # continuation rounds on a part before it grows
 # mesh 200 took 9.7 s, 30 took 1.8 s, and auto's final mesh was the same (min scaled Jacobian
 # 0.8452), as on 250k-quad and 125k-hex perturbed grids
 SHAPE_ITERATIONS = 30
+# Quads from which, where the parts did not untangle, the whole mesh's rounds run compiled (numba
+# installed) on either route, and the rest of ``auto`` with them: those rounds are many (8-24 on
+# pinched TFI patches; 2 where the parts untangle or the first part is too large). Fresh
+# ``smooth`` runs on such patches, with this and without it (three each, in turn): 1.57-2.11 s
+# against 2.58-3.35 at 3,072 quads, 2.44-2.69 against 4.59-6.11 at 4,941; at 2,028 loading numba
+# after the parts gained nothing (best of four: 1.57-1.88 s against 1.65-1.84; numba from the
+# start 1.45-1.64), at 999 numba from the start neither. Where the parts untangle, numpy stays
+# 0.2-0.3 s faster at 1,000-4,300 quads. Not measured on hexes: they keep their route.
+HARD_COMPILED_MIN_QUADS = 2_500
 
 
 def tangled(inverted: np.ndarray, scaled_jacobian: np.ndarray) -> np.ndarray:
@@ -63,6 +73,7 @@ def barrier_stage(local, elements, kind, free_idx, compiled, iterations=INNER_IT
 @dataclass(frozen=True)
 class Untangled(UntangleResult):
     moved: int = 0  # free nodes the barrier could move
+    compiled: bool = False  # the whole mesh's rounds ran compiled (``HARD_COMPILED_MIN_QUADS``)
 
 
 def untangle_parts(local, elements, kind, free_idx, compiled, seeds) -> Untangled:
@@ -100,8 +111,11 @@ def untangle_parts(local, elements, kind, free_idx, compiled, seeds) -> Untangle
         tangled = np.zeros(len(elements), dtype=bool)
         tangled[touching[corners.reshape(len(touching), -1).min(axis=1) <= 0]] = True
     del free, tangled, moved
+    compiled = compiled or (kind is QUAD and rounds > 0 and len(elements) >= HARD_COMPILED_MIN_QUADS
+                            and compiled_available())
     result = barrier_stage(local, elements, kind, free_idx, compiled, sizes=sizes)
-    return Untangled(**vars(result) | {"rounds": rounds + result.rounds}, moved=len(free_idx))
+    return Untangled(**vars(result) | {"rounds": rounds + result.rounds}, moved=len(free_idx),
+                     compiled=compiled)
 
 
 def _untangle_part(local, part_elements, kind, movable, sizes, compiled, rounds):
