@@ -443,7 +443,8 @@ def test_a_hard_untangling_runs_the_whole_mesh_compiled(case, region_share, numb
 
 def test_auto_goes_on_compiled_after_a_hard_untangling(monkeypatch):
     """A run planned in numpy whose untangling went compiled makes its candidates' and the
-    ascent's guarded moves compiled too, and still meets its guarantees."""
+    ascent's guarded moves compiled too (and ``untangle --guard`` its approach), and still meets
+    its guarantees."""
     from meshsmooth_cli import auto, untangle_parts
     from meshsmooth_cli.guard import GuardedMoves
 
@@ -455,13 +456,24 @@ def test_auto_goes_on_compiled_after_a_hard_untangling(monkeypatch):
     routes = []
     ascend = auto._ascend
     monkeypatch.setattr(auto, "_ascend", lambda *a: routes.append(a[-1].compiled) or ascend(*a))
+    approaches = []
+    approach = GuardedMoves.approach
+    monkeypatch.setattr(GuardedMoves, "approach",
+                        lambda self, *a: approaches.append(self.compiled) or approach(self, *a))
+    inverted = _quality(em.points, em.elements, em.kind)[0]
+    fixed = ~free_nodes(em.elements, em.kind, em.constrained)[0]
     for at_least, compiled in ((len(em.elements), True), (len(em.elements) + 1, False)):
         monkeypatch.setattr(untangle_parts, "HARD_COMPILED_MIN_QUADS", at_least)
         result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
         assert routes[-1] == compiled
         assert result.details["auto"]["result"]["inverted"] == 0
-        fixed = ~free_nodes(em.elements, em.kind, em.constrained)[0]
         np.testing.assert_array_equal(result.points[fixed], em.points[fixed])
+        # ``untangle --guard`` approaches the untangled mesh on the same route
+        guarded = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "untangle",
+                              guard=True)
+        assert approaches[-1] == compiled
+        assert _quality(guarded.points, em.elements, em.kind)[0] <= inverted
+        np.testing.assert_array_equal(guarded.points[fixed], em.points[fixed])
 
 
 def test_auto_untangle_leaves_inverted_elements_that_no_move_can_mend():

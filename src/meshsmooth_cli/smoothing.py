@@ -239,6 +239,10 @@ def smooth_mesh(
             result = SmoothResult(new, run.rounds, run.min_det > 0, _largest_move(points, new))
         else:  # as unguarded: max_move the largest displacement (not the last pass's move),
             # sweeps the rounds, converged no element left inverted (it was the target reached)
+            if run.compiled and not prepared.moves.compiled:  # a hard untangling loaded numba
+                prepared = replace(prepared, moves=prepared.moves.compiled_route())
+                checker = prepared.moves.guard(points, kind, normal, prepared.operator.columns,
+                                               keep_min=keep_min)
             result = approach(prepared, checker, points, new)
             details["untangle"]["guarded_passes"] = result.sweeps
             flags, _ = quality.inverted_and_scaled_jacobian(result.points, elements, kind,

@@ -45,13 +45,14 @@ REGION_ROUNDS = 4  # continuation rounds on a part before it grows
 # 0.8452), as on 250k-quad and 125k-hex perturbed grids
 SHAPE_ITERATIONS = 30
 # Quads from which, where the parts did not untangle, the whole mesh's rounds run compiled (numba
-# installed) on either route, and the rest of ``auto`` with them: those rounds are many (8-24 on
-# pinched TFI patches; 2 where the parts untangle or the first part is too large). Fresh
-# ``smooth`` runs on such patches, with this and without it (three each, in turn): 1.57-2.11 s
-# against 2.58-3.35 at 3,072 quads, 2.44-2.69 against 4.59-6.11 at 4,941; at 2,028 loading numba
-# after the parts gained nothing (best of four: 1.57-1.88 s against 1.65-1.84; numba from the
-# start 1.45-1.64), at 999 numba from the start neither. Where the parts untangle, numpy stays
-# 0.2-0.3 s faster at 1,000-4,300 quads. Not measured on hexes: they keep their route.
+# installed) on either route, and the rest of the run with them (``auto``'s moves, ``untangle
+# --guard``'s approach): those rounds are many (8-24 on pinched TFI patches; 2 where the parts
+# untangle or the first part is too large). Fresh ``smooth`` runs on such patches, with this and
+# without it (three each, in turn): 1.57-2.11 s against 2.58-3.35 at 3,072 quads, 2.44-2.69
+# against 4.59-6.11 at 4,941; at 2,028 loading numba after the parts gained nothing (best of four:
+# 1.57-1.88 s against 1.65-1.84; numba from the start 1.45-1.64), at 999 numba from the start
+# neither. Where the parts untangle, numpy stays 0.2-0.3 s faster at 1,000-4,300 quads. Not
+# measured on hexes: they keep their route.
 HARD_COMPILED_MIN_QUADS = 2_500
 
 
