@@ -441,7 +441,7 @@ def test_a_hard_untangling_runs_the_whole_mesh_compiled(case, region_share, numb
     assert compiled_energies[-1] == expected and not any(compiled_energies[:-1])
 
 
-def test_auto_goes_on_compiled_after_a_hard_untangling(monkeypatch):
+def test_a_run_goes_on_compiled_after_a_hard_untangling(monkeypatch):
     """A run planned in numpy whose untangling went compiled makes its candidates' and the
     ascent's guarded moves compiled too (and ``untangle --guard`` its approach), and still meets
     its guarantees."""
