@@ -456,16 +456,19 @@ def test_a_run_goes_on_compiled_after_a_hard_untangling(monkeypatch):
     routes = []
     ascend = auto._ascend
     monkeypatch.setattr(auto, "_ascend", lambda *a: routes.append(a[-1].compiled) or ascend(*a))
-    approaches = []
-    approach = GuardedMoves.approach
+    approaches, sweeps = [], []
+    approach, sweep = GuardedMoves.approach, GuardedMoves.sweeps
     monkeypatch.setattr(GuardedMoves, "approach",
                         lambda self, *a: approaches.append(self.compiled) or approach(self, *a))
+    monkeypatch.setattr(GuardedMoves, "sweeps",
+                        lambda self, *a, **k: sweeps.append(self.compiled) or sweep(self, *a, **k))
     inverted = _quality(em.points, em.elements, em.kind)[0]
     fixed = ~free_nodes(em.elements, em.kind, em.constrained)[0]
     for at_least, compiled in ((len(em.elements), True), (len(em.elements) + 1, False)):
         monkeypatch.setattr(untangle_parts, "HARD_COMPILED_MIN_QUADS", at_least)
+        sweeps.clear()
         result = smooth_mesh(em.points, em.elements, em.kind, em.constrained, "auto")
-        assert routes[-1] == compiled
+        assert routes[-1] == compiled and sweeps and set(sweeps) == {compiled}  # the candidates'
         assert result.details["auto"]["result"]["inverted"] == 0
         np.testing.assert_array_equal(result.points[fixed], em.points[fixed])
         # ``untangle --guard`` approaches the untangled mesh on the same route

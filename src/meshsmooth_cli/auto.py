@@ -173,7 +173,7 @@ def run(points: np.ndarray, elements: np.ndarray, kind: ElementKind, free: np.nd
     if start.inverted:
         result = untangle_parts(where.local(points), elements, kind, free_idx, moves.compiled,
                                  seeds)
-        if result.compiled and not moves.compiled:  # a hard untangling loaded numba: the rest too
+        if result.compiled:  # a hard untangling loaded numba: the rest of the run goes compiled
             moves = moves.compiled_route()
     else:
         result = barrier_stage(where.local(points), elements, kind, free_idx, moves.compiled,

@@ -355,7 +355,8 @@ class Guard:
 @dataclass
 class GuardedMoves:
     """How the guarded moves of one run go: compiled (``guard_kernels.py``) when numba is
-    installed, the mesh is large enough or numba is loaded, and the guard's measure has a compiled
+    installed, the mesh is large enough or numba is loaded (or a hard untangling loaded it:
+    ``compiled_route``), and the guard's measure has a compiled
     form (``Guard.compiled_measure``: not for tilted or curved quad meshes), node by node in the
     file's order or, from ``THREADED_MIN_ELEMENTS``, colour class by class over the cores; else one
     colour class at a time in numpy. Classes are made on first use."""
@@ -379,6 +380,8 @@ class GuardedMoves:
 
     def compiled_route(self) -> GuardedMoves:
         """These moves, compiled (numba installed): for the rest of a run that loaded numba."""
+        if self.compiled:
+            return self
         return GuardedMoves(self.elements, self.n_points, self.free, True, corners=self.corners)
 
     def guard(self, base: np.ndarray, kind: ElementKind, normal: np.ndarray | None,
